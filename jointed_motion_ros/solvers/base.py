@@ -1,0 +1,92 @@
+"""The interface every solver implements, and the plain data it exchanges."""
+
+from dataclasses import dataclass
+from typing import Optional, Protocol
+
+import numpy as np
+
+from jointed_motion_ros.skeleton import Skeleton
+
+
+@dataclass
+class FrameObservation:
+    """One frame as the solver sees it: a viewing ray per joint and the reference depth."""
+
+    origins: np.ndarray
+    """(J, 3) ray origins in the optical frame; NaN rows are missing joints."""
+    directions: np.ndarray
+    """(J, 3) ray directions with z = 1; NaN rows are missing joints."""
+    reference_depth: float
+    """z (metres) of the reference joint; finite and > 0."""
+    weights: np.ndarray
+    """(J,) detection confidences in [0, 1]."""
+    stamp_ns: int = 0
+    reflections: Optional[np.ndarray] = None
+    """Optional oracle, (P,): +1 = end joint beyond the closest point of its ray, -1 = before, 0 = none."""
+
+
+@dataclass
+class FrameSolution:
+    """What a solver returns for one frame."""
+
+    joints: np.ndarray
+    """(J, 3) joint positions; NaN where unplaced this frame."""
+    lengths: np.ndarray
+    """(P,) current part length estimates (m)."""
+    lower_bounds: np.ndarray
+    """(P,) current lower bounds on the part lengths (m)."""
+    uncertainty: np.ndarray
+    """(P,) one-sigma length uncertainty (m); NaN where the method has none."""
+    placed: np.ndarray
+    """(P,) bool: the part's end joint was placed this frame."""
+    raised: np.ndarray
+    """(P,) bool: the part's lower bound rose this frame."""
+
+
+class Solver(Protocol):
+    """A per-frame estimator of joint positions and part lengths with persistent state."""
+
+    method: str
+    skeleton: Skeleton
+
+    @property
+    def lengths(self) -> np.ndarray:
+        """(P,) current length estimates."""
+
+    @property
+    def lower_bounds(self) -> np.ndarray:
+        """(P,) current lower bounds."""
+
+    def solve(self, obs: FrameObservation) -> FrameSolution:
+        """Place the frame's joints and update the learned lengths."""
+
+    def reset(self) -> None:
+        """Forget all learned lengths and bounds."""
+
+    def reset_tracking(self) -> None:
+        """Forget only temporal state (previous positions), e.g. when time jumps back."""
+
+    def to_state(self) -> dict:
+        """Return the persistent state as plain YAML-able data (with lower_bounds and lengths)."""
+
+    def from_state(self, state: dict) -> None:
+        """Restore from ``to_state`` data; raise StateFileError if it does not fit."""
+
+
+def ray_sphere(origin: np.ndarray, direction: np.ndarray, center: np.ndarray,
+               radius: float) -> tuple[float, float, float]:
+    """Intersect the ray ``origin + t * direction`` with a sphere.
+
+    Return ``(t_closest, distance, half_width)``: the parameter of the ray's point closest to
+    ``center``, the distance from ``center`` to the ray, and the half width in ``t`` of the two
+    intersections (``t_closest +- half_width``), NaN when the ray misses the sphere.
+    This is the paper's formulas (1)-(2) generalised to rays that need not pass the origin.
+    """
+    offset = center - origin
+    dd = float(direction @ direction)
+    t_closest = float(direction @ offset) / dd
+    closest = origin + t_closest * direction
+    distance = float(np.linalg.norm(closest - center))
+    slack = radius * radius - distance * distance
+    half_width = float(np.sqrt(slack / dd)) if slack >= 0.0 else float('nan')
+    return t_closest, distance, half_width
