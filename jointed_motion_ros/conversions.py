@@ -1,0 +1,186 @@
+"""
+Messages <-> numbers, for rclpy messages and rosbags dataclasses alike.
+
+Readers are duck-typed: rclpy messages and rosbags dataclasses share field names, so one
+function reads both. Builders take a :class:`MessageTypes` namespace naming the classes to
+build with; :func:`rclpy_message_types` and :func:`rosbags_message_types` make one of each
+flavour. rclpy messages are filled by attribute assignment (measured faster than keyword
+construction: about 50 us against 80 us for a 17-joint PoseArray); rosbags dataclasses need
+every field at construction, so they are built with keywords.
+"""
+
+from dataclasses import dataclass
+from typing import Any, Sequence, TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:  # pragma: no cover
+    from jointed_motion_ros.camera import CameraInfoData
+
+NS_PER_SEC = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class MessageTypes:
+    """The message classes a builder uses, of one flavour (rclpy or rosbags)."""
+
+    PoseArray: Any  # noqa: N815 (named after the message types)
+    Pose: Any  # noqa: N815
+    Point: Any  # noqa: N815
+    Quaternion: Any  # noqa: N815
+    Header: Any  # noqa: N815
+    Time: Any  # noqa: N815
+    Float64MultiArray: Any  # noqa: N815
+    MultiArrayLayout: Any  # noqa: N815
+    MultiArrayDimension: Any  # noqa: N815
+    rosbags: bool = False
+    """True for rosbags dataclasses (built with every field as keyword)."""
+
+
+def rclpy_message_types() -> MessageTypes:
+    """Return the rclpy message classes (imports the ROS message packages)."""
+    from builtin_interfaces.msg import Time
+    from geometry_msgs.msg import Point, Pose, PoseArray, Quaternion
+    from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension, MultiArrayLayout
+    return MessageTypes(
+        PoseArray=PoseArray, Pose=Pose, Point=Point, Quaternion=Quaternion, Header=Header,
+        Time=Time, Float64MultiArray=Float64MultiArray, MultiArrayLayout=MultiArrayLayout,
+        MultiArrayDimension=MultiArrayDimension, rosbags=False)
+
+
+def rosbags_message_types(typestore: Any) -> MessageTypes:
+    """Return the rosbags dataclasses of ``typestore`` (e.g. ``get_typestore(ROS2_JAZZY)``)."""
+    types = typestore.types
+    return MessageTypes(
+        PoseArray=types['geometry_msgs/msg/PoseArray'],
+        Pose=types['geometry_msgs/msg/Pose'],
+        Point=types['geometry_msgs/msg/Point'],
+        Quaternion=types['geometry_msgs/msg/Quaternion'],
+        Header=types['std_msgs/msg/Header'],
+        Time=types['builtin_interfaces/msg/Time'],
+        Float64MultiArray=types['std_msgs/msg/Float64MultiArray'],
+        MultiArrayLayout=types['std_msgs/msg/MultiArrayLayout'],
+        MultiArrayDimension=types['std_msgs/msg/MultiArrayDimension'],
+        rosbags=True)
+
+
+# --- stamps -------------------------------------------------------------------------------
+
+def stamp_to_ns(stamp: Any) -> int:
+    """Return a builtin_interfaces/Time (``sec``, ``nanosec``) as integer nanoseconds."""
+    return int(stamp.sec) * NS_PER_SEC + int(stamp.nanosec)
+
+
+def ns_to_stamp_fields(ns: int) -> tuple[int, int]:
+    """Split integer nanoseconds into ``(sec, nanosec)`` with ``0 <= nanosec < 1e9``."""
+    sec, nanosec = divmod(int(ns), NS_PER_SEC)
+    return sec, nanosec
+
+
+# --- readers ------------------------------------------------------------------------------
+
+def pose_array_to_keypoints(msg: Any) -> tuple[int, str, np.ndarray, np.ndarray]:
+    """
+    Read a keypoints PoseArray: ``(stamp_ns, frame_id, pixels (J, 2), confidences (J,))``.
+
+    ``position.x`` / ``position.y`` are the pixel column / row, ``position.z`` the detection
+    confidence. Values are copied as they are (NaN stays NaN); validation is the pipeline's.
+    """
+    values = np.array(
+        [(p.position.x, p.position.y, p.position.z) for p in msg.poses],
+        dtype=np.float64).reshape(-1, 3)
+    return (stamp_to_ns(msg.header.stamp), str(msg.header.frame_id),
+            values[:, :2].copy(), values[:, 2].copy())
+
+
+def point_stamped_to_depth(msg: Any) -> tuple[int, float]:
+    """Read a reference-depth PointStamped: ``(stamp_ns, point.z)``."""
+    return stamp_to_ns(msg.header.stamp), float(msg.point.z)
+
+
+def _floats(values: Sequence[float]) -> tuple[float, ...]:
+    return tuple(float(v) for v in values)
+
+
+def camera_info_to_data(msg: Any) -> 'CameraInfoData':
+    """Copy a sensor_msgs/CameraInfo into a plain :class:`CameraInfoData`."""
+    from jointed_motion_ros.camera import CameraInfoData
+    roi = msg.roi
+    return CameraInfoData(
+        width=int(msg.width), height=int(msg.height),
+        distortion_model=str(msg.distortion_model),
+        d=_floats(msg.d), k=_floats(msg.k), r=_floats(msg.r), p=_floats(msg.p),
+        binning_x=int(msg.binning_x), binning_y=int(msg.binning_y),
+        roi_x_offset=int(roi.x_offset), roi_y_offset=int(roi.y_offset),
+        roi_width=int(roi.width), roi_height=int(roi.height),
+        roi_do_rectify=bool(roi.do_rectify))
+
+
+# --- builders -----------------------------------------------------------------------------
+
+def make_header(types: MessageTypes, stamp_ns: int, frame_id: str) -> Any:
+    """Build a std_msgs/Header of the flavour of ``types``."""
+    sec, nanosec = ns_to_stamp_fields(stamp_ns)
+    if types.rosbags:
+        return types.Header(stamp=types.Time(sec=sec, nanosec=nanosec), frame_id=frame_id)
+    header = types.Header()
+    header.stamp.sec = sec
+    header.stamp.nanosec = nanosec
+    header.frame_id = frame_id
+    return header
+
+
+def joints_to_pose_array(types: MessageTypes, stamp_ns: int, frame_id: str,
+                         joints: np.ndarray, orientations: np.ndarray) -> Any:
+    """
+    Build a joints_3d PoseArray: pose i = joint i (metres), orientation i = quaternion xyzw.
+
+    NaN joints stay NaN (the joint could not be placed this frame).
+    """
+    positions = np.asarray(joints, dtype=np.float64).reshape(-1, 3).tolist()
+    quaternions = np.asarray(orientations, dtype=np.float64).reshape(-1, 4).tolist()
+    if len(positions) != len(quaternions):
+        raise ValueError(f'{len(positions)} joints but {len(quaternions)} orientations')
+    header = make_header(types, stamp_ns, frame_id)
+    if types.rosbags:
+        point, quat, pose = types.Point, types.Quaternion, types.Pose
+        poses = [pose(position=point(x=x, y=y, z=z), orientation=quat(x=qx, y=qy, z=qz, w=qw))
+                 for (x, y, z), (qx, qy, qz, qw) in zip(positions, quaternions)]
+        return types.PoseArray(header=header, poses=poses)
+    pose_cls = types.Pose
+    poses = []
+    for (x, y, z), (qx, qy, qz, qw) in zip(positions, quaternions):
+        pose = pose_cls()
+        position = pose.position
+        position.x = x
+        position.y = y
+        position.z = z
+        orientation = pose.orientation
+        orientation.x = qx
+        orientation.y = qy
+        orientation.z = qz
+        orientation.w = qw
+        poses.append(pose)
+    msg = types.PoseArray()
+    msg.header = header
+    msg.poses = poses
+    return msg
+
+
+def lengths_to_multiarray(types: MessageTypes, lengths: np.ndarray) -> Any:
+    """Build a part_lengths Float64MultiArray: one dim labelled 'parts', size = stride = P."""
+    data = np.asarray(lengths, dtype=np.float64).reshape(-1)
+    count = int(data.size)
+    if types.rosbags:
+        dim = types.MultiArrayDimension(label='parts', size=count, stride=count)
+        layout = types.MultiArrayLayout(dim=[dim], data_offset=0)
+        return types.Float64MultiArray(layout=layout, data=data.copy())
+    dim = types.MultiArrayDimension()
+    dim.label = 'parts'
+    dim.size = count
+    dim.stride = count
+    msg = types.Float64MultiArray()
+    msg.layout.dim = [dim]
+    msg.layout.data_offset = 0
+    msg.data = data.tolist()
+    return msg
