@@ -1,0 +1,345 @@
+"""The one code path of the node and the replay: stamped inputs in, solved frames out.
+
+``Pipeline`` owns the skeleton, the camera model, the stamp pairing, the solver and the state
+file. The node and the replay only translate messages into the plain numbers of ``on_*`` and the
+returned ``FrameResult`` back into messages, so the same inputs in the same order give the same
+outputs. Bad input never raises out of ``on_*``: it is logged (the 1st, 10th, 100th, ... time)
+and counted in ``counters``.
+"""
+
+from dataclasses import dataclass, field
+import math
+from pathlib import Path
+from typing import Callable, Dict, List, Optional
+
+import numpy as np
+
+from jointed_motion_ros.camera import CameraInfoData, CameraModel
+from jointed_motion_ros.errors import CameraError, JointedMotionError, StateFileError
+from jointed_motion_ros.pairing import Pair, StampPairer
+from jointed_motion_ros.skeleton import load_skeleton, Skeleton
+from jointed_motion_ros.solvers import make_solver
+from jointed_motion_ros.solvers.base import FrameObservation, FrameSolution
+from jointed_motion_ros.state import load_state, save_state, set_aside
+
+Log = Callable[[str, str], None]
+"""``log(level, message)`` with level one of 'debug', 'info', 'warn', 'error'."""
+
+
+@dataclass
+class PipelineConfig:
+    """Everything the pipeline needs, as plain values (built from the ROS parameters)."""
+
+    skeleton: str = 'h36m17'
+    reference_joint: str = ''
+    method: str = 'robust'
+    state_file: Optional[str] = None
+    """Path of the state file; None or '' turns persistence off."""
+    sync_tolerance: float = 0.005
+    confidence_threshold: float = 0.0
+    projection: str = 'perspective'
+    keypoints_rectified: bool = False
+    fx: float = math.nan
+    fy: float = math.nan
+    cx: float = math.nan
+    cy: float = math.nan
+    max_pending: int = 100
+    time_jump_threshold: float = 1.0
+    """Seconds a stamp may go back before it counts as time jumping back (a looped bag)."""
+    solver_options: Dict[str, object] = field(default_factory=dict)
+
+    def has_fallback_intrinsics(self) -> bool:
+        """Tell whether all of fx, fy, cx, cy are set (finite)."""
+        return all(math.isfinite(value) for value in (self.fx, self.fy, self.cx, self.cy))
+
+
+@dataclass
+class FrameResult:
+    """One solved frame, ready to become messages."""
+
+    stamp_ns: int
+    frame_id: str
+    joints: np.ndarray
+    """(J, 3) joint positions in the optical frame (m), NaN where unplaced."""
+    orientations: np.ndarray
+    """(J, 4) quaternions (x, y, z, w) taking +x onto the direction of the part ending there."""
+    lengths: np.ndarray
+    lower_bounds: np.ndarray
+    uncertainty: np.ndarray
+    placed: np.ndarray
+
+
+@dataclass
+class _Keypoints:
+    frame_id: str
+    pixels: np.ndarray
+    confidences: np.ndarray
+
+
+class Pipeline:
+    """Keypoints, depths and camera info in; solved frames out; state file kept."""
+
+    def __init__(self, config: PipelineConfig, log: Optional[Log] = None) -> None:
+        """Build skeleton, solver and camera from ``config`` and load the state file.
+
+        Raises SkeletonError, ParameterError or CameraError for a configuration that cannot
+        work; everything that happens later is logged and counted instead.
+        """
+        self.config = config
+        self._log = log or (lambda level, message: None)
+        self.skeleton: Skeleton = load_skeleton(config.skeleton, config.reference_joint or None)
+        self.solver = make_solver(config.method, self.skeleton, **config.solver_options)
+        self.camera: Optional[CameraModel] = None
+        self.camera_source = 'none'
+        if config.has_fallback_intrinsics():
+            self.camera = CameraModel.from_intrinsics(config.fx, config.fy, config.cx,
+                                                      config.cy, projection=config.projection)
+            self.camera_source = 'parameters'
+        self._pairer: StampPairer[_Keypoints] = StampPairer(
+            int(round(config.sync_tolerance * 1e9)), config.max_pending)
+        self._counters: Dict[str, int] = {'keypoints_received': 0, 'depths_received': 0,
+                                          'camera_infos_received': 0, 'frames_solved': 0,
+                                          'time_jumps_back': 0}
+        self._last_keypoints_ns: Optional[int] = None
+        self._last_depth_ns: Optional[int] = None
+        self._last_solved_ns: Optional[int] = None
+        self._camera_info: Optional[CameraInfoData] = None
+        self._jump_ns = int(round(config.time_jump_threshold * 1e9))
+        self.state_path: Optional[Path] = Path(config.state_file) if config.state_file else None
+        self._state_error = ''
+        self.state_status = 'persistence off'
+        if self.state_path is not None:
+            self._load_state()
+
+    # ----------------------------------------------------------------------------- inputs
+
+    def on_camera_info(self, info: CameraInfoData) -> None:
+        """Use new intrinsics from now on; unusable ones are refused and the old ones kept."""
+        self._counters['camera_infos_received'] += 1
+        if info == self._camera_info:
+            return
+        try:
+            camera = CameraModel.from_camera_info(
+                info, projection=self.config.projection,
+                keypoints_rectified=self.config.keypoints_rectified)
+        except CameraError as error:
+            self._drop('bad_camera_info', f'camera_info refused: {error}')
+            return
+        first = self._camera_info is None
+        self._camera_info = info
+        self.camera = camera
+        self.camera_source = 'camera_info'
+        if first:
+            self._log('info', f'camera_info received ({info.width}x{info.height}, '
+                              f'{info.distortion_model or "no distortion"})')
+
+    def on_keypoints(self, stamp_ns: int, frame_id: str, pixels: np.ndarray,
+                     confidences: np.ndarray) -> List[FrameResult]:
+        """Offer one frame of 2D joints; return the frames solved by it (zero or one)."""
+        self._counters['keypoints_received'] += 1
+        pixels = np.asarray(pixels, dtype=float)
+        confidences = np.asarray(confidences, dtype=float)
+        joints = self.skeleton.num_joints
+        if pixels.shape != (joints, 2) or confidences.shape != (joints,):
+            self._drop('wrong_joint_count',
+                       f'keypoints with {len(pixels)} poses dropped: skeleton '
+                       f'{self.skeleton.name!r} has {joints} joints')
+            return []
+        stamp_ns = int(stamp_ns)
+        self._check_time(stamp_ns, self._last_keypoints_ns)
+        self._last_keypoints_ns = stamp_ns
+        payload = _Keypoints(frame_id, pixels, confidences)
+        return self._solve_pairs(self._pairer.add_keypoints(stamp_ns, payload))
+
+    def on_depth(self, stamp_ns: int, depth: float) -> List[FrameResult]:
+        """Offer the reference joint's depth (m); return the frames solved by it."""
+        self._counters['depths_received'] += 1
+        depth = float(depth)
+        if not (math.isfinite(depth) and depth > 0.0):
+            self._drop('bad_depth', f'reference depth {depth!r} dropped: it must be a finite '
+                                    'number of metres > 0')
+            return []
+        stamp_ns = int(stamp_ns)
+        self._check_time(stamp_ns, self._last_depth_ns)
+        self._last_depth_ns = stamp_ns
+        return self._solve_pairs(self._pairer.add_depth(stamp_ns, depth))
+
+    # ----------------------------------------------------------------------------- control
+
+    def reset(self) -> None:
+        """Forget all learned lengths and bounds (the ~/reset service) and save that."""
+        self.solver.reset()
+        self._log('info', 'reset: all part lengths and lower bounds forgotten')
+        self.save_state()
+
+    def on_time_jump_back(self) -> None:
+        """Time went backwards (a looped bag): clear pairing and temporal tracking."""
+        self._counters['time_jumps_back'] += 1
+        self._log('warn', 'time jumped back: pairing buffers and reflection tracking reset, '
+                          'learned lengths kept')
+        self._pairer.reset()
+        self.solver.reset_tracking()
+        self._last_keypoints_ns = None
+        self._last_depth_ns = None
+        self._last_solved_ns = None
+
+    @property
+    def counters(self) -> Dict[str, int]:
+        """Counts of inputs, solved frames and drops per reason (``dropped_<reason>``)."""
+        merged = dict(self._counters)
+        for name, count in self._pairer.counters.items():
+            merged['dropped_' + name] = count
+        return merged
+
+    @property
+    def frames_dropped(self) -> int:
+        """Total frames and depths dropped, all reasons."""
+        return sum(count for name, count in self.counters.items() if name.startswith('dropped_'))
+
+    def save_state(self) -> bool:
+        """Save the solver state if persistence is on; on failure warn once and go on."""
+        if self.state_path is None:
+            return False
+        try:
+            save_state(self.state_path, self.skeleton, self.solver.method,
+                       self.solver.to_state())
+        except StateFileError as error:
+            if str(error) != self._state_error:
+                self._log('warn', f'{error}; running on without saving')
+            self._state_error = str(error)
+            return False
+        if self._state_error:
+            self._log('info', f'state saved to {self.state_path} again')
+        self._state_error = ''
+        return True
+
+    def close(self) -> None:
+        """Save the state one last time."""
+        self.save_state()
+
+    # ----------------------------------------------------------------------------- internals
+
+    def _load_state(self) -> None:
+        try:
+            loaded = load_state(self.state_path, self.skeleton)
+        except StateFileError as error:
+            self.state_status = f'not loaded: {error}'
+            self._log('warn', f'{error}; starting with nothing learned')
+            return
+        if loaded is None:
+            self.state_status = f'no state file yet at {self.state_path}'
+            return
+        if loaded.set_aside_as is None:
+            try:
+                self.solver.from_state(loaded.solver_state)
+            except StateFileError as error:
+                loaded = set_aside(self.state_path, f'its solver state does not fit: {error}')
+                self.solver.reset()
+        if loaded.set_aside_as is not None:
+            self.state_status = f'set aside as {loaded.set_aside_as}'
+            self._log('warn', f'state file {self.state_path} not used because '
+                              f'{loaded.problem}; set aside as {loaded.set_aside_as}')
+            return
+        self.state_status = f'loaded from {self.state_path} (saved {loaded.saved_at})'
+        note = '' if loaded.method == self.solver.method else \
+            f' (written by method {loaded.method!r}: bounds and lengths carried over)'
+        self._log('info', f'state {self.state_status}{note}')
+
+    def _check_time(self, stamp_ns: int, last_ns: Optional[int]) -> None:
+        if last_ns is not None and stamp_ns < last_ns - self._jump_ns:
+            self.on_time_jump_back()
+
+    def _drop(self, reason: str, message: str) -> None:
+        key = 'dropped_' + reason
+        count = self._counters.get(key, 0) + 1
+        self._counters[key] = count
+        if _is_power_of_ten(count):
+            self._log('warn', f'{message} [{reason}: {count} so far]')
+
+    def _solve_pairs(self, pairs: List[Pair]) -> List[FrameResult]:
+        results = []
+        for pair in pairs:
+            result = self._solve(pair)
+            if result is not None:
+                results.append(result)
+        return results
+
+    def _solve(self, pair: Pair) -> Optional[FrameResult]:
+        stamp_ns = pair.keypoints_stamp_ns
+        if self._last_solved_ns is not None and stamp_ns <= self._last_solved_ns:
+            reason = 'repeated_stamp' if stamp_ns == self._last_solved_ns else 'out_of_order'
+            self._drop(reason, f'frame at {stamp_ns} ns dropped: not after the last solved '
+                               f'frame at {self._last_solved_ns} ns')
+            return None
+        if self.camera is None:
+            self._drop('no_camera', 'frame dropped: no camera_info received and no fallback '
+                                    'fx, fy, cx, cy parameters set')
+            return None
+        keypoints: _Keypoints = pair.keypoints
+        try:
+            observation = self._observe(keypoints, pair.depth, stamp_ns)
+        except CameraError as error:
+            self._drop('bad_keypoints', f'frame dropped: {error}')
+            return None
+        if observation is None:
+            self._drop('reference_missing',
+                       f'frame dropped: reference joint '
+                       f'{self.skeleton.joint_names[self.skeleton.reference]!r} is missing')
+            return None
+        try:
+            solution = self.solver.solve(observation)
+        except (JointedMotionError, ArithmeticError, ValueError) as error:
+            self._drop('solver_error', f'frame dropped: solver failed: {error}')
+            return None
+        self._last_solved_ns = stamp_ns
+        self._counters['frames_solved'] += 1
+        return FrameResult(stamp_ns=stamp_ns, frame_id=keypoints.frame_id,
+                           joints=solution.joints,
+                           orientations=part_orientations(self.skeleton, solution),
+                           lengths=solution.lengths, lower_bounds=solution.lower_bounds,
+                           uncertainty=solution.uncertainty, placed=solution.placed)
+
+    def _observe(self, keypoints: _Keypoints, depth: float,
+                 stamp_ns: int) -> Optional[FrameObservation]:
+        """Turn pixels into rays; None if the reference joint is missing."""
+        pixels = keypoints.pixels
+        confidences = keypoints.confidences
+        present = np.all(np.isfinite(pixels), axis=1) & np.isfinite(confidences) & \
+            (confidences >= self.config.confidence_threshold)
+        if not present[self.skeleton.reference]:
+            return None
+        origins, directions = self.camera.rays(np.where(present[:, None], pixels, np.nan),
+                                               depth)
+        bad = ~(np.all(np.isfinite(origins), axis=1) & np.all(np.isfinite(directions), axis=1))
+        origins[bad] = np.nan
+        directions[bad] = np.nan
+        if bad[self.skeleton.reference]:
+            return None
+        weights = np.clip(np.where(present, confidences, 0.0), 0.0, 1.0)
+        return FrameObservation(origins=origins, directions=directions, reference_depth=depth,
+                                weights=weights, stamp_ns=stamp_ns)
+
+
+def part_orientations(skeleton: Skeleton, solution: FrameSolution) -> np.ndarray:
+    """Quaternions (x, y, z, w) taking +x onto each joint's incoming part; identity elsewhere."""
+    orientations = np.zeros((skeleton.num_joints, 4))
+    orientations[:, 3] = 1.0
+    starts = solution.joints[skeleton.part_start]
+    ends = solution.joints[skeleton.part_end]
+    vectors = ends - starts
+    norms = np.linalg.norm(vectors, axis=1)
+    usable = np.isfinite(norms) & (norms > 0.0)
+    directions = vectors[usable] / norms[usable, None]
+    quaternions = np.column_stack([np.zeros(len(directions)), -directions[:, 2],
+                                   directions[:, 1], 1.0 + directions[:, 0]])
+    opposite = quaternions[:, 3] < 1e-12
+    quaternions[opposite] = (0.0, 0.0, 1.0, 0.0)  # +x onto -x: half turn about z
+    quaternions /= np.linalg.norm(quaternions, axis=1, keepdims=True)
+    orientations[skeleton.part_end[usable]] = quaternions
+    return orientations
+
+
+def _is_power_of_ten(count: int) -> bool:
+    while count % 10 == 0:
+        count //= 10
+    return count == 1
