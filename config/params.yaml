@@ -1,0 +1,40 @@
+# Parameters of jointed_motion_node (and jointed_motion_replay), with their defaults.
+# Use: ros2 run jointed_motion_ros jointed_motion_node --ros-args --params-file params.yaml
+jointed_motion_node:
+  ros__parameters:
+    # Built-in model (h36m17, coco17, body25) or a skeleton YAML file.
+    skeleton: h36m17
+    # Joint whose depth arrives on reference_depth; '' = the model's default.
+    reference_joint: ''
+    # 'seed' = the 1980 algorithm as published; 'robust' = the improved estimator.
+    method: robust
+    # File where part lower bounds and lengths persist across restarts; '' = off.
+    state_file: '$ROS_HOME/jointed_motion_ros/state.yaml'
+    # Largest keypoints/depth stamp difference that still pairs (s).
+    sync_tolerance: 0.005
+    # Keypoints with a lower confidence are treated as missing.
+    confidence_threshold: 0.0
+    # Camera model: 'perspective' (pinhole) or 'orthographic' (scaled parallel).
+    projection: perspective
+    # Fallback focal length x (px) until a camera_info arrives.
+    fx: 0.0
+    # Fallback focal length y (px) until a camera_info arrives.
+    fy: 0.0
+    # Fallback principal point x (px) until a camera_info arrives.
+    cx: 0.0
+    # Fallback principal point y (px) until a camera_info arrives.
+    cy: 0.0
+    # True: keypoints are in the rectified image (P, no distortion); false: raw (K, D).
+    keypoints_rectified: false
+    # Bound of each pairing buffer (frames waiting for their partner).
+    max_pending_frames: 100
+    # Seconds an input stamp may go back before it counts as time jumping back.
+    time_jump_threshold: 1.0
+    # Seconds between state file saves; 0 = save only on reset and shutdown.
+    state_save_period: 10.0
+    # Seconds between /diagnostics messages; 0 = no diagnostics.
+    diagnostics_period: 1.0
+    # Publish the 3D skeleton on skeleton_markers for RViz.
+    publish_markers: true
+    # Joint sphere diameter (m) in skeleton_markers; bones are drawn half as wide.
+    marker_scale: 0.04

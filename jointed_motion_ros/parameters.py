@@ -1,0 +1,337 @@
+"""
+The one table of parameters, shared by the node, the replay and config/params.yaml.
+
+Each :class:`ParameterSpec` says a parameter's name, default, type, meaning and allowed
+values. The node turns them into ROS parameter descriptors, the replay reads ``-p`` and
+``--params-file`` against them, and a test checks ``config/params.yaml`` lists exactly them.
+:func:`config_from_values` validates a full set of values and builds the ``PipelineConfig``.
+
+Conventions a ROS user can rely on:
+
+- ``fx``, ``fy``, ``cx``, ``cy``: ``0.0`` means unset (as an all-zero ``K`` means an
+  uncalibrated camera in sensor_msgs/CameraInfo); ``.nan`` is accepted as unset too. They
+  are used until a ``camera_info`` arrives, and only all four together.
+- ``state_file``: the default ``$ROS_HOME/jointed_motion_ros/state.yaml`` is expanded when
+  the node starts (``$ROS_HOME`` unset means ``~/.ros``); ``~`` and other ``$VARS`` are
+  expanded too; ``''`` turns persistence off.
+- Solver options (``solver_option=True``) go into ``PipelineConfig.solver_options`` under
+  their last dotted name component, only when ``method`` is their ``for_method`` (or always,
+  if that is empty). Add a solver's options by appending specs to :data:`PARAMETERS`.
+"""
+
+from dataclasses import dataclass
+import math
+import os
+from pathlib import Path
+import sys
+from typing import Any, Dict, Iterable, Mapping, Optional, Tuple
+
+import yaml
+
+from jointed_motion_ros.errors import ParameterError
+
+NODE_NAME = 'jointed_motion_node'
+DEFAULT_STATE_FILE = '$ROS_HOME/jointed_motion_ros/state.yaml'
+BUILTIN_SKELETONS = ('h36m17', 'coco17', 'body25')
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One parameter: name, default, type and what values it accepts."""
+
+    name: str
+    default: Any
+    type: type
+    """One of bool, int, float, str."""
+    description: str
+    choices: Optional[Tuple[Any, ...]] = None
+    range: Optional[Tuple[float, float]] = None
+    """Inclusive (low, high) for int and float parameters."""
+    read_only: bool = False
+    """True where changing the value at runtime is unsupported (set it at start)."""
+    pipeline_field: Optional[str] = None
+    """The PipelineConfig field it fills; None for node-only parameters (and solver options)."""
+    solver_option: bool = False
+    """True: passed to the solver in PipelineConfig.solver_options."""
+    for_method: str = ''
+    """For solver options: the method they apply to ('' = every method)."""
+    unset_zero: bool = False
+    """True: 0.0 (or NaN) means "unset" (PipelineConfig gets NaN)."""
+
+    @property
+    def option_key(self) -> str:
+        """Return the key of a solver option in ``solver_options``."""
+        return self.name.rsplit('.', 1)[-1]
+
+    def constraints(self) -> str:
+        """Describe the allowed values in words (for descriptors and docs)."""
+        parts = []
+        if self.choices:
+            parts.append('one of: ' + ', '.join(str(c) for c in self.choices))
+        if self.range is not None:
+            parts.append(f'{self.range[0]} to {self.range[1]}')
+        if self.unset_zero:
+            parts.append('0.0 = unset')
+        if self.read_only:
+            parts.append('read-only at runtime')
+        return '; '.join(parts)
+
+
+PARAMETERS: list = [
+    ParameterSpec(
+        'skeleton', 'h36m17', str,
+        'Built-in model (' + ', '.join(BUILTIN_SKELETONS) + ') or a skeleton YAML file.', read_only=True, pipeline_field='skeleton'),
+    ParameterSpec(
+        'reference_joint', '', str,
+        "Joint whose depth arrives on reference_depth; '' = the model's default.",
+        read_only=True, pipeline_field='reference_joint'),
+    ParameterSpec(
+        'method', 'robust', str,
+        "'seed' = the 1980 algorithm as published; 'robust' = the improved estimator.",
+        choices=('seed', 'robust'), read_only=True, pipeline_field='method'),
+    ParameterSpec(
+        'state_file', DEFAULT_STATE_FILE, str,
+        "File where part lower bounds and lengths persist across restarts; '' = off.",
+        read_only=True, pipeline_field='state_file'),
+    ParameterSpec(
+        'sync_tolerance', 0.005, float,
+        'Largest keypoints/depth stamp difference that still pairs (s).',
+        range=(0.0, 1.0), read_only=True, pipeline_field='sync_tolerance'),
+    ParameterSpec(
+        'confidence_threshold', 0.0, float,
+        'Keypoints with a lower confidence are treated as missing.',
+        range=(0.0, 1.0), read_only=True, pipeline_field='confidence_threshold'),
+    ParameterSpec(
+        'projection', 'perspective', str,
+        "Camera model: 'perspective' (pinhole) or 'orthographic' (scaled parallel).",
+        choices=('perspective', 'orthographic'), read_only=True, pipeline_field='projection'),
+    ParameterSpec(
+        'fx', 0.0, float, 'Fallback focal length x (px) until a camera_info arrives.',
+        range=(0.0, 1e6), read_only=True, pipeline_field='fx', unset_zero=True),
+    ParameterSpec(
+        'fy', 0.0, float, 'Fallback focal length y (px) until a camera_info arrives.',
+        range=(0.0, 1e6), read_only=True, pipeline_field='fy', unset_zero=True),
+    ParameterSpec(
+        'cx', 0.0, float, 'Fallback principal point x (px) until a camera_info arrives.',
+        range=(0.0, 1e6), read_only=True, pipeline_field='cx', unset_zero=True),
+    ParameterSpec(
+        'cy', 0.0, float, 'Fallback principal point y (px) until a camera_info arrives.',
+        range=(0.0, 1e6), read_only=True, pipeline_field='cy', unset_zero=True),
+    ParameterSpec(
+        'keypoints_rectified', False, bool,
+        'True: keypoints are in the rectified image (P, no distortion); false: raw (K, D).',
+        read_only=True, pipeline_field='keypoints_rectified'),
+    ParameterSpec(
+        'max_pending_frames', 100, int,
+        'Bound of each pairing buffer (frames waiting for their partner).',
+        range=(1, 100000), read_only=True, pipeline_field='max_pending'),
+    ParameterSpec(
+        'time_jump_threshold', 1.0, float,
+        'Seconds an input stamp may go back before it counts as time jumping back.',
+        range=(0.0, 3600.0), read_only=True, pipeline_field='time_jump_threshold'),
+    ParameterSpec(
+        'state_save_period', 10.0, float,
+        'Seconds between state file saves; 0 = save only on reset and shutdown.',
+        range=(0.0, 86400.0)),
+    ParameterSpec(
+        'diagnostics_period', 1.0, float,
+        'Seconds between /diagnostics messages; 0 = no diagnostics.',
+        range=(0.0, 3600.0)),
+    ParameterSpec(
+        'publish_markers', True, bool,
+        'Publish the 3D skeleton on skeleton_markers for RViz.'),
+    ParameterSpec(
+        'marker_scale', 0.04, float,
+        'Joint sphere diameter (m) in skeleton_markers; bones are drawn half as wide.',
+        range=(0.001, 1.0)),
+]
+"""Every parameter of the node and the replay, in the order params.yaml lists them."""
+
+
+def specs_by_name() -> Dict[str, ParameterSpec]:
+    """Return the table as a dict (name -> spec), in table order."""
+    return {spec.name: spec for spec in PARAMETERS}
+
+
+def default_values() -> Dict[str, Any]:
+    """Return every parameter's default (name -> value)."""
+    return {spec.name: spec.default for spec in PARAMETERS}
+
+
+def validate_value(spec: ParameterSpec, value: Any) -> Any:
+    """Return ``value`` checked and converted to ``spec.type``; ParameterError says why not."""
+    kind = spec.type
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ParameterError(f'{spec.name} must be true or false, got {value!r}')
+    elif kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ParameterError(f'{spec.name} must be an integer, got {value!r}')
+    elif kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(f'{spec.name} must be a number, got {value!r}')
+        value = float(value)
+        if spec.unset_zero and math.isnan(value):
+            return value
+        if not math.isfinite(value):
+            raise ParameterError(f'{spec.name} must be finite, got {value!r}')
+    elif kind is str:
+        if not isinstance(value, str):
+            raise ParameterError(f'{spec.name} must be a string, got {value!r}')
+    if spec.choices is not None and value not in spec.choices:
+        raise ParameterError(f'{spec.name} must be one of {", ".join(map(str, spec.choices))}, '
+                             f'got {value!r}')
+    if spec.range is not None and not spec.range[0] <= value <= spec.range[1]:
+        raise ParameterError(f'{spec.name} must be between {spec.range[0]} and '
+                             f'{spec.range[1]}, got {value!r}')
+    return value
+
+
+def resolve_state_file(value: str) -> Optional[str]:
+    """Expand ``$ROS_HOME`` (default ``~/.ros``), other variables and ``~``; '' -> None."""
+    if not value:
+        return None
+    ros_home = os.environ.get('ROS_HOME') or os.path.join(os.path.expanduser('~'), '.ros')
+    text = value.replace('${ROS_HOME}', ros_home).replace('$ROS_HOME', ros_home)
+    text = os.path.expanduser(os.path.expandvars(text))
+    if '$' in text:
+        raise ParameterError(f'state_file {value!r} names an environment variable that is '
+                             'not set')
+    return str(Path(text))
+
+
+def check_values(values: Mapping[str, Any], allow_unknown: bool = False) -> Dict[str, Any]:
+    """
+    Return a full, validated set of values: ``values`` over the defaults.
+
+    Raises ParameterError naming the first problem: an unknown name (unless
+    ``allow_unknown``), a value of the wrong type or outside its range, or fallback
+    intrinsics given only in part.
+    """
+    specs = specs_by_name()
+    unknown = sorted(set(values) - set(specs))
+    if unknown and not allow_unknown:
+        raise ParameterError(f'unknown parameter {unknown[0]!r}; known parameters: '
+                             + ', '.join(specs))
+    checked = default_values()
+    for name, value in values.items():
+        if name in specs:
+            checked[name] = validate_value(specs[name], value)
+    intrinsics = ('fx', 'fy', 'cx', 'cy')
+    given = [n for n in intrinsics if _is_set(checked[n])]
+    if given and len(given) < len(intrinsics):
+        missing = [n for n in intrinsics if n not in given]
+        raise ParameterError('fallback intrinsics fx, fy, cx, cy must be set together '
+                             f'(given: {", ".join(given)}; missing: {", ".join(missing)})')
+    if not checked['skeleton'].strip():
+        raise ParameterError('skeleton must name a built-in model or a skeleton YAML file')
+    return checked
+
+
+def config_from_values(values: Mapping[str, Any], allow_unknown: bool = False) -> Any:
+    """
+    Build the PipelineConfig from parameter values (missing ones take their defaults).
+
+    Validates everything (see :func:`check_values`) and raises ParameterError with the reason.
+    """
+    from jointed_motion_ros.pipeline import PipelineConfig
+    checked = check_values(values, allow_unknown=allow_unknown)
+    fields: Dict[str, Any] = {}
+    solver_options: Dict[str, Any] = {}
+    for spec in PARAMETERS:
+        value = checked[spec.name]
+        if spec.solver_option:
+            if not spec.for_method or spec.for_method == checked['method']:
+                solver_options[spec.option_key] = value
+            continue
+        if spec.pipeline_field is None:
+            continue
+        if spec.unset_zero and not _is_set(value):
+            value = math.nan
+        fields[spec.pipeline_field] = value
+    fields['state_file'] = resolve_state_file(checked['state_file'])
+    fields['solver_options'] = solver_options
+    return PipelineConfig(**fields)
+
+
+def _is_set(value: float) -> bool:
+    return not math.isnan(value) and value != 0.0
+
+
+# --- files and command lines --------------------------------------------------------------
+
+def values_from_params_file(path: str, node_name: str = NODE_NAME) -> Dict[str, Any]:
+    """
+    Read a ROS 2 parameters YAML file: the ``ros__parameters`` for ``node_name`` (or ``/**``).
+
+    Nested keys are flattened with dots, as ROS does. Raises ParameterError if unreadable.
+    """
+    try:
+        with open(path, encoding='utf-8') as stream:
+            document = yaml.safe_load(stream)
+    except (OSError, yaml.YAMLError) as error:
+        raise ParameterError(f'cannot read parameters file {path}: {error}') from None
+    if not isinstance(document, dict):
+        raise ParameterError(f'parameters file {path} is not a YAML mapping')
+    values: Dict[str, Any] = {}
+    for key in ('/**', node_name, '/' + node_name):
+        section = document.get(key)
+        if section is None:
+            continue
+        if not isinstance(section, dict) or not isinstance(section.get('ros__parameters'),
+                                                           dict):
+            raise ParameterError(f'parameters file {path}: {key!r} has no ros__parameters')
+        values.update(_flatten(section['ros__parameters']))
+    return values
+
+
+def parse_override(text: str) -> Tuple[str, Any]:
+    """Parse ``NAME:=VALUE`` as ``--ros-args -p`` does (the value is read as YAML)."""
+    name, sep, raw = text.partition(':=')
+    if not sep or not name:
+        raise ParameterError(f'expected NAME:=VALUE, got {text!r}')
+    try:
+        value = yaml.safe_load(raw) if raw else ''
+    except yaml.YAMLError as error:
+        raise ParameterError(f'cannot read the value of {name}: {error}') from None
+    return name.strip(), '' if value is None else value
+
+
+def _flatten(mapping: Mapping[str, Any], prefix: str = '') -> Dict[str, Any]:
+    flat: Dict[str, Any] = {}
+    for key, value in mapping.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, dict):
+            flat.update(_flatten(value, name + '.'))
+        else:
+            flat[name] = value
+    return flat
+
+
+def render_params_yaml(specs: Iterable[ParameterSpec] = ()) -> str:
+    """Render config/params.yaml from the table: each parameter with its default and meaning."""
+    lines = [
+        '# Parameters of jointed_motion_node (and jointed_motion_replay), with their defaults.',
+        '# Use: ros2 run jointed_motion_ros jointed_motion_node --ros-args --params-file '
+        'params.yaml',
+        f'{NODE_NAME}:',
+        '  ros__parameters:',
+    ]
+    for spec in (list(specs) or PARAMETERS):
+        lines.append(f'    # {spec.description}')
+        lines.append(f'    {spec.name}: {_yaml_scalar(spec.default)}')
+    return '\n'.join(lines) + '\n'
+
+
+def _yaml_scalar(value: Any) -> str:
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, float):
+        return '.nan' if math.isnan(value) else repr(value)
+    if isinstance(value, str):
+        return "''" if value == '' else (repr(value) if value.startswith('$') else value)
+    return str(value)
+
+
+if __name__ == '__main__':  # pragma: no cover
+    sys.stdout.write(render_params_yaml())
