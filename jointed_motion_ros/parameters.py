@@ -26,9 +26,9 @@ from pathlib import Path
 import sys
 from typing import Any, Dict, Iterable, Mapping, Optional, Tuple
 
+from jointed_motion_ros.errors import ParameterError
 import yaml
 
-from jointed_motion_ros.errors import ParameterError
 
 NODE_NAME = 'jointed_motion_node'
 DEFAULT_STATE_FILE = '$ROS_HOME/jointed_motion_ros/state.yaml'
@@ -41,11 +41,11 @@ class ParameterSpec:
 
     name: str
     default: Any
-    type: type
+    type: type  # noqa: A003 (the table's column names)
     """One of bool, int, float, str."""
     description: str
     choices: Optional[Tuple[Any, ...]] = None
-    range: Optional[Tuple[float, float]] = None
+    range: Optional[Tuple[float, float]] = None  # noqa: A003
     """Inclusive (low, high) for int and float parameters."""
     read_only: bool = False
     """True where changing the value at runtime is unsupported (set it at start)."""
@@ -80,7 +80,8 @@ class ParameterSpec:
 PARAMETERS: list = [
     ParameterSpec(
         'skeleton', 'h36m17', str,
-        'Built-in model (' + ', '.join(BUILTIN_SKELETONS) + ') or a skeleton YAML file.', read_only=True, pipeline_field='skeleton'),
+        'Built-in model (' + ', '.join(BUILTIN_SKELETONS) + ') or a skeleton YAML file.',
+        read_only=True, pipeline_field='skeleton'),
     ParameterSpec(
         'reference_joint', '', str,
         "Joint whose depth arrives on reference_depth; '' = the model's default.",

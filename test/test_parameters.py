@@ -3,11 +3,10 @@
 import math
 from pathlib import Path
 
-import pytest
-import yaml
-
 from jointed_motion_ros import parameters
 from jointed_motion_ros.errors import ParameterError
+import pytest
+import yaml
 
 PARAMS_YAML = Path(__file__).resolve().parents[1] / 'config' / 'params.yaml'
 INTERFACE_PARAMETERS = ('skeleton', 'reference_joint', 'method', 'state_file', 'sync_tolerance',
