@@ -1,4 +1,5 @@
-"""Pairing of keypoint frames with reference depths by stamp, bounded, with drop counts.
+"""
+Pairing of keypoint frames with reference depths by stamp, bounded, with drop counts.
 
 A keypoints frame and a depth pair up when their stamps differ by at most the tolerance; each
 takes the closest waiting partner. Waiting items are kept in stamp order in bounded buffers. An
@@ -50,7 +51,7 @@ class StampPairer(Generic[Payload]):
 
     @property
     def pending(self) -> tuple[int, int]:
-        """Number of keypoint frames and depths waiting for a partner."""
+        """Return how many keypoint frames and depths wait for a partner."""
         return len(self._keypoints), len(self._depths)
 
     def add_keypoints(self, stamp_ns: int, payload: Payload) -> List[Pair[Payload]]:

@@ -1,4 +1,5 @@
-"""The one code path of the node and the replay: stamped inputs in, solved frames out.
+"""
+The one code path of the node and the replay: stamped inputs in, solved frames out.
 
 ``Pipeline`` owns the skeleton, the camera model, the stamp pairing, the solver and the state
 file. The node and the replay only translate messages into the plain numbers of ``on_*`` and the
@@ -12,8 +13,6 @@ import math
 from pathlib import Path
 from typing import Callable, Dict, List, Optional
 
-import numpy as np
-
 from jointed_motion_ros.camera import CameraInfoData, CameraModel
 from jointed_motion_ros.errors import CameraError, JointedMotionError, StateFileError
 from jointed_motion_ros.pairing import Pair, StampPairer
@@ -21,6 +20,7 @@ from jointed_motion_ros.skeleton import load_skeleton, Skeleton
 from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import FrameObservation, FrameSolution
 from jointed_motion_ros.state import load_state, save_state, set_aside
+import numpy as np
 
 Log = Callable[[str, str], None]
 """``log(level, message)`` with level one of 'debug', 'info', 'warn', 'error'."""
@@ -80,7 +80,8 @@ class Pipeline:
     """Keypoints, depths and camera info in; solved frames out; state file kept."""
 
     def __init__(self, config: PipelineConfig, log: Optional[Log] = None) -> None:
-        """Build skeleton, solver and camera from ``config`` and load the state file.
+        """
+        Build skeleton, solver and camera from ``config`` and load the state file.
 
         Raises SkeletonError, ParameterError or CameraError for a configuration that cannot
         work; everything that happens later is logged and counted instead.
@@ -185,7 +186,7 @@ class Pipeline:
 
     @property
     def counters(self) -> Dict[str, int]:
-        """Counts of inputs, solved frames and drops per reason (``dropped_<reason>``)."""
+        """Return the counts of inputs, solved frames and drops (``dropped_<reason>``)."""
         merged = dict(self._counters)
         for name, count in self._pairer.counters.items():
             merged['dropped_' + name] = count

@@ -1,4 +1,5 @@
-"""The state file: learned part lengths and bounds that persist across restarts.
+"""
+The state file: learned part lengths and bounds that persist across restarts.
 
 Versioned YAML, written atomically (temporary file in the same directory, fsync, ``os.replace``,
 then fsync of the directory), so a crash mid-save leaves the previous file whole. A file that is
@@ -13,10 +14,9 @@ from pathlib import Path
 import tempfile
 from typing import Optional, Union
 
-import yaml
-
 from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.skeleton import Skeleton
+import yaml
 
 STATE_FORMAT = 'jointed_motion_ros_state'
 STATE_VERSION = 1
@@ -78,7 +78,8 @@ def save_state(path: Union[str, Path], skeleton: Skeleton, method: str,
 
 
 def load_state(path: Union[str, Path], skeleton: Skeleton) -> Optional[LoadedState]:
-    """Read the state for ``skeleton``; None if there is no file.
+    """
+    Read the state for ``skeleton``; None if there is no file.
 
     A file that cannot be used is renamed aside and returned with ``problem`` set; a file that
     cannot even be read (permissions) raises StateFileError and is left where it is.

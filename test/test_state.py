@@ -3,12 +3,11 @@
 import os
 from pathlib import Path
 
-import pytest
-import yaml
-
 from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.state import default_state_path, load_state, save_state
+import pytest
+import yaml
 
 
 @pytest.fixture

@@ -3,9 +3,8 @@
 from dataclasses import dataclass
 from typing import Optional, Protocol
 
-import numpy as np
-
 from jointed_motion_ros.skeleton import Skeleton
+import numpy as np
 
 
 @dataclass
@@ -22,7 +21,7 @@ class FrameObservation:
     """(J,) detection confidences in [0, 1]."""
     stamp_ns: int = 0
     reflections: Optional[np.ndarray] = None
-    """Optional oracle, (P,): +1 = end joint beyond the closest point of its ray, -1 = before, 0 = none."""
+    """Optional oracle, (P,): +1 = end beyond its ray's closest point, -1 = before, 0 = none."""
 
 
 @dataclass
@@ -75,7 +74,8 @@ class Solver(Protocol):
 
 def ray_sphere(origin: np.ndarray, direction: np.ndarray, center: np.ndarray,
                radius: float) -> tuple[float, float, float]:
-    """Intersect the ray ``origin + t * direction`` with a sphere.
+    """
+    Intersect the ray ``origin + t * direction`` with a sphere.
 
     Return ``(t_closest, distance, half_width)``: the parameter of the ray's point closest to
     ``center``, the distance from ``center`` to the ray, and the half width in ``t`` of the two

@@ -1,4 +1,5 @@
-"""The 1980 algorithm as published (Webb, "Static Analysis of Moving Jointed Objects", AAAI-80).
+"""
+The 1980 algorithm as published (Webb, "Static Analysis of Moving Jointed Objects", AAAI-80).
 
 For each frame, top-down over the tree rooted at the reference joint, each part's end joint is
 put where its viewing ray meets the sphere of radius ``r`` (the part's lower bound on length)
@@ -15,11 +16,10 @@ camera (smaller depth).
 import math
 from typing import Optional
 
-import numpy as np
-
 from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.base import FrameObservation, FrameSolution, ray_sphere
+import numpy as np
 
 TANGENT_TOLERANCE = 1e-12
 """Relative slack under which a miss is a tangent: rounding alone never raises a bound."""

@@ -1,0 +1,165 @@
+"""The seed solver: the paper's algorithm, checked against known truth."""
+
+from jointed_motion_ros.skeleton import load_skeleton, skeleton_from_dict
+from jointed_motion_ros.solvers import make_solver
+from jointed_motion_ros.solvers.base import FrameObservation
+from jointed_motion_ros.state import load_state, save_state
+import numpy as np
+import pytest
+
+
+def chain():
+    """Return a chain of three joints a - b - c, reference a."""
+    return skeleton_from_dict({'name': 'chain', 'joints': ['a', 'b', 'c'],
+                               'parts': [['a', 'b'], ['b', 'c']]})
+
+
+def observe(points, reflections=None, reference=0):
+    """Exact perspective rays through ``points`` (camera at the origin)."""
+    points = np.asarray(points, dtype=float)
+    directions = points / points[:, 2:3]
+    return FrameObservation(origins=np.zeros_like(points), directions=directions,
+                            reference_depth=float(points[reference, 2]),
+                            weights=np.ones(len(points)), reflections=reflections)
+
+
+def perpendicular_end(start, length, sideways):
+    """Return the end of a part of ``length`` from ``start`` seen side-on (paper fig. 6)."""
+    start = np.asarray(start, dtype=float)
+    axis = start / np.linalg.norm(start)
+    sideways = np.asarray(sideways, dtype=float)
+    sideways = sideways - (sideways @ axis) * axis
+    sideways /= np.linalg.norm(sideways)
+    ratio = length / np.linalg.norm(start)
+    return start + length * (-ratio * axis + np.sqrt(1.0 - ratio ** 2) * sideways)
+
+
+def test_bound_rises_to_the_ray_distance_with_end_at_closest_point():
+    solver = make_solver('seed', chain())
+    start = np.array([0.0, 0.0, 4.0])
+    end = np.array([0.5, 0.2, 4.3])
+    solution = solver.solve(observe([start, end, end + [0.1, 0.0, 0.0]]))
+    direction = end / end[2]
+    t_closest = direction @ start / (direction @ direction)   # formula (2), p
+    closest = t_closest * direction
+    assert solution.lower_bounds[0] == pytest.approx(np.linalg.norm(closest - start), rel=1e-12)
+    np.testing.assert_allclose(solution.joints[1], closest, rtol=1e-12)
+    assert solution.raised[0] and solution.placed.all()
+
+
+def test_bound_stays_when_the_ray_meets_the_sphere():
+    solver = make_solver('seed', chain())
+    start = np.array([0.0, 0.0, 4.0])
+    # Perpendicular view of a 0.4 m part: its bound becomes the true length ...
+    side_on = perpendicular_end(start, 0.4, [1.0, 0.0, 0.0])
+    solver.solve(observe([start, side_on, side_on + [0.0, 0.3, 0.0]]))
+    assert solver.lower_bounds[0] == pytest.approx(0.4, rel=1e-12)
+    # ... and a foreshortened view of it then lies on the sphere: no raise, two reflections.
+    tilted = start + 0.4 * np.array([np.cos(0.7), 0.0, np.sin(0.7)])
+    solution = solver.solve(observe([start, tilted, tilted + [0.0, 0.3, 0.0]],
+                                    reflections=np.array([1.0, 0.0])))
+    assert not solution.raised[0]
+    assert solver.lower_bounds[0] == pytest.approx(0.4, rel=1e-12)
+    np.testing.assert_allclose(solution.joints[1], tilted, atol=1e-12)
+
+
+def test_raising_a_part_resets_the_bounds_below():
+    solver = make_solver('seed', chain())
+    start = np.array([0.0, 0.0, 4.0])
+    knee = perpendicular_end(start, 0.2, [1.0, 0.0, 0.0])
+    solver.solve(observe([start, knee, perpendicular_end(knee, 0.5, [0.0, 1.0, 0.0])]))
+    assert solver.lower_bounds == pytest.approx([0.2, 0.5], rel=1e-12)
+    # The parent part is seen longer: its bound rises and the child's restarts from zero,
+    # so this frame the child's bound is only its own ray distance (0.05), not the old 0.5.
+    knee = perpendicular_end(start, 0.3, [1.0, 0.0, 0.0])
+    solution = solver.solve(observe([start, knee, perpendicular_end(knee, 0.05, [0, 1, 0])]))
+    assert solution.raised[0] and solution.raised[1]
+    assert solver.lower_bounds == pytest.approx([0.3, 0.05], rel=1e-12)
+
+
+def test_missing_joint_leaves_its_subtree_unplaced_and_the_rest_solved():
+    skeleton = load_skeleton('h36m17')
+    solver = make_solver('seed', skeleton)
+    rng = np.random.default_rng(3)
+    points = np.array([0.0, 0.0, 4.0]) + rng.normal(scale=0.3, size=(17, 3))
+    observation = observe(points)
+    knee = skeleton.joint_index('r_knee')
+    observation.origins[knee] = np.nan
+    observation.directions[knee] = np.nan
+    solution = solver.solve(observation)
+    ankle = skeleton.joint_index('r_ankle')
+    for joint in range(17):
+        assert np.isnan(solution.joints[joint]).all() == (joint in (knee, ankle)), joint
+    bounds = solver.lower_bounds
+    knee_part, ankle_part = skeleton.part_of_joint[knee], skeleton.part_of_joint[ankle]
+    assert bounds[knee_part] == 0.0 and bounds[ankle_part] == 0.0
+    assert (np.delete(bounds, [knee_part, ankle_part]) > 0.0).all()
+
+
+def test_state_round_trip_carries_the_bounds(tmp_path):
+    skeleton = chain()
+    solver = make_solver('seed', skeleton)
+    solver.solve(observe([[0.0, 0.0, 4.0], [0.3, 0.0, 4.0], [0.3, 0.2, 4.1]]))
+    save_state(tmp_path / 's.yaml', skeleton, 'seed', solver.to_state())
+    restored = make_solver('seed', skeleton)
+    restored.from_state(load_state(tmp_path / 's.yaml', skeleton).solver_state)
+    np.testing.assert_array_equal(restored.lower_bounds, solver.lower_bounds)
+    restored.reset()
+    assert (restored.lower_bounds == 0.0).all()
+
+
+def random_pose(skeleton, lengths, rng, side_on_part=None):
+    """Joints of a random pose with exact part lengths; ``side_on_part`` seen perpendicular."""
+    joints = np.full((skeleton.num_joints, 3), np.nan)
+    joints[skeleton.reference] = [0.1, -0.2, 4.0] + rng.normal(scale=0.05, size=3)
+    for part in skeleton.topdown:
+        start = joints[skeleton.part_start[part]]
+        if part == side_on_part:
+            end = perpendicular_end(start, lengths[part], rng.normal(size=3))
+        else:
+            direction = rng.normal(size=3)
+            end = start + lengths[part] * direction / np.linalg.norm(direction)
+        joints[skeleton.part_end[part]] = end
+    return joints
+
+
+def true_reflections(skeleton, joints):
+    """Return the theorem's oracle: which side of the ray's closest point each end joint is."""
+    signs = np.zeros(skeleton.num_parts)
+    for part in range(skeleton.num_parts):
+        start, end = joints[skeleton.part_start[part]], joints[skeleton.part_end[part]]
+        direction = end / end[2]
+        t_closest = direction @ start / (direction @ direction)
+        signs[part] = np.sign(end[2] - t_closest)
+    return signs
+
+
+@pytest.mark.parametrize('model', ['h36m17', 'coco17', 'body25'])
+def test_theorem_case_recovers_every_length_and_joint(model):
+    """Exact keypoints, right reflections, each part once seen side-on in top-down order."""
+    skeleton = load_skeleton(model)
+    rng = np.random.default_rng(11)
+    lengths = rng.uniform(0.1, 0.5, size=skeleton.num_parts)
+    solver = make_solver('seed', skeleton)
+    frames = []
+    for part in skeleton.topdown:
+        frames.append(random_pose(skeleton, lengths, rng))
+        frames.append(random_pose(skeleton, lengths, rng, side_on_part=part))
+    frames += [random_pose(skeleton, lengths, rng) for _ in range(5)]
+    for joints in frames:
+        reflections = true_reflections(skeleton, joints)
+        solution = solver.solve(observe(joints, reflections, skeleton.reference))
+    np.testing.assert_allclose(solver.lengths, lengths, rtol=1e-9)
+    np.testing.assert_allclose(solution.joints, frames[-1], rtol=1e-9, atol=1e-9)
+
+
+def test_theorem_order_matters_as_the_paper_says():
+    """Seen side-on bottom-up instead, the paper's method leaves parts short."""
+    skeleton = load_skeleton('h36m17')
+    rng = np.random.default_rng(5)
+    lengths = rng.uniform(0.1, 0.5, size=skeleton.num_parts)
+    solver = make_solver('seed', skeleton)
+    for part in reversed(skeleton.topdown):
+        joints = random_pose(skeleton, lengths, rng, side_on_part=part)
+        solver.solve(observe(joints, true_reflections(skeleton, joints), skeleton.reference))
+    assert np.any(solver.lengths < lengths * (1.0 - 1e-3))
