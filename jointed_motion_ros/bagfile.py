@@ -1,0 +1,169 @@
+"""
+Small rosbag2 helpers for tests, the demo and benchmarks: a bag of frames in, a replay out.
+
+:func:`write_input_bag` writes the replay's three input topics from plain arrays (the keypoints
+with the ``conversions`` builders), :func:`read_output_bag` reads ``/joints_3d`` and
+``/part_lengths`` back into arrays. Both use rosbags and its ROS 2 Jazzy typestore; no rclpy.
+
+Each message is recorded at bag time = its header stamp. Messages at the same bag time are
+written camera_info first, then depth, then keypoints, so a camera_info is always known before
+the frame it comes with (the order :mod:`jointed_motion_ros.replay` and ``ros2 bag play`` then
+deliver).
+"""
+
+from pathlib import Path
+from typing import Any, Optional, Sequence, TYPE_CHECKING, Union
+
+from jointed_motion_ros.conversions import joints_to_pose_array, make_header
+from jointed_motion_ros.conversions import rosbags_message_types, stamp_to_ns
+from jointed_motion_ros.replay import CAMERA_INFO_TYPE, DEPTH_TYPE, JOINTS_TOPIC
+from jointed_motion_ros.replay import KEYPOINTS_TYPE, LENGTHS_TOPIC
+import numpy as np
+
+if TYPE_CHECKING:  # pragma: no cover
+    from jointed_motion_ros.camera import CameraInfoData
+
+KEYPOINTS_TOPIC = '/keypoints'
+DEPTH_TOPIC = '/reference_depth'
+CAMERA_INFO_TOPIC = '/camera_info'
+_TIE_RANK = {'camera_info': 0, 'depth': 1, 'keypoints': 2}
+
+
+def jazzy_typestore() -> Any:
+    """Return rosbags' ROS 2 Jazzy typestore."""
+    from rosbags.typesys import get_typestore, Stores
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def camera_info_message(typestore: Any, info: 'CameraInfoData', stamp_ns: int,
+                        frame_id: str) -> Any:
+    """Build a rosbags sensor_msgs/CameraInfo from :class:`CameraInfoData`."""
+    types = typestore.types
+    roi = types['sensor_msgs/msg/RegionOfInterest'](
+        x_offset=int(info.roi_x_offset), y_offset=int(info.roi_y_offset),
+        height=int(info.roi_height), width=int(info.roi_width),
+        do_rectify=bool(info.roi_do_rectify))
+    return types[CAMERA_INFO_TYPE](
+        header=make_header(rosbags_message_types(typestore), stamp_ns, frame_id),
+        height=int(info.height), width=int(info.width),
+        distortion_model=str(info.distortion_model),
+        d=np.array(info.d, dtype=np.float64), k=np.array(info.k, dtype=np.float64),
+        r=np.array(info.r, dtype=np.float64), p=np.array(info.p, dtype=np.float64),
+        binning_x=int(info.binning_x), binning_y=int(info.binning_y), roi=roi)
+
+
+def depth_message(typestore: Any, stamp_ns: int, frame_id: str, depth: float) -> Any:
+    """Build a rosbags geometry_msgs/PointStamped with ``point.z = depth``."""
+    types = typestore.types
+    point = types['geometry_msgs/msg/Point'](x=0.0, y=0.0, z=float(depth))
+    return types[DEPTH_TYPE](
+        header=make_header(rosbags_message_types(typestore), stamp_ns, frame_id), point=point)
+
+
+def keypoints_message(typestore: Any, stamp_ns: int, frame_id: str, pixels: np.ndarray,
+                      confidences: np.ndarray) -> Any:
+    """Build a rosbags keypoints PoseArray: position = (u, v, confidence), identity rotation."""
+    pixels = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+    values = np.column_stack([pixels, np.asarray(confidences, dtype=np.float64).reshape(-1)])
+    identity = np.tile([0.0, 0.0, 0.0, 1.0], (len(values), 1))
+    return joints_to_pose_array(rosbags_message_types(typestore), stamp_ns, frame_id, values,
+                                identity)
+
+
+def write_input_bag(path: Union[str, Path], camera_info: Optional['CameraInfoData'],
+                    stamps_ns: Sequence[int], pixels: np.ndarray, confidences: np.ndarray,
+                    depths: Sequence[float], frame_id: str, storage: str = 'sqlite3',
+                    depth_stamp_offsets_ns: Optional[Sequence[int]] = None,
+                    camera_info_every_frame: bool = True,
+                    topics: tuple[str, str, str] = (KEYPOINTS_TOPIC, DEPTH_TOPIC,
+                                                    CAMERA_INFO_TOPIC)) -> None:
+    """
+    Write a replay input bag: per frame a keypoints PoseArray, a depth and a camera_info.
+
+    ``pixels`` (T, J, 2) and ``confidences`` (T, J) (NaN pixels = missing joints), ``depths``
+    (T,) metres, ``stamps_ns`` (T,) keypoint stamps. A depth is stamped (and recorded) at its
+    frame's stamp plus ``depth_stamp_offsets_ns[t]``. ``camera_info`` None writes no camera
+    topic; ``camera_info_every_frame`` False writes it once, at the first stamp. ``topics`` =
+    (keypoints, depth, camera_info) names. ``storage`` is 'sqlite3' or 'mcap'.
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    stamps = [int(s) for s in stamps_ns]
+    count = len(stamps)
+    offsets = [0] * count if depth_stamp_offsets_ns is None else \
+        [int(o) for o in depth_stamp_offsets_ns]
+    if not (len(pixels) == len(confidences) == len(depths) == len(offsets) == count):
+        raise ValueError('stamps, pixels, confidences, depths and offsets differ in length')
+    typestore = jazzy_typestore()
+    events = []
+    for t, stamp in enumerate(stamps):
+        if camera_info is not None and (camera_info_every_frame or t == 0):
+            events.append((stamp, 'camera_info', t))
+        events.append((stamp + offsets[t], 'depth', t))
+        events.append((stamp, 'keypoints', t))
+    events.sort(key=lambda event: (event[0], _TIE_RANK[event[1]]))
+    plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
+    with Writer(Path(path), version=Writer.VERSION_LATEST, storage_plugin=plugin) as writer:
+        keypoints_topic, depth_topic, camera_topic = topics
+        conns = {
+            'keypoints': writer.add_connection(keypoints_topic, KEYPOINTS_TYPE,
+                                               typestore=typestore),
+            'depth': writer.add_connection(depth_topic, DEPTH_TYPE, typestore=typestore),
+        }
+        if camera_info is not None:
+            conns['camera_info'] = writer.add_connection(camera_topic, CAMERA_INFO_TYPE,
+                                                         typestore=typestore)
+        for bag_time, role, t in events:
+            if role == 'keypoints':
+                msg = keypoints_message(typestore, bag_time, frame_id, pixels[t],
+                                        confidences[t])
+                msgtype = KEYPOINTS_TYPE
+            elif role == 'depth':
+                msg = depth_message(typestore, bag_time, frame_id, depths[t])
+                msgtype = DEPTH_TYPE
+            else:
+                msg = camera_info_message(typestore, camera_info, bag_time, frame_id)
+                msgtype = CAMERA_INFO_TYPE
+            writer.write(conns[role], bag_time, typestore.serialize_cdr(msg, msgtype))
+
+
+def read_output_bag(path: Union[str, Path]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Read a replay's output: ``(stamps (T,) int64, joints (T, J, 3), lengths (T, P))``.
+
+    ``stamps`` are the ``/joints_3d`` bag times; row t of ``lengths`` is the t-th
+    ``/part_lengths`` message. Raises ValueError if the two topics differ in count or time.
+    """
+    from rosbags.rosbag2 import Reader
+    typestore = jazzy_typestore()
+    stamps, joints, lengths, length_times = [], [], [], []
+    with Reader(Path(path)) as reader:
+        conns = [c for c in reader.connections if c.topic in (JOINTS_TOPIC, LENGTHS_TOPIC)]
+        for conn, bag_time, raw in reader.messages(connections=conns):
+            msg = typestore.deserialize_cdr(raw, conn.msgtype)
+            if conn.topic == JOINTS_TOPIC:
+                stamps.append(bag_time)
+                joints.append([(p.position.x, p.position.y, p.position.z) for p in msg.poses])
+            else:
+                length_times.append(bag_time)
+                lengths.append(np.asarray(msg.data, dtype=np.float64))
+    if stamps != length_times:
+        raise ValueError(f'{path}: {len(stamps)} {JOINTS_TOPIC} but {len(length_times)} '
+                         f'{LENGTHS_TOPIC} messages, or at other times')
+    if not stamps:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 0, 3)), np.zeros((0, 0))
+    return (np.array(stamps, dtype=np.int64),
+            np.array(joints, dtype=np.float64).reshape(len(stamps), -1, 3),
+            np.array(lengths, dtype=np.float64).reshape(len(stamps), -1))
+
+
+def read_joints_headers(path: Union[str, Path]) -> list[tuple[int, int, str]]:
+    """Return ``(bag time, header stamp ns, frame_id)`` of every ``/joints_3d`` message."""
+    from rosbags.rosbag2 import Reader
+    typestore = jazzy_typestore()
+    headers = []
+    with Reader(Path(path)) as reader:
+        conns = [c for c in reader.connections if c.topic == JOINTS_TOPIC]
+        for conn, bag_time, raw in reader.messages(connections=conns):
+            header = typestore.deserialize_cdr(raw, conn.msgtype).header
+            headers.append((bag_time, stamp_to_ns(header.stamp), str(header.frame_id)))
+    return headers

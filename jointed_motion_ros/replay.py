@@ -1,0 +1,572 @@
+"""
+Offline replay: a rosbag2 bag in, ``/joints_3d`` and ``/part_lengths`` out, as the node would.
+
+Usage::
+
+    jointed_motion_replay INPUT_BAG OUTPUT_BAG [--params-file FILE] [-p NAME:=VALUE ...]
+        [--keypoints-topic /keypoints] [--depth-topic /reference_depth]
+        [--camera-info-topic /camera_info] [--output-storage sqlite3|mcap]
+        [--node-name jointed_motion_node] [-q | -v]
+
+The replay is a thin shell: it reads the bag with rosbags, turns each message into numbers with
+``conversions``, feeds the one :class:`~jointed_motion_ros.pipeline.Pipeline` (the node's code
+path) and writes every solved frame back with the ``conversions`` builders.
+
+Message order
+    The three input topics are fed to the pipeline merged in *bag order*: by the bag's record
+    timestamp (the time the recorder received each message), and for equal timestamps in the
+    order the messages were written (storage order). That is the order in which ``ros2 bag play``
+    publishes them, so a node subscribed to the three topics in one process receives exactly this
+    sequence. Header stamps are not used for ordering: the pipeline pairs keypoints and depths by
+    header stamp itself (within ``sync_tolerance``), exactly as in the node. For bags whose
+    record time equals the header stamp (as :mod:`jointed_motion_ros.bagfile` writes them, with
+    camera_info, then depth, then keypoints at one instant) the two orders coincide.
+
+Output
+    Each solved frame gives one ``/joints_3d`` (geometry_msgs/msg/PoseArray, the keypoints'
+    header) and one ``/part_lengths`` (std_msgs/msg/Float64MultiArray), both recorded at bag
+    time = the keypoints' header stamp. The output storage is the input's unless
+    ``--output-storage`` says otherwise. The bag is written into a hidden temporary sibling
+    directory and renamed into place only after it is complete, so a failed run leaves nothing
+    that looks like a bag. An existing output is never overwritten.
+
+Node parameters
+    As for the node: ``--params-file`` is a ROS parameters YAML file (sections
+    ``jointed_motion_node: ros__parameters:`` and/or ``/**: ros__parameters:``; the wildcard
+    section applies first, the node's own section over it); ``-p NAME:=VALUE`` values are
+    read as YAML, as ``--ros-args -p`` reads them, and apply after the files, in command-line
+    order (last wins). Reading and validation are ``parameters``' (``values_from_params_file``,
+    ``parse_override``, ``config_from_values``); node-only parameters (markers, diagnostics)
+    are accepted and have no effect here. The state file is
+    loaded at the start and saved at the end, as the node does; ``-p "state_file:=''"`` turns
+    persistence off.
+
+Exit codes
+    0 success; 2 bad arguments, params file or parameter value; 3 input bag missing, unreadable,
+    corrupt or truncated, or a required topic missing or of the wrong type; 4 output exists or
+    cannot be written; 5 nothing could be solved (the message names the drop reasons); 130
+    interrupted. Every refused run prints one line ``jointed_motion_replay: error: ...`` on
+    stderr, no traceback, and leaves nothing at the output path.
+"""
+
+import argparse
+from collections import Counter
+from dataclasses import dataclass, field
+import math
+import os
+from pathlib import Path
+import shutil
+import sys
+import tempfile
+import time
+from typing import Any, Callable, Dict, List, Optional, Sequence, TextIO
+
+from jointed_motion_ros.conversions import (camera_info_to_data, joints_to_pose_array,
+                                            lengths_to_multiarray, point_stamped_to_depth,
+                                            pose_array_to_keypoints, rosbags_message_types)
+from jointed_motion_ros.errors import BagError, JointedMotionError, ParameterError
+import numpy as np
+import yaml
+
+PROG = 'jointed_motion_replay'
+NODE_NAME = 'jointed_motion_node'
+
+EXIT_OK = 0
+"""Every message replayed and at least one frame solved."""
+EXIT_USAGE = 2
+"""Bad command line, unreadable or unusable params file, refused parameter value."""
+EXIT_INPUT = 3
+"""Input bag missing, unreadable, corrupt or truncated, or a required topic missing/mistyped."""
+EXIT_OUTPUT = 4
+"""Output bag exists already, or cannot be written."""
+EXIT_NOTHING_SOLVED = 5
+"""The bag was read but no frame could be solved (see the drop counts in the message)."""
+EXIT_INTERRUPTED = 130
+"""Interrupted (Ctrl-C); nothing is left at the output path."""
+
+KEYPOINTS_TYPE = 'geometry_msgs/msg/PoseArray'
+DEPTH_TYPE = 'geometry_msgs/msg/PointStamped'
+CAMERA_INFO_TYPE = 'sensor_msgs/msg/CameraInfo'
+JOINTS_TOPIC = '/joints_3d'
+LENGTHS_TOPIC = '/part_lengths'
+JOINTS_TYPE = 'geometry_msgs/msg/PoseArray'
+LENGTHS_TYPE = 'std_msgs/msg/Float64MultiArray'
+STORAGES = ('sqlite3', 'mcap')
+PROGRESS_INTERVAL_S = 2.0
+MAX_WARNINGS = 20
+
+
+class ReplayError(BagError):
+    """A replay that cannot go on; ``exit_code`` is one of the ``EXIT_*`` codes."""
+
+    def __init__(self, exit_code: int, message: str) -> None:
+        """Keep the exit code beside the one-line message."""
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+# ------------------------------------------------------------------------------ parameters
+
+def parameter_values(params_files: Sequence[str], overrides: Sequence[str],
+                     node_name: str = NODE_NAME) -> Dict[str, Any]:
+    """
+    Merge params files (in order) and ``-p NAME:=VALUE`` overrides (in order, last wins).
+
+    Reading and parsing are ``parameters.values_from_params_file`` and
+    ``parameters.parse_override``, the same rules as the node's.
+    """
+    from jointed_motion_ros.parameters import parse_override, values_from_params_file
+    values: Dict[str, Any] = {}
+    for path in params_files:
+        values.update(values_from_params_file(path, node_name))
+    for item in overrides:
+        name, value = parse_override(item)
+        values[name] = value
+    return values
+
+
+def _first_line(error: Exception) -> str:
+    text = ' '.join(str(error).split())
+    return text[:200]
+
+
+# ------------------------------------------------------------------------------ summary
+
+@dataclass
+class ReplaySummary:
+    """What a replay did; ``text()`` gives the printed summary."""
+
+    input_bag: str
+    output_bag: str
+    output_storage: str
+    method: str
+    part_names: tuple[str, ...]
+    messages_read: Dict[str, int] = field(default_factory=dict)
+    counters: Dict[str, int] = field(default_factory=dict)
+    frames_written: int = 0
+    lengths: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    wall_time_s: float = 0.0
+    state_status: str = ''
+    notes: List[str] = field(default_factory=list)
+
+    @property
+    def frames_read(self) -> int:
+        """Keypoints messages read from the bag."""
+        return self.messages_read.get('keypoints', 0)
+
+    @property
+    def frames_solved(self) -> int:
+        """Frames the pipeline solved (= frames written)."""
+        return self.counters.get('frames_solved', 0)
+
+    @property
+    def dropped(self) -> Dict[str, int]:
+        """Non-zero drop counts per reason."""
+        return {name[len('dropped_'):]: count for name, count in sorted(self.counters.items())
+                if name.startswith('dropped_') and count}
+
+    @property
+    def frames_per_second(self) -> float:
+        """Keypoints frames read per second of wall time."""
+        return self.frames_read / self.wall_time_s if self.wall_time_s > 0 else math.inf
+
+    def text(self) -> str:
+        """Return the multi-line summary printed at the end of a run."""
+        read = self.messages_read
+        drops = self.dropped
+        drop_text = ', '.join(f'{reason}: {count}' for reason, count in drops.items())
+        lines = [
+            f'{PROG}: {self.input_bag} -> {self.output_bag} ({self.output_storage}, '
+            f'method {self.method})',
+            f'  read      {read.get("keypoints", 0)} keypoints, {read.get("depth", 0)} depths, '
+            f'{read.get("camera_info", 0)} camera_info',
+            f'  solved    {self.frames_solved} frames ({self.frames_written} written to '
+            f'{JOINTS_TOPIC} and {LENGTHS_TOPIC})',
+            f'  dropped   {sum(drops.values())}' + (f' ({drop_text})' if drops else ''),
+        ]
+        if self.counters.get('time_jumps_back'):
+            lines.append(f'  time jumped back {self.counters["time_jumps_back"]} times')
+        lines.append('  final part lengths (m):')
+        width = max((len(name) for name in self.part_names), default=0)
+        for name, value in zip(self.part_names, self.lengths):
+            lines.append(f'    {name:<{width}}  {value:.4f}')
+        lines.append(f'  state     {self.state_status}')
+        lines.extend(f'  note      {note}' for note in self.notes)
+        lines.append(f'  wall time {self.wall_time_s:.2f} s, {self.frames_per_second:.0f} '
+                     'frames/s')
+        return '\n'.join(lines)
+
+
+# ------------------------------------------------------------------------------ bags
+
+def _topic(name: str) -> str:
+    name = name.strip()
+    return name if name.startswith('/') else '/' + name
+
+
+def input_storage(path: Path) -> str:
+    """Return the storage plugin name ('sqlite3' or 'mcap') of a bag directory or file."""
+    if path.is_file():
+        return 'mcap' if path.suffix == '.mcap' else 'sqlite3'
+    try:
+        meta = yaml.safe_load((path / 'metadata.yaml').read_text(encoding='utf-8'))
+        storage = str(meta['rosbag2_bagfile_information']['storage_identifier'])
+    except (OSError, yaml.YAMLError, KeyError, TypeError):
+        return 'sqlite3'
+    return storage if storage in STORAGES else 'sqlite3'
+
+
+class _AtomicBagWriter:
+    """A rosbags Writer in a hidden sibling directory, renamed into place by ``commit()``."""
+
+    def __init__(self, output: Path, storage: str, custom_data: Dict[str, str]) -> None:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        self.output = output
+        parent = output.parent if str(output.parent) else Path('.')
+        try:
+            self.tmpdir = Path(tempfile.mkdtemp(prefix=f'.{output.name}.partial-', dir=parent))
+        except OSError as error:
+            raise ReplayError(EXIT_OUTPUT, f'cannot create the output next to {output}: '
+                                           f'{error.strerror or error}') from None
+        plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
+        self.closed = False
+        try:
+            self.writer = Writer(self.tmpdir / output.name, version=Writer.VERSION_LATEST,
+                                 storage_plugin=plugin)
+            for key, value in custom_data.items():
+                self.writer.set_custom_data(key, value)
+            self.writer.open()
+        except Exception as error:  # noqa: B902 (rosbags/apsw/OS errors)
+            shutil.rmtree(self.tmpdir, ignore_errors=True)
+            raise ReplayError(EXIT_OUTPUT, f'cannot create output bag {output}: '
+                                           f'{_first_line(error)}') from None
+
+    def commit(self) -> None:
+        """Close the bag and rename it to the output path (refusing to replace anything)."""
+        self.writer.close()
+        self.closed = True
+        if self.output.exists() or self.output.is_symlink():
+            raise ReplayError(EXIT_OUTPUT, f'{self.output} appeared during the replay; '
+                                           'not overwriting it')
+        os.rename(self.tmpdir / self.output.name, self.output)
+        shutil.rmtree(self.tmpdir, ignore_errors=True)
+
+    def discard(self) -> None:
+        """Drop everything written so far."""
+        if not self.closed:
+            try:
+                self.writer.abort()
+            except Exception:  # noqa: B902 (best effort on the way out)
+                pass
+        shutil.rmtree(self.tmpdir, ignore_errors=True)
+
+
+@dataclass
+class Topics:
+    """The input topic names."""
+
+    keypoints: str = '/keypoints'
+    depth: str = '/reference_depth'
+    camera_info: str = '/camera_info'
+
+
+def _select_connections(reader: Any, topics: Topics, input_bag: Path,
+                        notes: List[str]) -> Dict[int, str]:
+    """Map connection id -> role ('keypoints', 'depth', 'camera_info'); check types."""
+    wanted = {topics.keypoints: ('keypoints', KEYPOINTS_TYPE),
+              topics.depth: ('depth', DEPTH_TYPE),
+              topics.camera_info: ('camera_info', CAMERA_INFO_TYPE)}
+    roles: Dict[int, str] = {}
+    seen = set()
+    for conn in reader.connections:
+        if conn.topic not in wanted:
+            continue
+        role, msgtype = wanted[conn.topic]
+        if conn.msgtype != msgtype:
+            raise ReplayError(EXIT_INPUT, f'{input_bag}: topic {conn.topic} has type '
+                                          f'{conn.msgtype}, expected {msgtype}')
+        roles[conn.id] = role
+        seen.add(role)
+    present = sorted({c.topic for c in reader.connections})
+    for role, name in (('keypoints', topics.keypoints), ('depth', topics.depth)):
+        if role not in seen:
+            raise ReplayError(EXIT_INPUT, f'{input_bag}: no topic {name} in the bag (topics: '
+                                          f'{", ".join(present) or "none"})')
+    if 'camera_info' not in seen:
+        notes.append(f'no topic {topics.camera_info} in the bag: intrinsics from the fx, fy, '
+                     'cx, cy parameters only')
+    return roles
+
+
+def _open_reader(input_bag: Path) -> Any:
+    from rosbags.rosbag2 import Reader
+    if not input_bag.exists():
+        raise ReplayError(EXIT_INPUT, f'input bag {input_bag} does not exist')
+    try:
+        reader = Reader(input_bag)
+        reader.open()
+    except Exception as error:  # noqa: B902 (rosbags, apsw and yaml raise many kinds)
+        raise ReplayError(EXIT_INPUT, f'cannot read input bag {input_bag}: '
+                                      f'{_first_line(error)}') from None
+    return reader
+
+
+class _Progress:
+    """A line on a stream every few seconds of wall time (never per frame)."""
+
+    def __init__(self, stream: Optional[TextIO], total: int,
+                 interval_s: float = PROGRESS_INTERVAL_S) -> None:
+        self.stream = stream
+        self.total = max(total, 1)
+        self.interval_s = interval_s
+        self.start = time.monotonic()
+        self.next = self.start + interval_s
+
+    def tick(self, done: int, frames: int, solved: int) -> None:
+        now = time.monotonic()
+        if self.stream is None or now < self.next:
+            return
+        self.next = now + self.interval_s
+        rate = frames / max(now - self.start, 1e-9)
+        self.stream.write(f'{PROG}: {100.0 * done / self.total:5.1f}% ({frames} frames read, '
+                          f'{solved} solved, {rate:.0f} frames/s)\n')
+        self.stream.flush()
+
+
+def _warning_printer(stream: Optional[TextIO], verbose: bool) -> Callable[[str, str], None]:
+    """Return the pipeline's log callback: warnings to ``stream``, capped unless verbose."""
+    shown = Counter()
+
+    def log(level: str, message: str) -> None:
+        if stream is None or (level in ('debug', 'info') and not verbose):
+            return
+        shown['all'] += 1
+        if not verbose and shown['all'] > MAX_WARNINGS:
+            if shown['all'] == MAX_WARNINGS + 1:
+                stream.write(f'{PROG}: warning: further warnings not shown (-v shows them; '
+                             'drop counts are in the summary)\n')
+            return
+        label = 'warning' if level == 'warn' else level
+        stream.write(f'{PROG}: {label}: {message}\n')
+    return log
+
+
+def replay(input_bag: str, output_bag: str, values: Dict[str, Any],
+           topics: Optional[Topics] = None, output_storage: Optional[str] = None,
+           progress: Optional[TextIO] = None, warnings: Optional[TextIO] = None,
+           verbose: bool = False) -> ReplaySummary:
+    """
+    Replay ``input_bag`` through the Pipeline into a new ``output_bag``.
+
+    ``values`` are parameter values (as from :func:`parameter_values`), validated by
+    ``parameters.config_from_values``. Progress lines go to ``progress``, pipeline warnings to
+    ``warnings`` (None: silent). Raises ReplayError (with its exit code) or ParameterError.
+    """
+    from rosbags.typesys import get_typestore, Stores
+    from jointed_motion_ros.parameters import config_from_values
+    from jointed_motion_ros.pipeline import Pipeline
+
+    started = time.monotonic()
+    topics = topics or Topics()
+    topics = Topics(_topic(topics.keypoints), _topic(topics.depth), _topic(topics.camera_info))
+    source = Path(input_bag)
+    target = Path(output_bag)
+    config = config_from_values(dict(values))
+    if target.exists() or target.is_symlink():
+        raise ReplayError(EXIT_OUTPUT, f'output {target} exists already; not overwriting it')
+    if output_storage is not None and output_storage not in STORAGES:
+        raise ReplayError(EXIT_USAGE, f'unknown output storage {output_storage!r} '
+                                      f'(choose {" or ".join(STORAGES)})')
+    reader = _open_reader(source)
+    try:
+        notes: List[str] = []
+        roles = _select_connections(reader, topics, source, notes)
+        storage = output_storage or input_storage(source)
+        typestore = get_typestore(Stores.ROS2_JAZZY)
+        types = rosbags_message_types(typestore)
+        pipeline = Pipeline(config, log=_warning_printer(warnings, verbose))
+        summary = ReplaySummary(
+            input_bag=str(source), output_bag=str(target), output_storage=storage,
+            method=config.method, part_names=tuple(pipeline.skeleton.part_names),
+            notes=notes)
+        provenance = {'jointed_motion_ros.input_bag': str(source.resolve()),
+                      'jointed_motion_ros.parameters': yaml.safe_dump(
+                          dict(values), default_flow_style=True).strip()}
+        writer = _AtomicBagWriter(target, storage, provenance)
+        try:
+            try:
+                _run(reader, roles, typestore, types, pipeline, writer, summary, source,
+                     _Progress(progress, sum(c.msgcount for c in reader.connections
+                                             if c.id in roles)))
+            finally:
+                pipeline.close()
+                summary.counters = pipeline.counters
+                summary.state_status = pipeline.state_status
+            if summary.frames_solved == 0 or summary.frames_written == 0:
+                raise ReplayError(EXIT_NOTHING_SOLVED, _nothing_solved(summary, topics))
+            try:
+                writer.commit()
+            except ReplayError:
+                raise
+            except Exception as error:  # noqa: B902 (rosbags/apsw/OS errors on close)
+                raise ReplayError(EXIT_OUTPUT, f'cannot write output bag {target}: '
+                                               f'{_first_line(error)}') from None
+        except BaseException:
+            writer.discard()
+            raise
+    finally:
+        try:
+            reader.close()
+        except Exception:  # noqa: B902 (closing a broken bag)
+            pass
+    summary.wall_time_s = time.monotonic() - started
+    return summary
+
+
+def _run(reader: Any, roles: Dict[int, str], typestore: Any, types: Any, pipeline: Any,
+         writer: _AtomicBagWriter, summary: ReplaySummary, source: Path,
+         progress: _Progress) -> None:
+    """Feed the messages in bag order to the pipeline; write the solved frames."""
+    conns = [c for c in reader.connections if c.id in roles]
+    out_joints = writer.writer.add_connection(JOINTS_TOPIC, JOINTS_TYPE, typestore=typestore)
+    out_lengths = writer.writer.add_connection(LENGTHS_TOPIC, LENGTHS_TYPE, typestore=typestore)
+    deserialize = typestore.deserialize_cdr
+    serialize = typestore.serialize_cdr
+    read = {'keypoints': 0, 'depth': 0, 'camera_info': 0}
+    summary.messages_read = read
+    done = 0
+    lengths = None
+    messages = reader.messages(connections=conns)
+    while True:
+        conn = None
+        try:
+            item = next(messages, None)
+            if item is None:
+                break
+            conn, bag_time, raw = item
+            role = roles[conn.id]
+            msg = deserialize(raw, conn.msgtype)
+            if role == 'keypoints':
+                stamp, frame_id, pixels, confidences = pose_array_to_keypoints(msg)
+            elif role == 'depth':
+                stamp, depth = point_stamped_to_depth(msg)
+            else:
+                info = camera_info_to_data(msg)
+        except Exception as error:  # noqa: B902 (corrupt data raises many kinds)
+            where = f' on {conn.topic}' if conn is not None else ''
+            raise ReplayError(EXIT_INPUT, f'input bag {source} is corrupt or truncated after '
+                                          f'{done} messages{where}: {_first_line(error)}'
+                              ) from None
+        read[role] += 1
+        done += 1
+        if role == 'keypoints':
+            results = pipeline.on_keypoints(stamp, frame_id, pixels, confidences)
+        elif role == 'depth':
+            results = pipeline.on_depth(stamp, depth)
+        else:
+            pipeline.on_camera_info(info)
+            results = []
+        for result in results:
+            joints = joints_to_pose_array(types, result.stamp_ns, result.frame_id,
+                                          result.joints, result.orientations)
+            part_lengths = lengths_to_multiarray(types, result.lengths)
+            try:
+                writer.writer.write(out_joints, result.stamp_ns,
+                                    serialize(joints, JOINTS_TYPE))
+                writer.writer.write(out_lengths, result.stamp_ns,
+                                    serialize(part_lengths, LENGTHS_TYPE))
+            except Exception as error:  # noqa: B902 (rosbags/apsw/OS errors)
+                raise ReplayError(EXIT_OUTPUT, f'cannot write output bag {writer.output}: '
+                                               f'{_first_line(error)}') from None
+            summary.frames_written += 1
+            lengths = result.lengths
+        progress.tick(done, read['keypoints'], summary.frames_written)
+    summary.lengths = np.array(lengths if lengths is not None else pipeline.solver.lengths,
+                               dtype=float)
+
+
+def _nothing_solved(summary: ReplaySummary, topics: Topics) -> str:
+    drops = summary.dropped
+    if summary.frames_read == 0:
+        return f'no keypoints messages on {topics.keypoints}; nothing to solve'
+    detail = ', '.join(f'{reason}: {count}' for reason, count in drops.items()) or 'no drops'
+    hint = ''
+    if 'wrong_joint_count' in drops:
+        hint = '; do the keypoints match the skeleton parameter?'
+    elif 'no_camera' in drops:
+        hint = f'; no usable {topics.camera_info} and no fx, fy, cx, cy parameters'
+    elif 'unpaired_keypoints' in drops:
+        hint = '; do keypoints and depth stamps agree within sync_tolerance?'
+    return (f'no frame could be solved from {summary.frames_read} keypoints frames '
+            f'({detail}){hint}')
+
+
+# ------------------------------------------------------------------------------ command line
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the command-line parser."""
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description='Replay a rosbag2 bag (sqlite3 or mcap) through the jointed_motion_node '
+                    'pipeline and write /joints_3d and /part_lengths to a new bag.',
+        epilog=f'exit codes: {EXIT_OK} ok, {EXIT_USAGE} bad arguments or parameters, '
+               f'{EXIT_INPUT} unusable input bag, {EXIT_OUTPUT} output exists or cannot be '
+               f'written, {EXIT_NOTHING_SOLVED} no frame solved, {EXIT_INTERRUPTED} '
+               'interrupted.')
+    parser.add_argument('input_bag', metavar='INPUT_BAG',
+                        help='rosbag2 directory (or a single .db3/.mcap file)')
+    parser.add_argument('output_bag', metavar='OUTPUT_BAG',
+                        help='new rosbag2 directory to write (must not exist)')
+    parser.add_argument('--params-file', action='append', default=[], metavar='FILE',
+                        help='ROS parameters YAML (jointed_motion_node: or /**: '
+                             'ros__parameters:); may be repeated')
+    parser.add_argument('-p', '--param', action='append', default=[], metavar='NAME:=VALUE',
+                        dest='params', help='set a parameter (value read as YAML); after '
+                                            'the params files, last wins')
+    parser.add_argument('--keypoints-topic', default='/keypoints')
+    parser.add_argument('--depth-topic', default='/reference_depth')
+    parser.add_argument('--camera-info-topic', default='/camera_info')
+    parser.add_argument('--output-storage', choices=STORAGES, default=None,
+                        help='storage of the output bag (default: that of the input)')
+    parser.add_argument('--node-name', default=NODE_NAME,
+                        help='node name whose params file section applies (default: '
+                             '%(default)s)')
+    verbosity = parser.add_mutually_exclusive_group()
+    verbosity.add_argument('-q', '--quiet', action='store_true',
+                           help='no progress lines and no pipeline warnings')
+    verbosity.add_argument('-v', '--verbose', action='store_true',
+                           help='every pipeline message, uncapped')
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run the replay command line; return the exit code."""
+    args = build_parser().parse_args(argv)
+    stderr = sys.stderr
+    try:
+        values = parameter_values(args.params_file, args.params, args.node_name)
+        summary = replay(args.input_bag, args.output_bag, values,
+                         Topics(args.keypoints_topic, args.depth_topic, args.camera_info_topic),
+                         output_storage=args.output_storage,
+                         progress=None if args.quiet else stderr,
+                         warnings=None if args.quiet else stderr, verbose=args.verbose)
+    except ReplayError as error:
+        return _fail(error.exit_code, str(error))
+    except ParameterError as error:
+        return _fail(EXIT_USAGE, f'parameter refused: {error}')
+    except JointedMotionError as error:  # skeleton, camera, state file problems
+        return _fail(EXIT_USAGE, str(error))
+    except KeyboardInterrupt:
+        return _fail(EXIT_INTERRUPTED, 'interrupted; no output written')
+    print(summary.text(), flush=True)
+    return EXIT_OK
+
+
+def _fail(code: int, message: str) -> int:
+    sys.stderr.write(f'{PROG}: error: {_first_line(Exception(message))}\n')
+    sys.stderr.flush()
+    return code
+
+
+if __name__ == '__main__':  # pragma: no cover
+    sys.exit(main())
