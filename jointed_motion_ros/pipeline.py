@@ -149,6 +149,8 @@ class Pipeline:
         stamp_ns = int(stamp_ns)
         self._check_time(stamp_ns, self._last_keypoints_ns)
         self._last_keypoints_ns = stamp_ns
+        if not self._after_last_solved(stamp_ns):
+            return []
         payload = _Keypoints(frame_id, pixels, confidences)
         return self._solve_pairs(self._pairer.add_keypoints(stamp_ns, payload))
 
@@ -250,6 +252,15 @@ class Pipeline:
         if last_ns is not None and stamp_ns < last_ns - self._jump_ns:
             self.on_time_jump_back()
 
+    def _after_last_solved(self, stamp_ns: int) -> bool:
+        """Tell whether a frame is newer than the last solved one; drop and count it if not."""
+        if self._last_solved_ns is None or stamp_ns > self._last_solved_ns:
+            return True
+        reason = 'repeated_stamp' if stamp_ns == self._last_solved_ns else 'out_of_order'
+        self._drop(reason, f'frame at {stamp_ns} ns dropped: not after the last solved frame '
+                           f'at {self._last_solved_ns} ns')
+        return False
+
     def _drop(self, reason: str, message: str) -> None:
         key = 'dropped_' + reason
         count = self._counters.get(key, 0) + 1
@@ -267,10 +278,7 @@ class Pipeline:
 
     def _solve(self, pair: Pair) -> Optional[FrameResult]:
         stamp_ns = pair.keypoints_stamp_ns
-        if self._last_solved_ns is not None and stamp_ns <= self._last_solved_ns:
-            reason = 'repeated_stamp' if stamp_ns == self._last_solved_ns else 'out_of_order'
-            self._drop(reason, f'frame at {stamp_ns} ns dropped: not after the last solved '
-                               f'frame at {self._last_solved_ns} ns')
+        if not self._after_last_solved(stamp_ns):
             return None
         if self.camera is None:
             self._drop('no_camera', 'frame dropped: no camera_info received and no fallback '

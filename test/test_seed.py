@@ -5,6 +5,7 @@ from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.state import load_state, save_state
 import numpy as np
+from poses import perpendicular_end, random_pose, true_reflections
 import pytest
 
 
@@ -21,17 +22,6 @@ def observe(points, reflections=None, reference=0):
     return FrameObservation(origins=np.zeros_like(points), directions=directions,
                             reference_depth=float(points[reference, 2]),
                             weights=np.ones(len(points)), reflections=reflections)
-
-
-def perpendicular_end(start, length, sideways):
-    """Return the end of a part of ``length`` from ``start`` seen side-on (paper fig. 6)."""
-    start = np.asarray(start, dtype=float)
-    axis = start / np.linalg.norm(start)
-    sideways = np.asarray(sideways, dtype=float)
-    sideways = sideways - (sideways @ axis) * axis
-    sideways /= np.linalg.norm(sideways)
-    ratio = length / np.linalg.norm(start)
-    return start + length * (-ratio * axis + np.sqrt(1.0 - ratio ** 2) * sideways)
 
 
 def test_bound_rises_to_the_ray_distance_with_end_at_closest_point():
@@ -108,32 +98,6 @@ def test_state_round_trip_carries_the_bounds(tmp_path):
     assert (restored.lower_bounds == 0.0).all()
 
 
-def random_pose(skeleton, lengths, rng, side_on_part=None):
-    """Joints of a random pose with exact part lengths; ``side_on_part`` seen perpendicular."""
-    joints = np.full((skeleton.num_joints, 3), np.nan)
-    joints[skeleton.reference] = [0.1, -0.2, 4.0] + rng.normal(scale=0.05, size=3)
-    for part in skeleton.topdown:
-        start = joints[skeleton.part_start[part]]
-        if part == side_on_part:
-            end = perpendicular_end(start, lengths[part], rng.normal(size=3))
-        else:
-            direction = rng.normal(size=3)
-            end = start + lengths[part] * direction / np.linalg.norm(direction)
-        joints[skeleton.part_end[part]] = end
-    return joints
-
-
-def true_reflections(skeleton, joints):
-    """Return the theorem's oracle: which side of the ray's closest point each end joint is."""
-    signs = np.zeros(skeleton.num_parts)
-    for part in range(skeleton.num_parts):
-        start, end = joints[skeleton.part_start[part]], joints[skeleton.part_end[part]]
-        direction = end / end[2]
-        t_closest = direction @ start / (direction @ direction)
-        signs[part] = np.sign(end[2] - t_closest)
-    return signs
-
-
 @pytest.mark.parametrize('model', ['h36m17', 'coco17', 'body25'])
 def test_theorem_case_recovers_every_length_and_joint(model):
     """Exact keypoints, right reflections, each part once seen side-on in top-down order."""
@@ -144,7 +108,7 @@ def test_theorem_case_recovers_every_length_and_joint(model):
     frames = []
     for part in skeleton.topdown:
         frames.append(random_pose(skeleton, lengths, rng))
-        frames.append(random_pose(skeleton, lengths, rng, side_on_part=part))
+        frames.append(random_pose(skeleton, lengths, rng, side_on=(part,)))
     frames += [random_pose(skeleton, lengths, rng) for _ in range(5)]
     for joints in frames:
         reflections = true_reflections(skeleton, joints)
@@ -160,6 +124,6 @@ def test_theorem_order_matters_as_the_paper_says():
     lengths = rng.uniform(0.1, 0.5, size=skeleton.num_parts)
     solver = make_solver('seed', skeleton)
     for part in reversed(skeleton.topdown):
-        joints = random_pose(skeleton, lengths, rng, side_on_part=part)
+        joints = random_pose(skeleton, lengths, rng, side_on=(part,))
         solver.solve(observe(joints, true_reflections(skeleton, joints), skeleton.reference))
     assert np.any(solver.lengths < lengths * (1.0 - 1e-3))

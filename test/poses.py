@@ -1,0 +1,40 @@
+"""Known-truth poses for the tests: exact part lengths, parts seen side-on on demand."""
+
+import numpy as np
+
+
+def perpendicular_end(start, length, sideways):
+    """Return the end of a part of ``length`` from ``start`` seen side-on (paper fig. 6)."""
+    start = np.asarray(start, dtype=float)
+    axis = start / np.linalg.norm(start)
+    sideways = np.asarray(sideways, dtype=float)
+    sideways = sideways - (sideways @ axis) * axis
+    sideways /= np.linalg.norm(sideways)
+    ratio = length / np.linalg.norm(start)
+    return start + length * (-ratio * axis + np.sqrt(1.0 - ratio ** 2) * sideways)
+
+
+def random_pose(skeleton, lengths, rng, side_on=()):
+    """Return a random pose with exact part lengths; the parts in ``side_on`` seen side-on."""
+    joints = np.full((skeleton.num_joints, 3), np.nan)
+    joints[skeleton.reference] = [0.1, -0.2, 4.0] + rng.normal(scale=0.05, size=3)
+    for part in skeleton.topdown:
+        start = joints[skeleton.part_start[part]]
+        if part in side_on:
+            end = perpendicular_end(start, lengths[part], rng.normal(size=3))
+        else:
+            direction = rng.normal(size=3)
+            end = start + lengths[part] * direction / np.linalg.norm(direction)
+        joints[skeleton.part_end[part]] = end
+    return joints
+
+
+def true_reflections(skeleton, joints):
+    """Return the theorem's oracle: which side of the ray's closest point each end joint is."""
+    signs = np.zeros(skeleton.num_parts)
+    for part in range(skeleton.num_parts):
+        start, end = joints[skeleton.part_start[part]], joints[skeleton.part_end[part]]
+        direction = end / end[2]
+        t_closest = direction @ start / (direction @ direction)
+        signs[part] = np.sign(end[2] - t_closest)
+    return signs
