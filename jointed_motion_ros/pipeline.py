@@ -108,6 +108,7 @@ class Pipeline:
         self._jump_ns = int(round(config.time_jump_threshold * 1e9))
         self.state_path: Optional[Path] = Path(config.state_file) if config.state_file else None
         self._state_error = ''
+        self._good_state: Optional[dict] = None
         self.state_status = 'persistence off'
         if self.state_path is not None:
             self._load_state()
@@ -201,11 +202,12 @@ class Pipeline:
 
     def save_state(self) -> bool:
         """Save the solver state if persistence is on; on failure warn once and go on."""
+        state = self.solver.to_state()
+        self._good_state = state
         if self.state_path is None:
             return False
         try:
-            save_state(self.state_path, self.skeleton, self.solver.method,
-                       self.solver.to_state())
+            save_state(self.state_path, self.skeleton, self.solver.method, state)
         except StateFileError as error:
             if str(error) != self._state_error:
                 self._log('warn', f'{error}; running on without saving')
@@ -243,10 +245,21 @@ class Pipeline:
             self._log('warn', f'state file {self.state_path} not used because '
                               f'{loaded.problem}; set aside as {loaded.set_aside_as}')
             return
+        self._good_state = loaded.solver_state
         self.state_status = f'loaded from {self.state_path} (saved {loaded.saved_at})'
         note = '' if loaded.method == self.solver.method else \
             f' (written by method {loaded.method!r}: bounds and lengths carried over)'
         self._log('info', f'state {self.state_status}{note}')
+
+    def _restore_good_state(self) -> None:
+        """Go back to the last state known good (the last save or load), else to nothing."""
+        try:
+            if self._good_state is None:
+                self.solver.reset()
+            else:
+                self.solver.from_state(self._good_state)
+        except StateFileError:
+            self.solver.reset()
 
     def _check_time(self, stamp_ns: int, last_ns: Optional[int]) -> None:
         if last_ns is not None and stamp_ns < last_ns - self._jump_ns:
@@ -299,6 +312,12 @@ class Pipeline:
             solution = self.solver.solve(observation)
         except (JointedMotionError, ArithmeticError, ValueError) as error:
             self._drop('solver_error', f'frame dropped: solver failed: {error}')
+            self._restore_good_state()
+            return None
+        if not _state_is_sane(solution):
+            self._drop('solver_error', 'frame dropped: the solver produced a non-finite or '
+                                       'negative length; state restored')
+            self._restore_good_state()
             return None
         self._last_solved_ns = stamp_ns
         self._counters['frames_solved'] += 1
@@ -346,6 +365,12 @@ def part_orientations(skeleton: Skeleton, solution: FrameSolution) -> np.ndarray
     quaternions /= np.linalg.norm(quaternions, axis=1, keepdims=True)
     orientations[skeleton.part_end[usable]] = quaternions
     return orientations
+
+
+def _state_is_sane(solution: FrameSolution) -> bool:
+    """Tell whether the lengths and bounds a solver returned may enter the state."""
+    values = np.concatenate([solution.lengths, solution.lower_bounds])
+    return bool(np.all(np.isfinite(values)) and np.all(values >= 0.0))
 
 
 def _is_power_of_ten(count: int) -> bool:

@@ -255,3 +255,25 @@ def test_unwritable_state_file_warns_once_and_runs_on(tmp_path):
     assert not pipeline.save_state() and not pipeline.save_state()
     assert sum('running on without saving' in m for _, m in log.lines) == 1
     assert feed(pipeline, camera, frames[0], 33 * MS)
+
+
+def test_a_solver_producing_nan_cannot_poison_the_state():
+    log = Recorder()
+    pipeline = make(log)
+    camera = CameraModel.from_intrinsics(FOCAL, FOCAL, CX, CY)
+    lengths, frames = side_on_frames(pipeline, count=2)
+    feed(pipeline, camera, frames[0], 33 * MS)
+    pipeline.save_state()  # persistence off: still the in-memory good state
+    real_solve = pipeline.solver.solve
+
+    def poisoned(observation):
+        solution = real_solve(observation)
+        pipeline.solver._bounds[:] = np.nan
+        solution.lengths = np.full_like(solution.lengths, np.nan)
+        return solution
+
+    pipeline.solver.solve = poisoned
+    assert feed(pipeline, camera, frames[1], 66 * MS) == []
+    assert pipeline.counters['dropped_solver_error'] == 1
+    np.testing.assert_allclose(pipeline.solver.lengths, lengths, rtol=1e-9)
+    assert 'state restored' in log.text()
