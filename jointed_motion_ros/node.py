@@ -1,0 +1,358 @@
+"""
+The live node ``jointed_motion_node``: ROS messages in and out around one ``Pipeline``.
+
+The node only translates: messages become plain numbers for ``Pipeline.on_*``, the solved
+``FrameResult`` s become messages. It owns the ROS side of things: parameters (declared from
+the one table in ``parameters.py``), QoS, timers (diagnostics, periodic state save), the
+``~/reset`` service, clock jumps and shutdown. No callback lets an exception escape: it is
+logged (throttled) and counted.
+
+QoS (each overridable with ``qos_overrides.<topic>.<publisher|subscription>.<policy>``):
+``keypoints`` and ``reference_depth`` best effort, keep last 10 (sensor data; matches reliable
+and best-effort publishers, and 10 deep so pairing partners are not lost); ``camera_info``
+reliable, keep last 1; every output reliable, keep last 10.
+"""
+
+import math
+import time
+from typing import Any, Callable, Dict, List, Optional
+
+from jointed_motion_ros import conversions, visuals
+from jointed_motion_ros.errors import JointedMotionError, ParameterError
+from jointed_motion_ros.parameters import (check_values, config_from_values, NODE_NAME,
+                                           PARAMETERS, ParameterSpec, specs_by_name,
+                                           validate_value)
+from jointed_motion_ros.pipeline import FrameResult, Pipeline
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType, SetParametersResult)
+import rclpy
+from rclpy.clock import Clock, ClockType, JumpThreshold, TimeJump
+from rclpy.duration import Duration
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos_overriding_options import QoSOverridingOptions
+
+SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                        reliability=ReliabilityPolicy.BEST_EFFORT)
+CAMERA_INFO_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                             reliability=ReliabilityPolicy.RELIABLE)
+OUTPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                        reliability=ReliabilityPolicy.RELIABLE)
+LOG_THROTTLE_S = 5.0
+
+_ROS_TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
+              float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
+
+
+def descriptor_for(spec: ParameterSpec) -> ParameterDescriptor:
+    """Return the ROS ParameterDescriptor of a table entry."""
+    descriptor = ParameterDescriptor(
+        name=spec.name, type=_ROS_TYPES[spec.type], description=spec.description,
+        additional_constraints=spec.constraints(), read_only=spec.read_only)
+    if spec.range is not None and not spec.unset_zero:  # NaN (= unset) would fail a range
+        if spec.type is int:
+            descriptor.integer_range = [IntegerRange(
+                from_value=int(spec.range[0]), to_value=int(spec.range[1]), step=0)]
+        else:
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=float(spec.range[0]), to_value=float(spec.range[1]), step=0.0)]
+    return descriptor
+
+
+class JointedMotionNode(Node):
+    """Keypoints + reference depth + camera info in; joints, lengths, markers, diagnostics out."""
+
+    def __init__(self, node_name: str = NODE_NAME, **kwargs: Any) -> None:
+        """
+        Declare the parameters, build the pipeline and the ROS interfaces.
+
+        Raises ParameterError, SkeletonError or CameraError (all JointedMotionError) for a
+        configuration that cannot work, with the reason. ``kwargs`` go to ``rclpy.node.Node``.
+        """
+        super().__init__(node_name, **kwargs)
+        self._specs = specs_by_name()
+        self._callback_errors = 0
+        self._closed = False
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        try:
+            for spec in PARAMETERS:
+                self.declare_parameter(spec.name, spec.default, descriptor_for(spec))
+        except (InvalidParameterTypeException, InvalidParameterValueException) as error:
+            raise ParameterError(f'parameter refused: {error}') from None
+        values = self._parameter_values()
+        config = config_from_values(values)
+        self.pipeline = Pipeline(config, log=self._pipeline_log)
+        self._types = conversions.rclpy_message_types()
+        skeleton = self.pipeline.skeleton
+        self._part_start = [int(i) for i in skeleton.part_start]
+        self._part_end = [int(i) for i in skeleton.part_end]
+        self._last_result: Optional[FrameResult] = None
+        self._last_frame_id: Optional[str] = None
+        self._empty_frame_warned = False
+        self._publish_markers = bool(values['publish_markers'])
+        self._marker_scale = float(values['marker_scale'])
+
+        self._joints_pub = self._publisher(self._types.PoseArray, 'joints_3d')
+        self._lengths_pub = self._publisher(self._types.Float64MultiArray, 'part_lengths')
+        self._markers_pub = self._publisher(visuals.MarkerArray, 'skeleton_markers')
+        self._diagnostics_pub = self._publisher(visuals.DiagnosticArray, '/diagnostics')
+
+        from geometry_msgs.msg import PointStamped, PoseArray
+        from sensor_msgs.msg import CameraInfo
+        from std_srvs.srv import Trigger
+        self._inputs = {'keypoints': 0, 'reference_depth': 0, 'camera_info': 0}
+        self._keypoints_sub = self._subscription(PoseArray, 'keypoints', SENSOR_QOS,
+                                                 self._on_keypoints)
+        self._depth_sub = self._subscription(PointStamped, 'reference_depth', SENSOR_QOS,
+                                             self._on_depth)
+        self._camera_info_sub = self._subscription(CameraInfo, 'camera_info', CAMERA_INFO_QOS,
+                                                   self._on_camera_info)
+        self._reset_srv = self.create_service(Trigger, '~/reset', self._guard(self._on_reset))
+
+        backward_ns = max(1, int(round(config.time_jump_threshold * 1e9)))
+        self._jump_handle = self.get_clock().create_jump_callback(
+            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-backward_ns),
+                          on_clock_change=False),
+            post_callback=self._guard(self._on_clock_jump))
+
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._save_timer = None
+        self._diagnostics_timer = None
+        self._solved_at_save = self.pipeline.counters.get('frames_solved', 0)
+        self._rate_window = (time.monotonic(), dict(self._inputs))
+        self._drops_at_diagnostics = 0
+        self._restart_timers(values)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
+        self._log_start(config)
+
+    # ------------------------------------------------------------------------- set-up helpers
+
+    def _publisher(self, msg_type: Any, topic: str):
+        return self.create_publisher(
+            msg_type, topic, OUTPUT_QOS,
+            qos_overriding_options=QoSOverridingOptions.with_default_policies())
+
+    def _subscription(self, msg_type: Any, topic: str, qos: QoSProfile,
+                      callback: Callable[[Any], None]):
+        return self.create_subscription(
+            msg_type, topic, self._guard(callback), qos,
+            qos_overriding_options=QoSOverridingOptions.with_default_policies())
+
+    def _parameter_values(self) -> Dict[str, Any]:
+        return {spec.name: self.get_parameter(spec.name).value for spec in PARAMETERS}
+
+    def _log_start(self, config: Any) -> None:
+        skeleton = self.pipeline.skeleton
+        log = self.get_logger()
+        log.info(f'skeleton {skeleton.name!r}: {skeleton.num_joints} joints, '
+                 f'{skeleton.num_parts} parts; reference joint '
+                 f'{skeleton.joint_names[skeleton.reference]!r}; method {config.method!r}; '
+                 f'projection {config.projection!r}')
+        log.info(f'state file: {self.pipeline.state_status}')
+        if self.pipeline.camera_source == 'parameters':
+            log.info(f'camera: fx={config.fx:g} fy={config.fy:g} cx={config.cx:g} '
+                     f'cy={config.cy:g} from parameters until a camera_info arrives on '
+                     f'{self._camera_info_sub.topic_name}')
+        else:
+            log.info(f'camera: waiting for {self._camera_info_sub.topic_name} (no fallback '
+                     'fx, fy, cx, cy set)')
+        log.info(f'pairing {self._keypoints_sub.topic_name} with {self._depth_sub.topic_name} '
+                 f'within {config.sync_tolerance * 1e3:g} ms; publishing '
+                 f'{self._joints_pub.topic_name}, {self._lengths_pub.topic_name}, '
+                 f'{self._markers_pub.topic_name}; service '
+                 f'{self.get_fully_qualified_name()}/reset')
+
+    def _pipeline_log(self, level: str, message: str) -> None:
+        logger = self.get_logger()
+        {'debug': logger.debug, 'info': logger.info, 'warn': logger.warning,
+         'error': logger.error}.get(level, logger.info)(message)
+
+    def _guard(self, callback: Callable[..., Any]) -> Callable[..., Any]:
+        """Wrap a callback so that no exception escapes it: log (throttled) and count."""
+        name = getattr(callback, '__name__', 'callback')
+
+        def guarded(*args: Any) -> Any:
+            try:
+                return callback(*args)
+            except Exception as error:  # noqa: B902 (a callback must never raise)
+                self._callback_errors += 1
+                self.get_logger().error(
+                    f'{name} failed ({type(error).__name__}: {error}); input ignored '
+                    f'[{self._callback_errors} callback errors so far]',
+                    throttle_duration_sec=LOG_THROTTLE_S)
+                if name == '_on_reset' and len(args) == 2:
+                    response = args[1]
+                    response.success = False
+                    response.message = f'reset failed: {error}'
+                    return response
+                return None
+        guarded.__name__ = name
+        return guarded
+
+    # ------------------------------------------------------------------------- parameters
+
+    def _on_set_parameters(self, parameters: List[Parameter]) -> SetParametersResult:
+        """Refuse invalid values with a reason (called on declaration and on every set)."""
+        ours = [p for p in parameters if p.name in self._specs]
+        if not ours:
+            return SetParametersResult(successful=True)
+        try:
+            candidate = {}
+            for parameter in ours:
+                candidate[parameter.name] = validate_value(self._specs[parameter.name],
+                                                           parameter.value)
+            if all(self.has_parameter(spec.name) for spec in PARAMETERS):
+                check_values({**self._parameter_values(), **candidate})
+        except ParameterError as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        return SetParametersResult(successful=True)
+
+    def _after_set_parameters(self, parameters: List[Parameter]) -> None:
+        """Apply the parameters that may change at runtime."""
+        names = {p.name for p in parameters}
+        values = self._parameter_values()
+        self._publish_markers = bool(values['publish_markers'])
+        self._marker_scale = float(values['marker_scale'])
+        if names & {'state_save_period', 'diagnostics_period'}:
+            self._restart_timers(values)
+
+    def _restart_timers(self, values: Dict[str, Any]) -> None:
+        for timer in (self._save_timer, self._diagnostics_timer):
+            if timer is not None:
+                self.destroy_timer(timer)
+        self._save_timer = self._diagnostics_timer = None
+        if values['state_save_period'] > 0 and self.pipeline.state_path is not None:
+            self._save_timer = self.create_timer(
+                values['state_save_period'], self._guard(self._periodic_save),
+                clock=self._steady)
+        if values['diagnostics_period'] > 0:
+            self._diagnostics_timer = self.create_timer(
+                values['diagnostics_period'], self._guard(self.publish_diagnostics),
+                clock=self._steady)
+
+    # ------------------------------------------------------------------------- inputs
+
+    def _on_keypoints(self, msg: Any) -> None:
+        self._inputs['keypoints'] += 1
+        stamp_ns, frame_id, pixels, confidences = conversions.pose_array_to_keypoints(msg)
+        if not frame_id and not self._empty_frame_warned:
+            self._empty_frame_warned = True
+            self.get_logger().warning('keypoints have an empty header.frame_id: joints_3d '
+                                      'and skeleton_markers will have none either')
+        self._publish(self.pipeline.on_keypoints(stamp_ns, frame_id, pixels, confidences))
+
+    def _on_depth(self, msg: Any) -> None:
+        self._inputs['reference_depth'] += 1
+        stamp_ns, depth = conversions.point_stamped_to_depth(msg)
+        self._publish(self.pipeline.on_depth(stamp_ns, depth))
+
+    def _on_camera_info(self, msg: Any) -> None:
+        self._inputs['camera_info'] += 1
+        self.pipeline.on_camera_info(conversions.camera_info_to_data(msg))
+
+    def _on_clock_jump(self, jump: TimeJump) -> None:
+        self.get_logger().warning(
+            f'ROS clock jumped back by {-jump.delta.nanoseconds / 1e9:.3f} s '
+            '(bag looped or restarted?)')
+        self.pipeline.on_time_jump_back()
+
+    # ------------------------------------------------------------------------- outputs
+
+    def _publish(self, results: List[FrameResult]) -> None:
+        for result in results:
+            self._last_result = result
+            self._last_frame_id = result.frame_id
+            self._joints_pub.publish(conversions.joints_to_pose_array(
+                self._types, result.stamp_ns, result.frame_id, result.joints,
+                result.orientations))
+            self._lengths_pub.publish(conversions.lengths_to_multiarray(self._types,
+                                                                        result.lengths))
+            if self._publish_markers and self._markers_pub.get_subscription_count() > 0:
+                self._markers_pub.publish(visuals.skeleton_markers(
+                    result.stamp_ns, result.frame_id, result.joints, self._part_start,
+                    self._part_end, reference=self.pipeline.skeleton.reference,
+                    scale=self._marker_scale))
+
+    def publish_diagnostics(self) -> None:
+        """Publish /diagnostics: counters, drops, input rates, camera, per-part lengths."""
+        now = time.monotonic()
+        started, counts = self._rate_window
+        elapsed = max(now - started, 1e-9)
+        rates = {name: (self._inputs[name] - counts[name]) / elapsed for name in self._inputs}
+        self._rate_window = (now, dict(self._inputs))
+        counters = dict(self.pipeline.counters)
+        counters['callback_errors'] = self._callback_errors
+        drops = self.pipeline.frames_dropped + self._callback_errors
+        drops_in_period = drops - self._drops_at_diagnostics
+        self._drops_at_diagnostics = drops
+        solver = self.pipeline.solver
+        result = self._last_result
+        uncertainty = result.uncertainty if result is not None else \
+            [math.nan] * self.pipeline.skeleton.num_parts
+        self._diagnostics_pub.publish(visuals.diagnostics(
+            self.get_clock().now().nanoseconds, self.get_name(),
+            self.pipeline.skeleton.part_names, solver.lengths, solver.lower_bounds,
+            uncertainty, counters, rates, self.pipeline.camera_source,
+            self.pipeline.state_status, drops_in_period))
+
+    # ------------------------------------------------------------------------- control
+
+    def _on_reset(self, request: Any, response: Any) -> Any:
+        self.pipeline.reset()
+        self._last_result = None
+        if self._last_frame_id is not None:
+            self._markers_pub.publish(visuals.clear_markers(
+                self.get_clock().now().nanoseconds, self._last_frame_id))
+        saved = f'; state saved to {self.pipeline.state_path}' \
+            if self.pipeline.state_path is not None else ''
+        response.success = True
+        response.message = (f'forgot the lengths and lower bounds of '
+                            f'{self.pipeline.skeleton.num_parts} parts{saved}')
+        return response
+
+    def _periodic_save(self) -> None:
+        solved = self.pipeline.counters.get('frames_solved', 0)
+        if solved != self._solved_at_save:
+            self.pipeline.save_state()
+            self._solved_at_save = solved
+
+    def close(self) -> bool:
+        """Save the state one last time (once); return whether a state file was written."""
+        if self._closed:
+            return False
+        self._closed = True
+        return self.pipeline.save_state()
+
+
+def main(args: Optional[List[str]] = None) -> int:
+    """Run the node until SIGINT / SIGTERM; save the state; return the exit code."""
+    rclpy.init(args=args)  # rclpy's handlers turn SIGINT and SIGTERM into a clean shutdown
+    node: Optional[JointedMotionNode] = None
+    code = 0
+    try:
+        node = JointedMotionNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except JointedMotionError as error:
+        rclpy.logging.get_logger(NODE_NAME).fatal(f'cannot start: {error}')
+        code = 1
+    finally:
+        if node is not None:
+            saved = False
+            try:
+                saved = node.close()
+            finally:
+                name, path = node.get_name(), node.pipeline.state_path
+                node.destroy_node()  # before logging: its rosout publisher may be gone already
+            if saved:
+                rclpy.logging.get_logger(name).info(f'state saved to {path}')
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
