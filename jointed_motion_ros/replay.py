@@ -108,17 +108,27 @@ class ReplayError(BagError):
 # ------------------------------------------------------------------------------ parameters
 
 def parameter_values(params_files: Sequence[str], overrides: Sequence[str],
-                     node_name: str = NODE_NAME) -> Dict[str, Any]:
+                     node_name: str = NODE_NAME,
+                     ignored: Optional[List[str]] = None) -> Dict[str, Any]:
     """
     Merge params files (in order) and ``-p NAME:=VALUE`` overrides (in order, last wins).
 
     Reading and parsing are ``parameters.values_from_params_file`` and
-    ``parameters.parse_override``, the same rules as the node's.
+    ``parameters.parse_override``, the same rules as the node's. Names in a params file that
+    are not parameters of the node (``use_sim_time``, another tool's) are left out, as the node
+    leaves them undeclared, and appended to ``ignored``; an unknown ``-p`` name is kept, so that
+    validation refuses the typo.
     """
-    from jointed_motion_ros.parameters import parse_override, values_from_params_file
+    from jointed_motion_ros.parameters import parse_override, specs_by_name
+    from jointed_motion_ros.parameters import values_from_params_file
+    known = specs_by_name()
     values: Dict[str, Any] = {}
     for path in params_files:
-        values.update(values_from_params_file(path, node_name))
+        for name, value in values_from_params_file(path, node_name).items():
+            if name in known:
+                values[name] = value
+            elif ignored is not None and name not in ignored:
+                ignored.append(name)
     for item in overrides:
         name, value = parse_override(item)
         values[name] = value
@@ -315,12 +325,12 @@ class _Progress:
     """A line on a stream every few seconds of wall time (never per frame)."""
 
     def __init__(self, stream: Optional[TextIO], total: int,
-                 interval_s: float = PROGRESS_INTERVAL_S) -> None:
+                 interval_s: Optional[float] = None) -> None:
         self.stream = stream
         self.total = max(total, 1)
-        self.interval_s = interval_s
+        self.interval_s = PROGRESS_INTERVAL_S if interval_s is None else interval_s
         self.start = time.monotonic()
-        self.next = self.start + interval_s
+        self.next = self.start + self.interval_s
 
     def tick(self, done: int, frames: int, solved: int) -> None:
         now = time.monotonic()
@@ -354,13 +364,14 @@ def _warning_printer(stream: Optional[TextIO], verbose: bool) -> Callable[[str, 
 def replay(input_bag: str, output_bag: str, values: Dict[str, Any],
            topics: Optional[Topics] = None, output_storage: Optional[str] = None,
            progress: Optional[TextIO] = None, warnings: Optional[TextIO] = None,
-           verbose: bool = False) -> ReplaySummary:
+           verbose: bool = False, ignored: Sequence[str] = ()) -> ReplaySummary:
     """
     Replay ``input_bag`` through the Pipeline into a new ``output_bag``.
 
     ``values`` are parameter values (as from :func:`parameter_values`), validated by
     ``parameters.config_from_values``. Progress lines go to ``progress``, pipeline warnings to
-    ``warnings`` (None: silent). Raises ReplayError (with its exit code) or ParameterError.
+    ``warnings`` (None: silent); ``ignored`` names params file entries left out (noted in the
+    summary). Raises ReplayError (with its exit code) or ParameterError.
     """
     from rosbags.typesys import get_typestore, Stores
     from jointed_motion_ros.parameters import config_from_values
@@ -380,6 +391,9 @@ def replay(input_bag: str, output_bag: str, values: Dict[str, Any],
     reader = _open_reader(source)
     try:
         notes: List[str] = []
+        if ignored:
+            notes.append('params file entries that are not parameters of the node, ignored: '
+                         + ', '.join(ignored))
         roles = _select_connections(reader, topics, source, notes)
         storage = output_storage or input_storage(source)
         typestore = get_typestore(Stores.ROS2_JAZZY)
@@ -544,12 +558,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = build_parser().parse_args(argv)
     stderr = sys.stderr
     try:
-        values = parameter_values(args.params_file, args.params, args.node_name)
+        ignored: List[str] = []
+        values = parameter_values(args.params_file, args.params, args.node_name, ignored)
         summary = replay(args.input_bag, args.output_bag, values,
                          Topics(args.keypoints_topic, args.depth_topic, args.camera_info_topic),
                          output_storage=args.output_storage,
                          progress=None if args.quiet else stderr,
-                         warnings=None if args.quiet else stderr, verbose=args.verbose)
+                         warnings=None if args.quiet else stderr, verbose=args.verbose,
+                         ignored=ignored)
     except ReplayError as error:
         return _fail(error.exit_code, str(error))
     except ParameterError as error:
