@@ -15,7 +15,7 @@ from pathlib import Path
 import shutil
 import sys
 import time
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, TextIO
 
 from jointed_motion_ros.bagfile import read_output_bag, write_input_bag
 from jointed_motion_ros.errors import JointedMotionError
@@ -189,8 +189,9 @@ def make_bags(bag_dir: Path, skeleton: Skeleton, truth: np.ndarray, frames: int,
 
 
 def run_demo(output: Path, frames: int = 600, motion: str = 'mixed', seed: int = 0,
-             stream=sys.stdout) -> Dict[str, Path]:
+             stream: Optional[TextIO] = None) -> Dict[str, Path]:
     """Run the whole demo into ``output``; return the files written (name -> path)."""
+    stream = sys.stdout if stream is None else stream
     started = time.monotonic()
     skeleton = load_skeleton(SKELETON)
     truth = truth_lengths(skeleton)
