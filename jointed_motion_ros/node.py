@@ -166,9 +166,16 @@ class JointedMotionNode(Node):
                  f'{self.get_fully_qualified_name()}/reset')
 
     def _pipeline_log(self, level: str, message: str) -> None:
+        # one call site per severity: rclpy refuses a call site whose severity changes
         logger = self.get_logger()
-        {'debug': logger.debug, 'info': logger.info, 'warn': logger.warning,
-         'error': logger.error}.get(level, logger.info)(message)
+        if level == 'debug':
+            logger.debug(message)
+        elif level == 'warn':
+            logger.warning(message)
+        elif level == 'error':
+            logger.error(message)
+        else:
+            logger.info(message)
 
     def _guard(self, callback: Callable[..., Any]) -> Callable[..., Any]:
         """Wrap a callback so that no exception escapes it: log (throttled) and count."""

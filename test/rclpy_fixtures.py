@@ -1,0 +1,220 @@
+"""
+Shared rclpy test helpers: an isolated DDS domain, a peer node that talks to the node.
+
+Importing this module picks a ROS_DOMAIN_ID of this test process's own (from its pid) and
+keeps discovery on this machine, before any rclpy context exists. Every wait is bounded.
+"""
+
+import os
+import time
+from typing import Any, Callable, Dict, List, Optional, Sequence
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PointStamped, Pose, PoseArray
+import numpy as np
+from rcl_interfaces.msg import Log
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import CameraInfo
+from std_msgs.msg import Float64MultiArray
+from visualization_msgs.msg import MarkerArray
+
+# rcl reads these when a context is initialised, so setting them on import is early enough.
+os.environ['ROS_DOMAIN_ID'] = str(1 + os.getpid() % 100)
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+
+NODE = 'jointed_motion_node'
+WIDTH, HEIGHT, F, CX, CY = 1280, 720, 1000.0, 640.0, 360.0
+RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                      reliability=ReliabilityPolicy.RELIABLE)
+ROSOUT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                    reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def stamp(ns: int) -> Time:
+    """Return a builtin_interfaces/Time for integer nanoseconds."""
+    sec, nanosec = divmod(int(ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def project(joints: np.ndarray, f: float = F, cx: float = CX, cy: float = CY) -> np.ndarray:
+    """Pinhole projection (no distortion) of (J, 3) optical-frame points to (J, 2) pixels."""
+    joints = np.asarray(joints, dtype=float)
+    return np.column_stack([f * joints[:, 0] / joints[:, 2] + cx,
+                            f * joints[:, 1] / joints[:, 2] + cy])
+
+
+def keypoints_msg(stamp_ns: int, pixels: np.ndarray, confidences: Optional[Sequence] = None,
+                  frame_id: str = 'camera_optical_frame') -> PoseArray:
+    """Return the keypoints PoseArray: x = u, y = v, z = confidence."""
+    pixels = np.asarray(pixels, dtype=float)
+    if confidences is None:
+        confidences = np.ones(len(pixels))
+    msg = PoseArray()
+    msg.header.stamp = stamp(stamp_ns)
+    msg.header.frame_id = frame_id
+    poses = []
+    for (u, v), c in zip(pixels.tolist(), list(confidences)):
+        pose = Pose()
+        pose.position.x, pose.position.y, pose.position.z = u, v, float(c)
+        poses.append(pose)
+    msg.poses = poses
+    return msg
+
+
+def depth_msg(stamp_ns: int, depth: float, frame_id: str = 'camera_optical_frame'):
+    """Return the reference_depth PointStamped (point.z = depth)."""
+    msg = PointStamped()
+    msg.header.stamp = stamp(stamp_ns)
+    msg.header.frame_id = frame_id
+    msg.point.z = float(depth)
+    return msg
+
+
+def camera_info_msg(frame_id: str = 'camera_optical_frame') -> CameraInfo:
+    """Return an undistorted pinhole CameraInfo (f, cx, cy above)."""
+    msg = CameraInfo()
+    msg.header.frame_id = frame_id
+    msg.width, msg.height = WIDTH, HEIGHT
+    msg.distortion_model = 'plumb_bob'
+    msg.d = [0.0] * 5
+    msg.k = [F, 0.0, CX, 0.0, F, CY, 0.0, 0.0, 1.0]
+    msg.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    msg.p = [F, 0.0, CX, 0.0, 0.0, F, CY, 0.0, 0.0, 0.0, 1.0, 0.0]
+    return msg
+
+
+def joints_of(msg: PoseArray) -> np.ndarray:
+    """Return the (J, 3) positions of a joints_3d message."""
+    return np.array([(p.position.x, p.position.y, p.position.z) for p in msg.poses])
+
+
+def diagnostic_values(array: DiagnosticArray, suffix: str = ': solver') -> Dict[str, str]:
+    """Return the key/values (plus 'level' and 'message') of the status named ``*suffix``."""
+    for status in array.status:
+        if status.name.endswith(suffix):
+            values = {item.key: item.value for item in status.values}
+            values['level'] = status.level
+            values['message'] = status.message
+            return values
+    return {}
+
+
+class Peer:
+    """A test node that feeds the node under test and records everything it says."""
+
+    def __init__(self, context: Any, keypoints: str = '/keypoints',
+                 reference_depth: str = '/reference_depth', camera_info: str = '/camera_info',
+                 joints_3d: str = '/joints_3d', part_lengths: str = '/part_lengths',
+                 node_name: str = NODE) -> None:
+        """Create the peer node and its executor in ``context``."""
+        self.context = context
+        self.node_name = node_name
+        self.node = rclpy.create_node('jointed_motion_test_peer', context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        node = self.node
+        self.keypoints_pub = node.create_publisher(PoseArray, keypoints, RELIABLE)
+        self.depth_pub = node.create_publisher(PointStamped, reference_depth, RELIABLE)
+        self.camera_info_pub = node.create_publisher(CameraInfo, camera_info, RELIABLE)
+        self.clock_pub = node.create_publisher(ClockMsg, '/clock', RELIABLE)
+        self.joints: List[PoseArray] = []
+        self.lengths: List[Float64MultiArray] = []
+        self.diagnostics: List[DiagnosticArray] = []
+        self.markers: List[MarkerArray] = []
+        self.logs: List[Log] = []
+        self._subs = [
+            node.create_subscription(PoseArray, joints_3d, self.joints.append, RELIABLE),
+            node.create_subscription(Float64MultiArray, part_lengths, self.lengths.append,
+                                     RELIABLE),
+            node.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append,
+                                     RELIABLE),
+            node.create_subscription(MarkerArray, '/skeleton_markers', self.markers.append,
+                                     RELIABLE),
+            node.create_subscription(Log, '/rosout', self._on_log, ROSOUT),
+        ]
+
+    def _on_log(self, msg: Log) -> None:
+        if msg.name == self.node_name or msg.name.startswith(self.node_name + '.'):
+            self.logs.append(msg)
+
+    def add(self, node: Any) -> None:
+        """Spin ``node`` (an in-process node under test) too."""
+        self.executor.add_node(node)
+
+    def spin_for(self, seconds: float) -> None:
+        """Spin for ``seconds``."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def spin_until(self, predicate: Callable[[], bool], timeout: float = 10.0) -> bool:
+        """Spin until ``predicate()`` holds or ``timeout`` passes; return whether it held."""
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > deadline:
+                return False
+            self.executor.spin_once(timeout_sec=0.02)
+        return True
+
+    def wait_connected(self, timeout: float = 15.0) -> None:
+        """Wait until the node under test and the peer see each other on every topic."""
+        def connected() -> bool:
+            return (self.keypoints_pub.get_subscription_count() > 0 and
+                    self.depth_pub.get_subscription_count() > 0 and
+                    self.camera_info_pub.get_subscription_count() > 0 and
+                    all(sub.get_publisher_count() > 0 for sub in self._subs[:2]))
+        assert self.spin_until(connected, timeout), 'node under test never connected'
+
+    def log_text(self) -> str:
+        """Return everything the node under test logged so far, one line each."""
+        return '\n'.join(msg.msg for msg in self.logs)
+
+    def wait_log(self, text: str, timeout: float = 5.0) -> str:
+        """Wait for a log line of the node containing ``text``; return it (assert it came)."""
+        def found() -> Optional[str]:
+            return next((msg.msg for msg in self.logs if text in msg.msg), None)
+        self.spin_until(lambda: found() is not None, timeout)
+        line = found()
+        assert line is not None, f'no log line with {text!r}; logged:\n{self.log_text()}'
+        return line
+
+    def send_camera_info(self) -> None:
+        """Publish the test CameraInfo."""
+        self.camera_info_pub.publish(camera_info_msg())
+
+    def send_frame(self, stamp_ns: int, joints: np.ndarray, reference: int = 0,
+                   depth: Optional[float] = None, depth_stamp_ns: Optional[int] = None,
+                   pixels: Optional[np.ndarray] = None,
+                   confidences: Optional[Sequence] = None) -> None:
+        """Publish a keypoints frame projected from ``joints`` and the reference depth."""
+        if pixels is None:
+            pixels = project(joints)
+        self.keypoints_pub.publish(keypoints_msg(stamp_ns, pixels, confidences))
+        self.depth_pub.publish(depth_msg(
+            stamp_ns if depth_stamp_ns is None else depth_stamp_ns,
+            float(joints[reference][2]) if depth is None else depth))
+
+    def solve(self, stamp_ns: int, joints: np.ndarray, reference: int = 0,
+              timeout: float = 5.0, **kwargs: Any) -> PoseArray:
+        """Send a frame and wait for its joints_3d (and part_lengths); return joints_3d."""
+        def answered() -> bool:
+            return any(self._ns(m) == stamp_ns for m in self.joints) and \
+                len(self.lengths) >= len(self.joints)
+        self.send_frame(stamp_ns, joints, reference, **kwargs)
+        assert self.spin_until(answered, timeout), \
+            f'no joints_3d for the frame at {stamp_ns} ns; logged:\n{self.log_text()}'
+        return next(m for m in self.joints if self._ns(m) == stamp_ns)
+
+    @staticmethod
+    def _ns(msg: Any) -> int:
+        return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+    def destroy(self) -> None:
+        """Destroy the peer node and its executor."""
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
