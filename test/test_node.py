@@ -231,7 +231,8 @@ def test_unpaired_frames_are_dropped_and_counted(ros):
     node = ros.start()
     truth = side_on_pose()
     for i in range(3):  # every depth 50 ms after its keypoints: tolerance is 5 ms
-        ros.peer.send_frame((10 + i) * SECOND, truth, depth_stamp_ns=(10 + i) * SECOND + 50_000_000)
+        stamp = (10 + i) * SECOND
+        ros.peer.send_frame(stamp, truth, depth_stamp_ns=stamp + 50_000_000)
     ros.peer.spin_for(0.5)
     assert ros.peer.joints == []
     assert node.pipeline.counters['dropped_unpaired_keypoints'] >= 2
