@@ -1,0 +1,147 @@
+"""The installed executables, found and started the way ``ros2 run`` does, talked to over DDS."""
+
+import glob
+import os
+from pathlib import Path
+import signal
+import subprocess
+
+from ament_index_python.packages import get_package_prefix, PackageNotFoundError
+from jointed_motion_ros.skeleton import load_skeleton
+import numpy as np
+from poses import random_pose
+import pytest
+import rclpy
+from rclpy_fixtures import joints_of, Peer
+import yaml
+
+PACKAGE = 'jointed_motion_ros'
+SECOND = 1_000_000_000
+SKELETON = load_skeleton('h36m17')
+LENGTHS = np.random.default_rng(17).uniform(0.15, 0.4, size=SKELETON.num_parts)
+
+
+def installed(executable: str) -> Path:
+    """Return lib/<package>/<executable> of the installed package (fail, not skip, if absent)."""
+    try:
+        prefix = get_package_prefix(PACKAGE)
+    except PackageNotFoundError:
+        pytest.fail(f'package {PACKAGE!r} is not installed in any AMENT_PREFIX_PATH prefix '
+                    f'({os.environ.get("AMENT_PREFIX_PATH", "unset")!r}): run scripts/test.sh, '
+                    'or colcon build and source install/setup.bash first')
+    path = Path(prefix) / 'lib' / PACKAGE / executable
+    assert path.is_file() and os.access(path, os.X_OK), \
+        f'{executable} is not installed as an executable at {path}'
+    return path
+
+
+def environment() -> dict:
+    """Return the environment a sourced install gives: its site-packages first on PYTHONPATH."""
+    env = dict(os.environ)
+    prefix = get_package_prefix(PACKAGE)
+    site = glob.glob(os.path.join(prefix, 'lib', 'python3*', 'site-packages'))
+    env['PYTHONPATH'] = os.pathsep.join(site + [env.get('PYTHONPATH', '')]).rstrip(os.pathsep)
+    env['PYTHONUNBUFFERED'] = '1'
+    env['RCUTILS_COLORIZED_OUTPUT'] = '0'
+    return env
+
+
+class Running:
+    """The node as a subprocess, its output in a file; always stopped at the end."""
+
+    def __init__(self, tmp_path: Path, *ros_args: str) -> None:
+        """Start ``jointed_motion_node --ros-args <ros_args>``."""
+        self.output_path = tmp_path / 'node-output.txt'
+        self._output = open(self.output_path, 'w')
+        self.process = subprocess.Popen(
+            [str(installed('jointed_motion_node')), '--ros-args', *ros_args],
+            stdout=self._output, stderr=subprocess.STDOUT, env=environment(),
+            cwd=str(tmp_path))
+
+    def output(self) -> str:
+        """Return what the node printed so far."""
+        self._output.flush()
+        return self.output_path.read_text()
+
+    def stop(self, signum: int, timeout: float = 15.0) -> int:
+        """Send ``signum`` and return the exit code (fail if it does not exit in time)."""
+        self.process.send_signal(signum)
+        try:
+            return self.process.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f'node did not exit within {timeout} s of signal {signum}:\n'
+                        + self.output())
+
+    def close(self) -> None:
+        """Kill the node if it still runs."""
+        if self.process.poll() is None:
+            self.process.kill()
+            self.process.wait(timeout=10.0)
+        self._output.close()
+
+
+@pytest.fixture
+def peer():
+    """Yield a peer node in its own context, speaking to the remapped topics."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    helper = Peer(context, keypoints='/test/keypoints', reference_depth='/test/depth',
+                  joints_3d='/test/joints_3d')
+    try:
+        yield helper
+    finally:
+        helper.destroy()
+        rclpy.try_shutdown(context=context)
+
+
+def test_both_executables_are_installed_where_ros2_run_finds_them():
+    node = installed('jointed_motion_node')
+    replay = installed('jointed_motion_replay')
+    assert node.parent == replay.parent
+
+
+def test_replay_executable_runs():
+    result = subprocess.run([str(installed('jointed_motion_replay')), '--help'],
+                            capture_output=True, text=True, env=environment(), timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert '--params-file' in result.stdout
+
+
+@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_node_answers_on_remapped_topics_and_saves_state_on_signal(tmp_path, peer, signum):
+    state_file = tmp_path / 'state.yaml'
+    node = Running(tmp_path, '-p', 'method:=seed', '-p', f'state_file:={state_file}',
+                   '-p', 'state_save_period:=0.0',
+                   '-r', 'keypoints:=/test/keypoints', '-r', 'reference_depth:=/test/depth',
+                   '-r', 'joints_3d:=/test/joints_3d')
+    try:
+        peer.wait_connected(timeout=30.0)
+        peer.wait_log('pairing /test/keypoints with /test/depth', timeout=10.0)
+        peer.send_camera_info()
+        peer.wait_log('camera_info received')
+        truth = random_pose(SKELETON, LENGTHS, np.random.default_rng(3),
+                            side_on=tuple(range(SKELETON.num_parts)))
+        np.testing.assert_allclose(joints_of(peer.solve(10 * SECOND, truth)), truth, atol=1e-6)
+        assert peer.spin_until(lambda: peer.lengths)
+        np.testing.assert_allclose(peer.lengths[-1].data, LENGTHS, rtol=1e-6)
+        assert not state_file.exists()  # no periodic saves: written at shutdown
+        code = node.stop(signum)
+        assert code == 0, f'exit code {code}:\n{node.output()}'
+        assert state_file.exists(), node.output()
+        saved = yaml.safe_load(state_file.read_text())
+        np.testing.assert_allclose(saved['solver']['lengths'], LENGTHS, rtol=1e-6)
+        assert 'state saved to' in node.output()
+    finally:
+        node.close()
+
+
+def test_unknown_skeleton_exits_1_with_the_reason(tmp_path):
+    node = Running(tmp_path, '-p', 'skeleton:=no_such_model', '-p', "state_file:=''")
+    try:
+        code = node.process.wait(timeout=60.0)
+        output = node.output()
+        assert code == 1, output
+        assert 'cannot start' in output and 'no_such_model' in output
+        assert 'Traceback' not in output
+    finally:
+        node.close()
