@@ -17,6 +17,7 @@ import math
 import time
 from typing import Any, Callable, Dict, List, Optional
 
+from geometry_msgs.msg import PointStamped, PoseArray
 from jointed_motion_ros import conversions, visuals
 from jointed_motion_ros.errors import JointedMotionError, ParameterError
 from jointed_motion_ros.parameters import (check_values, config_from_values, NODE_NAME,
@@ -33,18 +34,24 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.qos_overriding_options import QoSOverridingOptions
+from rclpy.qos_overriding_options import InvalidQosOverridesError, QoSOverridingOptions
+from sensor_msgs.msg import CameraInfo
+from std_srvs.srv import Trigger
 
-SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                        reliability=ReliabilityPolicy.BEST_EFFORT)
-CAMERA_INFO_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                             reliability=ReliabilityPolicy.RELIABLE)
-OUTPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                        reliability=ReliabilityPolicy.RELIABLE)
+# (reliability, depth) defaults; a fresh QoSProfile per entity, because rclpy applies the
+# qos_overrides parameters to the profile object it is given, in place.
+SENSOR_QOS = (ReliabilityPolicy.BEST_EFFORT, 10)
+CAMERA_INFO_QOS = (ReliabilityPolicy.RELIABLE, 1)
+OUTPUT_QOS = (ReliabilityPolicy.RELIABLE, 10)
 LOG_THROTTLE_S = 5.0
 
 _ROS_TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
               float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
+
+
+def _profile(defaults: tuple) -> QoSProfile:
+    reliability, depth = defaults
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=reliability)
 
 
 def descriptor_for(spec: ParameterSpec) -> ParameterDescriptor:
@@ -100,9 +107,6 @@ class JointedMotionNode(Node):
         self._markers_pub = self._publisher(visuals.MarkerArray, 'skeleton_markers')
         self._diagnostics_pub = self._publisher(visuals.DiagnosticArray, '/diagnostics')
 
-        from geometry_msgs.msg import PointStamped, PoseArray
-        from sensor_msgs.msg import CameraInfo
-        from std_srvs.srv import Trigger
         self._inputs = {'keypoints': 0, 'reference_depth': 0, 'camera_info': 0}
         self._keypoints_sub = self._subscription(PoseArray, 'keypoints', SENSOR_QOS,
                                                  self._on_keypoints)
@@ -113,6 +117,8 @@ class JointedMotionNode(Node):
         self._reset_srv = self.create_service(Trigger, '~/reset', self._guard(self._on_reset))
 
         backward_ns = max(1, int(round(config.time_jump_threshold * 1e9)))
+        self._jump_ns = backward_ns
+        self._last_input_ns: Optional[int] = None
         self._jump_handle = self.get_clock().create_jump_callback(
             JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-backward_ns),
                           on_clock_change=False),
@@ -131,15 +137,21 @@ class JointedMotionNode(Node):
     # ------------------------------------------------------------------------- set-up helpers
 
     def _publisher(self, msg_type: Any, topic: str):
-        return self.create_publisher(
-            msg_type, topic, OUTPUT_QOS,
-            qos_overriding_options=QoSOverridingOptions.with_default_policies())
+        try:
+            return self.create_publisher(
+                msg_type, topic, _profile(OUTPUT_QOS),
+                qos_overriding_options=QoSOverridingOptions.with_default_policies())
+        except (InvalidQosOverridesError, RuntimeError, InvalidParameterTypeException) as error:
+            raise ParameterError(f'QoS override for {topic} refused: {error}') from None
 
-    def _subscription(self, msg_type: Any, topic: str, qos: QoSProfile,
+    def _subscription(self, msg_type: Any, topic: str, qos: tuple,
                       callback: Callable[[Any], None]):
-        return self.create_subscription(
-            msg_type, topic, self._guard(callback), qos,
-            qos_overriding_options=QoSOverridingOptions.with_default_policies())
+        try:
+            return self.create_subscription(
+                msg_type, topic, self._guard(callback), _profile(qos),
+                qos_overriding_options=QoSOverridingOptions.with_default_policies())
+        except (InvalidQosOverridesError, RuntimeError, InvalidParameterTypeException) as error:
+            raise ParameterError(f'QoS override for {topic} refused: {error}') from None
 
     def _parameter_values(self) -> Dict[str, Any]:
         return {spec.name: self.get_parameter(spec.name).value for spec in PARAMETERS}
@@ -245,6 +257,7 @@ class JointedMotionNode(Node):
     def _on_keypoints(self, msg: Any) -> None:
         self._inputs['keypoints'] += 1
         stamp_ns, frame_id, pixels, confidences = conversions.pose_array_to_keypoints(msg)
+        self._last_input_ns = stamp_ns
         if not frame_id and not self._empty_frame_warned:
             self._empty_frame_warned = True
             self.get_logger().warning('keypoints have an empty header.frame_id: joints_3d '
@@ -254,6 +267,7 @@ class JointedMotionNode(Node):
     def _on_depth(self, msg: Any) -> None:
         self._inputs['reference_depth'] += 1
         stamp_ns, depth = conversions.point_stamped_to_depth(msg)
+        self._last_input_ns = stamp_ns
         self._publish(self.pipeline.on_depth(stamp_ns, depth))
 
     def _on_camera_info(self, msg: Any) -> None:
@@ -261,10 +275,16 @@ class JointedMotionNode(Node):
         self.pipeline.on_camera_info(conversions.camera_info_to_data(msg))
 
     def _on_clock_jump(self, jump: TimeJump) -> None:
+        """Clear pairing and tracking, unless the input stamps already went back with it."""
+        now_ns = self.get_clock().now().nanoseconds
+        already = self._last_input_ns is not None and \
+            self._last_input_ns <= now_ns + self._jump_ns
         self.get_logger().warning(
             f'ROS clock jumped back by {-jump.delta.nanoseconds / 1e9:.3f} s '
-            '(bag looped or restarted?)')
-        self.pipeline.on_time_jump_back()
+            '(bag looped or restarted?)' +
+            ('; the input stamps went back already' if already else ''))
+        if not already:
+            self.pipeline.on_time_jump_back()
 
     # ------------------------------------------------------------------------- outputs
 

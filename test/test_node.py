@@ -10,6 +10,7 @@ from poses import random_pose
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
+from rclpy.qos import ReliabilityPolicy
 from rclpy_fixtures import diagnostic_values, joints_of, Peer, project
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
@@ -314,6 +315,21 @@ def test_clock_jumping_back_is_logged_and_resets_tracking(ros):
     ros.peer.solve(10 * SECOND, side_on_pose())
 
 
+def test_clock_jump_after_the_stamps_went_back_resets_only_once(ros):
+    node = ros.start(use_sim_time=True)
+    assert ros.peer.spin_until(lambda: ros.peer.clock_pub.get_subscription_count() > 0)
+    ros.peer.clock_pub.publish(Clock(clock=rclpy.time.Time(seconds=100).to_msg()))
+    assert ros.peer.spin_until(lambda: node.get_clock().now().nanoseconds == 100 * SECOND)
+    truth = side_on_pose()
+    ros.peer.solve(100 * SECOND, truth)
+    ros.peer.solve(10 * SECOND, truth)  # the bag looped: stamps first ...
+    assert node.pipeline.counters['time_jumps_back'] == 1
+    ros.peer.clock_pub.publish(Clock(clock=rclpy.time.Time(seconds=10).to_msg()))  # ... clock
+    ros.peer.wait_log('the input stamps went back already')
+    assert node.pipeline.counters['time_jumps_back'] == 1
+    ros.peer.solve(11 * SECOND, truth)
+
+
 def test_an_exception_in_a_callback_is_contained(ros, monkeypatch):
     node = ros.start()
 
@@ -372,3 +388,36 @@ def test_parameters_have_descriptors(ros):
     assert node.describe_parameter('skeleton').description
     assert node.has_parameter('qos_overrides./keypoints.subscription.reliability')
     assert node.has_parameter('qos_overrides./joints_3d.publisher.depth')
+    assert node._keypoints_sub.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert node._camera_info_sub.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+
+
+def test_qos_can_be_overridden_by_parameters(ros):
+    node = ros.start(connect=False, camera_info=False, **{
+        'qos_overrides./keypoints.subscription.reliability': 'reliable',
+        'qos_overrides./keypoints.subscription.depth': 50,
+        'qos_overrides./joints_3d.publisher.reliability': 'best_effort'})
+    assert node._keypoints_sub.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+    assert node._keypoints_sub.qos_profile.depth == 50
+    assert node._joints_pub.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+    # only where asked: the profiles are not shared
+    assert node._depth_sub.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert node._depth_sub.qos_profile.depth == 10
+    assert node._lengths_pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+
+
+def test_invalid_qos_override_is_refused_with_the_reason(ros):
+    with pytest.raises(ParameterError, match='QoS override for keypoints refused'):
+        ros.start(connect=False, camera_info=False,
+                  **{'qos_overrides./keypoints.subscription.reliability': 'sometimes'})
+
+
+def test_default_method_robust_runs(ros):
+    node = ros.start(method='robust')
+    assert node.pipeline.solver.method == 'robust'
+    truth = side_on_pose()
+    for i in range(5):
+        msg = ros.peer.solve(10 * SECOND + i * SECOND // 30, truth)
+    joints = joints_of(msg)
+    assert np.isfinite(joints[SKELETON.reference]).all()
+    np.testing.assert_allclose(joints[SKELETON.reference], truth[SKELETON.reference], atol=1e-6)
