@@ -343,3 +343,25 @@ def test_arrays_are_int():
         assert a.dtype.kind == 'i'
     assert isinstance(s.parent_part[0], int)
     assert np.all(s.part_start[list(s.topdown)] >= 0)
+
+
+def test_builtins_found_in_an_installed_prefix(tmp_path):
+    """A colcon/pip install: module in lib/python3.X/site-packages, models in share/."""
+    import shutil
+    import subprocess
+    import sys
+    repo = Path(__file__).resolve().parent.parent
+    package = tmp_path / 'lib' / 'python3.11' / 'site-packages' / 'jointed_motion_ros'
+    package.mkdir(parents=True)
+    for name in ('__init__.py', 'errors.py', 'skeleton.py'):
+        shutil.copy(repo / 'jointed_motion_ros' / name, package / name)
+    share = tmp_path / 'share' / 'jointed_motion_ros' / 'config' / 'skeletons'
+    share.mkdir(parents=True)
+    for model in (repo / 'config' / 'skeletons').glob('*.yaml'):
+        shutil.copy(model, share / model.name)
+    env = {'PATH': '/usr/bin:/bin', 'PYTHONPATH': str(package.parent)}
+    code = ('from jointed_motion_ros.skeleton import builtin_skeleton_dir, load_skeleton; '
+            'print(builtin_skeleton_dir()); print(load_skeleton("body25").num_parts)')
+    out = subprocess.run([sys.executable, '-c', code], env=env, cwd=tmp_path,
+                         capture_output=True, text=True, check=True).stdout.split()
+    assert out == [str(share), '24']
