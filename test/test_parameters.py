@@ -45,7 +45,8 @@ def test_every_spec_is_well_formed():
 def test_params_yaml_lists_exactly_the_table():
     document = yaml.safe_load(PARAMS_YAML.read_text(encoding='utf-8'))
     assert list(document) == ['jointed_motion_node']
-    values = document['jointed_motion_node']['ros__parameters']
+    assert list(document['jointed_motion_node']) == ['ros__parameters']
+    values = parameters.values_from_params_file(str(PARAMS_YAML))  # nested keys flattened
     assert list(values) == [spec.name for spec in parameters.PARAMETERS]
     for spec in parameters.PARAMETERS:
         value = values[spec.name]
