@@ -5,7 +5,8 @@ Modelled on image_geometry's ``PinholeCameraModel`` (vision_opencv), in plain nu
 
 - Binning and ROI are handled as image_geometry does: binning divides the focal lengths and
   the principal point of K and P, the ROI offset is subtracted from the principal point first.
-  Binning 0 means 1; an all-zero ROI means the full image.
+  Binning 0 means 1; an all-zero ROI means the full image. ``roi_do_rectify`` is not used
+  (as in image_geometry's Python model): the ROI only shifts the principal point.
 - By default keypoints are *raw* pixels of the (distorted) image the detector ran on: they are
   undistorted with K and D (``plumb_bob``, ``rational_polynomial``, ``equidistant``) by an
   iterative inverse run to convergence (Newton, ~1e-15 in normalised coordinates).
