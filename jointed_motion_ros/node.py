@@ -83,12 +83,14 @@ class JointedMotionNode(Node):
         self._specs = specs_by_name()
         self._callback_errors = 0
         self._closed = False
+        self._declared = False  # cross-parameter checks start once every one is declared
         self.add_on_set_parameters_callback(self._on_set_parameters)
         try:
             for spec in PARAMETERS:
                 self.declare_parameter(spec.name, spec.default, descriptor_for(spec))
         except (InvalidParameterTypeException, InvalidParameterValueException) as error:
             raise ParameterError(f'parameter refused: {error}') from None
+        self._declared = True
         values = self._parameter_values()
         config = config_from_values(values)
         self.pipeline = Pipeline(config, log=self._pipeline_log)
@@ -223,7 +225,7 @@ class JointedMotionNode(Node):
             for parameter in ours:
                 candidate[parameter.name] = validate_value(self._specs[parameter.name],
                                                            parameter.value)
-            if all(self.has_parameter(spec.name) for spec in PARAMETERS):
+            if self._declared:
                 check_values({**self._parameter_values(), **candidate})
         except ParameterError as error:
             return SetParametersResult(successful=False, reason=str(error))
@@ -323,7 +325,7 @@ class JointedMotionNode(Node):
             self.get_clock().now().nanoseconds, self.get_name(),
             self.pipeline.skeleton.part_names, solver.lengths, solver.lower_bounds,
             uncertainty, counters, rates, self.pipeline.camera_source,
-            self.pipeline.state_status, drops_in_period))
+            self.pipeline.state_status, drops_in_period, hardware_id=self._last_frame_id or ''))
 
     # ------------------------------------------------------------------------- control
 

@@ -356,7 +356,7 @@ def test_unknown_skeleton_is_refused_with_the_reason_and_others_still_start(ros)
     ({'method': 'magic'}, 'method must be one of seed, robust'),
     ({'sync_tolerance': -1.0}, 'sync_tolerance'),
     ({'fx': 1000}, "expecting type 'DOUBLE'|DOUBLE"),
-    ({'fx': 1000.0}, 'must be set together'),
+    ({'fx': 1000.0}, '^fallback intrinsics fx, fy, cx, cy must be set together'),
     ({'max_pending_frames': 0}, 'max_pending_frames'),
 ])
 def test_invalid_parameters_are_refused_at_start_with_the_reason(ros, params, message):
@@ -372,6 +372,8 @@ def test_runtime_parameter_changes_are_checked(ros):
     assert not read_only.successful and 'read-only' in read_only.reason
     wrong_type = node.set_parameters([Parameter('publish_markers', value='yes')])[0]
     assert not wrong_type.successful
+    out_of_range = node.set_parameters([Parameter('marker_scale', value=5.0)])[0]
+    assert not out_of_range.successful and 'out of range' in out_of_range.reason
     assert node.set_parameters([Parameter('marker_scale', value=0.1)])[0].successful
     assert node._marker_scale == 0.1
     assert node.set_parameters([Parameter('diagnostics_period', value=0.0)])[0].successful
