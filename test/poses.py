@@ -27,14 +27,3 @@ def random_pose(skeleton, lengths, rng, side_on=()):
             end = start + lengths[part] * direction / np.linalg.norm(direction)
         joints[skeleton.part_end[part]] = end
     return joints
-
-
-def true_reflections(skeleton, joints):
-    """Return the theorem's oracle: which side of the ray's closest point each end joint is."""
-    signs = np.zeros(skeleton.num_parts)
-    for part in range(skeleton.num_parts):
-        start, end = joints[skeleton.part_start[part]], joints[skeleton.part_end[part]]
-        direction = end / end[2]
-        t_closest = direction @ start / (direction @ direction)
-        signs[part] = np.sign(end[2] - t_closest)
-    return signs

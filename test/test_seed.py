@@ -1,11 +1,13 @@
 """The seed solver: the paper's algorithm, checked against known truth."""
 
+from jointed_motion_ros import synthetic
 from jointed_motion_ros.skeleton import load_skeleton, skeleton_from_dict
 from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.state import load_state, save_state
+from jointed_motion_ros.synthetic import true_reflections
 import numpy as np
-from poses import perpendicular_end, random_pose, true_reflections
+from poses import perpendicular_end, random_pose
 import pytest
 
 
@@ -127,3 +129,20 @@ def test_theorem_order_matters_as_the_paper_says():
         joints = random_pose(skeleton, lengths, rng, side_on=(part,))
         solver.solve(observe(joints, true_reflections(skeleton, joints), skeleton.reference))
     assert np.any(solver.lengths < lengths * (1.0 - 1e-3))
+
+
+@pytest.mark.parametrize('model', ['h36m17', 'coco17', 'body25'])
+def test_theorem_case_through_a_distorted_camera(model):
+    """The theorem on a turning humanoid, pixels through plumb_bob distortion and back."""
+    skeleton = load_skeleton(model)
+    lengths = synthetic.human_lengths(skeleton)
+    joints, _ = synthetic.perpendicular_views(skeleton, lengths, seed=1)
+    _, camera = synthetic.default_camera(distorted=True)
+    pixels, _, depths = synthetic.observe(camera, joints, reference=skeleton)
+    solver = make_solver('seed', skeleton)
+    for index in range(len(joints)):
+        origins, directions = camera.rays(pixels[index], depths[index])
+        solver.solve(FrameObservation(origins, directions, float(depths[index]),
+                                      np.ones(skeleton.num_joints),
+                                      reflections=true_reflections(skeleton, joints[index])))
+    np.testing.assert_allclose(solver.lengths, lengths, rtol=1e-9)
