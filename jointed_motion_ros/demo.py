@@ -41,6 +41,8 @@ class Run:
     """(T,) input frame index of each solved frame."""
     joints: np.ndarray
     lengths: np.ndarray
+    joint_error: float = float('nan')
+    """Mean distance (m) of the placed joints to the truth, over all solved frames."""
 
     @property
     def label(self) -> str:
@@ -87,6 +89,8 @@ def format_table(skeleton: Skeleton, truth: np.ndarray, runs: Sequence[Run]) -> 
     means = ''.join(f'  {"":7} {100.0 * np.nanmean(np.abs(relative_errors(f, truth))):7.1f}%'
                     for f in finals)
     lines.append(f'{"mean |error|":<{width}}  {"":7}{means}')
+    joints = ''.join(f'  {"":7} {100.0 * run.joint_error:6.1f}cm' for run in runs)
+    lines.append(f'{"joint error":<{width}}  {"":7}{joints}')
     return '\n'.join(lines)
 
 
@@ -145,6 +149,7 @@ def plot_skeleton(path: Path, skeleton: Skeleton, truth_joints: np.ndarray,
         ax.set_ylabel('z (m, depth)')
         ax.set_zlabel('-y (m, up)')
         _equal_axes(ax, truth_joints[frame])
+        ax.view_init(elev=15.0, azim=-55.0)  # from beside the camera, depth errors visible
         ax.legend(loc='upper left', fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
@@ -182,7 +187,8 @@ def make_bags(bag_dir: Path, skeleton: Skeleton, truth: np.ndarray, frames: int,
     stamps = [1_700_000_000_000_000_000 + int(round(t * 1e9 / FPS)) for t in range(frames)]
     bags = {}
     for name, noise in DATASETS:
-        pixels, confidences, depths = observe(camera, joints, noise_px=noise, seed=seed)
+        pixels, confidences, depths = observe(camera, joints, noise_px=noise, seed=seed,
+                                              reference=skeleton)
         bags[name] = bag_dir / f'input_{name}'
         write_input_bag(bags[name], info, stamps, pixels, confidences, depths, FRAME_ID)
     return joints, bags, stamps
@@ -220,13 +226,17 @@ def run_demo(output: Path, frames: int = 600, motion: str = 'mixed', seed: int =
             summary = replay(str(bags[dataset]), str(out),
                              {'method': method, 'state_file': '', 'skeleton': SKELETON})
             out_stamps, joints, lengths = read_output_bag(out)
-            runs.append(Run(method, dataset, summary, np.searchsorted(stamp_array, out_stamps),
-                            joints, lengths))
+            frames_solved = np.searchsorted(stamp_array, out_stamps)
+            error = np.linalg.norm(joints - truth_joints[frames_solved], axis=-1)
+            runs.append(Run(method, dataset, summary, frames_solved, joints, lengths,
+                            float(np.nanmean(error)) if np.isfinite(error).any() else np.nan))
             print(f'demo: replayed {dataset} keypoints with method {method}: '
                   f'{summary.frames_solved}/{summary.frames_read} frames solved, '
                   f'{summary.frames_per_second:.0f} frames/s', file=stream)
     print('', file=stream)
-    print('Recovered part lengths (m) after the last frame, relative error to the truth:',
+    print('Recovered part lengths (m) after the last frame, relative error to the truth;',
+          file=stream)
+    print('joint error = mean distance of the placed joints to the truth over all frames:',
           file=stream)
     print(format_table(skeleton, truth, runs), file=stream)
     files = {'length_convergence': output / 'length_convergence.png',

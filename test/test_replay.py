@@ -38,7 +38,8 @@ def scene():
     truth = np.asarray(truth, dtype=float)
     joints = make_motion(skeleton, truth, FRAMES, fps=FPS, motion='mixed', seed=3)
     info, camera = default_camera()
-    pixels, confidences, depths = observe(camera, joints, noise_px=0.0, seed=3)
+    pixels, confidences, depths = observe(camera, joints, noise_px=0.0, seed=3,
+                                          reference=skeleton)
     stamps = [T0 + int(round(t * 1e9 / FPS)) for t in range(FRAMES)]
     return {'skeleton': skeleton, 'truth': truth, 'joints': joints, 'info': info,
             'pixels': pixels, 'confidences': confidences, 'depths': depths, 'stamps': stamps}
