@@ -165,8 +165,7 @@ def test_depth_offsets_pair_exactly_like_the_pipeline(scene, tmp_path, capsys, o
     assert np.array_equal(lengths, ref[2], equal_nan=True)
 
 
-def test_single_camera_info_at_first_stamp_comes_before_the_first_frame(scene, tmp_path,
-                                                                          capsys):
+def test_single_camera_info_at_first_stamp_comes_first(scene, tmp_path, capsys):
     bag = write(scene, tmp_path / 'in', camera_info_every_frame=False)
     out = tmp_path / 'out'
     assert main([str(bag), str(out), '-q', '-p', 'method:=seed'] + OFF) == 0
@@ -276,9 +275,9 @@ def test_state_file_as_in_the_node(scene, tmp_path, capsys, monkeypatch):
 @pytest.mark.parametrize('section', ['jointed_motion_node', '/**'])
 def test_params_file(scene, tmp_path, capsys, section):
     params = tmp_path / 'params.yaml'
-    params.write_text(f"{section}:\n  ros__parameters:\n    method: seed\n"
-                      f"    state_file: ''\n    sync_tolerance: 0.004\n"
-                      f"    use_sim_time: true\n")
+    params.write_text(f'{section}:\n  ros__parameters:\n    method: seed\n'
+                      "    state_file: ''\n    sync_tolerance: 0.004\n"
+                      '    use_sim_time: true\n')
     bag = write(scene, tmp_path / 'in')
     out = tmp_path / 'out'
     assert main([str(bag), str(out), '-q', '--params-file', str(params)]) == 0
@@ -336,8 +335,8 @@ def test_missing_bag(tmp_path, capsys):
 
 
 def test_missing_topic(scene, tmp_path, capsys):
-    bag = write(scene, tmp_path / 'in', topics=('/detector/keypoints', '/reference_depth',
-                                               '/camera_info'))
+    topics = ('/detector/keypoints', '/reference_depth', '/camera_info')
+    bag = write(scene, tmp_path / 'in', topics=topics)
     out = tmp_path / 'out'
     assert_refused(capsys, replay_module.EXIT_INPUT, [str(bag), str(out)] + OFF, out,
                    'no topic /keypoints')
@@ -358,8 +357,8 @@ def test_missing_camera_info_needs_fallback_intrinsics(scene, tmp_path, capsys):
 
 
 def test_wrong_topic_type(scene, tmp_path, capsys):
-    bag = write(scene, tmp_path / 'in', topics=('/keypoints', '/reference_depth',
-                                               '/reference_depth_info'))
+    topics = ('/keypoints', '/reference_depth', '/reference_depth_info')
+    bag = write(scene, tmp_path / 'in', topics=topics)
     out = tmp_path / 'out'
     assert_refused(capsys, replay_module.EXIT_INPUT,
                    [str(bag), str(out), '--depth-topic', '/reference_depth_info'] + OFF, out,
