@@ -56,8 +56,10 @@ import math
 import os
 from pathlib import Path
 import shutil
+import signal
 import sys
 import tempfile
+import threading
 import time
 from typing import Any, Callable, Dict, List, Optional, Sequence, TextIO
 
@@ -537,9 +539,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('-p', '--param', action='append', default=[], metavar='NAME:=VALUE',
                         dest='params', help='set a parameter (value read as YAML); after '
                                             'the params files, last wins')
-    parser.add_argument('--keypoints-topic', default='/keypoints')
-    parser.add_argument('--depth-topic', default='/reference_depth')
-    parser.add_argument('--camera-info-topic', default='/camera_info')
+    parser.add_argument('--keypoints-topic', default='/keypoints', metavar='TOPIC',
+                        help='geometry_msgs/msg/PoseArray input (default: %(default)s)')
+    parser.add_argument('--depth-topic', default='/reference_depth', metavar='TOPIC',
+                        help='geometry_msgs/msg/PointStamped input (default: %(default)s)')
+    parser.add_argument('--camera-info-topic', default='/camera_info', metavar='TOPIC',
+                        help='sensor_msgs/msg/CameraInfo input, optional if fx, fy, cx, cy '
+                             'are set (default: %(default)s)')
     parser.add_argument('--output-storage', choices=STORAGES, default=None,
                         help='storage of the output bag (default: that of the input)')
     parser.add_argument('--node-name', default=NODE_NAME,
@@ -553,10 +559,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run the replay command line; return the exit code."""
     args = build_parser().parse_args(argv)
     stderr = sys.stderr
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _interrupt)  # clean up as on Ctrl-C
     try:
         ignored: List[str] = []
         values = parameter_values(args.params_file, args.params, args.node_name, ignored)
@@ -574,6 +587,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return _fail(EXIT_USAGE, str(error))
     except KeyboardInterrupt:
         return _fail(EXIT_INTERRUPTED, 'interrupted; no output written')
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     print(summary.text(), flush=True)
     return EXIT_OK
 

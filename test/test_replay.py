@@ -517,3 +517,46 @@ def test_replay_equals_the_node_fed_in_bag_order(scene, tmp_path, capsys, monkey
     assert np.array_equal(stamps, node_stamps)
     assert np.array_equal(joints, node_joints, equal_nan=True)
     assert np.array_equal(lengths, node_lengths, equal_nan=True)
+
+
+def test_single_storage_file_input(scene, tmp_path, capsys):
+    bag = write(scene, tmp_path / 'in', storage='mcap')
+    single = next(bag.glob('*.mcap'))
+    out = tmp_path / 'out'
+    assert main([str(single), str(out), '-q', '-p', 'method:=seed'] + OFF) == 0
+    assert replay_module.input_storage(out) == 'mcap'
+    assert len(read_output_bag(out)[0]) == FRAMES
+
+
+def test_terminated_run_leaves_nothing(scene, tmp_path):
+    """SIGTERM in the middle of a long replay: exit 130, no output, no partial directory."""
+    import signal
+    import time
+    repeats = 40  # 3600 frames: far longer than the wait below
+    stamps = [T0 + int(round(t * 1e9 / FPS)) for t in range(FRAMES * repeats)]
+    bag = write(scene, tmp_path / 'in', stamps_ns=stamps,
+                pixels=np.tile(scene['pixels'], (repeats, 1, 1)),
+                confidences=np.tile(scene['confidences'], (repeats, 1)),
+                depths=np.tile(scene['depths'], repeats))
+    out = tmp_path / 'out'
+    repo = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(repo))
+    process = subprocess.Popen(
+        [sys.executable, '-m', 'jointed_motion_ros.replay', str(bag), str(out), '-q',
+         '-p', 'method:=robust', '-p', "state_file:=''"],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60.0
+        while not list(tmp_path.glob('.out.partial-*')) and process.poll() is None:
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        time.sleep(0.3)
+        process.send_signal(signal.SIGTERM)
+        _, err = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == replay_module.EXIT_INTERRUPTED, err
+    assert error_lines(err) == [f'{PROG}: error: interrupted; no output written']
+    assert not out.exists()
+    assert not list(tmp_path.glob('.out.partial-*'))
