@@ -339,9 +339,11 @@ class _Progress:
         if self.stream is None or now < self.next:
             return
         self.next = now + self.interval_s
-        rate = frames / max(now - self.start, 1e-9)
+        elapsed = max(now - self.start, 1e-9)
+        rate = frames / elapsed
+        left = elapsed * max(self.total - done, 0) / max(done, 1)
         self.stream.write(f'{PROG}: {100.0 * done / self.total:5.1f}% ({frames} frames read, '
-                          f'{solved} solved, {rate:.0f} frames/s)\n')
+                          f'{solved} solved, {rate:.0f} frames/s, about {left:.0f} s left)\n')
         self.stream.flush()
 
 
