@@ -141,6 +141,28 @@ def test_round_trip_matches_pipeline_and_truth(scene, tmp_path, capsys, storage,
                        scene['joints'][-1, scene['skeleton'].reference], atol=1e-6)
 
 
+@pytest.mark.parametrize('method', ['seed', 'robust'])
+def test_occluded_joints_stay_nan_exactly_as_in_the_pipeline(scene, tmp_path, capsys, method):
+    """Missing keypoints (NaN pixels, confidence 0) give NaN joints, identical to the Pipeline."""
+    if method == 'robust':
+        pytest.importorskip('jointed_motion_ros.solvers.robust')
+    from jointed_motion_ros.synthetic import default_camera, observe
+    _, camera = default_camera()
+    pixels, confidences, depths = observe(camera, scene['joints'], noise_px=1.0,
+                                          occlusion=0.15, seed=5, reference=scene['skeleton'])
+    occluded = dict(scene, pixels=pixels, confidences=confidences, depths=depths)
+    bag = write(occluded, tmp_path / 'in')
+    out = tmp_path / 'out'
+    assert main([str(bag), str(out), '-q', '-p', f'method:={method}'] + OFF) == 0
+    stamps, joints, lengths = read_output_bag(out)
+    ref = direct({'method': method, 'state_file': ''}, scene_events(occluded))
+    assert np.isnan(joints).any()
+    assert np.array_equal(np.isnan(joints), np.isnan(ref[1]))
+    assert np.array_equal(stamps, ref[0])
+    assert np.array_equal(joints, ref[1], equal_nan=True)
+    assert np.array_equal(lengths, ref[2], equal_nan=True)
+
+
 def test_output_header_and_bag_time_are_the_keypoints_stamp(scene, tmp_path, capsys):
     bag = write(scene, tmp_path / 'in', depth_stamp_offsets_ns=[2 * MS] * FRAMES)
     out = tmp_path / 'out'
