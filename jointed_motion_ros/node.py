@@ -369,6 +369,11 @@ def main(args: Optional[List[str]] = None) -> int:
     except JointedMotionError as error:
         rclpy.logging.get_logger(NODE_NAME).fatal(f'cannot start: {error}')
         code = 1
+    except Exception:  # noqa: B902
+        # A signal can shut the context down while the executor builds its wait set, which
+        # then raises RCLError 'context is not valid': that is a normal shutdown too.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             saved = False

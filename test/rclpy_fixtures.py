@@ -1,11 +1,14 @@
 """
 Shared rclpy test helpers: an isolated DDS domain, a peer node that talks to the node.
 
-Importing this module picks a ROS_DOMAIN_ID of this test process's own (from its pid) and
-keeps discovery on this machine, before any rclpy context exists. Every wait is bounded.
+Importing this module picks a ROS_DOMAIN_ID of this test process's own (from its pid, locked
+against other test processes) and keeps discovery on this machine, before any rclpy context
+exists. Every wait is bounded.
 """
 
+import fcntl
 import os
+import tempfile
 import time
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
@@ -22,8 +25,33 @@ from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import MarkerArray
 
+_DOMAIN_LOCKS: List[Any] = []
+
+
+def reserve_domain_id() -> int:
+    """
+    Return a DDS domain no other test process on this machine holds, and hold it.
+
+    Starts from the pid (so parallel runs spread out) and takes the first domain in 1..100
+    whose lock file it can lock; the lock lasts as long as this process.
+    """
+    start = os.getpid() % 100
+    for offset in range(100):
+        domain = 1 + (start + offset) % 100
+        path = os.path.join(tempfile.gettempdir(), f'jointed_motion_ros-domain-{domain}.lock')
+        handle = open(path, 'a')
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        _DOMAIN_LOCKS.append(handle)
+        return domain
+    return 1 + start
+
+
 # rcl reads these when a context is initialised, so setting them on import is early enough.
-os.environ['ROS_DOMAIN_ID'] = str(1 + os.getpid() % 100)
+os.environ['ROS_DOMAIN_ID'] = str(reserve_domain_id())
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 NODE = 'jointed_motion_node'
