@@ -240,14 +240,17 @@ def test_bag_order_not_header_order(scene, tmp_path, capsys):
 def test_console_script(scene, tmp_path):
     """The colcon-installed jointed_motion_replay runs the same main (skipped if stale)."""
     repo = Path(__file__).resolve().parents[1]
-    install = repo / '.colcon' / 'install' / 'jointed_motion_ros'
-    script = install / 'lib' / 'jointed_motion_ros' / 'jointed_motion_replay'
-    site = install / 'lib' / f'python{sys.version_info[0]}.{sys.version_info[1]}' / \
-        'site-packages'
-    installed = site / 'jointed_motion_ros' / 'replay.py'
-    source = repo / 'jointed_motion_ros' / 'replay.py'
-    if not script.exists() or not installed.exists() or \
-            installed.read_bytes() != source.read_bytes():
+    prefixes = [Path(p) for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
+    prefixes.append(repo / '.colcon' / 'install' / 'jointed_motion_ros')
+    python = f'python{sys.version_info[0]}.{sys.version_info[1]}'
+    source = (repo / 'jointed_motion_ros' / 'replay.py').read_bytes()
+    for install in prefixes:  # where ros2 run looks: <prefix>/lib/<package>/<executable>
+        script = install / 'lib' / 'jointed_motion_ros' / 'jointed_motion_replay'
+        site = install / 'lib' / python / 'site-packages'
+        installed = site / 'jointed_motion_ros' / 'replay.py'
+        if script.exists() and installed.exists() and installed.read_bytes() == source:
+            break
+    else:
         pytest.skip('no current colcon install of jointed_motion_replay (scripts/test.sh '
                     'builds one)')
     bag = write(scene, tmp_path / 'in')
