@@ -33,20 +33,21 @@ Output
 Node parameters
     As for the node: ``--params-file`` is a ROS parameters YAML file (sections
     ``jointed_motion_node: ros__parameters:`` and/or ``/**: ros__parameters:``; the wildcard
-    section applies first, the node's own section over it); ``-p NAME:=VALUE`` values are
-    read as YAML, as ``--ros-args -p`` reads them, and apply after the files, in command-line
-    order (last wins). Reading and validation are ``parameters``' (``values_from_params_file``,
-    ``parse_override``, ``config_from_values``); node-only parameters (markers, diagnostics)
-    are accepted and have no effect here. The state file is
-    loaded at the start and saved at the end, as the node does; ``-p "state_file:=''"`` turns
-    persistence off.
+    section applies first, the node's own section over it); ``-p NAME:=VALUE`` values are read
+    as YAML, as ``--ros-args -p`` reads them, and apply after the files, in command-line order
+    (last wins). Reading and validation are ``parameters``' (``values_from_params_file``,
+    ``parse_override``, ``config_from_values``). Node-only parameters (markers, diagnostics)
+    are accepted and have no effect here; params file entries the node does not declare
+    (``use_sim_time``...) are ignored and named in the summary; an unknown ``-p`` name is
+    refused. The state file is loaded at the start and saved at the end, as the node does on
+    shutdown; ``-p "state_file:=''"`` turns persistence off.
 
 Exit codes
     0 success; 2 bad arguments, params file or parameter value; 3 input bag missing, unreadable,
     corrupt or truncated, or a required topic missing or of the wrong type; 4 output exists or
     cannot be written; 5 nothing could be solved (the message names the drop reasons); 130
     interrupted. Every refused run prints one line ``jointed_motion_replay: error: ...`` on
-    stderr, no traceback, and leaves nothing at the output path.
+    stderr, no traceback, and leaves nothing at the output path (SIGTERM is handled as Ctrl-C).
 """
 
 import argparse
@@ -67,11 +68,11 @@ from jointed_motion_ros.conversions import (camera_info_to_data, joints_to_pose_
                                             lengths_to_multiarray, point_stamped_to_depth,
                                             pose_array_to_keypoints, rosbags_message_types)
 from jointed_motion_ros.errors import BagError, JointedMotionError, ParameterError
+from jointed_motion_ros.parameters import NODE_NAME
 import numpy as np
 import yaml
 
 PROG = 'jointed_motion_replay'
-NODE_NAME = 'jointed_motion_node'
 
 EXIT_OK = 0
 """Every message replayed and at least one frame solved."""
@@ -139,7 +140,7 @@ def parameter_values(params_files: Sequence[str], overrides: Sequence[str],
 
 def _first_line(error: Exception) -> str:
     text = ' '.join(str(error).split())
-    return text[:200]
+    return text if len(text) <= 500 else text[:497] + '...'
 
 
 # ------------------------------------------------------------------------------ summary
