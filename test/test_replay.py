@@ -350,6 +350,12 @@ def test_refuses_to_overwrite(scene, tmp_path, capsys):
     # The input itself is refused as an output too.
     assert main([str(bag), str(bag), '-q'] + OFF) == replay_module.EXIT_OUTPUT
     assert (bag / 'metadata.yaml').exists()
+    capsys.readouterr()
+    # An output in a directory that does not exist: refused, nothing created.
+    nowhere = tmp_path / 'no' / 'such' / 'out'
+    assert_refused(capsys, replay_module.EXIT_OUTPUT,
+                   [str(bag), str(nowhere), '-p', 'method:=seed'] + OFF, nowhere, 'output')
+    assert not (tmp_path / 'no').exists()
 
 
 def test_missing_bag(tmp_path, capsys):
