@@ -6,7 +6,8 @@ from pathlib import Path
 import signal
 import subprocess
 
-from ament_index_python.packages import get_package_prefix, PackageNotFoundError
+from ament_index_python.packages import get_package_prefix, get_package_share_directory
+from ament_index_python.packages import PackageNotFoundError
 from jointed_motion_ros.skeleton import load_skeleton
 import numpy as np
 from poses import random_pose
@@ -49,13 +50,13 @@ def environment() -> dict:
 class Running:
     """The node as a subprocess, its output in a file; always stopped at the end."""
 
-    def __init__(self, tmp_path: Path, *ros_args: str) -> None:
-        """Start ``jointed_motion_node --ros-args <ros_args>``."""
+    def __init__(self, tmp_path: Path, *ros_args: str, **env: str) -> None:
+        """Start ``jointed_motion_node --ros-args <ros_args>`` (``env`` added to the env)."""
         self.output_path = tmp_path / 'node-output.txt'
         self._output = open(self.output_path, 'w')
         self.process = subprocess.Popen(
             [str(installed('jointed_motion_node')), '--ros-args', *ros_args],
-            stdout=self._output, stderr=subprocess.STDOUT, env=environment(),
+            stdout=self._output, stderr=subprocess.STDOUT, env={**environment(), **env},
             cwd=str(tmp_path))
 
     def output(self) -> str:
@@ -131,6 +132,22 @@ def test_node_answers_on_remapped_topics_and_saves_state_on_signal(tmp_path, pee
         saved = yaml.safe_load(state_file.read_text())
         np.testing.assert_allclose(saved['solver']['lengths'], LENGTHS, rtol=1e-6)
         assert 'state saved to' in node.output()
+    finally:
+        node.close()
+
+
+def test_installed_params_file_and_the_default_state_file_under_ros_home(tmp_path, peer):
+    params_file = Path(get_package_share_directory(PACKAGE)) / 'config' / 'params.yaml'
+    assert params_file.is_file(), f'config/params.yaml is not installed at {params_file}'
+    ros_home = tmp_path / 'ros_home'
+    state_file = ros_home / 'jointed_motion_ros' / 'state.yaml'
+    node = Running(tmp_path, '--params-file', str(params_file), '-p', 'method:=seed',
+                   ROS_HOME=str(ros_home))
+    try:
+        peer.wait_log(f'state file: no state file yet at {state_file}', timeout=30.0)
+        code = node.stop(signal.SIGINT)
+        assert code == 0, f'exit code {code}:\n{node.output()}'
+        assert state_file.is_file(), node.output()
     finally:
         node.close()
 
