@@ -1,0 +1,803 @@
+"""
+``method: robust``: the paper's geometry, noisy-measurement lengths, self-chosen reflections.
+
+Per frame, top-down over the tree, a part's end joint lies on its viewing ray at the distance
+``L`` (its length) from the placed start joint: the closest point of the ray plus or minus a
+depth offset ``delta`` (the two reflections). What differs from the paper:
+
+* Lengths (``robust_lengths``): each frame's ray distance is a noisy measurement of
+  ``L * sin(angle)``; a per-part log-likelihood on a fixed grid gives the maximum-likelihood
+  length over all history, with its uncertainty. Symmetric parts pool their evidence.
+* Keypoints are smoothed by a causal constant-velocity Kalman filter per joint (in angular
+  units); the noise level is estimated online from third differences of the raw keypoints
+  (or given); detection confidences scale each joint's noise.
+* Reflections: each part's signed depth offset is tracked by a constant-velocity Kalman filter
+  whose measurement is only its magnitude ``sqrt(L^2 - D^2)``; the sign follows the prediction,
+  so a part passing perpendicular to its ray crosses or bounces as its motion says. Which of the
+  two mirror-image tracks a part is on is decided by evidence accumulated over a window
+  (``branch_memory`` seconds): the human joint limits (``robust_anatomy``) and the consistency
+  of the parts below (a wrong start makes a child's ray miss its sphere), comparing the current
+  configuration with single-part, subtree, symmetric-pair and whole-body mirror hypotheses. A
+  hypothesis that wins by ``branch_threshold`` is adopted, which recovers from a wrong choice.
+* Occlusion: a missing joint coasts on its 2D filter for up to ``max_coast`` frames so the
+  parts below it are still placed; it is reported unplaced and no length learns from it.
+
+Everything is constant memory per part and constant time per frame; ``to_state`` carries the
+length log-likelihoods, the noise level and the trackers, so a restart continues without a jump.
+"""
+
+import math
+from typing import Optional
+
+from jointed_motion_ros.errors import StateFileError
+from jointed_motion_ros.skeleton import Skeleton
+from jointed_motion_ros.solvers.base import FrameObservation, FrameSolution
+from jointed_motion_ros.solvers.robust_anatomy import HumanLimits, typical_lengths
+from jointed_motion_ros.solvers.robust_lengths import LengthEstimator
+import numpy as np
+
+STATE_VERSION = 1
+NOMINAL_DT = 1.0 / 30.0
+MIN_WEIGHT = 0.05
+"""Confidences below this count as this (the noise grows as 1 / sqrt(confidence))."""
+
+
+class RobustSolver:
+    """Maximum-likelihood lengths, tracked reflections and joint-limit evidence (see module)."""
+
+    method = 'robust'
+
+    def __init__(self, skeleton: Skeleton, ray_noise: float = -1.0,
+                 initial_ray_noise: float = 0.002, motion_accel: float = 20.0,
+                 branch_memory: float = 1.0, branch_threshold: float = 4.0,
+                 joint_limits: bool = True, symmetry: bool = True, max_coast: int = 15,
+                 max_gap: float = 0.5, outlier_rate: float = 0.02, smoothing: bool = True,
+                 lag: int = 0, length_prior: bool = True) -> None:
+        """
+        Build the solver; every option has a default fit for people seen at a few metres.
+
+        ray_noise: keypoint noise as an angle (radians, i.e. pixels / focal length); -1 =
+            estimate online, 0 = exact keypoints (lengths become the paper's bounds).
+        initial_ray_noise: the noise assumed until the online estimate has data.
+        motion_accel: typical joint acceleration (m/s^2) for the keypoint and depth filters.
+        branch_memory: time constant (s) of the evidence deciding between mirror tracks.
+        branch_threshold: evidence margin for adopting a mirrored track.
+        joint_limits: use human joint limits (only for models with human joint names).
+        symmetry: pool the evidence of the model's symmetric part pairs.
+        max_coast: frames a missing joint is predicted so the parts below it stay placed.
+        max_gap: seconds without a frame after which tracking restarts.
+        outlier_rate: share of frames assumed to be gross detector errors.
+        smoothing: filter keypoints before placing joints (lengths always use raw keypoints).
+        lag: frames of smoothing delay; only 0 (causal) is implemented.
+        """
+        if lag != 0:
+            raise ValueError('robust solver: only lag 0 (causal) is implemented')
+        self.skeleton = skeleton
+        self.ray_noise = float(ray_noise)
+        self.initial_ray_noise = float(initial_ray_noise)
+        self.motion_accel = float(motion_accel)
+        self.branch_memory = float(branch_memory)
+        self.branch_threshold = float(branch_threshold)
+        self.symmetry = bool(symmetry)
+        self.max_coast = int(max_coast)
+        self.max_gap = float(max_gap)
+        self.smoothing = bool(smoothing)
+        self.lag = int(lag)
+        self._exact = self.ray_noise == 0.0
+        if self._exact:
+            self.smoothing = False  # exact keypoints: nothing to smooth, geometry stays exact
+        num_parts = skeleton.num_parts
+        num_joints = skeleton.num_joints
+        self._start = np.asarray(skeleton.part_start, dtype=np.intp)
+        self._end = np.asarray(skeleton.part_end, dtype=np.intp)
+        self._topdown = tuple(int(part) for part in skeleton.topdown)
+        self._children = [[] for _ in range(num_parts)]
+        for part in range(num_parts):
+            parent = int(skeleton.parent_part[part])
+            if parent >= 0:
+                self._children[parent].append(part)
+        self._pairs = tuple((int(a), int(b)) for a, b in getattr(skeleton, 'symmetric_parts', ()))
+        self._limits = HumanLimits(tuple(skeleton.joint_names)) if joint_limits else None
+        if self._limits is not None and not self._limits.enabled:
+            self._limits = None
+        self._moves = self._build_moves()
+        self._prior = None
+        if length_prior:
+            prior = typical_lengths(tuple(skeleton.joint_names), self._start, self._end)
+            if np.count_nonzero(np.isfinite(prior)) >= 2:
+                self._prior = prior
+        self._flip_signs = np.ones((1 + len(self._moves), num_parts))
+        for index, move in enumerate(self._moves):
+            self._flip_signs[index + 1, move] = -1.0
+        self._length_rate = np.ones(num_parts)
+        self._sigma_mean = np.zeros(num_parts)
+        self._ancestors = []
+        for part in range(num_parts):
+            chain = []
+            parent = int(skeleton.parent_part[part])
+            while parent >= 0:
+                chain.append(parent)
+                parent = int(skeleton.parent_part[parent])
+            self._ancestors.append(tuple(chain))
+        self._move_matrix = self._flip_signs[1:] < 0.0
+        self._estimator = LengthEstimator(num_parts, outlier_rate=outlier_rate)
+        self._bounds = np.zeros(num_parts)
+        self._exact_lengths = np.zeros(num_parts)
+        self._lengths = np.zeros(num_parts)
+        self._uncertainty = np.full(num_parts, np.nan)
+        self._noise_sq = 0.0
+        self._noise_frames = 0.0
+        # Tracking state (forgotten by reset_tracking).
+        self._m = np.full((num_joints, 2), np.nan)      # filtered angular position
+        self._mv = np.zeros((num_joints, 2))            # its velocity
+        self._mc = np.zeros((num_joints, 2, 2))          # covariance (same for x and y)
+        self._coast = np.zeros(num_joints, dtype=np.intp)
+        self._raw_history = np.full((3, num_joints, 2), np.nan)
+        self._delta = np.zeros((num_parts, 2))          # signed depth offset and its rate
+        self._delta_cov = np.zeros((num_parts, 2, 2))
+        self._delta_live = np.zeros(num_parts, dtype=bool)
+        self._evidence = np.zeros(len(self._moves))
+        self._last_stamp: Optional[int] = None
+        self._dt = NOMINAL_DT
+        self._last_h = np.zeros(num_parts)
+        self._crossed = np.zeros(num_parts, dtype=bool)
+        self._armed = np.ones(num_parts, dtype=bool)
+        self._band = np.zeros(num_parts)
+        self._uncertainty_stat = np.full(num_parts, np.nan)
+
+    # ----------------------------------------------------------------- interface properties
+    @property
+    def lengths(self) -> np.ndarray:
+        """Return the (P,) current length estimates (m); 0 where nothing was seen yet."""
+        return self._lengths.copy()
+
+    @property
+    def lower_bounds(self) -> np.ndarray:
+        """Return the (P,) lower bounds: the largest distance seen, less three noise sigmas."""
+        return self._bounds.copy()
+
+    @property
+    def uncertainty(self) -> np.ndarray:
+        """Return the one-sigma length uncertainties (P,) in metres; NaN where none seen."""
+        return self._uncertainty.copy()
+
+    # ----------------------------------------------------------------------------- moves
+    def _build_moves(self) -> list[np.ndarray]:
+        """Return the mirror hypotheses tried against the current tracks (sets of parts)."""
+        skeleton = self.skeleton
+        num_parts = skeleton.num_parts
+        moves: list[tuple[int, ...]] = []
+        for part in range(num_parts):
+            moves.append((part,))
+            below = tuple(sorted(skeleton.below[part]))
+            if below:
+                moves.append((part,) + below)
+        for first, second in self._pairs:
+            if int(self._start[first]) == int(self._start[second]):
+                moves.append((first, second))
+                moves.append(tuple(sorted({first, second} | set(skeleton.below[first])
+                                          | set(skeleton.below[second]))))
+        moves.append(tuple(range(num_parts)))
+        unique = []
+        seen = set()
+        for move in moves:
+            key = tuple(sorted(move))
+            if key not in seen:
+                seen.add(key)
+                unique.append(np.array(key, dtype=np.intp))
+        return unique
+
+    # ------------------------------------------------------------------------------ solve
+    def solve(self, obs: FrameObservation) -> FrameSolution:
+        """Place the frame's joints, update lengths, trackers and reflection evidence."""
+        skeleton = self.skeleton
+        dt = self._advance_time(obs.stamp_ns)
+        self._dt = dt
+        z_ref = float(obs.reference_depth)
+        origins = np.asarray(obs.origins, dtype=float)
+        directions = np.asarray(obs.directions, dtype=float)
+        weights = np.clip(np.nan_to_num(np.asarray(obs.weights, dtype=float), nan=1.0),
+                          MIN_WEIGHT, 1.0)
+        valid = np.all(np.isfinite(origins), axis=1) & np.all(np.isfinite(directions), axis=1)
+        raw_m = self._angular(origins, directions, z_ref)
+        raw_m[~valid] = np.nan
+        self._update_noise(raw_m, valid)
+        noise = self._noise()
+        fil_m, usable = self._filter_keypoints(raw_m, valid, weights, noise, dt, z_ref)
+        if self.smoothing:
+            f_origins, f_directions = self._shift_rays(origins, directions, raw_m, fil_m,
+                                                       valid, usable, z_ref)
+        else:
+            f_origins, f_directions = origins, directions
+            usable = valid
+        hints = None
+        if obs.reflections is not None:
+            hints = np.sign(np.nan_to_num(np.asarray(obs.reflections, dtype=float)))
+        joints, distances, raw_distances, start_depth = self._place(
+            obs, f_origins, f_directions, origins, directions, usable, valid, weights, noise,
+            dt, hints)
+        # Lengths from the raw measurements of parts whose two joints were both seen.
+        seen = valid[self._start] & valid[self._end] & np.isfinite(raw_distances)
+        raised = self._update_lengths(seen, raw_distances, start_depth, weights, noise,
+                                      origins, directions)
+        placed = np.isfinite(joints[self._end, 0]) & valid[self._end]
+        out = joints.copy()
+        out[~valid] = np.nan
+        out[skeleton.reference] = joints[skeleton.reference]
+        del distances
+        return FrameSolution(joints=out, lengths=self._lengths.copy(),
+                             lower_bounds=self._bounds.copy(),
+                             uncertainty=self._uncertainty.copy(), placed=placed,
+                             raised=raised)
+
+    # --------------------------------------------------------------------------- helpers
+    def _advance_time(self, stamp_ns: int) -> float:
+        """Return the time step (s) since the last frame; restart tracking after a gap."""
+        dt = NOMINAL_DT
+        if self._last_stamp is not None:
+            step = (int(stamp_ns) - self._last_stamp) * 1e-9
+            if step > self.max_gap or step < 0.0:
+                self.reset_tracking()
+            elif step > 0.0:
+                dt = step
+        self._last_stamp = int(stamp_ns)
+        return dt
+
+    @staticmethod
+    def _angular(origins: np.ndarray, directions: np.ndarray, z_ref: float) -> np.ndarray:
+        """Return (J, 2) ray positions at the reference depth divided by it (angular units)."""
+        with np.errstate(invalid='ignore'):
+            scale = (z_ref - origins[:, 2]) / directions[:, 2]
+            points = origins[:, :2] + scale[:, None] * directions[:, :2]
+        return points / z_ref
+
+    def _update_noise(self, raw_m: np.ndarray, valid: np.ndarray) -> None:
+        """Update the online keypoint noise estimate from third differences (robust median)."""
+        history = self._raw_history
+        if self.ray_noise < 0.0:
+            third = raw_m - 3.0 * history[0] + 3.0 * history[1] - history[2]
+            values = third[np.all(np.isfinite(third), axis=1)].ravel()
+            if values.size >= 4:
+                # Var of a third difference of white noise is 20 sigma^2; median of chi2_1.
+                estimate = float(np.median(values * values)) / (20.0 * 0.4549)
+                self._noise_frames += 1.0
+                rate = max(1.0 / self._noise_frames, 0.01)
+                self._noise_sq += rate * (estimate - self._noise_sq)
+        history[2] = history[1]
+        history[1] = history[0]
+        history[0] = raw_m
+
+    def _noise(self) -> float:
+        """Return the keypoint noise (radians) in use."""
+        if self.ray_noise >= 0.0:
+            return self.ray_noise
+        if self._noise_frames < 5.0:
+            return self.initial_ray_noise
+        return max(math.sqrt(self._noise_sq), 1e-5)
+
+    def _filter_keypoints(self, raw_m: np.ndarray, valid: np.ndarray, weights: np.ndarray,
+                          noise: float, dt: float, z_ref: float
+                          ) -> tuple[np.ndarray, np.ndarray]:
+        """Run each joint's constant-velocity filter; return positions and a usable mask."""
+        m, mv, mc = self._m, self._mv, self._mc
+        accel = self.motion_accel / max(z_ref, 0.1)
+        q = accel * accel * 0.1
+        f = np.array([[1.0, dt], [0.0, 1.0]])
+        qm = q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
+        live = np.isfinite(m[:, 0])
+        # Predict.
+        m[live] = m[live] + dt * mv[live]
+        mc[live] = f @ mc[live] @ f.T + qm
+        self._coast[live] += 1
+        # Update (or start) with this frame's measurements.
+        r = (noise * noise + 1e-12) / weights
+        start = valid & ~live
+        m[start] = raw_m[start]
+        mv[start] = 0.0
+        mc[start] = 0.0
+        mc[start, 0, 0] = r[start]
+        mc[start, 1, 1] = (0.5 / max(z_ref, 0.1)) ** 2
+        upd = valid & live
+        if np.any(upd):
+            s = mc[upd, 0, 0] + r[upd]
+            gain = mc[upd, :, 0] / s[:, None]
+            innovation = raw_m[upd] - m[upd]
+            m[upd] = m[upd] + gain[:, 0:1] * innovation
+            mv[upd] = mv[upd] + gain[:, 1:2] * innovation
+            mc[upd] = mc[upd] - gain[:, :, None] * mc[upd, 0:1, :]
+        self._coast[valid] = 0
+        lost = ~valid & (self._coast > self.max_coast)
+        m[lost] = np.nan
+        mv[lost] = 0.0
+        usable = np.isfinite(m[:, 0])
+        return m.copy(), usable
+
+    @staticmethod
+    def _shift_rays(origins: np.ndarray, directions: np.ndarray, raw_m: np.ndarray,
+                    fil_m: np.ndarray, valid: np.ndarray, usable: np.ndarray,
+                    z_ref: float) -> tuple[np.ndarray, np.ndarray]:
+        """Return rays through the filtered positions (same projection family as the input)."""
+        f_origins = np.where(valid[:, None], origins, 0.0)
+        f_directions = np.where(valid[:, None], directions, np.array([0.0, 0.0, 1.0]))
+        parallel = valid & (np.abs(directions[:, 0]) + np.abs(directions[:, 1]) == 0.0)
+        shift = np.where(valid[:, None], fil_m - raw_m, fil_m)
+        shift = np.nan_to_num(shift, nan=0.0)
+        # Perspective rays turn; parallel rays translate. Unseen joints get perspective rays.
+        persp = ~parallel
+        f_directions[persp, :2] = f_directions[persp, :2] + shift[persp]
+        f_origins[parallel, :2] = f_origins[parallel, :2] + z_ref * shift[parallel]
+        f_origins[~usable] = np.nan
+        f_directions[~usable] = np.nan
+        return f_origins, f_directions
+
+    def _measurement_sigma(self, depth_start: np.ndarray, depth_end: np.ndarray,
+                           w_start: np.ndarray, w_end: np.ndarray, noise: float) -> np.ndarray:
+        """Return the per-axis noise (m) of a start-to-ray offset from both joints' noise."""
+        return noise * np.sqrt(depth_start ** 2 / w_start + depth_end ** 2 / w_end)
+
+    def _place(self, obs: FrameObservation, origins: np.ndarray, directions: np.ndarray,
+               raw_origins: np.ndarray, raw_directions: np.ndarray, usable: np.ndarray,
+               valid: np.ndarray, weights: np.ndarray, noise: float, dt: float,
+               hints: Optional[np.ndarray]):
+        """
+        Choose this frame's reflections and place the joints (two top-down passes).
+
+        Pass 1 places the current tracks (signs predicted by each part's depth filter) and
+        every mirror hypothesis, with the measured offsets ``sqrt(L^2 - D^2)``. Each is scored
+        by joint limits and child consistency; per frame, a hypothesis can win against the
+        prediction's motion cost (a crossing decided by the body), and over a window it can
+        win outright (the whole track was mirrored). Pass 2 updates the depth filters with
+        the chosen signs and places the joints with the filtered offsets.
+        """
+        skeleton = self.skeleton
+        num_parts = skeleton.num_parts
+        ref = skeleton.reference
+        distances = np.full(num_parts, np.nan)
+        raw_distances = np.full(num_parts, np.nan)
+        start_depth = np.full(num_parts, np.nan)
+        reference = None
+        for ray_o, ray_d, ok in ((raw_origins, raw_directions, valid),
+                                 (origins, directions, usable)):
+            if ok[ref]:
+                o, d = ray_o[ref], ray_d[ref]
+                reference = o + (obs.reference_depth - o[2]) / d[2] * d
+                break
+        joints = np.full((skeleton.num_joints, 3), np.nan)
+        if reference is None:
+            self._delta_live[:] = False
+            return joints, distances, raw_distances, start_depth
+        lengths = self._lengths
+        sigma_unc = np.nan_to_num(self._uncertainty, nan=0.0)
+        sigma_track = np.nan_to_num(self._uncertainty_stat, nan=0.0) + 0.003 * lengths
+        self._crossed[:] = False
+        q = self.motion_accel ** 2 * 0.1
+        fq = np.array([[1.0, dt], [0.0, 1.0]])
+        qd = q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
+        # Predict every live depth filter.
+        live = self._delta_live
+        self._delta[live] = self._delta[live] @ fq.T
+        self._delta_cov[live] = fq @ self._delta_cov[live] @ fq.T + qd
+        predicted = self._delta[:, 0].copy()
+        pred_sign = np.where(predicted > 0.0, 1.0, -1.0)
+        if hints is not None:
+            pred_sign = np.where(hints != 0, hints, pred_sign)
+        moves = self._moves
+        rows = 1 + len(moves)
+        flips = self._flip_signs
+        hyp = np.full((rows, skeleton.num_joints, 3), np.nan)
+        hyp[:, ref] = reference
+        magnitude = np.zeros((rows, num_parts))
+        motion_cost = np.zeros(rows)
+        child_cost = np.zeros(rows)
+        sigma_d = np.zeros(num_parts)
+        active = np.zeros(num_parts, dtype=bool)
+        for part in self._topdown:
+            start = int(self._start[part])
+            end = int(self._end[part])
+            starts = hyp[:, start]
+            if not usable[end] or not np.isfinite(starts[0, 0]):
+                continue
+            o = origins[end]
+            d = directions[end]
+            dd = float(d @ d)
+            t_c = ((starts - o) @ d) / dd
+            dist = np.linalg.norm(o + t_c[:, None] * d - starts, axis=1)
+            distances[part] = dist[0]
+            start_depth[part] = starts[0, 2]
+            if valid[end] and valid[start]:
+                ro, rd = raw_origins[end], raw_directions[end]
+                rt = float((starts[0] - ro) @ rd) / float(rd @ rd)
+                raw_distances[part] = float(np.linalg.norm(ro + rt * rd - starts[0]))
+            length = lengths[part]
+            sigma_d[part] = noise * math.sqrt(2.0) * max(starts[0, 2], 0.1) / math.sqrt(
+                min(weights[start], weights[end]))
+            active[part] = True
+            if length > 0.0:
+                miss = np.maximum(dist - length, 0.0) / (sigma_d[part] + 0.02 * length)
+                child_cost += 0.5 * np.minimum(miss * miss, 9.0)
+                h = np.sqrt(np.maximum(length * length - dist * dist, 0.0) / dd)
+            else:
+                h = np.zeros(rows)
+            magnitude[:, part] = h
+            if live[part] and length > 0.0 and not (hints is not None and hints[part] != 0):
+                # Near side-on the two reflections meet: if the track heads through zero and
+                # the measured offset stops shrinking within the ambiguity band, it crossed
+                # (constant velocity); a turn far enough from side-on is a bounce.
+                x_pred, rate = predicted[part], self._delta[part, 1]
+                band = 2.0 * math.sqrt(length * (sigma_d[part] + sigma_track[part]) / dd)
+                self._band[part] = band
+                if abs(x_pred) > band and h[0] > band:
+                    self._armed[part] = True
+                elif (self._armed[part] and abs(x_pred) < band and x_pred * rate < 0.0
+                        and h[0] >= self._last_h[part]):
+                    pred_sign[part] = -pred_sign[part]
+                    self._crossed[part] = True
+                    self._armed[part] = False
+            sign = flips[:, part] * pred_sign[part]
+            if live[part] and not (hints is not None and hints[part] != 0):
+                var = self._measurement_var(dist[0], length, sigma_d[part], sigma_unc[part],
+                                            h[0], dd)
+                s_var = self._delta_cov[part, 0, 0] + var
+                motion_cost += np.where(flips[:, part] < 0.0,
+                                        2.0 * h * abs(predicted[part]) / s_var, 0.0)
+            hyp[:, end] = o + (t_c + sign * h)[:, None] * d
+        chosen = self._choose(hyp, motion_cost, child_cost, dt, hints)
+        signs = flips[chosen] * pred_sign
+        # Pass 2: update the depth filters with the chosen signs, place with their estimates.
+        joints[ref] = reference
+        for part in self._topdown:
+            start = int(self._start[part])
+            end = int(self._end[part])
+            if not active[part] or not np.isfinite(joints[start, 0]):
+                self._delta_live[part] = False if not usable[end] else self._delta_live[part]
+                continue
+            o = origins[end]
+            d = directions[end]
+            dd = float(d @ d)
+            t_c = float((joints[start] - o) @ d) / dd
+            dist = float(np.linalg.norm(o + t_c * d - joints[start]))
+            length = lengths[part]
+            measured = bool(valid[end] and valid[start])
+            delta = self._track(part, dist, length, sigma_track[part], sigma_d[part], dd,
+                                signs[part], measured)
+            self._last_h[part] = math.sqrt(max(length * length - dist * dist, 0.0) / dd)
+            joints[end] = o + (t_c + delta) * d
+        return joints, distances, raw_distances, start_depth
+
+    @staticmethod
+    def _measurement_var(distance: float, length: float, sigma_d: float, sigma_length: float,
+                         magnitude: float, dd: float) -> float:
+        """Return the variance of a measured depth offset ``sqrt(L^2 - D^2)`` (t units)."""
+        scale = 1.0 / dd
+        spread = (distance * sigma_d + length * sigma_length) * scale
+        return (((distance * sigma_d) ** 2 + (length * sigma_length) ** 2) * scale * scale
+                / (magnitude * magnitude + spread + 1e-12))
+
+    def _track(self, part: int, distance: float, length: float, sigma_length: float,
+               sigma_d: float, dd: float, sign: float, measured: bool) -> float:
+        """Update the part's (already predicted) depth-offset filter; return the offset."""
+        x = self._delta[part]
+        c = self._delta_cov[part]
+        if length <= 0.0:
+            self._delta_live[part] = False
+            x[:] = 0.0
+            return 0.0
+        limit = length / math.sqrt(dd)
+        magnitude = math.sqrt(max(length * length - distance * distance, 0.0) / dd)
+        var = self._measurement_var(distance, length, sigma_d, sigma_length, magnitude, dd)
+        if not self._delta_live[part]:
+            x[0] = sign * magnitude
+            x[1] = 0.0
+            c[:, :] = 0.0
+            c[0, 0] = var + (0.1 * length) ** 2
+            c[1, 1] = (2.0 * length) ** 2
+            self._delta_live[part] = True
+            return float(x[0])
+        if measured and self._crossed[part]:
+            x[0] = sign * magnitude
+            c[0, 0] = max(c[0, 0], var)
+        elif measured and not self._exact and magnitude < 0.5 * self._band[part]:
+            pass  # at the tangency the offset says nothing about the side: coast
+        elif measured and self._exact:
+            x[1] = (sign * magnitude - x[0]) / max(self._dt, 1e-6)
+            x[0] = sign * magnitude
+        elif measured:
+            innovation = sign * magnitude - x[0]
+            s_var = c[0, 0] + var
+            gain = c[:, 0] / s_var
+            x += gain * innovation
+            c[:, :] = c - np.outer(gain, c[0, :])
+        x[0] = max(-limit, min(limit, x[0]))
+        return float(x[0])
+
+    def _choose(self, hyp: np.ndarray, motion_cost: np.ndarray, child_cost: np.ndarray,
+                dt: float, hints: Optional[np.ndarray]) -> int:
+        """Return the hypothesis row to use this frame, adopting mirrored tracks when due."""
+        body = child_cost.copy()
+        if self._limits is not None:
+            body += self._limits.cost(hyp)
+        decay = math.exp(-dt / max(self.branch_memory, 1e-3))
+        self._evidence *= decay
+        if hints is not None and np.all(hints != 0):
+            return 0
+        total = body + motion_cost
+        best = int(np.argmin(total))
+        if best != 0 and total[best] < total[0] - 1.0:
+            # Decided within the frame: the motion allows it and the body prefers it.
+            return best
+        maturity = self._maturity_of_moves()
+        self._evidence += maturity * (body[1:] - body[0])
+        first = int(np.argmin(self._evidence))
+        if self._evidence[first] >= -self.branch_threshold:
+            return 0
+        if True:
+            move = self._moves[first]
+            self._delta[move] *= -1.0
+            self._evidence[:] = 0.0
+            below = sorted(set().union(*(self.skeleton.below[p] for p in move)) - set(move))
+            if below:
+                self._estimator.discount(np.array(below, dtype=np.intp), 0.2)
+            return first + 1
+        return 0
+
+    def _unsettled(self) -> np.ndarray:
+        """Return (P,) in [0, 1]: 1 where a length still moves fast against its uncertainty."""
+        with np.errstate(invalid='ignore', divide='ignore'):
+            relative = np.nan_to_num(self._uncertainty / self._lengths, nan=1.0)
+        limit = np.maximum(0.1 * relative, 0.002)
+        value = np.clip(self._length_rate / limit - 1.0, 0.0, 1.0)
+        value[self._lengths <= 0.0] = 1.0
+        return value
+
+    def _maturity_of_moves(self) -> np.ndarray:
+        """Return (M,) weights in [0, 1]: how settled the lengths of each move's parts are."""
+        part_maturity = 1.0 - self._unsettled()
+        return np.array([float(np.min(part_maturity[move])) for move in self._moves])
+
+    def _update_lengths(self, seen: np.ndarray, raw_distances: np.ndarray,
+                        start_depth: np.ndarray, weights: np.ndarray, noise: float,
+                        origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
+        """Feed this frame's distances to the estimator; return the parts whose bound rose."""
+        num_parts = self.skeleton.num_parts
+        raised = np.zeros(num_parts, dtype=bool)
+        parts = np.flatnonzero(seen)
+        if parts.size == 0:
+            return raised
+        distance = raw_distances[parts]
+        depth = np.maximum(start_depth[parts], 0.1)
+        w_s = weights[self._start[parts]]
+        w_e = weights[self._end[parts]]
+        sigma = self._measurement_sigma(depth, depth, w_s, w_e, noise)
+        if self._exact:
+            for part, value in zip(parts, distance):
+                if value > self._exact_lengths[part] * (1.0 + 1e-12):
+                    self._exact_lengths[part] = value
+                    raised[part] = True
+                    for below in self.skeleton.below[part]:
+                        self._exact_lengths[below] = 0.0
+            self._lengths = self._exact_lengths.copy()
+            self._bounds = self._exact_lengths.copy()
+            self._uncertainty = np.where(self._lengths > 0.0, 0.0, np.nan)
+            return raised
+        # Parts whose ancestors are still settling forget old evidence (measured from a start
+        # joint that has since moved): a bounded, exponentially weighted history.
+        unsettled = self._unsettled()
+        forget = np.array([max((unsettled[a] for a in self._ancestors[part]), default=0.0)
+                           for part in range(num_parts)])
+        if np.any(forget > 0.0):
+            self._estimator.discount(np.arange(num_parts), 1.0 - 0.05 * forget)
+        self._estimator.update(parts, distance, np.maximum(sigma, 1e-6))
+        bound = np.maximum(distance - 3.0 * sigma, 0.0)
+        rise = bound > self._bounds[parts]
+        raised[parts[rise]] = True
+        self._bounds[parts[rise]] = bound[rise]
+        pairs = self._pairs if self.symmetry else ()
+        lengths, uncertainty = self._estimator.estimate(pairs, prior=self._prior)
+        with np.errstate(invalid='ignore', divide='ignore'):
+            change = np.abs(lengths - self._lengths) / np.maximum(lengths, 1e-9)
+        self._length_rate += 0.1 * (np.nan_to_num(change) - self._length_rate)
+        self._lengths = lengths
+        self._uncertainty_stat = uncertainty
+        # Honest one sigma: the statistics, plus model error (the sine prior, the start
+        # joint's depth) that grows with the noise: 1 % and half a measurement sigma.
+        self._sigma_mean[parts] += 0.05 * (sigma - self._sigma_mean[parts])
+        self._uncertainty = np.where(np.isfinite(uncertainty),
+                                     np.sqrt(uncertainty ** 2 + (0.01 * lengths) ** 2
+                                             + (0.5 * self._sigma_mean) ** 2),
+                                     np.nan)
+        self._bounds = np.minimum(self._bounds, np.where(lengths > 0, lengths, np.inf))
+        return raised
+
+    # ------------------------------------------------------------------- resets and state
+    def reset(self) -> None:
+        """Forget all learned lengths, bounds, the noise level and the tracks."""
+        self._estimator.reset()
+        self._bounds[:] = 0.0
+        self._exact_lengths[:] = 0.0
+        self._lengths[:] = 0.0
+        self._uncertainty[:] = np.nan
+        self._uncertainty_stat[:] = np.nan
+        self._length_rate[:] = 1.0
+        self._sigma_mean[:] = 0.0
+        self._noise_sq = 0.0
+        self._noise_frames = 0.0
+        self.reset_tracking()
+
+    def reset_tracking(self) -> None:
+        """Forget the keypoint and reflection tracks (time jumped, or a long gap)."""
+        self._m[:] = np.nan
+        self._mv[:] = 0.0
+        self._mc[:] = 0.0
+        self._coast[:] = 0
+        self._raw_history[:] = np.nan
+        self._delta[:] = 0.0
+        self._delta_cov[:] = 0.0
+        self._delta_live[:] = False
+        self._evidence[:] = 0.0
+        self._last_stamp = None
+        self._last_h[:] = 0.0
+        self._armed[:] = True
+        self._crossed[:] = False
+
+    def to_state(self) -> dict:
+        """
+        Return the persistent state as plain data (lists, floats, ints, str, None).
+
+        Besides ``lengths`` and ``lower_bounds`` (which seed either method), it holds the
+        per-part length log-likelihood (relative to its peak, rounded), the noise level and
+        the tracks, so a node restarted within ``max_gap`` continues exactly where it stopped.
+        All of it has a fixed size: nothing grows with the number of frames.
+        """
+        estimator = self._estimator
+        peak = np.max(estimator.loglik, axis=1, keepdims=True)
+        relative = np.maximum(estimator.loglik - peak, -LOGLIK_FLOOR)
+        relative[relative <= -LOGLIK_FLOOR] = -LOGLIK_FLOOR
+        return {
+            'format': 'robust', 'version': STATE_VERSION,
+            'lengths': _floats(self._lengths), 'lower_bounds': _floats(self._bounds),
+            'uncertainty': _floats(self._uncertainty),
+            'uncertainty_stat': _floats(self._uncertainty_stat),
+            'grid': [float(estimator.grid[0]), float(estimator.grid[-1]),
+                     int(estimator.grid.size)],
+            'loglik': [_floats(row) for row in relative],
+            'count': _floats(estimator.count),
+            'exact_lengths': _floats(self._exact_lengths),
+            'length_rate': _floats(self._length_rate),
+            'sigma_mean': _floats(self._sigma_mean),
+            'noise': {'squared': float(self._noise_sq), 'frames': float(self._noise_frames)},
+            'tracking': {
+                'last_stamp_ns': self._last_stamp,
+                'keypoints': [_floats(row) for row in np.concatenate(
+                    [self._m, self._mv, self._mc.reshape(-1, 4)], axis=1)],
+                'coast': [int(value) for value in self._coast],
+                'raw_history': [_floats(row) for row in self._raw_history.reshape(3, -1)],
+                'delta': [_floats(row) for row in np.concatenate(
+                    [self._delta, self._delta_cov.reshape(-1, 4)], axis=1)],
+                'delta_live': [bool(value) for value in self._delta_live],
+                'armed': [bool(value) for value in self._armed],
+                'last_offset': _floats(self._last_h),
+                'dt': float(self._dt),
+                'evidence': _floats(self._evidence),
+            },
+        }
+
+    def from_state(self, state: dict) -> None:
+        """
+        Restore from ``to_state`` data, or seed from any method's lengths and bounds.
+
+        Raises StateFileError if the data do not fit this skeleton.
+        """
+        if not isinstance(state, dict):
+            raise StateFileError('solver state must be a mapping')
+        num_parts = self.skeleton.num_parts
+        lengths = _read(state, 'lengths', (num_parts,), nonnegative=True)
+        bounds = _read(state, 'lower_bounds', (num_parts,), nonnegative=True)
+        self.reset()
+        estimator = self._estimator
+        grid = state.get('grid')
+        full = (state.get('format') == 'robust' and state.get('version') == STATE_VERSION
+                and isinstance(grid, list) and len(grid) == 3
+                and abs(float(grid[0]) - estimator.grid[0]) < 1e-12
+                and abs(float(grid[1]) - estimator.grid[-1]) < 1e-12
+                and int(grid[2]) == estimator.grid.size)
+        if not full:
+            # Another method's (or an older) state: one pseudo frame at each given length,
+            # never below the given lower bound.
+            seedlings = np.maximum(lengths, bounds)
+            known = seedlings > 0.0
+            estimator.loglik[known] = -0.5 * ((estimator.log_grid[None, :]
+                                               - np.log(seedlings[known])[:, None]) / 0.05) ** 2
+            estimator.count[known] = 1.0
+            self._exact_lengths = seedlings.copy()
+            self._bounds = bounds.copy()
+            self._lengths = np.where(known, seedlings, 0.0)
+            self._uncertainty = np.where(known, 0.05 * seedlings, np.nan)
+            self._length_rate[:] = 0.0
+            return
+        estimator.loglik = _read(state, 'loglik', (num_parts, estimator.grid.size))
+        estimator.count = _read(state, 'count', (num_parts,), nonnegative=True)
+        self._exact_lengths = _read(state, 'exact_lengths', (num_parts,), nonnegative=True)
+        self._length_rate = _read(state, 'length_rate', (num_parts,), nonnegative=True)
+        self._sigma_mean = _read(state, 'sigma_mean', (num_parts,), nonnegative=True)
+        self._lengths = lengths
+        self._bounds = bounds
+        self._uncertainty = _read(state, 'uncertainty', (num_parts,), allow_nan=True)
+        self._uncertainty_stat = _read(state, 'uncertainty_stat', (num_parts,), allow_nan=True)
+        noise = state.get('noise') or {}
+        try:
+            self._noise_sq = max(float(noise.get('squared', 0.0)), 0.0)
+            self._noise_frames = max(float(noise.get('frames', 0.0)), 0.0)
+        except (TypeError, ValueError, AttributeError):
+            raise StateFileError('solver state field noise is malformed') from None
+        tracking = state.get('tracking')
+        if not isinstance(tracking, dict):
+            return
+        num_joints = self.skeleton.num_joints
+        try:
+            keypoints = _read(tracking, 'keypoints', (num_joints, 8), allow_nan=True)
+            delta = _read(tracking, 'delta', (num_parts, 6), allow_nan=True)
+            history = _read(tracking, 'raw_history', (3, num_joints * 2), allow_nan=True)
+            evidence = _read(tracking, 'evidence', (len(self._moves),))
+            coast = np.array([int(v) for v in tracking.get('coast', [])], dtype=np.intp)
+            live = np.array([bool(v) for v in tracking.get('delta_live', [])], dtype=bool)
+            armed = np.array([bool(v) for v in tracking.get('armed', [])], dtype=bool)
+            last_offset = _read(tracking, 'last_offset', (num_parts,))
+            step = float(tracking.get('dt', NOMINAL_DT))
+            stamp = tracking.get('last_stamp_ns')
+            stamp = None if stamp is None else int(stamp)
+        except (StateFileError, TypeError, ValueError):
+            return  # tracks are optional: start them afresh
+        if (coast.shape != (num_joints,) or live.shape != (num_parts,)
+                or armed.shape != (num_parts,)):
+            return
+        self._armed = armed
+        self._last_h = last_offset
+        self._dt = step
+        self._m = keypoints[:, 0:2].copy()
+        self._mv = np.nan_to_num(keypoints[:, 2:4])
+        self._mc = np.nan_to_num(keypoints[:, 4:8]).reshape(-1, 2, 2)
+        self._coast = coast
+        self._raw_history = history.reshape(3, num_joints, 2)
+        self._delta = np.nan_to_num(delta[:, 0:2])
+        self._delta_cov = np.nan_to_num(delta[:, 2:6]).reshape(-1, 2, 2)
+        self._delta_live = live
+        self._evidence = evidence
+        self._last_stamp = stamp
+
+
+LOGLIK_FLOOR = 60.0
+"""Stored log-likelihoods are clipped this far below each part's peak (they matter no more)."""
+
+
+def _floats(values: np.ndarray, digits: Optional[int] = None) -> list:
+    """Return a list of plain floats (None for NaN), optionally rounded."""
+    out = []
+    for value in np.asarray(values, dtype=float).ravel():
+        if not math.isfinite(value):
+            out.append(None)
+        else:
+            out.append(round(float(value), digits) if digits is not None else float(value))
+    return out
+
+
+def _read(state: dict, key: str, shape: tuple, nonnegative: bool = False,
+          allow_nan: bool = False) -> np.ndarray:
+    """Read a nested list of numbers of ``shape`` from ``state[key]``, or raise."""
+    values = state.get(key)
+    if values is None:
+        raise StateFileError(f'solver state has no field {key!r}')
+    try:
+        array = np.array([[np.nan if v is None else float(v) for v in row] for row in values]
+                         if len(shape) == 2 else
+                         [np.nan if v is None else float(v) for v in values], dtype=float)
+    except (TypeError, ValueError):
+        raise StateFileError(f'solver state field {key!r} holds a non-number') from None
+    if array.shape != shape:
+        raise StateFileError(f'solver state field {key!r} has shape {array.shape}, '
+                             f'expected {shape}')
+    finite = np.isfinite(array)
+    if not allow_nan and not np.all(finite):
+        raise StateFileError(f'solver state field {key!r} must hold finite numbers')
+    if nonnegative and np.any(array[finite] < 0.0):
+        raise StateFileError(f'solver state field {key!r} must not be negative')
+    return array

@@ -1,0 +1,184 @@
+"""
+What a human skeleton says about reflections: soft joint limits keyed by joint names.
+
+The depth mirror of a part (its two reflections) is invisible in one image, but a person's
+knees bend one way, the hips swing little backwards, the shoulders stay roughly parallel to the
+hips, the spine stands roughly perpendicular to the hip line, and the head does not hang far
+back. Each rule is a soft hinge penalty (zero inside the normal range) on a configuration of
+joints, so the solver can compare a reflection hypothesis against its mirror image.
+
+Joints are found by name, so the rules apply to any model naming its joints like the built-in
+human presets (``r_knee``, ``RKnee``, ``right_knee``, ...). A model without these names gets no
+rules, and the solver falls back on continuity and the consistency of the parts below.
+"""
+
+from typing import Optional
+
+import numpy as np
+
+ALIASES = {
+    'pelvis': ('pelvis', 'midhip', 'hip', 'root'),
+    'thorax': ('thorax', 'neck', 'chest', 'spine2', 'upperchest'),
+    'head': ('head', 'headtop', 'nose'),
+}
+
+
+TYPICAL_LENGTHS = {
+    ('pelvis', 'rhip'): 0.133, ('pelvis', 'lhip'): 0.133,
+    ('rhip', 'rknee'): 0.454, ('lhip', 'lknee'): 0.454,
+    ('rknee', 'rankle'): 0.446, ('lknee', 'lankle'): 0.446,
+    ('pelvis', 'spine'): 0.233, ('spine', 'thorax'): 0.257,
+    ('thorax', 'neck'): 0.121, ('neck', 'head'): 0.115,
+    ('thorax', 'lshoulder'): 0.152, ('thorax', 'rshoulder'): 0.152,
+    ('lshoulder', 'lelbow'): 0.282, ('rshoulder', 'relbow'): 0.282,
+    ('lelbow', 'lwrist'): 0.248, ('relbow', 'rwrist'): 0.248,
+    ('lhip', 'rhip'): 0.266, ('midhip', 'rhip'): 0.133, ('midhip', 'lhip'): 0.133,
+    ('neck', 'rshoulder'): 0.152, ('neck', 'lshoulder'): 0.152,
+}
+"""
+Typical adult part lengths (m, Human3.6M subject means), keyed by canonical joint names.
+
+Only the proportions are used (a prior with a free overall scale), so any adult fits."""
+
+
+def typical_lengths(joint_names: tuple[str, ...], part_start: np.ndarray,
+                    part_end: np.ndarray) -> np.ndarray:
+    """Return (P,) typical lengths of a model's parts by joint names; NaN where unknown."""
+    out = np.full(len(part_start), np.nan)
+    for part, (start, end) in enumerate(zip(part_start, part_end)):
+        a, b = canonical(joint_names[int(start)]), canonical(joint_names[int(end)])
+        value = TYPICAL_LENGTHS.get((a, b), TYPICAL_LENGTHS.get((b, a)))
+        if value is not None:
+            out[part] = value
+    return out
+
+
+def canonical(name: str) -> str:
+    """Return a joint name folded to lower case, with left/right as 'l'/'r' and no separators."""
+    text = name.lower().replace('-', '_').replace(' ', '_')
+    for long, short in (('left', 'l'), ('right', 'r')):
+        if text.startswith(long):
+            text = short + text[len(long):]
+    return text.replace('_', '')
+
+
+class HumanLimits:
+    """Soft human joint limits for the joints of one skeleton, evaluated on many hypotheses."""
+
+    def __init__(self, joint_names: tuple[str, ...], weight: float = 1.0) -> None:
+        """Find the named joints; rules whose joints are absent are skipped."""
+        names = {canonical(name): index for index, name in enumerate(joint_names)}
+
+        def find(*candidates: str) -> Optional[int]:
+            for candidate in candidates:
+                if candidate in names:
+                    return names[candidate]
+            return None
+
+        self.weight = float(weight)
+        self.r_hip, self.l_hip = find('rhip'), find('lhip')
+        self.r_knee, self.l_knee = find('rknee'), find('lknee')
+        self.r_ankle, self.l_ankle = find('rankle'), find('lankle')
+        self.r_shoulder, self.l_shoulder = find('rshoulder'), find('lshoulder')
+        self.pelvis = find(*ALIASES['pelvis'])
+        self.thorax = find('thorax', 'neck', 'chest')
+        self.head = find('head', 'headtop')
+        self.neck = find('neck')
+        if self.neck in (self.thorax, self.head):
+            self.neck = None
+        self.r_elbow, self.l_elbow = find('relbow'), find('lelbow')
+        self.r_wrist, self.l_wrist = find('rwrist'), find('lwrist')
+        self.enabled = (self.r_hip is not None and self.l_hip is not None
+                        and (self.r_knee is not None or self.l_knee is not None))
+
+    def cost(self, joints: np.ndarray) -> np.ndarray:
+        """Return the (H,) penalty of (H, J, 3) joint hypotheses (NaN joints add nothing)."""
+        total = np.zeros(joints.shape[0])
+        if not self.enabled or self.weight <= 0.0:
+            return total
+        r_hip = joints[:, self.r_hip]
+        l_hip = joints[:, self.l_hip]
+        right = _unit(r_hip - l_hip)
+        hips_mid = 0.5 * (r_hip + l_hip)
+        base = joints[:, self.pelvis] if self.pelvis is not None else hips_mid
+        if self.pelvis is not None:
+            # The pelvis joint sits between the hips: the two hip parts point apart.
+            total += _hinge(_dot(_unit(r_hip - base), _unit(l_hip - base)) + 0.8, 0.15)
+        if self.r_shoulder is not None and self.l_shoulder is not None:
+            top = 0.5 * (joints[:, self.r_shoulder] + joints[:, self.l_shoulder])
+            shoulder_line = _unit(joints[:, self.r_shoulder] - joints[:, self.l_shoulder])
+            # Shoulders roughly parallel to the hips (torso twist within ~60 degrees).
+            total += _hinge(0.5 - _dot(shoulder_line, right), 0.2)
+            if self.thorax is not None:
+                # The thorax joint sits between the shoulders: they point apart.
+                center = joints[:, self.thorax]
+                total += _hinge(_dot(_unit(joints[:, self.r_shoulder] - center),
+                                     _unit(joints[:, self.l_shoulder] - center)) + 0.6, 0.2)
+        else:
+            top = joints[:, self.thorax] if self.thorax is not None else None
+        if self.thorax is not None:
+            top = joints[:, self.thorax]
+        if top is None:
+            return self.weight * total
+        up = _unit(top - base)
+        # The spine stands roughly perpendicular to the hip line (side bend within ~20 deg).
+        total += _hinge(np.abs(_dot(up, right)) - 0.35, 0.2)
+        forward = _unit(np.cross(up, right))
+        for hip, knee, ankle in ((self.r_hip, self.r_knee, self.r_ankle),
+                                 (self.l_hip, self.l_knee, self.l_ankle)):
+            if knee is None:
+                continue
+            thigh = _unit(joints[:, knee] - joints[:, hip])
+            # The hip extends little backwards (about 30 degrees).
+            total += _hinge(-0.55 - _dot(thigh, forward), 0.15)
+            if ankle is None:
+                continue
+            shin = _unit(joints[:, ankle] - joints[:, knee])
+            # The knee flexes about the lateral axis so that the shin goes backwards.
+            total += _hinge(_dot(np.cross(thigh, shin), right) - 0.1, 0.15)
+        shoulder_right = right
+        if self.r_shoulder is not None and self.l_shoulder is not None:
+            shoulder_right = shoulder_line
+        for shoulder, elbow, wrist in ((self.r_shoulder, self.r_elbow, self.r_wrist),
+                                       (self.l_shoulder, self.l_elbow, self.l_wrist)):
+            if shoulder is None or elbow is None:
+                continue
+            upper = _unit(joints[:, elbow] - joints[:, shoulder])
+            # The shoulder extends backwards at most about 60 degrees.
+            total += _hinge(-0.85 - _dot(upper, forward), 0.15)
+            if wrist is None:
+                continue
+            fore = _unit(joints[:, wrist] - joints[:, elbow])
+            bend = np.cross(upper, fore)
+            amount = np.linalg.norm(bend, axis=-1)
+            axis = _unit(bend)
+            lateral = _unit(shoulder_right - _dot(shoulder_right, upper)[:, None] * upper)
+            # The elbow flexes about an axis within about 95 degrees of the lateral one
+            # (humeral rotation), so the forearm does not fold backwards.
+            total += np.minimum(amount / 0.3, 1.0) * _hinge(-0.1 - _dot(axis, lateral), 0.2)
+        if self.neck is not None and self.thorax is not None:
+            # The h36m 'neck' point (nose) sits in front of the thorax.
+            total += _hinge(-_dot(_unit(joints[:, self.neck] - joints[:, self.thorax]),
+                                  forward), 0.15)
+        if self.head is not None and self.thorax is not None and self.head != self.thorax:
+            head = _unit(joints[:, self.head] - joints[:, self.thorax])
+            total += _hinge(-0.3 - _dot(head, forward), 0.2)
+        return self.weight * total
+
+
+def _unit(vectors: np.ndarray) -> np.ndarray:
+    """Return (H, 3) unit vectors (NaN stays NaN; zero vectors become NaN)."""
+    norm = np.linalg.norm(vectors, axis=-1, keepdims=True)
+    with np.errstate(invalid='ignore', divide='ignore'):
+        return vectors / np.where(norm > 0.0, norm, np.nan)
+
+
+def _dot(first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """Return the row-wise dot products of two (H, 3) arrays."""
+    return np.einsum('hi,hi->h', first, second)
+
+
+def _hinge(violation: np.ndarray, width: float, cap: float = 9.0) -> np.ndarray:
+    """Return the bounded quadratic penalty of a violation (<= 0 is fine; NaN counts 0)."""
+    value = np.minimum((np.maximum(violation, 0.0) / width) ** 2, cap)
+    return np.nan_to_num(value, nan=0.0)

@@ -1,0 +1,240 @@
+"""
+Part lengths by maximum likelihood over every frame's ray distance, in constant memory.
+
+In each frame the distance ``D`` from a part's start joint to its end joint's viewing ray is
+``D = L * s + n``: the length ``L`` times the unknown sine ``s`` of the angle between the part
+and the ray, plus noise ``n`` (about N(0, sigma^2), sigma growing with depth over focal length).
+The paper keeps ``max D``, which noise only ever pushes up. Here every frame adds its
+log-likelihood ``log p(D | L, sigma)`` to a fixed grid of candidate lengths (log-spaced), so the
+estimate is the maximum-likelihood length over the whole history, with an uncertainty from the
+curvature of the summed log-likelihood, and memory does not grow with the number of frames.
+
+``p(D | L, sigma) = q(D / L, sigma / L) / L`` where ``q(x, tau)`` is the density of ``s`` for a
+direction spread uniformly over the sphere (``p(s) = s / sqrt(1 - s^2)``, whose pile-up at
+``s = 1`` is the generic fold of any smooth spread of directions around the perpendicular)
+with 2D Gaussian noise of width ``tau`` on the offset vector (a Rice density, so short parts
+under heavy noise are not biased by the distance never being negative). ``q`` is tabulated
+once (FFT convolution of the exact bin masses; direct Rice integration for wide noise) and read
+by bilinear interpolation. A small uniform outlier share keeps a gross
+detector error from dragging a length.
+"""
+
+from typing import Optional
+
+import numpy as np
+
+TABLE_X_MAX = 6.0
+"""Largest tabulated D / L; beyond it the Gaussian tail is extended analytically."""
+TABLE_X_STEP = 0.002
+TABLE_TAU = (4e-3, 3.0, 64)
+"""Tabulated sigma / L: log-spaced from, to, count. Smaller sigma is read as the smallest."""
+
+RICE_FROM = 0.02
+"""From this sigma / L on, the table uses the exact Rice density (2D noise) near zero."""
+RICE_NODES = 240
+
+_TABLE: Optional[tuple[np.ndarray, float, float]] = None
+
+
+def _build_table() -> tuple[np.ndarray, float, float]:
+    """Tabulate ``log q(x, tau)`` on the uniform x grid and the log-spaced tau grid."""
+    step = TABLE_X_STEP
+    n_x = int(round(TABLE_X_MAX / step)) + 1
+    tau_lo, tau_hi, n_tau = TABLE_TAU
+    taus = np.geomspace(tau_lo, tau_hi, n_tau)
+    # Exact probability mass of s in each x bin [x_i - step/2, x_i + step/2] (s in [0, 1]).
+    edges = (np.arange(n_x + 1) - 0.5) * step
+    cdf = 1.0 - np.sqrt(1.0 - np.clip(edges, 0.0, 1.0) ** 2)
+    mass = np.diff(cdf)
+    pad = int(np.ceil(8.0 * tau_hi / step))
+    size = 1
+    while size < n_x + 2 * pad:
+        size *= 2
+    table = np.empty((n_tau, n_x))
+    spectrum = np.fft.rfft(mass, size)
+    offsets = np.arange(size, dtype=float)
+    offsets[offsets > size / 2] -= size
+    for index, tau in enumerate(taus):
+        kernel = np.exp(-0.5 * (offsets * step / tau) ** 2)
+        kernel /= kernel.sum() * step
+        density = np.fft.irfft(spectrum * np.fft.rfft(kernel), size)[:n_x]
+        table[index] = np.log(np.maximum(density, 1e-300))
+    # Far beyond the edge the FFT is round-off: use the asymptotic tail there.
+    x = np.arange(n_x) * step
+    for index, tau in enumerate(taus):
+        far = x - 1.0 > 6.0 * tau
+        table[index, far] = _log_tail(x[far], tau)
+    # Wide noise: the distance is the length of a 2D vector (Rice, not Gauss, near zero).
+    phi = (np.arange(RICE_NODES) + 0.5) * (0.5 * np.pi / RICE_NODES)
+    nu = np.sin(phi)
+    node_weight = np.sin(phi) * (0.5 * np.pi / RICE_NODES)
+    for index, tau in enumerate(taus):
+        if tau < RICE_FROM:
+            continue
+        top = min(1.0 + 6.0 * tau, TABLE_X_MAX)
+        coarse = np.linspace(0.0, top, int(np.ceil(top / (0.25 * tau))) + 1)
+        rice = _log_rice(coarse[:, None], nu[None, :], tau)
+        peak = np.max(rice, axis=1, keepdims=True)
+        value = peak[:, 0] + np.log(np.exp(rice - peak) @ node_weight + 1e-300)
+        near = x <= top
+        table[index, near] = np.interp(x[near], coarse, value)
+    return table, float(np.log(tau_lo)), float(np.log(taus[1] / taus[0]))
+
+
+def _log_i0e(z: np.ndarray) -> np.ndarray:
+    """Return log(I0(z) exp(-z)) for z >= 0 (Abramowitz and Stegun 9.8.1-2, error < 2e-7)."""
+    z = np.asarray(z, dtype=float)
+    small = z < 3.75
+    t = np.where(small, z, 0.0) / 3.75
+    t2 = t * t
+    poly_small = 1.0 + t2 * (3.5156229 + t2 * (3.0899424 + t2 * (1.2067492 + t2 * (
+        0.2659732 + t2 * (0.0360768 + t2 * 0.0045813)))))
+    zl = np.where(small, 3.75, z)
+    u = 3.75 / zl
+    poly_large = (0.39894228 + u * (0.01328592 + u * (0.00225319 + u * (
+        -0.00157565 + u * (0.00916281 + u * (-0.02057706 + u * (0.02635537 + u * (
+            -0.01647633 + u * 0.00392377))))))))
+    return np.where(small, np.log(poly_small) - np.where(small, z, 0.0),
+                    np.log(poly_large) - 0.5 * np.log(zl))
+
+
+def _log_rice(x: np.ndarray, nu: np.ndarray, tau: float) -> np.ndarray:
+    """Return the log density at ``x`` of |v + n|, |v| = nu, n 2D Gaussian of sigma tau."""
+    xs = np.maximum(x, 1e-12)
+    return (np.log(xs) - 2.0 * np.log(tau) - 0.5 * ((xs - nu) / tau) ** 2
+            + _log_i0e(xs * nu / (tau * tau)))
+
+
+def _log_tail(x: np.ndarray, tau):
+    """Return the asymptotic ``log q`` for ``x - 1 >> tau`` (Gaussian tail of the edge)."""
+    a = np.maximum(x - 1.0, 1e-12)
+    return (-0.5 * (a / tau) ** 2 - np.log(tau * np.sqrt(2.0 * np.pi))
+            + 0.5 * np.log(np.pi * tau * tau / (2.0 * a)))
+
+
+def log_q(x: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """Return ``log q(x, tau)`` (bilinear in the table; Gaussian tail beyond it)."""
+    global _TABLE
+    if _TABLE is None:
+        _TABLE = _build_table()
+    table, log_tau0, log_tau_step = _TABLE
+    n_tau, n_x = table.shape
+    ft = np.clip((np.log(tau) - log_tau0) / log_tau_step, 0.0, n_tau - 1.000001)
+    it = ft.astype(np.intp)
+    wt = ft - it
+    xc = np.clip(x, 0.0, TABLE_X_MAX)
+    fx = np.minimum(xc / TABLE_X_STEP, n_x - 1.000001)
+    ix = fx.astype(np.intp)
+    wx = fx - ix
+    value = ((1 - wt) * ((1 - wx) * table[it, ix] + wx * table[it, ix + 1])
+             + wt * ((1 - wx) * table[it + 1, ix] + wx * table[it + 1, ix + 1]))
+    beyond = x > TABLE_X_MAX
+    if np.any(beyond):
+        value = np.where(beyond, _log_tail(x, np.maximum(tau, np.exp(log_tau0))), value)
+    return value
+
+
+class LengthEstimator:
+    """Per-part log-likelihood of the length on a fixed log-spaced grid (constant memory)."""
+
+    def __init__(self, num_parts: int, grid_min: float = 0.02, grid_max: float = 3.0,
+                 grid_size: int = 768, outlier_rate: float = 0.02,
+                 outlier_range: float = 4.0) -> None:
+        """Prepare an empty (flat) log-likelihood for each of ``num_parts`` parts."""
+        self.num_parts = num_parts
+        self.grid = np.geomspace(grid_min, grid_max, grid_size)
+        self.log_grid = np.log(self.grid)
+        self.log_step = float(self.log_grid[1] - self.log_grid[0])
+        self.outlier_rate = float(outlier_rate)
+        self.outlier_range = float(outlier_range)
+        self.loglik = np.zeros((num_parts, grid_size))
+        self.count = np.zeros(num_parts)
+
+    def reset(self, parts: Optional[np.ndarray] = None) -> None:
+        """Forget the evidence of ``parts`` (all when None)."""
+        if parts is None:
+            self.loglik[:] = 0.0
+            self.count[:] = 0.0
+        else:
+            self.loglik[parts] = 0.0
+            self.count[parts] = 0.0
+
+    def discount(self, parts: np.ndarray, factor) -> None:
+        """Scale down the evidence of ``parts`` (a factor, or one per part) by ``factor``."""
+        factor = np.broadcast_to(np.asarray(factor, dtype=float), (len(parts),))
+        self.loglik[parts] *= factor[:, None]
+        self.count[parts] *= factor
+
+    def update(self, parts: np.ndarray, distances: np.ndarray, sigmas: np.ndarray,
+               weights: Optional[np.ndarray] = None) -> None:
+        """Add one frame's distance measurements of ``parts`` (arrays of equal length)."""
+        if len(parts) == 0:
+            return
+        grid = self.grid[None, :]
+        x = distances[:, None] / grid
+        tau = sigmas[:, None] / grid
+        log_p = log_q(x, tau) - self.log_grid[None, :]
+        if self.outlier_rate > 0.0:
+            log_p = np.logaddexp(np.log1p(-self.outlier_rate) + log_p,
+                                 np.log(self.outlier_rate / self.outlier_range))
+        if weights is not None:
+            log_p = log_p * weights[:, None]
+            self.count[parts] += weights
+        else:
+            self.count[parts] += 1.0
+        np.add.at(self.loglik, parts, log_p)
+
+    def estimate(self, pairs: tuple[tuple[int, int], ...] = (),
+                 pair_weight: float = 1.0, prior: Optional[np.ndarray] = None,
+                 prior_sigma: float = 0.1,
+                 prior_weight: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Return (lengths, one-sigma uncertainty); symmetric ``pairs`` pool their evidence.
+
+        ``prior``: (P,) typical lengths up to scale (NaN = none): a log-normal prior of width
+        ``prior_sigma`` around them, scaled to fit the current estimates, weighing as
+        ``1 + prior_weight * frames`` pseudo frames (data seen side-on still dominate it).
+        Parts with no evidence get length 0 and uncertainty NaN.
+        """
+        total = self.loglik.copy()
+        if prior is not None:
+            known = np.isfinite(prior) & (self.count > 0)
+            if np.count_nonzero(known) >= 2:
+                first, _ = self.estimate(pairs, pair_weight)
+                ratio = np.log(first[known]) - np.log(prior[known])
+                weight = self.count[known]
+                order = np.argsort(ratio)
+                cumulative = np.cumsum(weight[order])
+                scale = ratio[order][np.searchsorted(cumulative, 0.5 * cumulative[-1])]
+                centre = np.log(prior[known]) + scale
+                strength = 1.0 + prior_weight * weight
+                total[known] -= 0.5 * strength[:, None] * (
+                    (self.log_grid[None, :] - centre[:, None]) / prior_sigma) ** 2
+        for first, second in pairs:
+            total[first] += pair_weight * self.loglik[second]
+            total[second] += pair_weight * self.loglik[first]
+        count = self.count.copy()
+        for first, second in pairs:
+            count[first] += pair_weight * self.count[second]
+            count[second] += pair_weight * self.count[first]
+        best = np.argmax(total, axis=1)
+        size = self.grid.size
+        inner = np.clip(best, 1, size - 2)
+        rows = np.arange(self.num_parts)
+        left = total[rows, inner - 1]
+        mid = total[rows, inner]
+        right = total[rows, inner + 1]
+        curvature = left - 2.0 * mid + right
+        safe = curvature < -1e-12
+        shift = np.where(safe, 0.5 * (left - right) / np.where(safe, curvature, -1.0), 0.0)
+        shift = np.clip(shift, -0.5, 0.5)
+        log_length = self.log_grid[inner] + shift * self.log_step
+        lengths = np.exp(log_length)
+        # One sigma in log length from the curvature (per grid step squared).
+        sigma_log = np.where(safe, self.log_step / np.sqrt(-np.where(safe, curvature, -1.0)),
+                             np.inf)
+        uncertainty = lengths * np.minimum(sigma_log, 10.0)
+        empty = count <= 0.0
+        lengths[empty] = 0.0
+        uncertainty[empty] = np.nan
+        return lengths, uncertainty
