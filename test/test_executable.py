@@ -145,6 +145,8 @@ def test_installed_params_file_and_the_default_state_file_under_ros_home(tmp_pat
                    ROS_HOME=str(ros_home))
     try:
         peer.wait_log(f'state file: no state file yet at {state_file}', timeout=30.0)
+        peer.wait_log('pairing /keypoints with /reference_depth', timeout=10.0)  # started
+        peer.spin_for(0.2)
         code = node.stop(signal.SIGINT)
         assert code == 0, f'exit code {code}:\n{node.output()}'
         assert state_file.is_file(), node.output()
