@@ -14,6 +14,9 @@ Conventions a ROS user can rely on:
 - ``state_file``: the default ``$ROS_HOME/jointed_motion_ros/state.yaml`` is expanded when
   the node starts (``$ROS_HOME`` unset means ``~/.ros``); ``~`` and other ``$VARS`` are
   expanded too; ``''`` turns persistence off.
+- Types are strict in the node, as rclpy makes them: a float parameter needs a decimal point
+  (``-p fx:=1000.0``; ``-p fx:=1000`` is refused as an integer). :func:`check_values` (the
+  replay's path) accepts an integer for a float.
 - Solver options (``solver_option=True``) go into ``PipelineConfig.solver_options`` under
   their last dotted name component, only when ``method`` is their ``for_method`` (or always,
   if that is empty). Add a solver's options by appending specs to :data:`PARAMETERS`.
