@@ -14,8 +14,9 @@ deliver).
 from pathlib import Path
 from typing import Any, Optional, Sequence, TYPE_CHECKING, Union
 
-from jointed_motion_ros.conversions import joints_to_pose_array, make_header
-from jointed_motion_ros.conversions import rosbags_message_types, stamp_to_ns
+from jointed_motion_ros.conversions import camera_info_from_data, depth_to_point_stamped
+from jointed_motion_ros.conversions import keypoints_to_pose_array, rosbags_message_types
+from jointed_motion_ros.conversions import stamp_to_ns
 from jointed_motion_ros.replay import CAMERA_INFO_TYPE, DEPTH_TYPE, JOINTS_TOPIC
 from jointed_motion_ros.replay import KEYPOINTS_TYPE, LENGTHS_TOPIC
 import numpy as np
@@ -38,36 +39,19 @@ def jazzy_typestore() -> Any:
 def camera_info_message(typestore: Any, info: 'CameraInfoData', stamp_ns: int,
                         frame_id: str) -> Any:
     """Build a rosbags sensor_msgs/CameraInfo from :class:`CameraInfoData`."""
-    types = typestore.types
-    roi = types['sensor_msgs/msg/RegionOfInterest'](
-        x_offset=int(info.roi_x_offset), y_offset=int(info.roi_y_offset),
-        height=int(info.roi_height), width=int(info.roi_width),
-        do_rectify=bool(info.roi_do_rectify))
-    return types[CAMERA_INFO_TYPE](
-        header=make_header(rosbags_message_types(typestore), stamp_ns, frame_id),
-        height=int(info.height), width=int(info.width),
-        distortion_model=str(info.distortion_model),
-        d=np.array(info.d, dtype=np.float64), k=np.array(info.k, dtype=np.float64),
-        r=np.array(info.r, dtype=np.float64), p=np.array(info.p, dtype=np.float64),
-        binning_x=int(info.binning_x), binning_y=int(info.binning_y), roi=roi)
+    return camera_info_from_data(rosbags_message_types(typestore), info, stamp_ns, frame_id)
 
 
 def depth_message(typestore: Any, stamp_ns: int, frame_id: str, depth: float) -> Any:
     """Build a rosbags geometry_msgs/PointStamped with ``point.z = depth``."""
-    types = typestore.types
-    point = types['geometry_msgs/msg/Point'](x=0.0, y=0.0, z=float(depth))
-    return types[DEPTH_TYPE](
-        header=make_header(rosbags_message_types(typestore), stamp_ns, frame_id), point=point)
+    return depth_to_point_stamped(rosbags_message_types(typestore), stamp_ns, frame_id, depth)
 
 
 def keypoints_message(typestore: Any, stamp_ns: int, frame_id: str, pixels: np.ndarray,
                       confidences: np.ndarray) -> Any:
     """Build a rosbags keypoints PoseArray: position = (u, v, confidence), identity rotation."""
-    pixels = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
-    values = np.column_stack([pixels, np.asarray(confidences, dtype=np.float64).reshape(-1)])
-    identity = np.tile([0.0, 0.0, 0.0, 1.0], (len(values), 1))
-    return joints_to_pose_array(rosbags_message_types(typestore), stamp_ns, frame_id, values,
-                                identity)
+    return keypoints_to_pose_array(rosbags_message_types(typestore), stamp_ns, frame_id,
+                                   pixels, confidences)
 
 
 def write_input_bag(path: Union[str, Path], camera_info: Optional['CameraInfoData'],

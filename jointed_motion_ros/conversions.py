@@ -33,6 +33,9 @@ class MessageTypes:
     Float64MultiArray: Any  # noqa: N815
     MultiArrayLayout: Any  # noqa: N815
     MultiArrayDimension: Any  # noqa: N815
+    PointStamped: Any  # noqa: N815
+    CameraInfo: Any  # noqa: N815
+    RegionOfInterest: Any  # noqa: N815
     rosbags: bool = False
     """True for rosbags dataclasses (built with every field as keyword)."""
 
@@ -40,12 +43,14 @@ class MessageTypes:
 def rclpy_message_types() -> MessageTypes:
     """Return the rclpy message classes (imports the ROS message packages)."""
     from builtin_interfaces.msg import Time
-    from geometry_msgs.msg import Point, Pose, PoseArray, Quaternion
+    from geometry_msgs.msg import Point, PointStamped, Pose, PoseArray, Quaternion
+    from sensor_msgs.msg import CameraInfo, RegionOfInterest
     from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension, MultiArrayLayout
     return MessageTypes(
         PoseArray=PoseArray, Pose=Pose, Point=Point, Quaternion=Quaternion, Header=Header,
         Time=Time, Float64MultiArray=Float64MultiArray, MultiArrayLayout=MultiArrayLayout,
-        MultiArrayDimension=MultiArrayDimension, rosbags=False)
+        MultiArrayDimension=MultiArrayDimension, PointStamped=PointStamped,
+        CameraInfo=CameraInfo, RegionOfInterest=RegionOfInterest, rosbags=False)
 
 
 def rosbags_message_types(typestore: Any) -> MessageTypes:
@@ -61,6 +66,9 @@ def rosbags_message_types(typestore: Any) -> MessageTypes:
         Float64MultiArray=types['std_msgs/msg/Float64MultiArray'],
         MultiArrayLayout=types['std_msgs/msg/MultiArrayLayout'],
         MultiArrayDimension=types['std_msgs/msg/MultiArrayDimension'],
+        PointStamped=types['geometry_msgs/msg/PointStamped'],
+        CameraInfo=types['sensor_msgs/msg/CameraInfo'],
+        RegionOfInterest=types['sensor_msgs/msg/RegionOfInterest'],
         rosbags=True)
 
 
@@ -183,4 +191,49 @@ def lengths_to_multiarray(types: MessageTypes, lengths: np.ndarray) -> Any:
     msg.layout.dim = [dim]
     msg.layout.data_offset = 0
     msg.data = data.tolist()
+    return msg
+
+
+def keypoints_to_pose_array(types: MessageTypes, stamp_ns: int, frame_id: str,
+                            pixels: np.ndarray, confidences: np.ndarray) -> Any:
+    """Build a keypoints PoseArray: position = (u, v, confidence), identity orientation."""
+    pixels = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+    values = np.column_stack([pixels, np.asarray(confidences, dtype=np.float64).reshape(-1)])
+    identity = np.tile([0.0, 0.0, 0.0, 1.0], (len(values), 1))
+    return joints_to_pose_array(types, stamp_ns, frame_id, values, identity)
+
+
+def depth_to_point_stamped(types: MessageTypes, stamp_ns: int, frame_id: str,
+                           depth: float) -> Any:
+    """Build a reference_depth PointStamped with ``point.z = depth``."""
+    header = make_header(types, stamp_ns, frame_id)
+    if types.rosbags:
+        return types.PointStamped(header=header, point=types.Point(x=0.0, y=0.0, z=float(depth)))
+    msg = types.PointStamped()
+    msg.header = header
+    msg.point.z = float(depth)
+    return msg
+
+
+def camera_info_from_data(types: MessageTypes, info: 'CameraInfoData', stamp_ns: int,
+                          frame_id: str) -> Any:
+    """Build a sensor_msgs/CameraInfo from :class:`CameraInfoData` (the reader's inverse)."""
+    header = make_header(types, stamp_ns, frame_id)
+    roi_fields = {'x_offset': int(info.roi_x_offset), 'y_offset': int(info.roi_y_offset),
+                  'height': int(info.roi_height), 'width': int(info.roi_width),
+                  'do_rectify': bool(info.roi_do_rectify)}
+    fields = {'height': int(info.height), 'width': int(info.width),
+              'distortion_model': str(info.distortion_model),
+              'd': np.array(info.d, dtype=np.float64), 'k': np.array(info.k, dtype=np.float64),
+              'r': np.array(info.r, dtype=np.float64), 'p': np.array(info.p, dtype=np.float64),
+              'binning_x': int(info.binning_x), 'binning_y': int(info.binning_y)}
+    if types.rosbags:
+        return types.CameraInfo(header=header, roi=types.RegionOfInterest(**roi_fields),
+                                **fields)
+    msg = types.CameraInfo()
+    msg.header = header
+    for name, value in fields.items():
+        setattr(msg, name, value.tolist() if isinstance(value, np.ndarray) else value)
+    for name, value in roi_fields.items():
+        setattr(msg.roi, name, value)
     return msg

@@ -14,7 +14,10 @@ from typing import Any, Callable, Dict, List, Optional, Sequence
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PointStamped, Pose, PoseArray
+from geometry_msgs.msg import PointStamped, PoseArray
+from jointed_motion_ros.camera import CameraInfoData
+from jointed_motion_ros.conversions import camera_info_from_data, depth_to_point_stamped
+from jointed_motion_ros.conversions import keypoints_to_pose_array, rclpy_message_types
 import numpy as np
 from rcl_interfaces.msg import Log
 import rclpy
@@ -56,6 +59,7 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 NODE = 'jointed_motion_node'
 WIDTH, HEIGHT, F, CX, CY = 1280, 720, 1000.0, 640.0, 360.0
+RCLPY_TYPES = rclpy_message_types()
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                       reliability=ReliabilityPolicy.RELIABLE)
 ROSOUT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
@@ -79,41 +83,23 @@ def project(joints: np.ndarray, f: float = F, cx: float = CX, cy: float = CY) ->
 def keypoints_msg(stamp_ns: int, pixels: np.ndarray, confidences: Optional[Sequence] = None,
                   frame_id: str = 'camera_optical_frame') -> PoseArray:
     """Return the keypoints PoseArray: x = u, y = v, z = confidence."""
-    pixels = np.asarray(pixels, dtype=float)
     if confidences is None:
         confidences = np.ones(len(pixels))
-    msg = PoseArray()
-    msg.header.stamp = stamp(stamp_ns)
-    msg.header.frame_id = frame_id
-    poses = []
-    for (u, v), c in zip(pixels.tolist(), list(confidences)):
-        pose = Pose()
-        pose.position.x, pose.position.y, pose.position.z = u, v, float(c)
-        poses.append(pose)
-    msg.poses = poses
-    return msg
+    return keypoints_to_pose_array(RCLPY_TYPES, stamp_ns, frame_id, pixels, confidences)
 
 
 def depth_msg(stamp_ns: int, depth: float, frame_id: str = 'camera_optical_frame'):
     """Return the reference_depth PointStamped (point.z = depth)."""
-    msg = PointStamped()
-    msg.header.stamp = stamp(stamp_ns)
-    msg.header.frame_id = frame_id
-    msg.point.z = float(depth)
-    return msg
+    return depth_to_point_stamped(RCLPY_TYPES, stamp_ns, frame_id, depth)
 
 
 def camera_info_msg(frame_id: str = 'camera_optical_frame') -> CameraInfo:
     """Return an undistorted pinhole CameraInfo (f, cx, cy above)."""
-    msg = CameraInfo()
-    msg.header.frame_id = frame_id
-    msg.width, msg.height = WIDTH, HEIGHT
-    msg.distortion_model = 'plumb_bob'
-    msg.d = [0.0] * 5
-    msg.k = [F, 0.0, CX, 0.0, F, CY, 0.0, 0.0, 1.0]
-    msg.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
-    msg.p = [F, 0.0, CX, 0.0, 0.0, F, CY, 0.0, 0.0, 0.0, 1.0, 0.0]
-    return msg
+    info = CameraInfoData(width=WIDTH, height=HEIGHT, distortion_model='plumb_bob',
+                          d=(0.0,) * 5, k=(F, 0.0, CX, 0.0, F, CY, 0.0, 0.0, 1.0),
+                          r=(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
+                          p=(F, 0.0, CX, 0.0, 0.0, F, CY, 0.0, 0.0, 0.0, 1.0, 0.0))
+    return camera_info_from_data(RCLPY_TYPES, info, 0, frame_id)
 
 
 def joints_of(msg: PoseArray) -> np.ndarray:

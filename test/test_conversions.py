@@ -104,3 +104,30 @@ def test_depth_and_camera_info_readers_on_both_flavours():
         (2, 10, 100, True)
     bag = TYPESTORE.deserialize_cdr(serialize_message(info), 'sensor_msgs/msg/CameraInfo')
     assert conversions.camera_info_to_data(bag) == data
+
+
+def test_input_builders_round_trip_through_the_readers_in_both_flavours():
+    from jointed_motion_ros.camera import CameraInfoData
+    from jointed_motion_ros.conversions import (camera_info_from_data, camera_info_to_data,
+                                                depth_to_point_stamped, keypoints_to_pose_array,
+                                                point_stamped_to_depth, pose_array_to_keypoints,
+                                                rclpy_message_types, rosbags_message_types)
+    from rosbags.typesys import get_typestore, Stores
+    info = CameraInfoData(width=640, height=480, distortion_model='plumb_bob',
+                          d=(0.1, -0.2, 0.001, 0.002, 0.03),
+                          k=(500.0, 0.0, 320.0, 0.0, 505.0, 240.0, 0.0, 0.0, 1.0),
+                          r=(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
+                          p=(500.0, 0.0, 320.0, 0.0, 0.0, 505.0, 240.0, 0.0, 0.0, 0.0, 1.0, 0.0),
+                          binning_x=2, binning_y=1, roi_x_offset=4, roi_y_offset=6,
+                          roi_width=320, roi_height=200, roi_do_rectify=True)
+    pixels = np.array([[1.5, 2.5], [np.nan, 7.0], [100.0, 200.0]])
+    confidences = np.array([0.9, 0.0, 1.0])
+    for types in (rclpy_message_types(), rosbags_message_types(get_typestore(Stores.ROS2_JAZZY))):
+        assert camera_info_to_data(camera_info_from_data(types, info, 5, 'cam')) == info
+        stamp, depth = point_stamped_to_depth(depth_to_point_stamped(types, 123, 'cam', 2.5))
+        assert (stamp, depth) == (123, 2.5)
+        msg = keypoints_to_pose_array(types, 7_000_000_001, 'cam', pixels, confidences)
+        stamp, frame_id, read_pixels, read_confidences = pose_array_to_keypoints(msg)
+        assert (stamp, frame_id) == (7_000_000_001, 'cam')
+        np.testing.assert_array_equal(read_pixels, pixels)
+        np.testing.assert_array_equal(read_confidences, confidences)
