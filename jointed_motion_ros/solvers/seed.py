@@ -14,15 +14,18 @@ camera (smaller depth).
 """
 
 import math
-from typing import Optional
+from typing import List, Optional, Sequence, Tuple
 
 from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.skeleton import Skeleton
-from jointed_motion_ros.solvers.base import FrameObservation, FrameSolution, ray_sphere
+from jointed_motion_ros.solvers.base import FrameObservation, FrameSolution
 import numpy as np
 
 TANGENT_TOLERANCE = 1e-12
 """Relative slack under which a miss is a tangent: rounding alone never raises a bound."""
+
+Vector = Tuple[float, float, float]
+_NAN3 = (math.nan, math.nan, math.nan)
 
 
 def state_array(state: dict, key: str, size: int) -> np.ndarray:
@@ -48,6 +51,68 @@ def place_reference(obs: FrameObservation, reference: int) -> Optional[np.ndarra
     return origin + (obs.reference_depth - origin[2]) / direction[2] * direction
 
 
+def _on_ray_at_depth(origin: Sequence[float], direction: Sequence[float],
+                     depth: float) -> Optional[Vector]:
+    """Return the point of a ray at depth ``depth`` (floats), None if there is none."""
+    ox, oy, oz = origin
+    dx, dy, dz = direction
+    if dz == 0.0:
+        return None
+    scale = (depth - oz) / dz
+    x, y, z = ox + scale * dx, oy + scale * dy, oz + scale * dz
+    if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
+        return x, y, z
+    return None
+
+
+def _place_end(start: Vector, origin: Sequence[float], direction: Sequence[float],
+               bound: float, hint: int,
+               previous: Sequence[float]) -> Optional[Tuple[Vector, Optional[float]]]:
+    """
+    Place a part's end joint on its ray (the paper's steps 1 and 2, in plain floats).
+
+    Return ``(end, None)`` when the ray meets the sphere of radius ``bound`` around
+    ``start`` (the reflection chosen by ``hint``, else nearer ``previous``, else nearer the
+    camera), ``(closest point, distance)`` when it misses (the bound must rise to
+    ``distance``), or None for a degenerate ray (zero length, or overflowing): then the
+    joint stays unplaced and no bound changes, so nothing non-finite enters the state.
+    This is ``base.ray_sphere`` (formulas (1)-(2)) written out per component: the per-part
+    numpy calls cost more than the arithmetic.
+    """
+    sx, sy, sz = start
+    ox, oy, oz = origin
+    dx, dy, dz = direction
+    dd = dx * dx + dy * dy + dz * dz
+    if not (dd > 0.0 and math.isfinite(dd)):
+        return None
+    t_closest = (dx * (sx - ox) + dy * (sy - oy) + dz * (sz - oz)) / dd
+    cx, cy, cz = ox + t_closest * dx, oy + t_closest * dy, oz + t_closest * dz
+    ex, ey, ez = cx - sx, cy - sy, cz - sz
+    distance = math.sqrt(ex * ex + ey * ey + ez * ez)
+    if not math.isfinite(distance):
+        return None
+    slack = bound * bound - distance * distance
+    if slack >= 0.0:
+        half_width = math.sqrt(slack / dd)
+    elif distance <= bound * (1.0 + TANGENT_TOLERANCE):
+        half_width = 0.0  # a tangent within rounding: the bound stands
+    else:
+        return (cx, cy, cz), distance
+    t_near, t_far = t_closest - half_width, t_closest + half_width
+    near = (ox + t_near * dx, oy + t_near * dy, oz + t_near * dz)
+    far = (ox + t_far * dx, oy + t_far * dy, oz + t_far * dz)
+    if hint != 0:
+        return (far if hint > 0 else near), None
+    px, py, pz = previous
+    if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
+        return near, None
+    to_near = math.sqrt((near[0] - px) * (near[0] - px) + (near[1] - py) * (near[1] - py) +
+                        (near[2] - pz) * (near[2] - pz))
+    to_far = math.sqrt((far[0] - px) * (far[0] - px) + (far[1] - py) * (far[1] - py) +
+                       (far[2] - pz) * (far[2] - pz))
+    return (near if to_near <= to_far else far), None
+
+
 class SeedSolver:
     """Webb's 1980 lower-bound algorithm, exactly as stated in the paper."""
 
@@ -58,6 +123,12 @@ class SeedSolver:
         self.skeleton = skeleton
         self._bounds = np.zeros(skeleton.num_parts)
         self._previous = np.full((skeleton.num_joints, 3), np.nan)
+        self._reference = int(skeleton.reference)
+        # top-down: (part, start joint, end joint, parts below), as plain ints
+        self._plan = tuple((int(part), int(skeleton.part_start[part]),
+                            int(skeleton.part_end[part]),
+                            tuple(sorted(int(other) for other in skeleton.below[part])))
+                           for part in skeleton.topdown)
 
     @property
     def lengths(self) -> np.ndarray:
@@ -72,61 +143,54 @@ class SeedSolver:
     def solve(self, obs: FrameObservation) -> FrameSolution:
         """Place the frame's joints top-down and raise the bounds where a ray misses."""
         skeleton = self.skeleton
-        joints = np.full((skeleton.num_joints, 3), np.nan)
-        placed = np.zeros(skeleton.num_parts, dtype=bool)
-        raised = np.zeros(skeleton.num_parts, dtype=bool)
-        reference_position = place_reference(obs, skeleton.reference)
-        if reference_position is not None:
-            joints[skeleton.reference] = reference_position
-            for part in skeleton.topdown:
-                start = joints[skeleton.part_start[part]]
-                end = int(skeleton.part_end[part])
-                origin = obs.origins[end]
-                direction = obs.directions[end]
-                if not (np.all(np.isfinite(start)) and np.all(np.isfinite(origin))
-                        and np.all(np.isfinite(direction))):
+        origins_array = np.asarray(obs.origins, dtype=float)
+        directions_array = np.asarray(obs.directions, dtype=float)
+        usable = (np.isfinite(origins_array).all(axis=1) &
+                  np.isfinite(directions_array).all(axis=1)).tolist()
+        origins = origins_array.tolist()
+        directions = directions_array.tolist()
+        hints = self._hints(obs.reflections)
+        previous = self._previous.tolist()
+        bounds = self._bounds.tolist()
+        joints: List[Optional[Vector]] = [None] * skeleton.num_joints
+        placed = [False] * skeleton.num_parts
+        raised = [False] * skeleton.num_parts
+        reference = self._reference
+        if usable[reference]:
+            joints[reference] = _on_ray_at_depth(origins[reference], directions[reference],
+                                                 float(obs.reference_depth))
+        if joints[reference] is not None:
+            for part, start_index, end, below in self._plan:
+                start = joints[start_index]
+                if start is None or not usable[end]:
                     continue
-                joints[end], raised[part] = self._place_end(part, start, origin, direction,
-                                                            self._hint(obs, part))
+                placement = _place_end(start, origins[end], directions[end], bounds[part],
+                                       hints[part], previous[end])
+                if placement is None:
+                    continue  # a degenerate ray (zero or overflowing): unplaced, as missing
+                joints[end], distance = placement
                 placed[part] = True
-        self._previous = np.where(np.isfinite(joints), joints, self._previous)
-        return FrameSolution(joints=joints, lengths=self.lengths, lower_bounds=self.lower_bounds,
-                             uncertainty=np.full(skeleton.num_parts, np.nan), placed=placed,
-                             raised=raised)
+                if distance is not None:
+                    # Step 2: the ray missed the sphere; the bound rises to its distance.
+                    bounds[part] = distance
+                    raised[part] = True
+                    for other in below:
+                        bounds[other] = 0.0
+        joints_array = np.array([_NAN3 if joint is None else joint for joint in joints])
+        if any(raised):
+            self._bounds[:] = bounds
+        self._previous = np.where(np.isfinite(joints_array), joints_array, self._previous)
+        return FrameSolution(joints=joints_array, lengths=self.lengths,
+                             lower_bounds=self.lower_bounds,
+                             uncertainty=np.full(skeleton.num_parts, np.nan),
+                             placed=np.array(placed), raised=np.array(raised))
 
-    def _place_end(self, part: int, start: np.ndarray, origin: np.ndarray,
-                   direction: np.ndarray, hint: int) -> tuple[np.ndarray, bool]:
-        """Return the end joint of ``part`` and whether its bound rose (steps 1 and 2)."""
-        bound = self._bounds[part]
-        t_closest, distance, half_width = ray_sphere(origin, direction, start, bound)
-        if math.isnan(half_width) and distance <= bound * (1.0 + TANGENT_TOLERANCE):
-            half_width = 0.0  # a tangent within rounding: the bound stands
-        if math.isnan(half_width):
-            # Step 2: the ray misses the sphere; the smallest length that works is the distance.
-            self._bounds[part] = distance
-            for below in self.skeleton.below[part]:
-                self._bounds[below] = 0.0
-            return origin + t_closest * direction, True
-        candidates = (origin + (t_closest - half_width) * direction,
-                      origin + (t_closest + half_width) * direction)
-        return candidates[self._choose(part, candidates, hint)], False
-
-    def _hint(self, obs: FrameObservation, part: int) -> int:
-        """Return the oracle's reflection for ``part`` (+1 far, -1 near, 0 none)."""
-        if obs.reflections is None:
-            return 0
-        value = obs.reflections[part]
-        return int(np.sign(value)) if np.isfinite(value) else 0
-
-    def _choose(self, part: int, candidates: tuple[np.ndarray, np.ndarray], hint: int) -> int:
-        """Pick a reflection: the oracle's, else nearer the previous position, else nearer."""
-        if hint != 0:
-            return 1 if hint > 0 else 0
-        previous = self._previous[int(self.skeleton.part_end[part])]
-        if np.all(np.isfinite(previous)):
-            near, far = (float(np.linalg.norm(candidate - previous)) for candidate in candidates)
-            return 0 if near <= far else 1
-        return 0
+    def _hints(self, reflections: Optional[np.ndarray]) -> List[int]:
+        """Return the oracle's reflection per part (+1 far, -1 near, 0 none)."""
+        if reflections is None:
+            return [0] * self.skeleton.num_parts
+        values = np.asarray(reflections, dtype=float)
+        return np.where(np.isfinite(values), np.sign(values), 0.0).astype(int).tolist()
 
     def reset(self) -> None:
         """Forget all lower bounds and the previous positions."""
