@@ -48,11 +48,11 @@ class RobustSolver:
     method = 'robust'
 
     def __init__(self, skeleton: Skeleton, ray_noise: float = -1.0,
-                 initial_ray_noise: float = 0.002, motion_accel: float = 20.0,
+                 initial_ray_noise: float = 0.002, motion_accel: float = 10.0,
                  branch_memory: float = 1.0, branch_threshold: float = 4.0,
                  joint_limits: bool = True, symmetry: bool = True, max_coast: int = 15,
                  max_gap: float = 0.5, outlier_rate: float = 0.02, smoothing: bool = True,
-                 lag: int = 0, length_prior: bool = True) -> None:
+                 lag: int = 0, length_prior: bool = True, offset_accel: float = 40.0) -> None:
         """
         Build the solver; every option has a default fit for people seen at a few metres.
 
@@ -76,6 +76,7 @@ class RobustSolver:
         self.ray_noise = float(ray_noise)
         self.initial_ray_noise = float(initial_ray_noise)
         self.motion_accel = float(motion_accel)
+        self.offset_accel = float(offset_accel)
         self.branch_memory = float(branch_memory)
         self.branch_threshold = float(branch_threshold)
         self.symmetry = bool(symmetry)
@@ -83,6 +84,8 @@ class RobustSolver:
         self.max_gap = float(max_gap)
         self.smoothing = bool(smoothing)
         self.lag = int(lag)
+        self._peak_rule_limit = 1.0
+        self._near_rule = True
         self._exact = self.ray_noise == 0.0
         if self._exact:
             self.smoothing = False  # exact keypoints: nothing to smooth, geometry stays exact
@@ -141,7 +144,10 @@ class RobustSolver:
         self._dt = NOMINAL_DT
         self._last_h = np.zeros(num_parts)
         self._crossed = np.zeros(num_parts, dtype=bool)
+        self._near = np.zeros(num_parts, dtype=bool)
         self._armed = np.ones(num_parts, dtype=bool)
+        self._peak = np.zeros(num_parts)
+        self._entry_sign = -np.ones(num_parts)
         self._band = np.zeros(num_parts)
         self._uncertainty_stat = np.full(num_parts, np.nan)
 
@@ -370,7 +376,7 @@ class RobustSolver:
         sigma_unc = np.nan_to_num(self._uncertainty, nan=0.0)
         sigma_track = np.nan_to_num(self._uncertainty_stat, nan=0.0) + 0.003 * lengths
         self._crossed[:] = False
-        q = self.motion_accel ** 2 * 0.1
+        q = self.offset_accel ** 2 * 0.1
         fq = np.array([[1.0, dt], [0.0, 1.0]])
         qd = q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
         # Predict every live depth filter.
@@ -420,19 +426,38 @@ class RobustSolver:
                 h = np.zeros(rows)
             magnitude[:, part] = h
             if live[part] and length > 0.0 and not (hints is not None and hints[part] != 0):
-                # Near side-on the two reflections meet: if the track heads through zero and
-                # the measured offset stops shrinking within the ambiguity band, it crossed
-                # (constant velocity); a turn far enough from side-on is a bounce.
-                x_pred, rate = predicted[part], self._delta[part, 1]
+                # Near side-on the two reflections meet and the offset says nothing about
+                # the side. Through such an episode the sign is held; on leaving it, the part
+                # crossed if the distance reached the length (D = L only when side-on), and
+                # bounced if it turned back short of it.
                 band = 2.0 * math.sqrt(length * (sigma_d[part] + sigma_track[part]) / dd)
                 self._band[part] = band
-                if abs(x_pred) > band and h[0] > band:
-                    self._armed[part] = True
-                elif (self._armed[part] and abs(x_pred) < band and x_pred * rate < 0.0
-                        and h[0] >= self._last_h[part]):
-                    pred_sign[part] = -pred_sign[part]
+                near = h[0] < band
+                if self._peak_rule_limit < band / length:
+                    # Noisy: the peak says little; the motion decides (old rule).
+                    x_pred, rate = predicted[part], self._delta[part, 1]
+                    self._near[part] = False
+                    if abs(x_pred) > band and h[0] > band:
+                        self._armed[part] = True
+                    elif (self._armed[part] and abs(x_pred) < band and x_pred * rate < 0.0
+                            and h[0] >= self._last_h[part]):
+                        pred_sign[part] = -pred_sign[part]
+                        self._crossed[part] = True
+                        self._armed[part] = False
+                elif near and not self._near[part]:
+                    self._near[part] = True
+                    self._peak[part] = dist[0]
+                    self._entry_sign[part] = pred_sign[part]
+                elif near:
+                    self._peak[part] = max(self._peak[part], dist[0])
+                if self._near[part]:
+                    pred_sign[part] = self._entry_sign[part]
+                if self._near[part] and not near:
+                    self._near[part] = False
+                    reach = length - self._peak[part]
+                    if reach < 2.0 * (sigma_track[part] + 0.5 * sigma_d[part]):
+                        pred_sign[part] = -self._entry_sign[part]
                     self._crossed[part] = True
-                    self._armed[part] = False
             sign = flips[:, part] * pred_sign[part]
             if live[part] and not (hints is not None and hints[part] != 0):
                 var = self._measurement_var(dist[0], length, sigma_d[part], sigma_unc[part],
@@ -494,7 +519,10 @@ class RobustSolver:
             self._delta_live[part] = True
             return float(x[0])
         if measured and self._crossed[part]:
+            # Leaving a side-on episode: restart on the decided side, moving away from it.
             x[0] = sign * magnitude
+            if self._near_rule:
+                x[1] = sign * abs(x[1])
             c[0, 0] = max(c[0, 0], var)
         elif measured and not self._exact and magnitude < 0.5 * self._band[part]:
             pass  # at the tangency the offset says nothing about the side: coast
@@ -544,7 +572,7 @@ class RobustSolver:
         """Return (P,) in [0, 1]: 1 where a length still moves fast against its uncertainty."""
         with np.errstate(invalid='ignore', divide='ignore'):
             relative = np.nan_to_num(self._uncertainty / self._lengths, nan=1.0)
-        limit = np.maximum(0.1 * relative, 0.002)
+        limit = np.maximum(0.1 * relative, 0.01)
         value = np.clip(self._length_rate / limit - 1.0, 0.0, 1.0)
         value[self._lengths <= 0.0] = 1.0
         return value
@@ -636,7 +664,10 @@ class RobustSolver:
         self._evidence[:] = 0.0
         self._last_stamp = None
         self._last_h[:] = 0.0
+        self._near[:] = False
         self._armed[:] = True
+        self._peak[:] = 0.0
+        self._entry_sign[:] = -1.0
         self._crossed[:] = False
 
     def to_state(self) -> dict:
@@ -674,7 +705,9 @@ class RobustSolver:
                 'delta': [_floats(row) for row in np.concatenate(
                     [self._delta, self._delta_cov.reshape(-1, 4)], axis=1)],
                 'delta_live': [bool(value) for value in self._delta_live],
-                'armed': [bool(value) for value in self._armed],
+                'near': [bool(value) for value in self._near],
+                'peak': _floats(self._peak),
+                'entry_sign': _floats(self._entry_sign),
                 'last_offset': _floats(self._last_h),
                 'dt': float(self._dt),
                 'evidence': _floats(self._evidence),
@@ -740,7 +773,9 @@ class RobustSolver:
             evidence = _read(tracking, 'evidence', (len(self._moves),))
             coast = np.array([int(v) for v in tracking.get('coast', [])], dtype=np.intp)
             live = np.array([bool(v) for v in tracking.get('delta_live', [])], dtype=bool)
-            armed = np.array([bool(v) for v in tracking.get('armed', [])], dtype=bool)
+            near = np.array([bool(v) for v in tracking.get('near', [])], dtype=bool)
+            peak = _read(tracking, 'peak', (num_parts,))
+            entry_sign = _read(tracking, 'entry_sign', (num_parts,))
             last_offset = _read(tracking, 'last_offset', (num_parts,))
             step = float(tracking.get('dt', NOMINAL_DT))
             stamp = tracking.get('last_stamp_ns')
@@ -748,9 +783,11 @@ class RobustSolver:
         except (StateFileError, TypeError, ValueError):
             return  # tracks are optional: start them afresh
         if (coast.shape != (num_joints,) or live.shape != (num_parts,)
-                or armed.shape != (num_parts,)):
+                or near.shape != (num_parts,)):
             return
-        self._armed = armed
+        self._near = near
+        self._peak = peak
+        self._entry_sign = entry_sign
         self._last_h = last_offset
         self._dt = step
         self._m = keypoints[:, 0:2].copy()
