@@ -30,6 +30,28 @@ jointed_motion_node:
     max_pending_frames: 100
     # Seconds an input stamp may go back before it counts as time jumping back.
     time_jump_threshold: 1.0
+    # Reference depth from: 'topic', 'depth_image', 'constant' or 'ground_plane'.
+    reference_depth_source: topic
+    # Fixed depth (m) of the reference joint for reference_depth_source 'constant'.
+    reference_depth: 0.0
+    # Side (pixels, odd) of the depth image window whose median is a joint depth.
+    depth_image_window: 5
+    # Fewest valid pixels in the window, as a fraction of it; else the frame is dropped.
+    depth_image_min_valid: 0.3
+    # Metres from the seen surface to the joint centre, along the ray, added to the depth.
+    depth_image_offset: 0.1
+    # Joints whose median depth is the reference's: 'auto', '' (reference) or names a,b,c.
+    depth_image_joints: auto
+    # Height (m) of the optical centre above the floor, for 'ground_plane'.
+    ground_camera_height: 0.0
+    # Camera pitch (rad, positive = looking down; no roll), for 'ground_plane'.
+    ground_camera_pitch: 0.0
+    # Joint that touches the floor; '' = the lowest ankle in the image.
+    ground_contact_joint: ''
+    # Height (m) of the contact joint centre above the floor (an adult's ankle: 0.08).
+    ground_contact_height: 0.08
+    # True: climb from the contact joint with the learned lengths; false: parts side-on.
+    ground_use_lengths: false
     # Seconds between state file saves; 0 = save only on reset and shutdown.
     state_save_period: 10.0
     # Seconds between /diagnostics messages; 0 = no diagnostics.

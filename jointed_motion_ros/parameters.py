@@ -36,6 +36,7 @@ import yaml
 NODE_NAME = 'jointed_motion_node'
 DEFAULT_STATE_FILE = '$ROS_HOME/jointed_motion_ros/state.yaml'
 BUILTIN_SKELETONS = ('h36m17', 'coco17', 'body25')
+DEPTH_SOURCES = ('topic', 'depth_image', 'constant', 'ground_plane')
 
 
 @dataclass(frozen=True)
@@ -134,6 +135,50 @@ PARAMETERS: list = [
         'Seconds an input stamp may go back before it counts as time jumping back.',
         range=(0.0, 3600.0), read_only=True, pipeline_field='time_jump_threshold'),
     ParameterSpec(
+        'reference_depth_source', 'topic', str,
+        "Reference depth from: 'topic', 'depth_image', 'constant' or 'ground_plane'.",
+        choices=DEPTH_SOURCES, read_only=True, pipeline_field='reference_depth_source'),
+    ParameterSpec(
+        'reference_depth', 0.0, float,
+        "Fixed depth (m) of the reference joint for reference_depth_source 'constant'.",
+        range=(0.0, 1000.0), read_only=True, pipeline_field='reference_depth'),
+    ParameterSpec(
+        'depth_image_window', 5, int,
+        'Side (pixels, odd) of the depth image window whose median is a joint depth.',
+        range=(1, 99), read_only=True, pipeline_field='depth_image_window'),
+    ParameterSpec(
+        'depth_image_min_valid', 0.3, float,
+        'Fewest valid pixels in the window, as a fraction of it; else the frame is dropped.',
+        range=(0.0, 1.0), read_only=True, pipeline_field='depth_image_min_valid'),
+    ParameterSpec(
+        'depth_image_offset', 0.1, float,
+        'Metres from the seen surface to the joint centre, along the ray, added to the depth.',
+        range=(0.0, 1.0), read_only=True, pipeline_field='depth_image_offset'),
+    ParameterSpec(
+        'depth_image_joints', 'auto', str,
+        "Joints whose median depth is the reference's: 'auto', '' (reference) or names a,b,c.",
+        read_only=True, pipeline_field='depth_image_joints'),
+    ParameterSpec(
+        'ground_camera_height', 0.0, float,
+        "Height (m) of the optical centre above the floor, for 'ground_plane'.",
+        range=(0.0, 100.0), read_only=True, pipeline_field='ground_camera_height'),
+    ParameterSpec(
+        'ground_camera_pitch', 0.0, float,
+        "Camera pitch (rad, positive = looking down; no roll), for 'ground_plane'.",
+        range=(-1.5, 1.5), read_only=True, pipeline_field='ground_camera_pitch'),
+    ParameterSpec(
+        'ground_contact_joint', '', str,
+        "Joint that touches the floor; '' = the lowest ankle in the image.",
+        read_only=True, pipeline_field='ground_contact_joint'),
+    ParameterSpec(
+        'ground_contact_height', 0.08, float,
+        "Height (m) of the contact joint centre above the floor (an adult's ankle: 0.08).",
+        range=(0.0, 10.0), read_only=True, pipeline_field='ground_contact_height'),
+    ParameterSpec(
+        'ground_use_lengths', False, bool,
+        'True: climb from the contact joint with the learned lengths; false: parts side-on.',
+        read_only=True, pipeline_field='ground_use_lengths'),
+    ParameterSpec(
         'state_save_period', 10.0, float,
         'Seconds between state file saves; 0 = save only on reset and shutdown.',
         range=(0.0, 86400.0)),
@@ -227,6 +272,21 @@ def check_values(values: Mapping[str, Any], allow_unknown: bool = False) -> Dict
         missing = [n for n in intrinsics if n not in given]
         raise ParameterError('fallback intrinsics fx, fy, cx, cy must be set together '
                              f'(given: {", ".join(given)}; missing: {", ".join(missing)})')
+    source = checked['reference_depth_source']
+    if source == 'constant' and not checked['reference_depth'] > 0.0:
+        raise ParameterError("reference_depth_source 'constant' needs reference_depth > 0 "
+                             '(metres)')
+    if source == 'ground_plane':
+        if not checked['ground_camera_height'] > checked['ground_contact_height']:
+            raise ParameterError("reference_depth_source 'ground_plane' needs "
+                                 'ground_camera_height (m above the floor) greater than '
+                                 f'ground_contact_height ({checked["ground_contact_height"]})')
+        if checked['projection'] != 'perspective':
+            raise ParameterError("reference_depth_source 'ground_plane' needs projection "
+                                 "'perspective' (an orthographic ray has no depth of its own)")
+    if checked['depth_image_window'] % 2 == 0:
+        raise ParameterError('depth_image_window must be odd (a window centred on the joint), '
+                             f'got {checked["depth_image_window"]}')
     if not checked['skeleton'].strip():
         raise ParameterError('skeleton must name a built-in model or a skeleton YAML file')
     return checked

@@ -11,10 +11,13 @@ and counted in ``counters``.
 from dataclasses import dataclass, field
 import math
 from pathlib import Path
-from typing import Callable, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Optional
 
+from jointed_motion_ros import depth_source
 from jointed_motion_ros.camera import CameraInfoData, CameraModel
-from jointed_motion_ros.errors import CameraError, JointedMotionError, StateFileError
+from jointed_motion_ros.depth_source import DepthImage, GroundPlane
+from jointed_motion_ros.errors import CameraError, FrameError, JointedMotionError
+from jointed_motion_ros.errors import ParameterError, StateFileError
 from jointed_motion_ros.pairing import Pair, StampPairer
 from jointed_motion_ros.skeleton import load_skeleton, Skeleton
 from jointed_motion_ros.solvers import make_solver
@@ -47,6 +50,20 @@ class PipelineConfig:
     time_jump_threshold: float = 1.0
     """Seconds a stamp may go back before it counts as time jumping back (a looped bag)."""
     solver_options: Dict[str, object] = field(default_factory=dict)
+    reference_depth_source: str = 'topic'
+    """'topic', 'depth_image', 'constant' or 'ground_plane' (see depth_source.py)."""
+    reference_depth: float = 0.0
+    """The fixed depth (m) of the 'constant' source."""
+    depth_image_window: int = 5
+    depth_image_min_valid: float = 0.3
+    depth_image_offset: float = 0.1
+    depth_image_joints: str = 'auto'
+    ground_camera_height: float = 0.0
+    ground_camera_pitch: float = 0.0
+    ground_contact_joint: str = ''
+    ground_contact_height: float = 0.08
+    ground_use_lengths: bool = False
+    """Climb from the contact joint with the learned lower bounds (else: parts side-on)."""
 
     def has_fallback_intrinsics(self) -> bool:
         """Tell whether all of fx, fy, cx, cy are set (finite)."""
@@ -67,6 +84,8 @@ class FrameResult:
     lower_bounds: np.ndarray
     uncertainty: np.ndarray
     placed: np.ndarray
+    reference_depth: float = math.nan
+    """The reference joint's depth (m) this frame was solved with, from whichever source."""
 
 
 @dataclass
@@ -74,6 +93,11 @@ class _Keypoints:
     frame_id: str
     pixels: np.ndarray
     confidences: np.ndarray
+
+
+DEPTH_SOURCES = ('topic', 'depth_image', 'constant', 'ground_plane')
+DEPTH_IMAGE_MAX_PENDING = 10
+"""Depth images (and keypoint frames) waiting for their partner at most, to bound memory."""
 
 
 class Pipeline:
@@ -96,11 +120,20 @@ class Pipeline:
             self.camera = CameraModel.from_intrinsics(config.fx, config.fy, config.cx,
                                                       config.cy, projection=config.projection)
             self.camera_source = 'parameters'
+        self.depth_source = config.reference_depth_source
+        self._setup_depth_source(config)
+        pending = config.max_pending if self.depth_source != 'depth_image' else \
+            min(config.max_pending, DEPTH_IMAGE_MAX_PENDING)
         self._pairer: StampPairer[_Keypoints] = StampPairer(
-            int(round(config.sync_tolerance * 1e9)), config.max_pending)
+            int(round(config.sync_tolerance * 1e9)), pending)
         self._counters: Dict[str, int] = {'keypoints_received': 0, 'depths_received': 0,
                                           'camera_infos_received': 0, 'frames_solved': 0,
                                           'time_jumps_back': 0}
+        if self.depth_source == 'depth_image':
+            self._counters.update(depth_images_received=0, depth_camera_infos_received=0)
+        self._depth_camera_info: Optional[CameraInfoData] = None
+        self._last_joints: Optional[np.ndarray] = None
+        self._warned: set = set()
         self._last_keypoints_ns: Optional[int] = None
         self._last_depth_ns: Optional[int] = None
         self._last_solved_ns: Optional[int] = None
@@ -153,11 +186,18 @@ class Pipeline:
         if not self._after_last_solved(stamp_ns):
             return []
         payload = _Keypoints(frame_id, pixels, confidences)
+        if self.depth_source in ('constant', 'ground_plane'):
+            result = self._solve_frame(stamp_ns, payload, None)
+            return [] if result is None else [result]
         return self._solve_pairs(self._pairer.add_keypoints(stamp_ns, payload))
 
     def on_depth(self, stamp_ns: int, depth: float) -> List[FrameResult]:
         """Offer the reference joint's depth (m); return the frames solved by it."""
         self._counters['depths_received'] += 1
+        if self.depth_source != 'topic':
+            self._warn_once('unused_depth', f'reference depth ignored: reference_depth_source '
+                                            f'is {self.depth_source!r}')
+            return []
         depth = float(depth)
         if not (math.isfinite(depth) and depth > 0.0):
             self._drop('bad_depth', f'reference depth {depth!r} dropped: it must be a finite '
@@ -168,11 +208,53 @@ class Pipeline:
         self._last_depth_ns = stamp_ns
         return self._solve_pairs(self._pairer.add_depth(stamp_ns, depth))
 
+    def on_depth_image(self, stamp_ns: int, frame_id: str, encoding: str, is_bigendian: bool,
+                       step: int, width: int, height: int, data: Any) -> List[FrameResult]:
+        """
+        Offer a depth image (sensor_msgs/Image fields, registered to the keypoints' camera).
+
+        Only used with reference_depth_source 'depth_image'; a wrong encoding or layout is
+        dropped and counted. Returns the frames solved by it.
+        """
+        self._counters['depth_images_received'] = \
+            self._counters.get('depth_images_received', 0) + 1
+        if self.depth_source != 'depth_image':
+            self._warn_once('unused_depth_image', 'depth image ignored: reference_depth_source '
+                                                  f'is {self.depth_source!r}')
+            return []
+        try:
+            image = DepthImage.from_fields(encoding, is_bigendian, step, width, height, data,
+                                           int(stamp_ns), frame_id)
+        except FrameError as error:
+            self._drop(error.reason, f'depth image dropped: {error}')
+            return []
+        stamp_ns = int(stamp_ns)
+        self._check_time(stamp_ns, self._last_depth_ns)
+        self._last_depth_ns = stamp_ns
+        return self._solve_pairs(self._pairer.add_depth(stamp_ns, image))
+
+    def on_depth_camera_info(self, info: CameraInfoData) -> None:
+        """Keep the depth image's CameraInfo, to scale keypoint pixels into its resolution."""
+        self._counters['depth_camera_infos_received'] = \
+            self._counters.get('depth_camera_infos_received', 0) + 1
+        try:
+            depth_source.map_pixels(np.zeros((1, 2)), _k_of(info), _k_of(info))
+            if not (info.width > 0 and info.height > 0):
+                raise ValueError('no size')
+        except (ValueError, np.linalg.LinAlgError):
+            self._drop('bad_camera_info', 'depth_camera_info refused: it needs a size and an '
+                                          'invertible K')
+            return
+        if self._depth_camera_info is None:
+            self._log('info', f'depth_camera_info received ({info.width}x{info.height})')
+        self._depth_camera_info = info
+
     # ----------------------------------------------------------------------------- control
 
     def reset(self) -> None:
         """Forget all learned lengths and bounds (the ~/reset service) and save that."""
         self.solver.reset()
+        self._last_joints = None
         self._log('info', 'reset: all part lengths and lower bounds forgotten')
         self.save_state()
 
@@ -186,6 +268,7 @@ class Pipeline:
         self._last_keypoints_ns = None
         self._last_depth_ns = None
         self._last_solved_ns = None
+        self._last_joints = None
 
     @property
     def counters(self) -> Dict[str, int]:
@@ -290,23 +373,32 @@ class Pipeline:
         return results
 
     def _solve(self, pair: Pair) -> Optional[FrameResult]:
-        stamp_ns = pair.keypoints_stamp_ns
+        return self._solve_frame(pair.keypoints_stamp_ns, pair.keypoints, pair.depth)
+
+    def _solve_frame(self, stamp_ns: int, keypoints: _Keypoints,
+                     depth_input: Any) -> Optional[FrameResult]:
+        """Solve one frame; ``depth_input`` is the paired depth (float or DepthImage)."""
         if not self._after_last_solved(stamp_ns):
             return None
         if self.camera is None:
             self._drop('no_camera', 'frame dropped: no camera_info received and no fallback '
                                     'fx, fy, cx, cy parameters set')
             return None
-        keypoints: _Keypoints = pair.keypoints
+        present = self._present(keypoints)
+        if not present[self.skeleton.reference]:
+            self._drop_reference_missing()
+            return None
         try:
-            observation = self._observe(keypoints, pair.depth, stamp_ns)
+            depth = self._reference_depth(keypoints, present, depth_input)
+            observation = self._observe(keypoints, depth, stamp_ns)
+        except FrameError as error:
+            self._drop(error.reason, f'frame dropped: {error}')
+            return None
         except CameraError as error:
             self._drop('bad_keypoints', f'frame dropped: {error}')
             return None
         if observation is None:
-            self._drop('reference_missing',
-                       f'frame dropped: reference joint '
-                       f'{self.skeleton.joint_names[self.skeleton.reference]!r} is missing')
+            self._drop_reference_missing()
             return None
         try:
             solution = self.solver.solve(observation)
@@ -320,20 +412,188 @@ class Pipeline:
             self._restore_good_state()
             return None
         self._last_solved_ns = stamp_ns
+        self._last_joints = solution.joints.copy()
         self._counters['frames_solved'] += 1
         return FrameResult(stamp_ns=stamp_ns, frame_id=keypoints.frame_id,
                            joints=solution.joints,
                            orientations=part_orientations(self.skeleton, solution),
                            lengths=solution.lengths, lower_bounds=solution.lower_bounds,
-                           uncertainty=solution.uncertainty, placed=solution.placed)
+                           uncertainty=solution.uncertainty, placed=solution.placed,
+                           reference_depth=depth)
+
+    def _drop_reference_missing(self) -> None:
+        self._drop('reference_missing',
+                   f'frame dropped: reference joint '
+                   f'{self.skeleton.joint_names[self.skeleton.reference]!r} is missing')
+
+    def _present(self, keypoints: _Keypoints) -> np.ndarray:
+        return np.all(np.isfinite(keypoints.pixels), axis=1) & \
+            np.isfinite(keypoints.confidences) & \
+            (keypoints.confidences >= self.config.confidence_threshold)
+
+    # ----------------------------------------------------------------------------- depth
+
+    def _setup_depth_source(self, config: PipelineConfig) -> None:
+        """Check the depth source's settings against the skeleton; ParameterError if unfit."""
+        source = config.reference_depth_source
+        if source not in DEPTH_SOURCES:
+            raise ParameterError(f'unknown reference_depth_source {source!r}; choose one of '
+                                 f'{", ".join(DEPTH_SOURCES)}')
+        skeleton = self.skeleton
+        names = skeleton.joint_names
+        self._depth_joints = [skeleton.reference]
+        spec = config.depth_image_joints.strip()
+        if spec == 'auto':
+            for first, second in skeleton.symmetric_parts:
+                if skeleton.part_start[first] == skeleton.part_start[second] == \
+                        skeleton.reference:
+                    self._depth_joints += [int(skeleton.part_end[first]),
+                                           int(skeleton.part_end[second])]
+        elif spec:
+            self._depth_joints = [self._joint(name.strip(), 'depth_image_joints')
+                                  for name in spec.split(',') if name.strip()]
+        self._ground: Optional[GroundPlane] = None
+        self._contact_joints: List[int] = []
+        if source == 'constant' and not (math.isfinite(config.reference_depth)
+                                         and config.reference_depth > 0.0):
+            raise ParameterError("reference_depth_source 'constant' needs reference_depth > 0 "
+                                 f'(metres), got {config.reference_depth!r}')
+        if source == 'ground_plane':
+            values = (config.ground_camera_height, config.ground_camera_pitch,
+                      config.ground_contact_height)
+            if not all(math.isfinite(v) for v in values) or \
+                    not config.ground_camera_height > config.ground_contact_height >= 0.0:
+                raise ParameterError("reference_depth_source 'ground_plane' needs a finite "
+                                     'ground_camera_height above ground_contact_height >= 0')
+            if config.projection != 'perspective':
+                raise ParameterError("reference_depth_source 'ground_plane' needs projection "
+                                     "'perspective'")
+            self._ground = GroundPlane(config.ground_camera_height, config.ground_camera_pitch,
+                                       config.ground_contact_height)
+            if config.ground_contact_joint:
+                self._contact_joints = [self._joint(config.ground_contact_joint,
+                                                    'ground_contact_joint')]
+            else:
+                self._contact_joints = [i for i, name in enumerate(names)
+                                        if 'ankle' in name.lower()]
+                if not self._contact_joints:
+                    raise ParameterError(f'skeleton {skeleton.name!r} has no joint named like '
+                                         'an ankle: set ground_contact_joint')
+            self._paths = {joint: depth_source.path_to_reference(
+                skeleton.part_start, skeleton.part_end, skeleton.part_of_joint, joint)
+                for joint in self._contact_joints}
+
+    def _joint(self, name: str, parameter: str) -> int:
+        if name not in self.skeleton.joint_names:
+            raise ParameterError(f'{parameter}: skeleton {self.skeleton.name!r} has no joint '
+                                 f'{name!r} (joints: {", ".join(self.skeleton.joint_names)})')
+        return self.skeleton.joint_names.index(name)
+
+    def _reference_depth(self, keypoints: _Keypoints, present: np.ndarray,
+                         depth_input: Any) -> float:
+        """Return the frame's reference depth (m) from the configured source, or FrameError."""
+        source = self.depth_source
+        if source == 'topic':
+            return float(depth_input)
+        if source == 'constant':
+            return float(self.config.reference_depth)
+        if source == 'depth_image':
+            depth = self._depth_from_image(keypoints, present, depth_input)
+        else:
+            depth = self._depth_from_ground(keypoints, present)
+        if not (math.isfinite(depth) and depth > 0.0):
+            raise FrameError('bad_depth', f'the {source} gave a reference depth of {depth!r}')
+        return depth
+
+    def _depth_from_image(self, keypoints: _Keypoints, present: np.ndarray,
+                          image: DepthImage) -> float:
+        config = self.config
+        if image.frame_id and keypoints.frame_id and image.frame_id != keypoints.frame_id:
+            self._warn_once('depth_frame', f'depth image frame {image.frame_id!r} is not the '
+                                           f'keypoints frame {keypoints.frame_id!r}: is it '
+                                           'registered (aligned) to the keypoints camera?')
+        joints = [j for j in self._depth_joints if present[j]]
+        pixels = self._depth_pixels(keypoints.pixels[joints], image)
+        _, directions = self.camera.rays(keypoints.pixels[joints], 1.0)
+        depths, first_error = [], None
+        for joint, (u, v), direction in zip(joints, pixels, directions):
+            try:
+                surface, _ = depth_source.window_depth(image, u, v, config.depth_image_window,
+                                                       config.depth_image_min_valid)
+            except FrameError as error:
+                first_error = first_error or error
+                continue
+            if np.all(np.isfinite(direction)):
+                depths.append(depth_source.surface_to_centre(surface, direction,
+                                                             config.depth_image_offset))
+        if not depths:
+            raise first_error or FrameError('depth_window_invalid', 'no valid depth')
+        return depth_source.combine_depths(depths)
+
+    def _depth_pixels(self, pixels: np.ndarray, image: DepthImage) -> np.ndarray:
+        """Keypoint pixels in the depth image: the same, or scaled through the two K."""
+        info, depth_info = self._camera_info, self._depth_camera_info
+        size = (image.width, image.height)
+        if info is not None and size == (info.width, info.height):
+            return pixels
+        if depth_info is not None and size == (depth_info.width, depth_info.height):
+            if info is not None:
+                k_from = _k_of(info, self.config.keypoints_rectified)
+            else:
+                c = self.config
+                k_from = (c.fx, 0.0, c.cx, 0.0, c.fy, c.cy, 0.0, 0.0, 1.0)
+            return depth_source.map_pixels(pixels, k_from,
+                                           _k_of(depth_info, self.config.keypoints_rectified))
+        if info is None:
+            self._warn_once('depth_size', f'depth image {size[0]}x{size[1]}: no camera_info '
+                                          'gives the keypoints image size, so the depth image '
+                                          'is taken to be registered pixel for pixel')
+            return pixels
+        raise FrameError('depth_image_size',
+                         f'depth image is {size[0]}x{size[1]} but the keypoints camera_info '
+                         f'is {info.width}x{info.height}, and no depth_camera_info of '
+                         f'{size[0]}x{size[1]} has arrived to scale between them')
+
+    def _depth_from_ground(self, keypoints: _Keypoints, present: np.ndarray) -> float:
+        """
+        Return the reference depth from the floor: the nearest of the candidates' chains.
+
+        Every candidate (each ankle) is at or above the floor, so where its ray meets the floor
+        is as far as it can be, and the reference depth climbed from there is as far as the
+        reference can be; the candidate that really stands gives the nearest one.
+        """
+        pixels = np.where(present[:, None], keypoints.pixels, np.nan)
+        origins, directions = self.camera.rays(pixels, 1.0)
+        depths, first_error = [], None
+        for contact in self._contact_joints:
+            try:
+                if not (present[contact] and np.all(np.isfinite(directions[contact]))):
+                    raise FrameError('ground_no_contact', 'no contact joint (' + ', '.join(
+                        self.skeleton.joint_names[j] for j in self._contact_joints) +
+                        ') seen in this frame')
+                point = self._ground.intersect(origins[contact], directions[contact])
+                lengths = self.solver.lower_bounds if self.config.ground_use_lengths else \
+                    np.zeros(self.skeleton.num_parts)
+                depths.append(depth_source.chain_depth(
+                    point, self._paths[contact], origins, directions, lengths,
+                    self._last_joints))
+            except FrameError as error:
+                first_error = first_error or error
+        if not depths:
+            raise first_error
+        return min(depths)
+
+    def _warn_once(self, key: str, message: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            self._log('warn', message)
 
     def _observe(self, keypoints: _Keypoints, depth: float,
                  stamp_ns: int) -> Optional[FrameObservation]:
         """Turn pixels into rays; None if the reference joint is missing."""
         pixels = keypoints.pixels
         confidences = keypoints.confidences
-        present = np.all(np.isfinite(pixels), axis=1) & np.isfinite(confidences) & \
-            (confidences >= self.config.confidence_threshold)
+        present = self._present(keypoints)
         if not present[self.skeleton.reference]:
             return None
         origins, directions = self.camera.rays(np.where(present[:, None], pixels, np.nan),
@@ -365,6 +625,14 @@ def part_orientations(skeleton: Skeleton, solution: FrameSolution) -> np.ndarray
     quaternions /= np.linalg.norm(quaternions, axis=1, keepdims=True)
     orientations[skeleton.part_end[usable]] = quaternions
     return orientations
+
+
+def _k_of(info: CameraInfoData, rectified: bool = False) -> tuple:
+    """Return the 3x3 pixel matrix (row-major) of a CameraInfo: K, or P's left part."""
+    if rectified and any(info.p):
+        p = info.p
+        return (p[0], p[1], p[2], p[4], p[5], p[6], p[8], p[9], p[10])
+    return tuple(info.k)
 
 
 def _state_is_sane(solution: FrameSolution) -> bool:
