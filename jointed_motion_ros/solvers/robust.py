@@ -525,7 +525,17 @@ class RobustSolver:
                 x[1] = sign * abs(x[1])
             c[0, 0] = max(c[0, 0], var)
         elif measured and not self._exact and magnitude < 0.5 * self._band[part]:
-            pass  # at the tangency the offset says nothing about the side: coast
+            # At the tangency the offset says nothing about the side, and sqrt(L^2 - D^2) is
+            # biased: use the distance itself (extended Kalman, D = sqrt(L^2 - x^2 |d|^2)).
+            predicted_d = math.sqrt(max(length * length - x[0] * x[0] * dd, 1e-12))
+            slope = -x[0] * dd / predicted_d
+            noise_d = sigma_d * sigma_d + (sigma_length * length / predicted_d) ** 2
+            s_var = slope * slope * c[0, 0] + noise_d
+            gain = c[:, 0] * slope / s_var
+            x += gain * (distance - predicted_d)
+            c[:, :] = c - np.outer(gain, slope * c[0, :])
+            if x[0] * sign < 0.0 and abs(x[0]) > 0.0:
+                x[0] = sign * 1e-6
         elif measured and self._exact:
             x[1] = (sign * magnitude - x[0]) / max(self._dt, 1e-6)
             x[0] = sign * magnitude

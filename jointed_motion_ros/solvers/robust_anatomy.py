@@ -129,8 +129,8 @@ class HumanLimits:
             if knee is None:
                 continue
             thigh = _unit(joints[:, knee] - joints[:, hip])
-            # The hip extends little backwards (about 30 degrees).
-            total += _hinge(-0.55 - _dot(thigh, forward), 0.15)
+            # The hip extends little backwards (about 25 degrees).
+            total += _hinge(-0.4 - _dot(thigh, forward), 0.15)
             if ankle is None:
                 continue
             shin = _unit(joints[:, ankle] - joints[:, knee])
@@ -157,9 +157,13 @@ class HumanLimits:
             # (humeral rotation), so the forearm does not fold backwards.
             total += np.minimum(amount / 0.3, 1.0) * _hinge(-0.1 - _dot(axis, lateral), 0.2)
         if self.neck is not None and self.thorax is not None:
-            # The h36m 'neck' point (nose) sits in front of the thorax.
+            # The h36m 'neck' point (nose) sits in front of the thorax...
             total += _hinge(-_dot(_unit(joints[:, self.neck] - joints[:, self.thorax]),
                                   forward), 0.15)
+            if self.head is not None:
+                # ... so the top of the head lies up and a little back from it.
+                total += _hinge(_dot(_unit(joints[:, self.head] - joints[:, self.neck]),
+                                     forward) - 0.15, 0.15)
         if self.head is not None and self.thorax is not None and self.head != self.thorax:
             head = _unit(joints[:, self.head] - joints[:, self.thorax])
             total += _hinge(-0.3 - _dot(head, forward), 0.2)
