@@ -1,0 +1,474 @@
+"""
+Throughput benchmark: the solvers alone, the replay end to end, the live node over DDS.
+
+Three measurements, all in one run so that their ratios mean something on a shared machine
+(absolute numbers on a noisy 2-core box move by +-30 % between runs; the ratios much less):
+
+``solver``
+    ``Solver.solve`` alone on a precomputed h36m17 (17 joints) walk with 1 px noise, the
+    process pinned to one core; frames/s for ``seed`` and ``robust``.
+``replay``
+    ``jointed_motion_replay`` (the in-process ``replay.replay()``: read, deserialise, pair,
+    solve, serialise, write) on a generated 100 000-frame sqlite3 bag (keypoints, depth and a
+    camera_info per frame), method seed; robust on a 5 000-frame bag (it is ~20x slower).
+    The bag is generated once and cached under the system temp directory.
+``node``
+    The live node (``python -m jointed_motion_ros.node``, method seed, no state file) in its
+    own process, fed by ``dds_publisher.py`` in another process, received here (raw, only the
+    stamp is read); the same for ``relay.py``, a bare rclpy relay (subscribe PoseArray,
+    publish it again). A KEEP_LAST queue is no flow control, so the offered rate steps up and
+    the sustained rate is the highest step delivered with at most 0.1 % loss (every lower
+    step passing too). Latency = receipt time here - keypoints header stamp (the publisher
+    stamps with ``time.time_ns()`` as it publishes). Own ROS_DOMAIN_ID (locked against the
+    tests' domains), ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST.
+
+Run: ``PYTHONPATH=. .venv/bin/python benchmarks/throughput.py [--quick] [--only node]
+[--write docs/performance.md]``. ``--write`` replaces the table between the
+``<!-- throughput:begin -->`` and ``<!-- throughput:end -->`` markers of that file.
+``--profile`` prints cProfile listings (replay and node code path, robust solver).
+"""
+
+import argparse
+import cProfile
+import fcntl
+import io
+import json
+import os
+from pathlib import Path
+import pstats
+import signal
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from typing import Dict, List, Optional
+
+from jointed_motion_ros.skeleton import load_skeleton
+from jointed_motion_ros.solvers import make_solver
+from jointed_motion_ros.solvers.base import FrameObservation
+from jointed_motion_ros.synthetic import default_camera, HUMAN_LENGTHS_H36M, make_motion
+from jointed_motion_ros.synthetic import observe
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+HERE = Path(__file__).resolve().parent
+RATES = (200, 500, 1000, 1500, 2000, 2500, 3000, 4000, 5000, 6000, 8000, 10000, 12000)
+LOSS_ALLOWED = 0.001
+F, WIDTH, HEIGHT = 1100.0, 1280, 720
+NODE_PARAMS = ('-p', 'method:=seed', '-p', "state_file:=''", '-p', f'fx:={F}', '-p', f'fy:={F}',
+               '-p', f'cx:={WIDTH / 2.0}', '-p', f'cy:={HEIGHT / 2.0}',
+               '-p', 'diagnostics_period:=1.0')
+MARK_BEGIN = '<!-- throughput:begin -->'
+MARK_END = '<!-- throughput:end -->'
+_LOCKS: list = []
+
+
+# ----------------------------------------------------------------------------- data
+
+def scene(frames: int, noise_px: float = 1.0, seed: int = 1):
+    """Return (skeleton, camera info, camera, pixels (T,J,2), confidences, depths)."""
+    skeleton = load_skeleton('h36m17')
+    joints = make_motion(skeleton, HUMAN_LENGTHS_H36M, frames, motion='mixed', seed=seed)
+    info, camera = default_camera(WIDTH, HEIGHT, F)
+    pixels, confidences, depths = observe(camera, joints, noise_px=noise_px, seed=seed,
+                                          reference=skeleton)
+    return skeleton, info, camera, pixels, confidences, depths
+
+
+def long_scene(frames: int, period: int = 3000):
+    """Return a scene of ``frames`` frames by repeating a ``period``-frame motion."""
+    skeleton, info, camera, pixels, confidences, depths = scene(min(frames, period))
+    reps = -(-frames // len(pixels))
+    return (skeleton, info, camera, np.tile(pixels, (reps, 1, 1))[:frames],
+            np.tile(confidences, (reps, 1))[:frames], np.tile(depths, reps)[:frames])
+
+
+# ----------------------------------------------------------------------------- solver
+
+def bench_solver(method: str, frames: int, profile: bool = False) -> Dict[str, float]:
+    """Frames/s of ``Solver.solve`` alone, pinned to one core."""
+    skeleton, _, camera, pixels, confidences, depths = scene(frames)
+    observations = []
+    for t in range(frames):
+        origins, directions = camera.rays(pixels[t], depths[t])
+        observations.append(FrameObservation(origins, directions, float(depths[t]),
+                                             confidences[t], t * 33_333_333))
+    solver = make_solver(method, skeleton)
+    affinity = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(affinity)})
+    try:
+        for obs in observations[:min(50, frames // 10)]:  # warm-up, then start afresh
+            solver.solve(obs)
+        solver = make_solver(method, skeleton)
+        profiler = cProfile.Profile() if profile else None
+        if profiler:
+            profiler.enable()
+        started = time.perf_counter()
+        for obs in observations:
+            solver.solve(obs)
+        elapsed = time.perf_counter() - started
+        if profiler:
+            profiler.disable()
+            print(f'--- profile: {method} solver, {frames} frames')
+            print(top(profiler, 14))
+    finally:
+        os.sched_setaffinity(0, affinity)
+    return {'frames': frames, 'fps': frames / elapsed, 'us_per_frame': elapsed / frames * 1e6}
+
+
+def top(profiler: cProfile.Profile, count: int, key: str = 'tottime') -> str:
+    """Return the ``count`` costliest functions of a profile as text."""
+    stream = io.StringIO()
+    stats = pstats.Stats(profiler, stream=stream)
+    stats.sort_stats(key).print_stats(count)
+    lines = stream.getvalue().splitlines()
+    start = next((i for i, line in enumerate(lines) if 'ncalls' in line), 0)
+    return '\n'.join(line.replace(str(REPO) + '/', '') for line in lines[start:] if line)
+
+
+# ----------------------------------------------------------------------------- replay
+
+def cached_bag(frames: int) -> Path:
+    """Return an input bag of ``frames`` frames, generated once into the temp directory."""
+    from jointed_motion_ros.bagfile import write_input_bag
+    path = Path(tempfile.gettempdir()) / f'jointed_motion_ros-bench-{frames}'
+    if (path / 'metadata.yaml').exists():
+        return path
+    _, info, _, pixels, confidences, depths = long_scene(frames)
+    stamps = [1_000_000_000_000 + t * 33_333_333 for t in range(frames)]
+    partial = path.with_name(path.name + f'.partial-{os.getpid()}')
+    started = time.monotonic()
+    write_input_bag(partial, camera_info=info, stamps_ns=stamps, pixels=pixels,
+                    confidences=confidences, depths=depths, frame_id='camera_optical_frame')
+    os.rename(partial, path)
+    print(f'generated {path} ({frames} frames) in {time.monotonic() - started:.0f} s',
+          file=sys.stderr)
+    return path
+
+
+def bench_replay(method: str, frames: int, profile: bool = False) -> Dict[str, float]:
+    """Frames/s of the replay end to end (read, solve, write) on a ``frames``-frame bag."""
+    from jointed_motion_ros.replay import replay
+    bag = cached_bag(frames)
+    with tempfile.TemporaryDirectory() as directory:
+        profiler = cProfile.Profile() if profile else None
+        if profiler:
+            profiler.enable()
+        started = time.perf_counter()
+        summary = replay(str(bag), str(Path(directory) / 'out'),
+                         {'method': method, 'state_file': ''})
+        elapsed = time.perf_counter() - started
+        if profiler:
+            profiler.disable()
+            print(f'--- profile: replay, method {method}, {frames} frames')
+            print(top(profiler, 25))
+    assert summary.frames_solved == frames, summary.text()
+    return {'frames': frames, 'fps': frames / elapsed, 'wall_s': elapsed}
+
+
+# ----------------------------------------------------------------------------- node
+
+def reserve_domain_id() -> int:
+    """Return a DDS domain no test process holds (the tests' lock files), and hold it."""
+    start = (os.getpid() + 50) % 100
+    for offset in range(100):
+        domain = 1 + (start + offset) % 100
+        path = os.path.join(tempfile.gettempdir(), f'jointed_motion_ros-domain-{domain}.lock')
+        handle = open(path, 'a')
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        _LOCKS.append(handle)
+        return domain
+    raise RuntimeError('no free DDS domain')
+
+
+class Receiver:
+    """A raw joints_3d subscription in this process: (stamp, receipt) pairs, nothing else."""
+
+    def __init__(self) -> None:
+        """Create the context, node, subscription and a spinning thread."""
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from geometry_msgs.msg import PoseArray
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node('throughput_receiver', context=self.context)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                         reliability=ReliabilityPolicy.RELIABLE)
+        self.received: List[tuple] = []
+        self.subscription = self.node.create_subscription(PoseArray, 'joints_3d', self._on_raw,
+                                                          qos, raw=True)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._stop = False
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _on_raw(self, raw: bytes) -> None:
+        now = time.time_ns()
+        sec, nanosec = struct.unpack_from('<iI', raw, 4)
+        self.received.append((sec * 1_000_000_000 + nanosec, now))
+
+    def _spin(self) -> None:
+        while not self._stop:
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def publishers(self) -> int:
+        """Return how many publishers joints_3d has."""
+        return self.subscription.get_publisher_count()
+
+    def close(self) -> None:
+        """Stop spinning and shut the context down."""
+        import rclpy
+        self._stop = True
+        self.thread.join(timeout=2.0)
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def ros_env(domain: int) -> Dict[str, str]:
+    """Return the environment of the DDS processes: own domain, localhost only."""
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['PYTHONPATH'] = os.pathsep.join([str(REPO), env.get('PYTHONPATH', '')]).rstrip(':')
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def bench_target(name: str, command: List[str], receiver: Receiver, frames_file: Path,
+                 rates: tuple, seconds: float, env: Dict[str, str],
+                 log_dir: Path) -> List[Dict[str, float]]:
+    """Run one target (node or relay) through the rate steps; return one row per step."""
+    receiver.received.clear()
+    log = open(log_dir / f'{name}.log', 'w')
+    target = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env,
+                              cwd=str(log_dir))
+    try:
+        deadline = time.monotonic() + 30.0
+        while receiver.publishers() == 0:
+            if time.monotonic() > deadline or target.poll() is not None:
+                raise RuntimeError(f'{name} never published joints_3d; see {log.name}')
+            time.sleep(0.1)
+        publisher = subprocess.run(
+            [sys.executable, str(HERE / 'dds_publisher.py'), str(frames_file), '--rates',
+             *[str(r) for r in rates], '--seconds', str(seconds)],
+            capture_output=True, text=True, env=env, timeout=60 + len(rates) * (seconds + 3))
+        time.sleep(0.5)
+    finally:
+        target.send_signal(signal.SIGINT)
+        try:
+            target.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            target.kill()
+            target.wait()
+        log.close()
+    steps = [json.loads(line) for line in publisher.stdout.splitlines() if line.startswith('{')]
+    if publisher.returncode != 0 or not steps or 'error' in steps[0]:
+        raise RuntimeError(f'publisher failed: {publisher.stdout} {publisher.stderr}')
+    received = np.array(receiver.received, dtype=np.int64).reshape(-1, 2)
+    rows = []
+    for step in steps:
+        inside = (received[:, 0] >= step['start_ns']) & (received[:, 0] <= step['end_ns'])
+        latency_ms = (received[inside, 1] - received[inside, 0]) / 1e6
+        got = int(inside.sum())
+        rows.append({'rate': step['rate'], 'achieved': step['achieved'], 'sent': step['sent'],
+                     'received': got, 'loss': 1.0 - got / step['sent'],
+                     'p50_ms': float(np.percentile(latency_ms, 50)) if got else float('nan'),
+                     'p99_ms': float(np.percentile(latency_ms, 99)) if got else float('nan')})
+    return rows
+
+
+def sustained(rows: List[Dict[str, float]]) -> Optional[Dict[str, float]]:
+    """Return the highest step with loss <= 0.1 % (all lower ones passing too), or None."""
+    best = None
+    for row in rows:
+        if row['loss'] > LOSS_ALLOWED or row['achieved'] < 0.97 * row['rate']:
+            break
+        best = row
+    return best
+
+
+def bench_node(quick: bool, log_dir: Path, depth: int) -> Dict[str, object]:
+    """Node and relay over DDS (input queues ``depth`` deep), rate steps; both step tables."""
+    domain = reserve_domain_id()
+    os.environ['ROS_DOMAIN_ID'] = str(domain)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env = ros_env(domain)
+    _, _, _, pixels, _, depths = scene(300)
+    frames_file = log_dir / 'frames.npz'
+    np.savez(frames_file, pixels=pixels, depths=depths)
+    rates = RATES[:6] if quick else RATES
+    seconds = 1.5 if quick else 3.0
+    receiver = Receiver()
+    try:
+        relay = bench_target('relay', [sys.executable, str(HERE / 'relay.py'), '--depth',
+                                       str(depth)], receiver, frames_file, rates, seconds, env,
+                             log_dir)
+        overrides = []
+        for topic in ('/keypoints', '/reference_depth'):
+            overrides += ['-p', f'qos_overrides.{topic}.subscription.depth:={depth}']
+        node = bench_target('node', [sys.executable, '-m', 'jointed_motion_ros.node',
+                                     '--ros-args', *NODE_PARAMS, *overrides], receiver,
+                            frames_file, rates, seconds, env, log_dir)
+    finally:
+        receiver.close()
+    return {'domain': domain, 'depth': depth, 'relay': relay, 'node': node}
+
+
+def profile_node_path(frames: int = 5000) -> str:
+    """Profile the node's callbacks (rclpy messages in, out) in-process, without DDS."""
+    import rclpy
+    from rclpy.parameter import Parameter
+    from jointed_motion_ros.node import JointedMotionNode
+    from geometry_msgs.msg import PointStamped, Pose, PoseArray
+    _, _, _, pixels, _, depths = scene(frames)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=reserve_domain_id())
+    overrides = [Parameter('method', value='seed'), Parameter('state_file', value=''),
+                 Parameter('fx', value=F), Parameter('fy', value=F),
+                 Parameter('cx', value=WIDTH / 2.0), Parameter('cy', value=HEIGHT / 2.0)]
+    node = JointedMotionNode(context=context, parameter_overrides=overrides)
+    messages = []
+    for t in range(frames):
+        keypoints = PoseArray()
+        keypoints.header.stamp.sec, keypoints.header.stamp.nanosec = 1000 + t, 0
+        keypoints.header.frame_id = 'camera_optical_frame'
+        poses = []
+        for u, v in pixels[t].tolist():
+            pose = Pose()
+            pose.position.x, pose.position.y, pose.position.z = u, v, 1.0
+            poses.append(pose)
+        keypoints.poses = poses
+        depth = PointStamped()
+        depth.header = keypoints.header
+        depth.point.z = float(depths[t])
+        messages.append((keypoints, depth))
+    profiler = cProfile.Profile()
+    started = time.perf_counter()
+    profiler.enable()
+    for keypoints, depth in messages:
+        node._on_depth(depth)
+        node._on_keypoints(keypoints)
+    profiler.disable()
+    elapsed = time.perf_counter() - started
+    solved = node.pipeline.counters['frames_solved']
+    node.destroy_node()
+    rclpy.try_shutdown(context=context)
+    return (f'--- profile: node callbacks in-process (no DDS), {frames} frames, {solved} solved,'
+            f' {frames / elapsed:.0f} frames/s under the profiler\n' + top(profiler, 25))
+
+
+# ----------------------------------------------------------------------------- report
+
+def table(results: Dict[str, object]) -> str:
+    """Return the markdown table of a run."""
+    lines = ['| measurement | frames/s | note |', '| --- | ---: | --- |']
+    solver = results.get('solver', {})
+    for method in ('seed', 'robust'):
+        if method in solver:
+            row = solver[method]
+            lines.append(f'| solver `{method}` alone, 17 joints, one core | {row["fps"]:,.0f} '
+                         f'| {row["us_per_frame"]:.0f} us/frame over {row["frames"]:,} frames |')
+    replay = results.get('replay', {})
+    for method in ('seed', 'robust'):
+        if method in replay:
+            row = replay[method]
+            lines.append(f'| `jointed_motion_replay` `{method}`, end to end | {row["fps"]:,.0f} '
+                         f'| {row["frames"]:,}-frame sqlite3 bag in {row["wall_s"]:.1f} s |')
+    node = results.get('node')
+    if node:
+        relay_best, node_best = sustained(node['relay']), sustained(node['node'])
+        relay_rate = relay_best['rate'] if relay_best else 0.0
+        node_rate = node_best['rate'] if node_best else 0.0
+        ratio = node_rate / relay_rate if relay_rate else float('nan')
+        depth = node.get('depth', 10)
+        lines.append(f'| bare rclpy relay over DDS, sustained (<= 0.1 % loss) | '
+                     f'{relay_rate:,.0f} | the yardstick; input queue {depth} deep |')
+        lines.append(f'| live node `seed` over DDS, sustained (<= 0.1 % loss) | '
+                     f'{node_rate:,.0f} | node / relay = {ratio:.2f}; input queues {depth} '
+                     'deep |')
+        lines.append('')
+        lines.append('Latency, keypoints stamp to joints_3d receipt (ms), per offered rate; '
+                     'loss = share of frames never received:')
+        lines.append('')
+        lines.append('| offered /s | relay p50 | relay p99 | relay loss | node p50 | node p99 | '
+                     'node loss | added p50 | added p99 |')
+        lines.append('| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |')
+        for relay_row, node_row in zip(node['relay'], node['node']):
+            lines.append(
+                f'| {relay_row["rate"]:,.0f} | {relay_row["p50_ms"]:.2f} | '
+                f'{relay_row["p99_ms"]:.2f} | {100 * relay_row["loss"]:.1f} % | '
+                f'{node_row["p50_ms"]:.2f} | {node_row["p99_ms"]:.2f} | '
+                f'{100 * node_row["loss"]:.1f} % | '
+                f'{node_row["p50_ms"] - relay_row["p50_ms"]:+.2f} | '
+                f'{node_row["p99_ms"] - relay_row["p99_ms"]:+.2f} |')
+    lines.append('')
+    lines.append(f'Measured {time.strftime("%Y-%m-%d %H:%M", time.gmtime())} UTC on '
+                 f'{os.cpu_count()} cores, Python {sys.version.split()[0]}, one run of '
+                 '`benchmarks/throughput.py`.')
+    return '\n'.join(lines)
+
+
+def write_table(path: Path, text: str) -> None:
+    """Put ``text`` between the markers of ``path`` (appending the markers if absent)."""
+    document = path.read_text() if path.exists() else ''
+    block = f'{MARK_BEGIN}\n{text}\n{MARK_END}'
+    if MARK_BEGIN in document and MARK_END in document:
+        head, rest = document.split(MARK_BEGIN, 1)
+        document = head + block + rest.split(MARK_END, 1)[1]
+    else:
+        document = document + ('\n' if document else '') + block + '\n'
+    path.write_text(document)
+
+
+def main() -> int:
+    """Run the chosen measurements; print the table (and write it with --write)."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--quick', action='store_true', help='fewer frames and rate steps')
+    parser.add_argument('--only', default='solver,replay,node',
+                        help='comma-separated subset of solver, replay, node')
+    parser.add_argument('--write', type=Path, default=None, help='markdown file to update')
+    parser.add_argument('--profile', action='store_true', help='print cProfile listings')
+    parser.add_argument('--depth', type=int, default=100,
+                        help='input queue depth of node and relay (node default: 10)')
+    parser.add_argument('--json', type=Path, default=None, help='write the raw results')
+    args = parser.parse_args()
+    only = set(args.only.split(','))
+    results: Dict[str, object] = {}
+    if 'solver' in only:
+        results['solver'] = {
+            'seed': bench_solver('seed', 5000 if args.quick else 20000),
+            'robust': bench_solver('robust', 300 if args.quick else 2000, args.profile)}
+        print(json.dumps(results['solver']), file=sys.stderr)
+    if 'replay' in only:
+        results['replay'] = {
+            'seed': bench_replay('seed', 10_000 if args.quick else 100_000),
+            'robust': bench_replay('robust', 1000 if args.quick else 5000)}
+        print(json.dumps(results['replay']), file=sys.stderr)
+        if args.profile:
+            bench_replay('seed', 10_000, profile=True)
+    if args.profile:
+        print(profile_node_path())
+    if 'node' in only:
+        with tempfile.TemporaryDirectory(prefix='jointed_motion_ros-throughput-') as directory:
+            results['node'] = bench_node(args.quick, Path(directory), args.depth)
+        print(json.dumps(results['node']), file=sys.stderr)
+    text = table(results)
+    print(text)
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1))
+    if args.write:
+        write_table(args.write, text)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
