@@ -94,6 +94,27 @@ class DepthRenderer:
         patch[closer] = best.reshape(patch.shape)[closer]
         return depth
 
+    def render_patches(self, joints: np.ndarray, half: int = 4) -> np.ndarray:
+        """
+        Return the static scene with a square of each joint's own depth at its pixel.
+
+        The squares are (2 half + 1) pixels wide, fronto-parallel, nearer ones in front: a
+        window median there reads exactly the joint's depth (offset 0), for exact tests.
+        """
+        depth = self.static.copy()
+        joints = np.asarray(joints, dtype=float)
+        order = np.argsort(-joints[:, 2])           # far first, near ones drawn over them
+        pixels = self.camera.project(joints)
+        for joint in order:
+            u, v = pixels[joint]
+            if not (np.isfinite(u) and np.isfinite(v) and joints[joint, 2] > 0.0):
+                continue
+            col, row = int(np.floor(u + 0.5)), int(np.floor(v + 0.5))
+            rows = slice(max(row - half, 0), max(row + half + 1, 0))
+            cols = slice(max(col - half, 0), max(col + half + 1, 0))
+            depth[rows, cols] = joints[joint, 2]
+        return depth
+
     def _box(self, joints: np.ndarray, spheres: np.ndarray, margin: int):
         """Return the pixel rows/columns (r0, r1, c0, c1) the object can cover, or None."""
         visible = np.all(np.isfinite(joints), axis=1) & (joints[:, 2] > 0.0)
