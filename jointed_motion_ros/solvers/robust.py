@@ -148,6 +148,8 @@ class RobustSolver:
         self._armed = np.ones(num_parts, dtype=bool)
         self._peak = np.zeros(num_parts)
         self._entry_sign = -np.ones(num_parts)
+        self._fit = np.zeros((num_parts, 9))
+        self._episode_time = np.zeros(num_parts)
         self._band = np.zeros(num_parts)
         self._uncertainty_stat = np.full(num_parts, np.nan)
 
@@ -202,9 +204,12 @@ class RobustSolver:
         z_ref = float(obs.reference_depth)
         origins = np.asarray(obs.origins, dtype=float)
         directions = np.asarray(obs.directions, dtype=float)
-        weights = np.clip(np.nan_to_num(np.asarray(obs.weights, dtype=float), nan=1.0),
-                          MIN_WEIGHT, 1.0)
         valid = np.all(np.isfinite(origins), axis=1) & np.all(np.isfinite(directions), axis=1)
+        # Confidences weigh joints against each other: the noise level itself is measured,
+        # so a detector that is never sure of anything is not penalised twice.
+        weights = np.nan_to_num(np.asarray(obs.weights, dtype=float), nan=1.0)
+        typical = float(np.median(weights[valid])) if np.any(valid) else 1.0
+        weights = np.clip(weights / max(typical, MIN_WEIGHT), MIN_WEIGHT, 1.0)
         raw_m = self._angular(origins, directions, z_ref)
         raw_m[~valid] = np.nan
         self._update_noise(raw_m, valid)
@@ -448,14 +453,20 @@ class RobustSolver:
                     self._near[part] = True
                     self._peak[part] = dist[0]
                     self._entry_sign[part] = pred_sign[part]
+                    self._fit[part] = 0.0
+                    self._episode_time[part] = 0.0
+                    self._add_sample(part, dist[0])
                 elif near:
                     self._peak[part] = max(self._peak[part], dist[0])
+                    self._episode_time[part] += dt
+                    self._add_sample(part, dist[0])
                 if self._near[part]:
                     pred_sign[part] = self._entry_sign[part]
                 if self._near[part] and not near:
                     self._near[part] = False
-                    reach = length - self._peak[part]
-                    if reach < 2.0 * (sigma_track[part] + 0.5 * sigma_d[part]):
+                    peak, spread = self._episode_peak(part)
+                    reach = length - peak
+                    if reach < 2.0 * math.hypot(spread, sigma_track[part]):
                         pred_sign[part] = -self._entry_sign[part]
                     self._crossed[part] = True
             sign = flips[:, part] * pred_sign[part]
@@ -488,6 +499,38 @@ class RobustSolver:
             self._last_h[part] = math.sqrt(max(length * length - dist * dist, 0.0) / dd)
             joints[end] = o + (t_c + delta) * d
         return joints, distances, raw_distances, start_depth
+
+    def _add_sample(self, part: int, distance: float) -> None:
+        """Add a (time, distance) sample to the part's side-on episode least-squares sums."""
+        t = self._episode_time[part]
+        self._fit[part] += (1.0, t, t * t, t ** 3, t ** 4, distance, t * distance,
+                            t * t * distance, distance * distance)
+
+    def _episode_peak(self, part: int) -> tuple[float, float]:
+        """
+        Return the peak distance of a side-on episode and its one-sigma uncertainty.
+
+        A parabola fitted to the episode's distances (constant memory: nine running sums)
+        locates the peak without the upward bias of a noisy maximum; short episodes use the
+        maximum itself.
+        """
+        n, s1, s2, s3, s4, sd, s1d, s2d, sdd = self._fit[part]
+        if n < 5.0:
+            return float(self._peak[part]), 0.0
+        normal = np.array([[n, s1, s2], [s1, s2, s3], [s2, s3, s4]])
+        rhs = np.array([sd, s1d, s2d])
+        try:
+            a, b, c = np.linalg.solve(normal, rhs)
+        except np.linalg.LinAlgError:
+            return float(self._peak[part]), 0.0
+        end = self._episode_time[part]
+        if c < 0.0:
+            vertex = min(max(-b / (2.0 * c), 0.0), end)
+        else:
+            vertex = end if b * end + c * end * end > 0.0 else 0.0
+        peak = a + b * vertex + c * vertex * vertex
+        residual = max(sdd - (a * sd + b * s1d + c * s2d), 0.0) / (n - 3.0)
+        return float(min(peak, self._peak[part])), math.sqrt(residual * 3.0 / n)
 
     @staticmethod
     def _measurement_var(distance: float, length: float, sigma_d: float, sigma_length: float,
@@ -678,6 +721,8 @@ class RobustSolver:
         self._armed[:] = True
         self._peak[:] = 0.0
         self._entry_sign[:] = -1.0
+        self._fit[:] = 0.0
+        self._episode_time[:] = 0.0
         self._crossed[:] = False
 
     def to_state(self) -> dict:
@@ -718,6 +763,8 @@ class RobustSolver:
                 'near': [bool(value) for value in self._near],
                 'peak': _floats(self._peak),
                 'entry_sign': _floats(self._entry_sign),
+                'episode': [_floats(row) for row in np.concatenate(
+                    [self._fit, self._episode_time[:, None]], axis=1)],
                 'last_offset': _floats(self._last_h),
                 'dt': float(self._dt),
                 'evidence': _floats(self._evidence),
@@ -786,6 +833,7 @@ class RobustSolver:
             near = np.array([bool(v) for v in tracking.get('near', [])], dtype=bool)
             peak = _read(tracking, 'peak', (num_parts,))
             entry_sign = _read(tracking, 'entry_sign', (num_parts,))
+            episode = _read(tracking, 'episode', (num_parts, 10))
             last_offset = _read(tracking, 'last_offset', (num_parts,))
             step = float(tracking.get('dt', NOMINAL_DT))
             stamp = tracking.get('last_stamp_ns')
@@ -798,6 +846,8 @@ class RobustSolver:
         self._near = near
         self._peak = peak
         self._entry_sign = entry_sign
+        self._fit = episode[:, :9].copy()
+        self._episode_time = episode[:, 9].copy()
         self._last_h = last_offset
         self._dt = step
         self._m = keypoints[:, 0:2].copy()
