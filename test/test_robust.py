@@ -65,9 +65,10 @@ def test_noisy_lengths_beat_the_seed_and_lie_within_their_uncertainty(human):
     assert robust_error < 0.5 * seed_error
     assert robust_error < 0.12
     assert np.all(np.isfinite(got.uncertainty)) and np.all(got.uncertainty > 0.0)
-    # Truth within 3 sigma for nearly all parts (a 16-part test at 3 sigma may miss one).
+    # Truth within 3 sigma for nearly all parts: of the 10 independent estimates (symmetric
+    # pairs share one), at most one, i.e. at most one pair of parts, may miss.
     inside = np.abs(got.lengths - lengths) <= 3.0 * got.uncertainty
-    assert np.count_nonzero(~inside) <= 1
+    assert np.count_nonzero(~inside) <= 2
 
 
 def test_length_estimator_converges_under_noise():
