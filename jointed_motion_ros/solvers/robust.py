@@ -412,7 +412,8 @@ class RobustSolver:
             d = directions[end]
             dd = float(d @ d)
             t_c = ((starts - o) @ d) / dd
-            dist = np.linalg.norm(o + t_c[:, None] * d - starts, axis=1)
+            gap = o + t_c[:, None] * d - starts
+            dist = np.sqrt(np.einsum('hi,hi->h', gap, gap))
             distances[part] = dist[0]
             start_depth[part] = starts[0, 2]
             if valid[end] and valid[start]:

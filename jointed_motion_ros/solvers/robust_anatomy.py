@@ -185,4 +185,5 @@ def _dot(first: np.ndarray, second: np.ndarray) -> np.ndarray:
 def _hinge(violation: np.ndarray, width: float, cap: float = 9.0) -> np.ndarray:
     """Return the bounded quadratic penalty of a violation (<= 0 is fine; NaN counts 0)."""
     value = np.minimum((np.maximum(violation, 0.0) / width) ** 2, cap)
-    return np.nan_to_num(value, nan=0.0)
+    value[np.isnan(value)] = 0.0
+    return value

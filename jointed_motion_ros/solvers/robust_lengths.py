@@ -19,6 +19,7 @@ by bilinear interpolation. A small uniform outlier share keeps a gross
 detector error from dragging a length.
 """
 
+import math
 from typing import Optional
 
 import numpy as np
@@ -112,14 +113,16 @@ def _log_tail(x: np.ndarray, tau):
             + 0.5 * np.log(np.pi * tau * tau / (2.0 * a)))
 
 
-def log_q(x: np.ndarray, tau: np.ndarray) -> np.ndarray:
+def log_q(x: np.ndarray, tau: np.ndarray, log_tau: Optional[np.ndarray] = None) -> np.ndarray:
     """Return ``log q(x, tau)`` (bilinear in the table; Gaussian tail beyond it)."""
     global _TABLE
     if _TABLE is None:
         _TABLE = _build_table()
     table, log_tau0, log_tau_step = _TABLE
     n_tau, n_x = table.shape
-    ft = np.clip((np.log(tau) - log_tau0) / log_tau_step, 0.0, n_tau - 1.000001)
+    if log_tau is None:
+        log_tau = np.log(tau)
+    ft = np.clip((log_tau - log_tau0) / log_tau_step, 0.0, n_tau - 1.000001)
     it = ft.astype(np.intp)
     wt = ft - it
     xc = np.clip(x, 0.0, TABLE_X_MAX)
@@ -130,7 +133,7 @@ def log_q(x: np.ndarray, tau: np.ndarray) -> np.ndarray:
              + wt * ((1 - wx) * table[it + 1, ix] + wx * table[it + 1, ix + 1]))
     beyond = x > TABLE_X_MAX
     if np.any(beyond):
-        value = np.where(beyond, _log_tail(x, np.maximum(tau, np.exp(log_tau0))), value)
+        value[beyond] = _log_tail(x[beyond], np.maximum(tau[beyond], math.exp(log_tau0)))
     return value
 
 
@@ -170,10 +173,11 @@ class LengthEstimator:
         """Add one frame's distance measurements of ``parts`` (arrays of equal length)."""
         if len(parts) == 0:
             return
-        grid = self.grid[None, :]
-        x = distances[:, None] / grid
-        tau = sigmas[:, None] / grid
-        log_p = log_q(x, tau) - self.log_grid[None, :]
+        inverse = 1.0 / self.grid[None, :]
+        x = distances[:, None] * inverse
+        tau = np.broadcast_to(sigmas[:, None] * inverse, x.shape)
+        log_tau = np.log(sigmas)[:, None] - self.log_grid[None, :]
+        log_p = log_q(x, tau, log_tau) - self.log_grid[None, :]
         if self.outlier_rate > 0.0:
             log_p = np.logaddexp(np.log1p(-self.outlier_rate) + log_p,
                                  np.log(self.outlier_rate / self.outlier_range))
@@ -182,7 +186,10 @@ class LengthEstimator:
             self.count[parts] += weights
         else:
             self.count[parts] += 1.0
-        np.add.at(self.loglik, parts, log_p)
+        if len(np.unique(parts)) == len(parts):
+            self.loglik[parts] += log_p
+        else:
+            np.add.at(self.loglik, parts, log_p)
 
     def estimate(self, pairs: tuple[tuple[int, int], ...] = (),
                  pair_weight: float = 1.0, prior: Optional[np.ndarray] = None,
