@@ -3,15 +3,19 @@ The state file: learned part lengths and bounds that persist across restarts.
 
 Versioned YAML, written atomically (temporary file in the same directory, fsync, ``os.replace``,
 then fsync of the directory), so a crash mid-save leaves the previous file whole. A file that is
-corrupt, of another version or for another skeleton is never used and never deleted: it is set
-aside (renamed to ``<name>.rejected-<UTC time>``) and the caller is told why.
+corrupt, of another version, for another skeleton or unreadable is never used and never
+deleted (nor overwritten by the next save): it is set aside (renamed to
+``<name>.rejected-<UTC time>``) and the caller is told why. Temporary files that a killed
+process left behind (``<name>.*.tmp``, older than ``STALE_TEMPORARY_S``) are removed on load.
 """
 
 from dataclasses import dataclass
 import datetime
+import glob
 import os
 from pathlib import Path
 import tempfile
+import time
 from typing import Optional, Union
 
 from jointed_motion_ros.errors import StateFileError
@@ -20,6 +24,8 @@ import yaml
 
 STATE_FORMAT = 'jointed_motion_ros_state'
 STATE_VERSION = 1
+STALE_TEMPORARY_S = 60.0
+"""A save's temporary file older than this was left by a killed process (a save takes ms)."""
 
 
 @dataclass
@@ -54,7 +60,11 @@ def save_state(path: Union[str, Path], skeleton: Skeleton, method: str,
         'saved_at': datetime.datetime.now(datetime.timezone.utc).isoformat(),
         'solver': solver_state,
     }
-    text = yaml.safe_dump(document, sort_keys=False)
+    try:
+        text = yaml.safe_dump(document, sort_keys=False)
+    except yaml.YAMLError as error:
+        raise StateFileError(f'cannot save state to {path}: the solver state is not plain '
+                             f'data ({error})') from None
     temporary = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -81,19 +91,21 @@ def load_state(path: Union[str, Path], skeleton: Skeleton) -> Optional[LoadedSta
     """
     Read the state for ``skeleton``; None if there is no file.
 
-    A file that cannot be used is renamed aside and returned with ``problem`` set; a file that
-    cannot even be read (permissions) raises StateFileError and is left where it is.
+    A file that cannot be used, or cannot be read (permissions, a directory), is renamed
+    aside and returned with ``problem`` set, so that no later save overwrites it; if it cannot
+    even be renamed, StateFileError says why and the file is left where it is. Stale temporary
+    files of interrupted saves are removed first.
     """
     path = Path(path)
+    remove_stale_temporaries(path)
     try:
         text = path.read_text(encoding='utf-8')
     except FileNotFoundError:
         return None
-    except (OSError, UnicodeDecodeError) as error:
-        if isinstance(error, UnicodeDecodeError):
-            return set_aside(path, 'it is not UTF-8 text')
-        raise StateFileError(f'cannot read state file {path}: {error.strerror or error}') \
-            from None
+    except UnicodeDecodeError:
+        return set_aside(path, 'it is not UTF-8 text')
+    except OSError as error:
+        return set_aside(path, f'it cannot be read ({error.strerror or error})')
     problem = _check(text, skeleton)
     if isinstance(problem, str):
         return set_aside(path, problem)
@@ -132,6 +144,32 @@ def set_aside(path: Union[str, Path], problem: str) -> LoadedState:
         raise StateFileError(f'state file {path} cannot be used ({problem}) and cannot be '
                              f'set aside: {error.strerror or error}') from None
     return LoadedState(set_aside_as=target, problem=problem)
+
+
+def remove_stale_temporaries(path: Union[str, Path],
+                             older_than_s: Optional[float] = None) -> list:
+    """
+    Remove the temporary files of saves of ``path`` that never finished; return their paths.
+
+    Only ``<name>.*.tmp`` files older than ``older_than_s`` (default ``STALE_TEMPORARY_S``)
+    go, so a save in progress in another process is left alone. Errors are ignored.
+    """
+    path = Path(path)
+    limit = STALE_TEMPORARY_S if older_than_s is None else older_than_s
+    removed = []
+    try:
+        candidates = list(path.parent.glob(f'{glob.escape(path.name)}.*.tmp'))
+    except OSError:
+        return removed
+    now = time.time()
+    for candidate in candidates:
+        try:
+            if now - candidate.stat().st_mtime >= limit:
+                candidate.unlink()
+                removed.append(candidate)
+        except OSError:
+            pass
+    return removed
 
 
 def _fsync_directory(directory: Path) -> None:
