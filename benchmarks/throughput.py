@@ -263,12 +263,14 @@ def bench_target(name: str, command: List[str], receiver: Receiver, frames_file:
             capture_output=True, text=True, env=env, timeout=60 + len(rates) * (seconds + 3))
         time.sleep(0.5)
     finally:
+        signalled = time.monotonic()
         target.send_signal(signal.SIGINT)
         try:
             target.wait(timeout=10)
         except subprocess.TimeoutExpired:
             target.kill()
             target.wait()
+        shutdown_s = time.monotonic() - signalled
         log.close()
     steps = [json.loads(line) for line in publisher.stdout.splitlines() if line.startswith('{')]
     if publisher.returncode != 0 or not steps or 'error' in steps[0]:
@@ -282,7 +284,8 @@ def bench_target(name: str, command: List[str], receiver: Receiver, frames_file:
         rows.append({'rate': step['rate'], 'achieved': step['achieved'], 'sent': step['sent'],
                      'received': got, 'loss': 1.0 - got / step['sent'],
                      'p50_ms': float(np.percentile(latency_ms, 50)) if got else float('nan'),
-                     'p99_ms': float(np.percentile(latency_ms, 99)) if got else float('nan')})
+                     'p99_ms': float(np.percentile(latency_ms, 99)) if got else float('nan'),
+                     'shutdown_s': shutdown_s, 'exit_code': target.returncode})
     return rows
 
 
@@ -395,6 +398,10 @@ def table(results: Dict[str, object]) -> str:
         lines.append(f'| live node `seed` over DDS, sustained (<= 0.1 % loss) | '
                      f'{node_rate:,.0f} | node / relay = {ratio:.2f}; input queues {depth} '
                      'deep |')
+        lines.append(f'| SIGINT to exit (state saved), node / relay | '
+                     f'{node["node"][0]["shutdown_s"]:.2f} s / '
+                     f'{node["relay"][0]["shutdown_s"]:.2f} s | exit codes '
+                     f'{node["node"][0]["exit_code"]} / {node["relay"][0]["exit_code"]} |')
         lines.append('')
         lines.append('Latency, keypoints stamp to joints_3d receipt (ms), per offered rate; '
                      'loss = share of frames never received:')
