@@ -299,8 +299,9 @@ def sustained(rows: List[Dict[str, float]]) -> Optional[Dict[str, float]]:
     return best
 
 
-def bench_node(quick: bool, log_dir: Path, depth: int) -> Dict[str, object]:
-    """Node and relay over DDS (input queues ``depth`` deep), rate steps; both step tables."""
+def bench_node(quick: bool, log_dir: Path, depth: int,
+               prototype: bool = False) -> Dict[str, object]:
+    """Node and relay (and the prototype) over DDS, input queues ``depth`` deep, rate steps."""
     domain = reserve_domain_id()
     os.environ['ROS_DOMAIN_ID'] = str(domain)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -321,9 +322,14 @@ def bench_node(quick: bool, log_dir: Path, depth: int) -> Dict[str, object]:
         node = bench_target('node', [sys.executable, '-m', 'jointed_motion_ros.node',
                                      '--ros-args', *NODE_PARAMS, *overrides], receiver,
                             frames_file, rates, seconds, env, log_dir)
+        fast = None
+        if prototype:
+            fast = bench_target('prototype', [sys.executable, str(HERE / 'fast_node.py'),
+                                              '--ros-args', *NODE_PARAMS, *overrides],
+                                receiver, frames_file, rates, seconds, env, log_dir)
     finally:
         receiver.close()
-    return {'domain': domain, 'depth': depth, 'relay': relay, 'node': node}
+    return {'domain': domain, 'depth': depth, 'relay': relay, 'node': node, 'prototype': fast}
 
 
 def profile_node_path(frames: int = 5000) -> str:
@@ -398,6 +404,13 @@ def table(results: Dict[str, object]) -> str:
         lines.append(f'| live node `seed` over DDS, sustained (<= 0.1 % loss) | '
                      f'{node_rate:,.0f} | node / relay = {ratio:.2f}; input queues {depth} '
                      'deep |')
+        fast = node.get('prototype')
+        if fast:
+            fast_best = sustained(fast)
+            fast_rate = fast_best['rate'] if fast_best else 0.0
+            lines.append(f'| prototype node (raw CDR in and out, `fast_node.py`), sustained | '
+                         f'{fast_rate:,.0f} | prototype / relay = '
+                         f'{fast_rate / relay_rate if relay_rate else float("nan"):.2f} |')
         lines.append(f'| SIGINT to exit (state saved), node / relay | '
                      f'{node["node"][0]["shutdown_s"]:.2f} s / '
                      f'{node["relay"][0]["shutdown_s"]:.2f} s | exit codes '
@@ -406,17 +419,25 @@ def table(results: Dict[str, object]) -> str:
         lines.append('Latency, keypoints stamp to joints_3d receipt (ms), per offered rate; '
                      'loss = share of frames never received:')
         lines.append('')
-        lines.append('| offered /s | relay p50 | relay p99 | relay loss | node p50 | node p99 | '
-                     'node loss | added p50 | added p99 |')
-        lines.append('| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |')
-        for relay_row, node_row in zip(node['relay'], node['node']):
-            lines.append(
-                f'| {relay_row["rate"]:,.0f} | {relay_row["p50_ms"]:.2f} | '
-                f'{relay_row["p99_ms"]:.2f} | {100 * relay_row["loss"]:.1f} % | '
-                f'{node_row["p50_ms"]:.2f} | {node_row["p99_ms"]:.2f} | '
-                f'{100 * node_row["loss"]:.1f} % | '
-                f'{node_row["p50_ms"] - relay_row["p50_ms"]:+.2f} | '
-                f'{node_row["p99_ms"] - relay_row["p99_ms"]:+.2f} |')
+        header = ('| offered /s | relay p50 | relay p99 | relay loss | node p50 | node p99 | '
+                  'node loss | added p50 | added p99 |')
+        rule = '| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |'
+        if fast:
+            header += ' prototype p50 | prototype p99 | prototype loss |'
+            rule += ' ---: | ---: | ---: |'
+        lines += [header, rule]
+        for index, (relay_row, node_row) in enumerate(zip(node['relay'], node['node'])):
+            line = (f'| {relay_row["rate"]:,.0f} | {relay_row["p50_ms"]:.2f} | '
+                    f'{relay_row["p99_ms"]:.2f} | {100 * relay_row["loss"]:.1f} % | '
+                    f'{node_row["p50_ms"]:.2f} | {node_row["p99_ms"]:.2f} | '
+                    f'{100 * node_row["loss"]:.1f} % | '
+                    f'{node_row["p50_ms"] - relay_row["p50_ms"]:+.2f} | '
+                    f'{node_row["p99_ms"] - relay_row["p99_ms"]:+.2f} |')
+            if fast and index < len(fast):
+                row = fast[index]
+                line += (f' {row["p50_ms"]:.2f} | {row["p99_ms"]:.2f} | '
+                         f'{100 * row["loss"]:.1f} % |')
+            lines.append(line)
     lines.append('')
     lines.append(f'Measured {time.strftime("%Y-%m-%d %H:%M", time.gmtime())} UTC on '
                  f'{os.cpu_count()} cores, Python {sys.version.split()[0]}, one run of '
@@ -446,6 +467,8 @@ def main() -> int:
     parser.add_argument('--profile', action='store_true', help='print cProfile listings')
     parser.add_argument('--depth', type=int, default=100,
                         help='input queue depth of node and relay (node default: 10)')
+    parser.add_argument('--prototype', action='store_true',
+                        help='also measure benchmarks/fast_node.py (raw messages in and out)')
     parser.add_argument('--json', type=Path, default=None, help='write the raw results')
     args = parser.parse_args()
     only = set(args.only.split(','))
@@ -466,7 +489,8 @@ def main() -> int:
         print(profile_node_path())
     if 'node' in only:
         with tempfile.TemporaryDirectory(prefix='jointed_motion_ros-throughput-') as directory:
-            results['node'] = bench_node(args.quick, Path(directory), args.depth)
+            results['node'] = bench_node(args.quick, Path(directory), args.depth,
+                                         args.prototype)
         print(json.dumps(results['node']), file=sys.stderr)
     text = table(results)
     print(text)

@@ -1,0 +1,76 @@
+"""
+Prototype: the live node with raw (CDR) keypoints in and joints_3d / part_lengths out.
+
+``JointedMotionNode`` unchanged but for the two message conversions that dominate its
+profile: the keypoints subscription is raw and read with ``fast_messages.keypoints_from_cdr``
+(no 17 Pose objects), and the outputs are published as bytes from
+``fast_messages.pose_array_cdr`` / ``multiarray_cdr``. ``throughput.py --prototype`` measures
+it beside the node and the relay, to show what moving these into ``conversions.py`` and
+``node.py`` would give. Same parameters and command line as ``jointed_motion_node``.
+"""
+
+import sys
+from typing import Any, List
+
+from geometry_msgs.msg import PoseArray
+from jointed_motion_ros import visuals
+from jointed_motion_ros.node import JointedMotionNode
+from jointed_motion_ros.pipeline import FrameResult
+import rclpy
+from rclpy.executors import ExternalShutdownException
+
+sys.path.insert(0, __file__.rsplit('/', 1)[0])
+
+from fast_messages import keypoints_from_cdr, multiarray_cdr, pose_array_cdr  # noqa: E402, I100
+
+
+class FastNode(JointedMotionNode):
+    """The node with raw keypoints in and serialised outputs."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        """Build the node, then swap its keypoints subscription for a raw one (same QoS)."""
+        super().__init__(**kwargs)
+        qos = self._keypoints_sub.qos_profile
+        self.destroy_subscription(self._keypoints_sub)
+        self._keypoints_sub = self.create_subscription(
+            PoseArray, 'keypoints', self._guard(self._on_keypoints_raw), qos, raw=True)
+
+    def _on_keypoints_raw(self, raw: bytes) -> None:
+        self._inputs['keypoints'] += 1
+        stamp_ns, frame_id, pixels, confidences = keypoints_from_cdr(raw)
+        self._last_input_ns = stamp_ns
+        self._publish(self.pipeline.on_keypoints(stamp_ns, frame_id, pixels, confidences))
+
+    def _publish(self, results: List[FrameResult]) -> None:
+        for result in results:
+            self._last_result = result
+            self._last_frame_id = result.frame_id
+            self._joints_pub.publish(pose_array_cdr(result.stamp_ns, result.frame_id,
+                                                    result.joints, result.orientations))
+            self._lengths_pub.publish(multiarray_cdr(result.lengths))
+            if self._publish_markers and self._markers_pub.get_subscription_count() > 0:
+                self._markers_pub.publish(visuals.skeleton_markers(
+                    result.stamp_ns, result.frame_id, result.joints, self._part_start,
+                    self._part_end, reference=self.pipeline.skeleton.reference,
+                    scale=self._marker_scale))
+
+
+def main() -> int:
+    """Run until SIGINT / SIGTERM; save the state; return 0."""
+    rclpy.init(args=sys.argv)
+    node = None
+    try:
+        node = FastNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
