@@ -467,7 +467,12 @@ class RobustSolver:
                     self._near[part] = False
                     peak, spread = self._episode_peak(part)
                     reach = length - peak
-                    if reach < 2.0 * math.hypot(spread, sigma_track[part]):
+                    # The start joint's depth error scales the distance (perspective).
+                    depth_var = sum(max(self._delta_cov[a, 0, 0], 0.0)
+                                    for a in self._ancestors[part])
+                    start_error = peak * math.sqrt(depth_var) / max(starts[0, 2], 0.1)
+                    if reach < 2.0 * math.sqrt(spread ** 2 + sigma_track[part] ** 2
+                                               + start_error ** 2):
                         pred_sign[part] = -self._entry_sign[part]
                     self._crossed[part] = True
             sign = flips[:, part] * pred_sign[part]
@@ -748,6 +753,7 @@ class RobustSolver:
                      int(estimator.grid.size)],
             'loglik': [_floats(row) for row in relative],
             'count': _floats(estimator.count),
+            'moments': [_floats(row) for row in estimator.moments],
             'exact_lengths': _floats(self._exact_lengths),
             'length_rate': _floats(self._length_rate),
             'sigma_mean': _floats(self._sigma_mean),
@@ -807,6 +813,7 @@ class RobustSolver:
             return
         estimator.loglik = _read(state, 'loglik', (num_parts, estimator.grid.size))
         estimator.count = _read(state, 'count', (num_parts,), nonnegative=True)
+        estimator.moments = _read(state, 'moments', (num_parts, 4), nonnegative=True)
         self._exact_lengths = _read(state, 'exact_lengths', (num_parts,), nonnegative=True)
         self._length_rate = _read(state, 'length_rate', (num_parts,), nonnegative=True)
         self._sigma_mean = _read(state, 'sigma_mean', (num_parts,), nonnegative=True)

@@ -30,6 +30,9 @@ TABLE_X_STEP = 0.002
 TABLE_TAU = (4e-3, 3.0, 64)
 """Tabulated sigma / L: log-spaced from, to, count. Smaller sigma is read as the smallest."""
 
+ISOTROPIC_CV = 0.08
+"""Coefficient of variation of the sine for directions spread uniformly over the sphere."""
+MIN_SPREAD = 0.05
 RICE_FROM = 0.02
 """From this sigma / L on, the table uses the exact Rice density (2D noise) near zero."""
 RICE_NODES = 240
@@ -152,32 +155,65 @@ class LengthEstimator:
         self.outlier_range = float(outlier_range)
         self.loglik = np.zeros((num_parts, grid_size))
         self.count = np.zeros(num_parts)
+        self.moments = np.zeros((num_parts, 4))
+        """Running sums per part: frames, distance, distance squared, noise variance."""
 
     def reset(self, parts: Optional[np.ndarray] = None) -> None:
         """Forget the evidence of ``parts`` (all when None)."""
         if parts is None:
             self.loglik[:] = 0.0
             self.count[:] = 0.0
+            self.moments[:] = 0.0
         else:
             self.loglik[parts] = 0.0
             self.count[parts] = 0.0
+            self.moments[parts] = 0.0
 
     def discount(self, parts: np.ndarray, factor) -> None:
         """Scale down the evidence of ``parts`` (a factor, or one per part) by ``factor``."""
         factor = np.broadcast_to(np.asarray(factor, dtype=float), (len(parts),))
         self.loglik[parts] *= factor[:, None]
         self.count[parts] *= factor
+        self.moments[parts] *= factor[:, None]
+
+    def spread_share(self) -> np.ndarray:
+        """
+        Return (P,) the weight of the spread-out (isotropic) sine model for each part.
+
+        A part that keeps nearly side-on (a spine, a neck seen by a level camera) shows
+        distances that hardly vary beyond the noise; for it the sine is nearly always 1, and
+        the isotropic model would push its length up by about a noise sigma. The weight is
+        the part's noise-corrected coefficient of variation of the distance over the
+        isotropic one (0.28), from running moments (constant memory).
+        """
+        n, s1, s2, ss = (self.moments[:, k] for k in range(4))
+        with np.errstate(invalid='ignore', divide='ignore'):
+            mean = s1 / n
+            variance = np.maximum(s2 / n - mean * mean - ss / n, 0.0)
+            ratio = np.sqrt(variance) / mean
+        share = np.clip(np.nan_to_num(ratio, nan=1.0) / ISOTROPIC_CV, MIN_SPREAD, 1.0)
+        share[n < 10.0] = 1.0
+        return share
 
     def update(self, parts: np.ndarray, distances: np.ndarray, sigmas: np.ndarray,
                weights: Optional[np.ndarray] = None) -> None:
         """Add one frame's distance measurements of ``parts`` (arrays of equal length)."""
         if len(parts) == 0:
             return
+        self.moments[parts] += np.stack([np.ones(len(parts)), distances, distances ** 2,
+                                         sigmas ** 2], axis=1)
         inverse = 1.0 / self.grid[None, :]
         x = distances[:, None] * inverse
         tau = np.broadcast_to(sigmas[:, None] * inverse, x.shape)
         log_tau = np.log(sigmas)[:, None] - self.log_grid[None, :]
-        log_p = log_q(x, tau, log_tau) - self.log_grid[None, :]
+        log_p = log_q(x, tau, log_tau)
+        share = self.spread_share()[parts][:, None]
+        if np.any(share < 1.0):
+            # Mixture with a part seen side-on (sine 1): a Rice density around the length.
+            side_on = _log_rice(x, 1.0, np.maximum(tau, 1e-6))
+            log_p = np.logaddexp(np.log(share) + log_p, np.log1p(-np.minimum(share, 0.999999))
+                                 + side_on)
+        log_p = log_p - self.log_grid[None, :]
         if self.outlier_rate > 0.0:
             log_p = np.logaddexp(np.log1p(-self.outlier_rate) + log_p,
                                  np.log(self.outlier_rate / self.outlier_range))
