@@ -54,7 +54,7 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 HERE = Path(__file__).resolve().parent
-RATES = (200, 500, 1000, 1500, 2000, 2500, 3000, 4000, 5000, 6000, 8000, 10000, 12000)
+RATES = (200, 400, 600, 800, 1000, 1200, 1500, 2000, 3000, 5000)
 LOSS_ALLOWED = 0.001
 F, WIDTH, HEIGHT = 1100.0, 1280, 720
 NODE_PARAMS = ('-p', 'method:=seed', '-p', "state_file:=''", '-p', f'fx:={F}', '-p', f'fy:={F}',
