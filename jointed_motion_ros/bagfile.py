@@ -1,12 +1,14 @@
 """
 Small rosbag2 helpers for tests, the demo and benchmarks: a bag of frames in, a replay out.
 
-:func:`write_input_bag` writes the replay's three input topics from plain arrays (the keypoints
-with the ``conversions`` builders), :func:`read_output_bag` reads ``/joints_3d`` and
+:func:`write_input_bag` writes the replay's input topics from plain arrays (the keypoints
+with the ``conversions`` builders; a PointStamped depth, or depth images and their
+CameraInfo), :func:`read_output_bag` reads ``/joints_3d`` and
 ``/part_lengths`` back into arrays. Both use rosbags and its ROS 2 Jazzy typestore; no rclpy.
 
 Each message is recorded at bag time = its header stamp. Messages at the same bag time are
-written camera_info first, then depth, then keypoints, so a camera_info is always known before
+written camera_info (and depth_camera_info) first, then depth (or the depth image), then
+keypoints, so a camera_info is always known before
 the frame it comes with (the order :mod:`jointed_motion_ros.replay` and ``ros2 bag play`` then
 deliver).
 """
@@ -14,10 +16,12 @@ deliver).
 from pathlib import Path
 from typing import Any, Optional, Sequence, TYPE_CHECKING, Union
 
-from jointed_motion_ros.conversions import camera_info_from_data, depth_to_point_stamped
+from jointed_motion_ros.conversions import camera_info_from_data, depth_image_message
+from jointed_motion_ros.conversions import depth_to_point_stamped
 from jointed_motion_ros.conversions import keypoints_to_pose_array, rosbags_message_types
 from jointed_motion_ros.conversions import stamp_to_ns
-from jointed_motion_ros.replay import CAMERA_INFO_TYPE, DEPTH_TYPE, JOINTS_TOPIC
+from jointed_motion_ros.replay import CAMERA_INFO_TYPE, DEPTH_IMAGE_TYPE, DEPTH_TYPE
+from jointed_motion_ros.replay import JOINTS_TOPIC
 from jointed_motion_ros.replay import KEYPOINTS_TYPE, LENGTHS_TOPIC
 import numpy as np
 
@@ -27,7 +31,10 @@ if TYPE_CHECKING:  # pragma: no cover
 KEYPOINTS_TOPIC = '/keypoints'
 DEPTH_TOPIC = '/reference_depth'
 CAMERA_INFO_TOPIC = '/camera_info'
-_TIE_RANK = {'camera_info': 0, 'depth': 1, 'keypoints': 2}
+DEPTH_IMAGE_TOPIC = '/depth_image'
+DEPTH_CAMERA_INFO_TOPIC = '/depth_camera_info'
+_TIE_RANK = {'camera_info': 0, 'depth_camera_info': 0, 'depth': 1, 'depth_image': 1,
+             'keypoints': 2}
 
 
 def jazzy_typestore() -> Any:
@@ -56,43 +63,64 @@ def keypoints_message(typestore: Any, stamp_ns: int, frame_id: str, pixels: np.n
 
 def write_input_bag(path: Union[str, Path], camera_info: Optional['CameraInfoData'],
                     stamps_ns: Sequence[int], pixels: np.ndarray, confidences: np.ndarray,
-                    depths: Sequence[float], frame_id: str, storage: str = 'sqlite3',
+                    depths: Optional[Sequence[float]], frame_id: str, storage: str = 'sqlite3',
                     depth_stamp_offsets_ns: Optional[Sequence[int]] = None,
                     camera_info_every_frame: bool = True,
-                    topics: tuple[str, str, str] = (KEYPOINTS_TOPIC, DEPTH_TOPIC,
-                                                    CAMERA_INFO_TOPIC)) -> None:
+                    topics: tuple[str, ...] = (KEYPOINTS_TOPIC, DEPTH_TOPIC, CAMERA_INFO_TOPIC),
+                    depth_images: Optional[Sequence[dict]] = None,
+                    depth_camera_info: Optional['CameraInfoData'] = None) -> None:
     """
     Write a replay input bag: per frame a keypoints PoseArray, a depth and a camera_info.
 
     ``pixels`` (T, J, 2) and ``confidences`` (T, J) (NaN pixels = missing joints), ``depths``
-    (T,) metres, ``stamps_ns`` (T,) keypoint stamps. A depth is stamped (and recorded) at its
-    frame's stamp plus ``depth_stamp_offsets_ns[t]``. ``camera_info`` None writes no camera
-    topic; ``camera_info_every_frame`` False writes it once, at the first stamp. ``topics`` =
-    (keypoints, depth, camera_info) names. ``storage`` is 'sqlite3' or 'mcap'.
+    (T,) metres (None: no depth topic), ``stamps_ns`` (T,) keypoint stamps. A depth is stamped
+    (and recorded) at its frame's stamp plus ``depth_stamp_offsets_ns[t]``. ``camera_info``
+    None writes no camera topic; ``camera_info_every_frame`` False writes it once, at the first
+    stamp. ``depth_images``: per frame the sensor_msgs/Image fields (as
+    ``synthetic_depth.image_fields`` makes them), stamped like the depths; with
+    ``depth_camera_info`` written beside each camera_info. ``topics`` = (keypoints, depth,
+    camera_info[, depth_image, depth_camera_info]) names. ``storage`` is 'sqlite3' or 'mcap'.
     """
     from rosbags.rosbag2 import StoragePlugin, Writer
     stamps = [int(s) for s in stamps_ns]
     count = len(stamps)
     offsets = [0] * count if depth_stamp_offsets_ns is None else \
         [int(o) for o in depth_stamp_offsets_ns]
-    if not (len(pixels) == len(confidences) == len(depths) == len(offsets) == count):
-        raise ValueError('stamps, pixels, confidences, depths and offsets differ in length')
+    sizes = [len(pixels), len(confidences), len(offsets)] + \
+        ([len(depths)] if depths is not None else []) + \
+        ([len(depth_images)] if depth_images is not None else [])
+    if any(size != count for size in sizes):
+        raise ValueError('stamps, pixels, confidences, depths, depth images and offsets differ '
+                         'in length')
     typestore = jazzy_typestore()
     events = []
     for t, stamp in enumerate(stamps):
-        if camera_info is not None and (camera_info_every_frame or t == 0):
-            events.append((stamp, 'camera_info', t))
-        events.append((stamp + offsets[t], 'depth', t))
+        if camera_info_every_frame or t == 0:
+            if camera_info is not None:
+                events.append((stamp, 'camera_info', t))
+            if depth_camera_info is not None:
+                events.append((stamp, 'depth_camera_info', t))
+        if depths is not None:
+            events.append((stamp + offsets[t], 'depth', t))
+        if depth_images is not None:
+            events.append((stamp + offsets[t], 'depth_image', t))
         events.append((stamp, 'keypoints', t))
     events.sort(key=lambda event: (event[0], _TIE_RANK[event[1]]))
     plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
     with Writer(Path(path), version=Writer.VERSION_LATEST, storage_plugin=plugin) as writer:
-        keypoints_topic, depth_topic, camera_topic = topics
-        conns = {
-            'keypoints': writer.add_connection(keypoints_topic, KEYPOINTS_TYPE,
-                                               typestore=typestore),
-            'depth': writer.add_connection(depth_topic, DEPTH_TYPE, typestore=typestore),
-        }
+        keypoints_topic, depth_topic, camera_topic = topics[:3]
+        image_topic, image_info_topic = (tuple(topics[3:5]) + (
+            DEPTH_IMAGE_TOPIC, DEPTH_CAMERA_INFO_TOPIC)[len(topics[3:5]):])
+        conns = {'keypoints': writer.add_connection(keypoints_topic, KEYPOINTS_TYPE,
+                                                    typestore=typestore)}
+        if depths is not None:
+            conns['depth'] = writer.add_connection(depth_topic, DEPTH_TYPE, typestore=typestore)
+        if depth_images is not None:
+            conns['depth_image'] = writer.add_connection(image_topic, DEPTH_IMAGE_TYPE,
+                                                         typestore=typestore)
+        if depth_camera_info is not None:
+            conns['depth_camera_info'] = writer.add_connection(
+                image_info_topic, CAMERA_INFO_TYPE, typestore=typestore)
         if camera_info is not None:
             conns['camera_info'] = writer.add_connection(camera_topic, CAMERA_INFO_TYPE,
                                                          typestore=typestore)
@@ -104,6 +132,13 @@ def write_input_bag(path: Union[str, Path], camera_info: Optional['CameraInfoDat
             elif role == 'depth':
                 msg = depth_message(typestore, bag_time, frame_id, depths[t])
                 msgtype = DEPTH_TYPE
+            elif role == 'depth_image':
+                msg = depth_image_message(rosbags_message_types(typestore), bag_time,
+                                          frame_id, **depth_images[t])
+                msgtype = DEPTH_IMAGE_TYPE
+            elif role == 'depth_camera_info':
+                msg = camera_info_message(typestore, depth_camera_info, bag_time, frame_id)
+                msgtype = CAMERA_INFO_TYPE
             else:
                 msg = camera_info_message(typestore, camera_info, bag_time, frame_id)
                 msgtype = CAMERA_INFO_TYPE

@@ -38,19 +38,20 @@ class MessageTypes:
     RegionOfInterest: Any  # noqa: N815
     rosbags: bool = False
     """True for rosbags dataclasses (built with every field as keyword)."""
+    Image: Any = None  # noqa: N815
 
 
 def rclpy_message_types() -> MessageTypes:
     """Return the rclpy message classes (imports the ROS message packages)."""
     from builtin_interfaces.msg import Time
     from geometry_msgs.msg import Point, PointStamped, Pose, PoseArray, Quaternion
-    from sensor_msgs.msg import CameraInfo, RegionOfInterest
+    from sensor_msgs.msg import CameraInfo, Image, RegionOfInterest
     from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension, MultiArrayLayout
     return MessageTypes(
         PoseArray=PoseArray, Pose=Pose, Point=Point, Quaternion=Quaternion, Header=Header,
         Time=Time, Float64MultiArray=Float64MultiArray, MultiArrayLayout=MultiArrayLayout,
         MultiArrayDimension=MultiArrayDimension, PointStamped=PointStamped,
-        CameraInfo=CameraInfo, RegionOfInterest=RegionOfInterest, rosbags=False)
+        CameraInfo=CameraInfo, RegionOfInterest=RegionOfInterest, rosbags=False, Image=Image)
 
 
 def rosbags_message_types(typestore: Any) -> MessageTypes:
@@ -69,7 +70,7 @@ def rosbags_message_types(typestore: Any) -> MessageTypes:
         PointStamped=types['geometry_msgs/msg/PointStamped'],
         CameraInfo=types['sensor_msgs/msg/CameraInfo'],
         RegionOfInterest=types['sensor_msgs/msg/RegionOfInterest'],
-        rosbags=True)
+        rosbags=True, Image=types['sensor_msgs/msg/Image'])
 
 
 # --- stamps -------------------------------------------------------------------------------
@@ -236,4 +237,42 @@ def camera_info_from_data(types: MessageTypes, info: 'CameraInfoData', stamp_ns:
         setattr(msg, name, value.tolist() if isinstance(value, np.ndarray) else value)
     for name, value in roi_fields.items():
         setattr(msg.roi, name, value)
+    return msg
+
+
+# --- depth images ---------------------------------------------------------------------------
+
+def image_to_depth_fields(msg: Any) -> tuple[int, str, dict]:
+    """
+    Read a sensor_msgs/Image: ``(stamp_ns, frame_id, fields)``.
+
+    ``fields`` (encoding, is_bigendian, step, width, height, data) are the keyword arguments of
+    ``Pipeline.on_depth_image``; the data is passed on as it is (no copy), and the decoding
+    and every check are the pipeline's (``depth_source.DepthImage``).
+    """
+    return (stamp_to_ns(msg.header.stamp), str(msg.header.frame_id),
+            {'encoding': str(msg.encoding), 'is_bigendian': bool(msg.is_bigendian),
+             'step': int(msg.step), 'width': int(msg.width), 'height': int(msg.height),
+             'data': msg.data})
+
+
+def depth_image_message(types: MessageTypes, stamp_ns: int, frame_id: str, encoding: str,
+                        is_bigendian: bool, step: int, width: int, height: int,
+                        data: Any) -> Any:
+    """Build a sensor_msgs/Image from its fields (``data``: bytes or a uint8 array)."""
+    header = make_header(types, stamp_ns, frame_id)
+    raw = np.frombuffer(bytes(data), dtype=np.uint8) if not isinstance(data, np.ndarray) \
+        else np.ascontiguousarray(data, dtype=np.uint8)
+    if types.rosbags:
+        return types.Image(header=header, height=int(height), width=int(width),
+                           encoding=str(encoding), is_bigendian=int(bool(is_bigendian)),
+                           step=int(step), data=raw.copy())
+    msg = types.Image()
+    msg.header = header
+    msg.height = int(height)
+    msg.width = int(width)
+    msg.encoding = str(encoding)
+    msg.is_bigendian = int(bool(is_bigendian))
+    msg.step = int(step)
+    msg.data = raw.tobytes()
     return msg

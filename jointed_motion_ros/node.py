@@ -7,10 +7,17 @@ the one table in ``parameters.py``), QoS, timers (diagnostics, periodic state sa
 ``~/reset`` service, clock jumps and shutdown. No callback lets an exception escape: it is
 logged (throttled) and counted.
 
+Inputs by ``reference_depth_source``: ``topic`` subscribes ``reference_depth``
+(PointStamped); ``depth_image`` subscribes ``depth_image`` (sensor_msgs/Image, 16UC1 or 32FC1,
+registered to the keypoints' camera) and ``depth_camera_info`` (its CameraInfo, needed only when
+its resolution differs from ``camera_info``'s); ``constant`` and ``ground_plane`` need no depth
+input at all. The depth logic itself is the pipeline's (``depth_source.py``).
+
 QoS (each overridable with ``qos_overrides.<topic>.<publisher|subscription>.<policy>``):
-``keypoints`` and ``reference_depth`` best effort, keep last 10 (sensor data; matches reliable
-and best-effort publishers, and 10 deep so pairing partners are not lost); ``camera_info``
-reliable, keep last 1; every output reliable, keep last 10.
+``keypoints``, ``reference_depth`` and ``depth_image`` best effort, keep last 10 (sensor data;
+matches reliable and best-effort publishers, and 10 deep so pairing partners are not lost);
+``camera_info`` reliable, keep last 1; ``depth_camera_info`` best effort, keep last 1 (depth
+drivers publish it either way); every output reliable, keep last 10.
 """
 
 import math
@@ -35,13 +42,14 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.qos_overriding_options import InvalidQosOverridesError, QoSOverridingOptions
-from sensor_msgs.msg import CameraInfo
+from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
 
 # (reliability, depth) defaults; a fresh QoSProfile per entity, because rclpy applies the
 # qos_overrides parameters to the profile object it is given, in place.
 SENSOR_QOS = (ReliabilityPolicy.BEST_EFFORT, 10)
 CAMERA_INFO_QOS = (ReliabilityPolicy.RELIABLE, 1)
+DEPTH_CAMERA_INFO_QOS = (ReliabilityPolicy.BEST_EFFORT, 1)
 OUTPUT_QOS = (ReliabilityPolicy.RELIABLE, 10)
 LOG_THROTTLE_S = 5.0
 
@@ -109,11 +117,22 @@ class JointedMotionNode(Node):
         self._markers_pub = self._publisher(visuals.MarkerArray, 'skeleton_markers')
         self._diagnostics_pub = self._publisher(visuals.DiagnosticArray, '/diagnostics')
 
-        self._inputs = {'keypoints': 0, 'reference_depth': 0, 'camera_info': 0}
+        self._inputs = {'keypoints': 0, 'camera_info': 0}
         self._keypoints_sub = self._subscription(PoseArray, 'keypoints', SENSOR_QOS,
                                                  self._on_keypoints)
-        self._depth_sub = self._subscription(PointStamped, 'reference_depth', SENSOR_QOS,
-                                             self._on_depth)
+        self._depth_sub = self._depth_camera_info_sub = None
+        source = config.reference_depth_source
+        if source == 'topic':
+            self._inputs['reference_depth'] = 0
+            self._depth_sub = self._subscription(PointStamped, 'reference_depth', SENSOR_QOS,
+                                                 self._on_depth)
+        elif source == 'depth_image':
+            self._inputs.update(depth_image=0, depth_camera_info=0)
+            self._depth_sub = self._subscription(Image, 'depth_image', SENSOR_QOS,
+                                                 self._on_depth_image)
+            self._depth_camera_info_sub = self._subscription(
+                CameraInfo, 'depth_camera_info', DEPTH_CAMERA_INFO_QOS,
+                self._on_depth_camera_info)
         self._camera_info_sub = self._subscription(CameraInfo, 'camera_info', CAMERA_INFO_QOS,
                                                    self._on_camera_info)
         self._reset_srv = self.create_service(Trigger, '~/reset', self._guard(self._on_reset))
@@ -173,10 +192,24 @@ class JointedMotionNode(Node):
         else:
             log.info(f'camera: waiting for {self._camera_info_sub.topic_name} (no fallback '
                      'fx, fy, cx, cy set)')
-        log.info(f'pairing {self._keypoints_sub.topic_name} with {self._depth_sub.topic_name} '
-                 f'within {config.sync_tolerance * 1e3:g} ms; publishing '
-                 f'{self._joints_pub.topic_name}, {self._lengths_pub.topic_name}, '
-                 f'{self._markers_pub.topic_name}; service '
+        source = config.reference_depth_source
+        if self._depth_sub is not None:
+            depth = f'pairing {self._keypoints_sub.topic_name} with ' \
+                f'{self._depth_sub.topic_name} within {config.sync_tolerance * 1e3:g} ms'
+            if self._depth_camera_info_sub is not None:
+                joints = ', '.join(skeleton.joint_names[j]
+                                   for j in self.pipeline.depth_image_joints)
+                depth += f' (median of {config.depth_image_window} px windows at {joints}, ' \
+                    f'+{config.depth_image_offset:g} m to the joint centre; other resolutions ' \
+                    f'scaled through {self._depth_camera_info_sub.topic_name})'
+        elif source == 'constant':
+            depth = f'reference depth fixed at {config.reference_depth:g} m'
+        else:
+            depth = f'reference depth from a floor {config.ground_camera_height:g} m below the ' \
+                f'camera, pitch {config.ground_camera_pitch:g} rad, contact joint ' \
+                f'{config.ground_contact_joint or "the lower ankle"}'
+        log.info(f'{depth}; publishing {self._joints_pub.topic_name}, '
+                 f'{self._lengths_pub.topic_name}, {self._markers_pub.topic_name}; service '
                  f'{self.get_fully_qualified_name()}/reset')
 
     def _pipeline_log(self, level: str, message: str) -> None:
@@ -275,6 +308,16 @@ class JointedMotionNode(Node):
     def _on_camera_info(self, msg: Any) -> None:
         self._inputs['camera_info'] += 1
         self.pipeline.on_camera_info(conversions.camera_info_to_data(msg))
+
+    def _on_depth_image(self, msg: Any) -> None:
+        self._inputs['depth_image'] += 1
+        stamp_ns, frame_id, fields = conversions.image_to_depth_fields(msg)
+        self._last_input_ns = stamp_ns
+        self._publish(self.pipeline.on_depth_image(stamp_ns, frame_id, **fields))
+
+    def _on_depth_camera_info(self, msg: Any) -> None:
+        self._inputs['depth_camera_info'] += 1
+        self.pipeline.on_depth_camera_info(conversions.camera_info_to_data(msg))
 
     def _on_clock_jump(self, jump: TimeJump) -> None:
         """Clear pairing and tracking, unless the input stamps already went back with it."""

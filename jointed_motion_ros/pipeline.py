@@ -441,17 +441,17 @@ class Pipeline:
                                  f'{", ".join(DEPTH_SOURCES)}')
         skeleton = self.skeleton
         names = skeleton.joint_names
-        self._depth_joints = [skeleton.reference]
+        self.depth_image_joints = [skeleton.reference]
         spec = config.depth_image_joints.strip()
         if spec == 'auto':
             for first, second in skeleton.symmetric_parts:
                 if skeleton.part_start[first] == skeleton.part_start[second] == \
                         skeleton.reference:
-                    self._depth_joints += [int(skeleton.part_end[first]),
-                                           int(skeleton.part_end[second])]
+                    self.depth_image_joints += [int(skeleton.part_end[first]),
+                                                int(skeleton.part_end[second])]
         elif spec:
-            self._depth_joints = [self._joint(name.strip(), 'depth_image_joints')
-                                  for name in spec.split(',') if name.strip()]
+            self.depth_image_joints = [self._joint(name.strip(), 'depth_image_joints')
+                                       for name in spec.split(',') if name.strip()]
         self._ground: Optional[GroundPlane] = None
         self._contact_joints: List[int] = []
         if source == 'constant' and not (math.isfinite(config.reference_depth)
@@ -512,7 +512,9 @@ class Pipeline:
             self._warn_once('depth_frame', f'depth image frame {image.frame_id!r} is not the '
                                            f'keypoints frame {keypoints.frame_id!r}: is it '
                                            'registered (aligned) to the keypoints camera?')
-        joints = [j for j in self._depth_joints if present[j]]
+        joints = [j for j in self.depth_image_joints if present[j]]
+        if not joints:
+            raise FrameError('depth_window_invalid', 'none of the depth_image_joints is seen')
         pixels = self._depth_pixels(keypoints.pixels[joints], image)
         _, directions = self.camera.rays(keypoints.pixels[joints], 1.0)
         depths, first_error = [], None

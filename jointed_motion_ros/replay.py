@@ -5,15 +5,23 @@ Usage::
 
     jointed_motion_replay INPUT_BAG OUTPUT_BAG [--params-file FILE] [-p NAME:=VALUE ...]
         [--keypoints-topic /keypoints] [--depth-topic /reference_depth]
-        [--camera-info-topic /camera_info] [--output-storage sqlite3|mcap]
+        [--camera-info-topic /camera_info] [--depth-image-topic /depth_image]
+        [--depth-camera-info-topic /depth_camera_info] [--output-storage sqlite3|mcap]
         [--node-name jointed_motion_node] [-q | -v]
 
 The replay is a thin shell: it reads the bag with rosbags, turns each message into numbers with
 ``conversions``, feeds the one :class:`~jointed_motion_ros.pipeline.Pipeline` (the node's code
 path) and writes every solved frame back with the ``conversions`` builders.
 
+Depth sources
+    The parameter ``reference_depth_source`` picks the topics read, as it picks the node's
+    subscriptions: ``topic`` reads ``--depth-topic`` (PointStamped, required); ``depth_image``
+    reads ``--depth-image-topic`` (sensor_msgs/msg/Image, required) and
+    ``--depth-camera-info-topic`` (optional); ``constant`` and ``ground_plane`` read no depth
+    topic. The depth logic is the pipeline's, as in the node.
+
 Message order
-    The three input topics are fed to the pipeline merged in *bag order*: by the bag's record
+    The input topics are fed to the pipeline merged in *bag order*: by the bag's record
     timestamp (the time the recorder received each message), and for equal timestamps in the
     order the messages were written (storage order). That is the order in which ``ros2 bag play``
     publishes them, so a node subscribed to the three topics in one process receives exactly this
@@ -64,9 +72,10 @@ import threading
 import time
 from typing import Any, Callable, Dict, List, Optional, Sequence, TextIO
 
-from jointed_motion_ros.conversions import (camera_info_to_data, joints_to_pose_array,
-                                            lengths_to_multiarray, point_stamped_to_depth,
-                                            pose_array_to_keypoints, rosbags_message_types)
+from jointed_motion_ros.conversions import (camera_info_to_data, image_to_depth_fields,
+                                            joints_to_pose_array, lengths_to_multiarray,
+                                            point_stamped_to_depth, pose_array_to_keypoints,
+                                            rosbags_message_types)
 from jointed_motion_ros.errors import BagError, JointedMotionError, ParameterError
 from jointed_motion_ros.parameters import NODE_NAME
 import numpy as np
@@ -90,6 +99,7 @@ EXIT_INTERRUPTED = 130
 KEYPOINTS_TYPE = 'geometry_msgs/msg/PoseArray'
 DEPTH_TYPE = 'geometry_msgs/msg/PointStamped'
 CAMERA_INFO_TYPE = 'sensor_msgs/msg/CameraInfo'
+DEPTH_IMAGE_TYPE = 'sensor_msgs/msg/Image'
 JOINTS_TOPIC = '/joints_3d'
 LENGTHS_TOPIC = '/part_lengths'
 JOINTS_TYPE = 'geometry_msgs/msg/PoseArray'
@@ -191,8 +201,12 @@ class ReplaySummary:
         lines = [
             f'{PROG}: {self.input_bag} -> {self.output_bag} ({self.output_storage}, '
             f'method {self.method})',
-            f'  read      {read.get("keypoints", 0)} keypoints, {read.get("depth", 0)} depths, '
-            f'{read.get("camera_info", 0)} camera_info',
+            f'  read      {read.get("keypoints", 0)} keypoints, '
+            + (f'{read.get("depth_image", 0)} depth images, '
+               f'{read.get("depth_camera_info", 0)} depth_camera_info, '
+               if 'depth_image' in read else
+               f'{read.get("depth", 0)} depths, ' if 'depth' in read else '')
+            + f'{read.get("camera_info", 0)} camera_info',
             f'  solved    {self.frames_solved} frames ({self.frames_written} written to '
             f'{JOINTS_TOPIC} and {LENGTHS_TOPIC})',
             f'  dropped   {sum(drops.values())}' + (f' ({drop_text})' if drops else ''),
@@ -281,14 +295,23 @@ class Topics:
     keypoints: str = '/keypoints'
     depth: str = '/reference_depth'
     camera_info: str = '/camera_info'
+    depth_image: str = '/depth_image'
+    depth_camera_info: str = '/depth_camera_info'
 
 
 def _select_connections(reader: Any, topics: Topics, input_bag: Path,
-                        notes: List[str]) -> Dict[int, str]:
-    """Map connection id -> role ('keypoints', 'depth', 'camera_info'); check types."""
+                        notes: List[str], source: str = 'topic') -> Dict[int, str]:
+    """Map connection id -> role ('keypoints', 'depth', 'camera_info', ...); check types."""
     wanted = {topics.keypoints: ('keypoints', KEYPOINTS_TYPE),
-              topics.depth: ('depth', DEPTH_TYPE),
               topics.camera_info: ('camera_info', CAMERA_INFO_TYPE)}
+    required = [('keypoints', topics.keypoints)]
+    if source == 'topic':
+        wanted[topics.depth] = ('depth', DEPTH_TYPE)
+        required.append(('depth', topics.depth))
+    elif source == 'depth_image':
+        wanted[topics.depth_image] = ('depth_image', DEPTH_IMAGE_TYPE)
+        wanted[topics.depth_camera_info] = ('depth_camera_info', CAMERA_INFO_TYPE)
+        required.append(('depth_image', topics.depth_image))
     roles: Dict[int, str] = {}
     seen = set()
     for conn in reader.connections:
@@ -301,7 +324,7 @@ def _select_connections(reader: Any, topics: Topics, input_bag: Path,
         roles[conn.id] = role
         seen.add(role)
     present = sorted({c.topic for c in reader.connections})
-    for role, name in (('keypoints', topics.keypoints), ('depth', topics.depth)):
+    for role, name in required:
         if role not in seen:
             raise ReplayError(EXIT_INPUT, f'{input_bag}: no topic {name} in the bag (topics: '
                                           f'{", ".join(present) or "none"})')
@@ -384,7 +407,8 @@ def replay(input_bag: str, output_bag: str, values: Dict[str, Any],
 
     started = time.monotonic()
     topics = topics or Topics()
-    topics = Topics(_topic(topics.keypoints), _topic(topics.depth), _topic(topics.camera_info))
+    topics = Topics(_topic(topics.keypoints), _topic(topics.depth), _topic(topics.camera_info),
+                    _topic(topics.depth_image), _topic(topics.depth_camera_info))
     source = Path(input_bag)
     target = Path(output_bag)
     config = config_from_values(dict(values))
@@ -399,7 +423,8 @@ def replay(input_bag: str, output_bag: str, values: Dict[str, Any],
         if ignored:
             notes.append('params file entries that are not parameters of the node, ignored: '
                          + ', '.join(ignored))
-        roles = _select_connections(reader, topics, source, notes)
+        roles = _select_connections(reader, topics, source, notes,
+                                    config.reference_depth_source)
         storage = output_storage or input_storage(source)
         typestore = get_typestore(Stores.ROS2_JAZZY)
         types = rosbags_message_types(typestore)
@@ -451,7 +476,11 @@ def _run(reader: Any, roles: Dict[int, str], typestore: Any, types: Any, pipelin
     out_lengths = writer.writer.add_connection(LENGTHS_TOPIC, LENGTHS_TYPE, typestore=typestore)
     deserialize = typestore.deserialize_cdr
     serialize = typestore.serialize_cdr
-    read = {'keypoints': 0, 'depth': 0, 'camera_info': 0}
+    read = {'keypoints': 0, 'camera_info': 0}
+    if pipeline.depth_source == 'topic':
+        read['depth'] = 0
+    elif pipeline.depth_source == 'depth_image':
+        read.update(depth_image=0, depth_camera_info=0)
     summary.messages_read = read
     done = 0
     lengths = None
@@ -469,6 +498,8 @@ def _run(reader: Any, roles: Dict[int, str], typestore: Any, types: Any, pipelin
                 stamp, frame_id, pixels, confidences = pose_array_to_keypoints(msg)
             elif role == 'depth':
                 stamp, depth = point_stamped_to_depth(msg)
+            elif role == 'depth_image':
+                stamp, frame_id, fields = image_to_depth_fields(msg)
             else:
                 info = camera_info_to_data(msg)
         except Exception as error:  # noqa: B902 (corrupt data raises many kinds)
@@ -482,6 +513,11 @@ def _run(reader: Any, roles: Dict[int, str], typestore: Any, types: Any, pipelin
             results = pipeline.on_keypoints(stamp, frame_id, pixels, confidences)
         elif role == 'depth':
             results = pipeline.on_depth(stamp, depth)
+        elif role == 'depth_image':
+            results = pipeline.on_depth_image(stamp, frame_id, **fields)
+        elif role == 'depth_camera_info':
+            pipeline.on_depth_camera_info(info)
+            results = []
         else:
             pipeline.on_camera_info(info)
             results = []
@@ -514,6 +550,11 @@ def _nothing_solved(summary: ReplaySummary, topics: Topics) -> str:
         hint = '; do the keypoints match the skeleton parameter?'
     elif 'no_camera' in drops:
         hint = f'; no usable {topics.camera_info} and no fx, fy, cx, cy parameters'
+    elif 'depth_image_encoding' in drops:
+        hint = '; the depth images must be 16UC1 or 32FC1'
+    elif 'depth_image_size' in drops:
+        hint = (f'; the depth images differ from camera_info in size: record '
+                f'{topics.depth_camera_info} too')
     elif 'unpaired_keypoints' in drops:
         hint = '; do keypoints and depth stamps agree within sync_tolerance?'
     return (f'no frame could be solved from {summary.frames_read} keypoints frames '
@@ -549,6 +590,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--camera-info-topic', default='/camera_info', metavar='TOPIC',
                         help='sensor_msgs/msg/CameraInfo input, optional if fx, fy, cx, cy '
                              'are set (default: %(default)s)')
+    parser.add_argument('--depth-image-topic', default='/depth_image', metavar='TOPIC',
+                        help='sensor_msgs/msg/Image depth input (16UC1 or 32FC1), read when '
+                             'reference_depth_source is depth_image (default: %(default)s)')
+    parser.add_argument('--depth-camera-info-topic', default='/depth_camera_info',
+                        metavar='TOPIC',
+                        help='sensor_msgs/msg/CameraInfo of the depth images, optional: needed '
+                             'only if their size differs from the keypoints camera_info '
+                             '(default: %(default)s)')
     parser.add_argument('--output-storage', choices=STORAGES, default=None,
                         help='storage of the output bag (default: that of the input)')
     parser.add_argument('--node-name', default=NODE_NAME,
@@ -577,7 +626,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         ignored: List[str] = []
         values = parameter_values(args.params_file, args.params, args.node_name, ignored)
         summary = replay(args.input_bag, args.output_bag, values,
-                         Topics(args.keypoints_topic, args.depth_topic, args.camera_info_topic),
+                         Topics(args.keypoints_topic, args.depth_topic, args.camera_info_topic,
+                                args.depth_image_topic, args.depth_camera_info_topic),
                          output_storage=args.output_storage,
                          progress=None if args.quiet else stderr,
                          warnings=None if args.quiet else stderr, verbose=args.verbose,

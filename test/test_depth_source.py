@@ -376,3 +376,20 @@ def test_ground_plane_lowest_ankle_tracks_the_reference_depth():
     assert len(results) == 6
     assert pipeline.counters['dropped_ground_no_contact'] == 1
     assert pipeline.counters['dropped_ground_ray_above_horizon'] == 1
+
+
+def test_image_messages_round_trip_through_a_rosbags_typestore():
+    from jointed_motion_ros.bagfile import jazzy_typestore
+    from jointed_motion_ros.conversions import depth_image_message, image_to_depth_fields
+    from jointed_motion_ros.conversions import rosbags_message_types
+    typestore = jazzy_typestore()
+    depth = np.array([[1.25, np.nan, 3.0]])
+    fields = synthetic_depth.image_fields(depth, '16UC1', is_bigendian=True, padding=2)
+    msg = depth_image_message(rosbags_message_types(typestore), 5 * MS, 'cam', **fields)
+    raw = typestore.serialize_cdr(msg, 'sensor_msgs/msg/Image')
+    stamp, frame_id, read = image_to_depth_fields(
+        typestore.deserialize_cdr(raw, 'sensor_msgs/msg/Image'))
+    assert (stamp, frame_id) == (5 * MS, 'cam')
+    assert {k: v for k, v in read.items() if k != 'data'} == \
+        {k: v for k, v in fields.items() if k != 'data'}
+    np.testing.assert_array_equal(depth_source.decode_depth_image(**read), depth)

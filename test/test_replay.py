@@ -591,3 +591,85 @@ def test_terminated_run_leaves_nothing(scene, tmp_path):
     assert error_lines(err) == [f'{PROG}: error: interrupted; no output written']
     assert not out.exists()
     assert not list(tmp_path.glob('.out.partial-*'))
+
+
+# ----------------------------------------------------------------------------- depth sources
+
+def depth_image_scene(scene, encoding, scale=0.5):
+    """Per frame a depth image (a patch at each joint's depth, holes) and its CameraInfo."""
+    from jointed_motion_ros import synthetic_depth
+    from jointed_motion_ros.camera import CameraInfoData, CameraModel
+    info = scene['info']
+    width, height = int(info.width * scale), int(info.height * scale)
+    f = info.k[0] * scale
+    cx, cy = (info.k[2] + 0.5) * scale - 0.5, (info.k[5] + 0.5) * scale - 0.5
+    dinfo = CameraInfoData(width=width, height=height, distortion_model='plumb_bob',
+                           d=(0.0,) * 5, k=(f, 0.0, cx, 0.0, f, cy, 0.0, 0.0, 1.0),
+                           r=info.r, p=(f, 0.0, cx, 0.0, 0.0, f, cy, 0.0, 0.0, 0.0, 1.0, 0.0))
+    renderer = synthetic_depth.DepthRenderer(CameraModel.from_camera_info(dinfo), width,
+                                             height)
+    rng = np.random.default_rng(0)
+    images = [synthetic_depth.image_fields(synthetic_depth.add_holes(
+        renderer.render_patches(frame, half=3), 0.1, rng), encoding, is_bigendian=True)
+        for frame in scene['joints']]
+    return images, dinfo
+
+
+DEPTH_IMAGE_ARGS = ['-p', 'method:=seed', '-p', 'reference_depth_source:=depth_image',
+                    '-p', 'depth_image_offset:=0.0', '-p', "depth_image_joints:=''"]
+
+
+@pytest.mark.parametrize('encoding', ['16UC1', '32FC1'])
+def test_depth_images_in_the_bag_replay_as_the_pipeline(scene, tmp_path, capsys, encoding):
+    images, dinfo = depth_image_scene(scene, encoding)
+    topics = ('/keypoints', '/reference_depth', '/camera_info', '/rs/depth', '/rs/depth_info')
+    bag = write(scene, tmp_path / 'in', depths=None, depth_images=images,
+                depth_camera_info=dinfo, topics=topics)
+    out = tmp_path / 'out'
+    argv = [str(bag), str(out)] + DEPTH_IMAGE_ARGS + OFF
+    assert_refused(capsys, replay_module.EXIT_INPUT, argv, out, 'no topic /depth_image')
+    assert_refused(capsys, replay_module.EXIT_NOTHING_SOLVED,
+                   argv + ['--depth-image-topic', '/rs/depth'], out, 'depth_image_size')
+    assert main(argv + ['-q', '--depth-image-topic', '/rs/depth',
+                        '--depth-camera-info-topic', '/rs/depth_info']) == 0
+    summary = capsys.readouterr().out
+    assert f'{FRAMES} depth images, {FRAMES} depth_camera_info' in summary
+    stamps, joints, lengths = read_output_bag(out)
+    pipeline = Pipeline(config_from_values({
+        'method': 'seed', 'state_file': '', 'reference_depth_source': 'depth_image',
+        'depth_image_offset': 0.0, 'depth_image_joints': ''}))
+    expected = []
+    for t, stamp in enumerate(scene['stamps']):
+        pipeline.on_camera_info(scene['info'])
+        pipeline.on_depth_camera_info(dinfo)
+        expected += pipeline.on_depth_image(stamp, FRAME_ID, **images[t])
+        expected += pipeline.on_keypoints(stamp, FRAME_ID, scene['pixels'][t],
+                                          scene['confidences'][t])
+    assert stamps.tolist() == scene['stamps'] == [r.stamp_ns for r in expected]
+    assert np.array_equal(lengths, [r.lengths for r in expected])
+    assert np.array_equal(joints, [r.joints for r in expected], equal_nan=True)
+    reference = scene['skeleton'].reference
+    np.testing.assert_allclose(joints[:, reference, 2], scene['depths'], atol=0.0006)
+
+
+def test_constant_and_ground_sources_read_no_depth_topic(scene, tmp_path, capsys):
+    bag = write(scene, tmp_path / 'in', depths=None)
+    out = tmp_path / 'out'
+    assert_refused(capsys, replay_module.EXIT_INPUT, [str(bag), str(out)] + OFF, out,
+                   'no topic /reference_depth')
+    assert main([str(bag), str(out), '-q', '-p', 'method:=seed',
+                 '-p', 'reference_depth_source:=constant', '-p', 'reference_depth:=4.0']
+                + OFF) == 0
+    summary = capsys.readouterr().out
+    assert f'read      {FRAMES} keypoints, {FRAMES} camera_info' in summary
+    _, joints, _ = read_output_bag(out)
+    assert np.all(joints[:, scene['skeleton'].reference, 2] == 4.0)
+    from jointed_motion_ros.synthetic import ANKLE_HEIGHT, CAMERA_HEIGHT
+    floor = tmp_path / 'floor'
+    assert main([str(bag), str(floor), '-q', '-p', 'method:=seed',
+                 '-p', 'reference_depth_source:=ground_plane',
+                 '-p', f'ground_camera_height:={CAMERA_HEIGHT}',
+                 '-p', f'ground_contact_height:={ANKLE_HEIGHT}'] + OFF) == 0
+    _, joints, _ = read_output_bag(floor)
+    error = joints[:, scene['skeleton'].reference, 2] - scene['depths']
+    assert len(error) == FRAMES and np.sqrt(np.mean(error ** 2)) < 0.3
