@@ -38,6 +38,8 @@ import numpy as np
 
 STATE_VERSION = 1
 NOMINAL_DT = 1.0 / 30.0
+GATE = 6.0
+"""Keypoint innovations beyond this many sigmas are taken for detector errors (once)."""
 MIN_WEIGHT = 0.05
 """Confidences below this count as this (the noise grows as 1 / sqrt(confidence))."""
 
@@ -135,6 +137,8 @@ class RobustSolver:
         self._mv = np.zeros((num_joints, 2))            # its velocity
         self._mc = np.zeros((num_joints, 2, 2))          # covariance (same for x and y)
         self._coast = np.zeros(num_joints, dtype=np.intp)
+        self._gated = np.zeros(num_joints, dtype=bool)
+        self.last_gated = self._gated.copy()
         self._raw_history = np.full((3, num_joints, 2), np.nan)
         self._delta = np.zeros((num_parts, 2))          # signed depth offset and its rate
         self._delta_cov = np.zeros((num_parts, 2, 2))
@@ -228,7 +232,8 @@ class RobustSolver:
             obs, f_origins, f_directions, origins, directions, usable, valid, weights, noise,
             dt, hints)
         # Lengths from the raw measurements of parts whose two joints were both seen.
-        seen = valid[self._start] & valid[self._end] & np.isfinite(raw_distances)
+        trusted = valid & ~self._gated
+        seen = trusted[self._start] & trusted[self._end] & np.isfinite(raw_distances)
         raised = self._update_lengths(seen, raw_distances, start_depth, weights, noise,
                                       origins, directions)
         placed = np.isfinite(joints[self._end, 0]) & valid[self._end]
@@ -310,13 +315,34 @@ class RobustSolver:
         mc[start, 1, 1] = (0.5 / max(z_ref, 0.1)) ** 2
         upd = valid & live
         if np.any(upd):
+            # Gate gross detector errors (a keypoint jumping to another limb for a frame):
+            # an innovation beyond GATE sigmas is ignored once; a second one in a row is
+            # believed (the joint really moved fast) and restarts the joint's velocity.
+            innovation = raw_m - m
+            s_all = mc[:, 0, 0] + r
+            with np.errstate(invalid='ignore'):
+                chi2 = np.sum(innovation * innovation, axis=1) / s_all
+            outlier = upd & (chi2 > GATE * GATE) & (not self._exact)
+            believe = outlier & self._gated
+            self._gated = outlier & ~believe
+            m[believe] = raw_m[believe]
+            mv[believe] = 0.0
+            mc[believe] = 0.0
+            mc[believe, 0, 0] = r[believe]
+            mc[believe, 1, 1] = (0.5 / max(z_ref, 0.1)) ** 2
+            upd = upd & ~outlier
+            self.last_gated = self._gated.copy()
+        else:
+            self._gated[:] = False
+            self.last_gated = self._gated.copy()
+        if np.any(upd):
             s = mc[upd, 0, 0] + r[upd]
             gain = mc[upd, :, 0] / s[:, None]
             innovation = raw_m[upd] - m[upd]
             m[upd] = m[upd] + gain[:, 0:1] * innovation
             mv[upd] = mv[upd] + gain[:, 1:2] * innovation
             mc[upd] = mc[upd] - gain[:, :, None] * mc[upd, 0:1, :]
-        self._coast[valid] = 0
+        self._coast[valid & ~self._gated] = 0
         lost = ~valid & (self._coast > self.max_coast)
         m[lost] = np.nan
         mv[lost] = 0.0
@@ -716,6 +742,7 @@ class RobustSolver:
         self._mv[:] = 0.0
         self._mc[:] = 0.0
         self._coast[:] = 0
+        self._gated[:] = False
         self._raw_history[:] = np.nan
         self._delta[:] = 0.0
         self._delta_cov[:] = 0.0
@@ -763,6 +790,7 @@ class RobustSolver:
                 'keypoints': [_floats(row) for row in np.concatenate(
                     [self._m, self._mv, self._mc.reshape(-1, 4)], axis=1)],
                 'coast': [int(value) for value in self._coast],
+                'gated': [bool(value) for value in self._gated],
                 'raw_history': [_floats(row) for row in self._raw_history.reshape(3, -1)],
                 'delta': [_floats(row) for row in np.concatenate(
                     [self._delta, self._delta_cov.reshape(-1, 4)], axis=1)],
@@ -837,6 +865,7 @@ class RobustSolver:
             history = _read(tracking, 'raw_history', (3, num_joints * 2), allow_nan=True)
             evidence = _read(tracking, 'evidence', (len(self._moves),))
             coast = np.array([int(v) for v in tracking.get('coast', [])], dtype=np.intp)
+            gated = np.array([bool(v) for v in tracking.get('gated', [])], dtype=bool)
             live = np.array([bool(v) for v in tracking.get('delta_live', [])], dtype=bool)
             near = np.array([bool(v) for v in tracking.get('near', [])], dtype=bool)
             peak = _read(tracking, 'peak', (num_parts,))
@@ -862,6 +891,8 @@ class RobustSolver:
         self._mv = np.nan_to_num(keypoints[:, 2:4])
         self._mc = np.nan_to_num(keypoints[:, 4:8]).reshape(-1, 2, 2)
         self._coast = coast
+        if gated.shape == (num_joints,):
+            self._gated = gated
         self._raw_history = history.reshape(3, num_joints, 2)
         self._delta = np.nan_to_num(delta[:, 0:2])
         self._delta_cov = np.nan_to_num(delta[:, 2:6]).reshape(-1, 2, 2)
