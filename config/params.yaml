@@ -50,7 +50,7 @@ jointed_motion_node:
     ground_contact_joint: ''
     # Height (m) of the contact joint centre above the floor (an adult's ankle: 0.08).
     ground_contact_height: 0.08
-    # True: climb from the contact joint with the learned lengths; false: parts side-on.
+    # True: climb from the contact joint with learned lengths (experimental); false: side-on.
     ground_use_lengths: false
     # Seconds between state file saves; 0 = save only on reset and shutdown.
     state_save_period: 10.0

@@ -176,7 +176,7 @@ PARAMETERS: list = [
         range=(0.0, 10.0), read_only=True, pipeline_field='ground_contact_height'),
     ParameterSpec(
         'ground_use_lengths', False, bool,
-        'True: climb from the contact joint with the learned lengths; false: parts side-on.',
+        'True: climb from the contact joint with learned lengths (experimental); false: side-on.',
         read_only=True, pipeline_field='ground_use_lengths'),
     ParameterSpec(
         'state_save_period', 10.0, float,

@@ -393,3 +393,22 @@ def test_image_messages_round_trip_through_a_rosbags_typestore():
     assert {k: v for k, v in read.items() if k != 'data'} == \
         {k: v for k, v in fields.items() if k != 'data'}
     np.testing.assert_array_equal(depth_source.decode_depth_image(**read), depth)
+
+
+def test_ground_plane_with_learned_lengths_runs_but_is_no_better_than_side_on():
+    """Even from exact lengths the solver's own reflections and bounds give ~0.1 m errors."""
+    truth, info, camera, pixels, confidences, depths = _frames(30)
+    config = PipelineConfig(method='seed', reference_depth_source='ground_plane',
+                            ground_camera_height=synthetic.CAMERA_HEIGHT,
+                            ground_contact_height=synthetic.ANKLE_HEIGHT,
+                            ground_use_lengths=True)
+    pipeline = Pipeline(config)
+    pipeline.solver.from_state({'lower_bounds': LENGTHS.tolist(), 'lengths': LENGTHS.tolist()})
+    pipeline.on_camera_info(info)
+    errors = []
+    for t in range(len(truth)):
+        for result in pipeline.on_keypoints((t + 1) * 33 * MS, 'camera', pixels[t],
+                                            confidences[t]):
+            errors.append(result.reference_depth - depths[t])
+    assert len(errors) == 30
+    assert np.sqrt(np.mean(np.square(errors))) < 0.25
