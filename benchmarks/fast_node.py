@@ -6,7 +6,9 @@ profile: the keypoints subscription is raw and read with ``fast_messages.keypoin
 (no 17 Pose objects), and the outputs are published as bytes from
 ``fast_messages.pose_array_cdr`` / ``multiarray_cdr``. ``throughput.py --prototype`` measures
 it beside the node and the relay, to show what moving these into ``conversions.py`` and
-``node.py`` would give. Same parameters and command line as ``jointed_motion_node``.
+``node.py`` would give. Same parameters and command line as ``jointed_motion_node``;
+``--events-executor`` (before ``--ros-args``) spins with rclpy's experimental EventsExecutor
+instead of the default SingleThreadedExecutor.
 """
 
 import sys
@@ -57,11 +59,18 @@ class FastNode(JointedMotionNode):
 
 def main() -> int:
     """Run until SIGINT / SIGTERM; save the state; return 0."""
-    rclpy.init(args=sys.argv)
+    events = '--events-executor' in sys.argv
+    rclpy.init(args=[a for a in sys.argv if a != '--events-executor'])
     node = None
     try:
         node = FastNode()
-        rclpy.spin(node)
+        if events:
+            from rclpy.experimental import EventsExecutor
+            executor = EventsExecutor()
+            executor.add_node(node)
+            executor.spin()
+        else:
+            rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
