@@ -207,7 +207,7 @@ class JointedMotionNode(Node):
         else:
             depth = f'reference depth from a floor {config.ground_camera_height:g} m below the ' \
                 f'camera, pitch {config.ground_camera_pitch:g} rad, contact joint ' \
-                f'{config.ground_contact_joint or "the lower ankle"}'
+                f'{config.ground_contact_joint or "whichever ankle stands"}'
         log.info(f'{depth}; publishing {self._joints_pub.topic_name}, '
                  f'{self._lengths_pub.topic_name}, {self._markers_pub.topic_name}; service '
                  f'{self.get_fully_qualified_name()}/reset')

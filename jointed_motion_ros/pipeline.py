@@ -6,6 +6,14 @@ file. The node and the replay only translate messages into the plain numbers of 
 returned ``FrameResult`` back into messages, so the same inputs in the same order give the same
 outputs. Bad input never raises out of ``on_*``: it is logged (the 1st, 10th, 100th, ... time)
 and counted in ``counters``.
+
+The frame's known point comes from ``reference_depth_source`` (``depth_source.py`` holds the
+numbers): ``topic`` pairs ``on_depth`` values with the keypoints by stamp; ``depth_image``
+pairs ``on_depth_image`` images the same way and reads the depth joints' windows from them
+(scaled through ``on_depth_camera_info`` when the sizes differ); ``constant`` and
+``ground_plane`` solve each keypoints frame as it arrives. Only the reference depth differs:
+the solver, its state and the results are the same for every source, and each result carries
+the depth it was solved with (``FrameResult.reference_depth``).
 """
 
 from dataclasses import dataclass, field
