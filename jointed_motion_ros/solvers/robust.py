@@ -457,6 +457,7 @@ class RobustSolver:
             else:
                 h = np.zeros(rows)
             magnitude[:, part] = h
+            exit_cost = None
             if live[part] and length > 0.0 and not (hints is not None and hints[part] != 0):
                 # Near side-on the two reflections meet and the offset says nothing about
                 # the side. Through such an episode the sign is held; on leaving it, the part
@@ -497,12 +498,19 @@ class RobustSolver:
                     depth_var = sum(max(self._delta_cov[a, 0, 0], 0.0)
                                     for a in self._ancestors[part])
                     start_error = peak * math.sqrt(depth_var) / max(starts[0, 2], 0.1)
-                    if reach < 2.0 * math.sqrt(spread ** 2 + sigma_track[part] ** 2
-                                               + start_error ** 2):
+                    sigma_reach = math.sqrt(spread ** 2 + sigma_track[part] ** 2
+                                            + start_error ** 2)
+                    if reach < 2.0 * sigma_reach:
                         pred_sign[part] = -self._entry_sign[part]
                     self._crossed[part] = True
+                    # How sure the peak test is: the price of the other choice this frame,
+                    # so the body can still overrule a close call.
+                    exit_cost = min(0.5 * ((reach - 2.0 * sigma_reach)
+                                           / max(sigma_reach, 1e-9)) ** 2, 8.0)
             sign = flips[:, part] * pred_sign[part]
-            if live[part] and not (hints is not None and hints[part] != 0):
+            if exit_cost is not None:
+                motion_cost += np.where(flips[:, part] < 0.0, exit_cost, 0.0)
+            elif live[part] and not (hints is not None and hints[part] != 0):
                 var = self._measurement_var(dist[0], length, sigma_d[part], sigma_unc[part],
                                             h[0], dd)
                 s_var = self._delta_cov[part, 0, 0] + var
@@ -511,6 +519,10 @@ class RobustSolver:
             hyp[:, end] = o + (t_c + sign * h)[:, None] * d
         chosen = self._choose(hyp, motion_cost, child_cost, dt, hints)
         signs = flips[chosen] * pred_sign
+        # A side-on episode keeps the side the body chose for it; a hint ends it.
+        self._entry_sign = np.where(self._near, signs, self._entry_sign)
+        if hints is not None:
+            self._near[hints != 0] = False
         # Pass 2: update the depth filters with the chosen signs, place with their estimates.
         joints[ref] = reference
         for part in self._topdown:
