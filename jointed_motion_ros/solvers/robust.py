@@ -51,7 +51,7 @@ class RobustSolver:
 
     def __init__(self, skeleton: Skeleton, ray_noise: float = -1.0,
                  initial_ray_noise: float = 0.002, motion_accel: float = 10.0,
-                 branch_memory: float = 1.0, branch_threshold: float = 4.0,
+                 branch_memory: float = 1.0, branch_threshold: float = 2.0,
                  joint_limits: bool = True, symmetry: bool = True, max_coast: int = 15,
                  max_gap: float = 0.5, outlier_rate: float = 0.02, smoothing: bool = True,
                  lag: int = 0, length_prior: bool = True, offset_accel: float = 40.0) -> None:
@@ -451,7 +451,7 @@ class RobustSolver:
                 min(weights[start], weights[end]))
             active[part] = True
             if length > 0.0:
-                miss = np.maximum(dist - length, 0.0) / (sigma_d[part] + 0.02 * length)
+                miss = np.maximum(dist - length, 0.0) / (sigma_d[part] + 0.01 * length)
                 child_cost += 0.5 * np.minimum(miss * miss, 9.0)
                 h = np.sqrt(np.maximum(length * length - dist * dist, 0.0) / dd)
             else:
@@ -676,7 +676,7 @@ class RobustSolver:
 
     def _maturity_of_moves(self) -> np.ndarray:
         """Return (M,) weights in [0, 1]: how settled the lengths of each move's parts are."""
-        part_maturity = 1.0 - self._unsettled()
+        part_maturity = np.maximum(1.0 - self._unsettled(), 0.3)
         return np.array([float(np.min(part_maturity[move])) for move in self._moves])
 
     def _update_lengths(self, seen: np.ndarray, raw_distances: np.ndarray,
