@@ -21,7 +21,7 @@ turn, wave, mixed; 10 s at 30 fps, about 3.5 m away, 1 px keypoint noise) seen b
 
 Columns: reference depth error over all solved frames (RMS and mean, mm); mean relative part
 length error at the last frame (%); frames solved / frames. Each figure is the mean over the
-four motions.
+four motions and ``--seeds`` sequences of each.
 
 Run: ``PYTHONPATH=. .venv/bin/python benchmarks/depth_sources.py [--frames 300] [--jobs 4]``;
 writes ``benchmarks/output/depth_sources.md``.
@@ -88,14 +88,15 @@ def depth_info() -> CameraInfoData:
 
 
 def run_motion(args) -> list[dict]:
-    """Run every case on one motion; return one row per case."""
-    motion, frames = args
+    """Run every case on one motion and seed; return one row per case."""
+    motion, frames, seed = args
     skeleton = load_skeleton('h36m17')
     lengths = np.array(synthetic.HUMAN_LENGTHS_H36M)
     truth = synthetic.make_motion(skeleton, lengths, frames, fps=FPS, motion=motion,
-                                  distance=DISTANCE, seed=1)
+                                  distance=DISTANCE, seed=seed)
     info, camera = synthetic.default_camera()
-    pixels, confidences, depths = synthetic.observe(camera, truth, noise_px=NOISE_PX, seed=1)
+    pixels, confidences, depths = synthetic.observe(camera, truth, noise_px=NOISE_PX,
+                                                    seed=seed)
     dinfo = depth_info()
     renderer = synthetic_depth.DepthRenderer(CameraModel.from_camera_info(dinfo), dinfo.width,
                                              dinfo.height,
@@ -169,16 +170,18 @@ def main(argv=None) -> int:
     """Run the benchmark; print and write the table."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--frames', type=int, default=300)
+    parser.add_argument('--seeds', type=int, default=2, help='sequences per motion')
     parser.add_argument('--jobs', type=int, default=4)
     parser.add_argument('--output', default=str(OUTPUT / 'depth_sources.md'))
     args = parser.parse_args(argv)
     started = time.monotonic()
-    jobs = [(motion, args.frames) for motion in MOTIONS]
+    jobs = [(motion, args.frames, seed) for motion in MOTIONS
+            for seed in range(1, args.seeds + 1)]
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         rows = [row for result in pool.map(run_motion, jobs) for row in result]
-    text = (f'# Reference depth sources (method robust, {args.frames} frames per motion, '
-            f'motions {", ".join(MOTIONS)}, {DISTANCE} m, {NOISE_PX:g} px keypoint noise)\n\n'
-            + table(rows))
+    text = (f'# Reference depth sources (method robust, {args.seeds} x {args.frames} frames '
+            f'per motion, motions {", ".join(MOTIONS)}, {DISTANCE} m, {NOISE_PX:g} px keypoint '
+            'noise)\n\n' + table(rows))
     Path(args.output).parent.mkdir(parents=True, exist_ok=True)
     Path(args.output).write_text(text, encoding='utf-8')
     sys.stdout.write(text)
