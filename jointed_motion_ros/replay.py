@@ -555,6 +555,10 @@ def _nothing_solved(summary: ReplaySummary, topics: Topics) -> str:
     elif 'depth_image_size' in drops:
         hint = (f'; the depth images differ from camera_info in size: record '
                 f'{topics.depth_camera_info} too')
+    elif 'depth_window_invalid' in drops:
+        hint = '; the depth images have no valid depth at the depth_image_joints'
+    elif 'ground_ray_above_horizon' in drops or 'ground_no_contact' in drops:
+        hint = '; are ground_camera_height and ground_camera_pitch right, the ankles seen?'
     elif 'unpaired_keypoints' in drops:
         hint = '; do keypoints and depth stamps agree within sync_tolerance?'
     return (f'no frame could be solved from {summary.frames_read} keypoints frames '
