@@ -661,7 +661,7 @@ class RobustSolver:
             self._evidence[:] = 0.0
             below = sorted(set().union(*(self.skeleton.below[p] for p in move)) - set(move))
             if below:
-                self._estimator.discount(np.array(below, dtype=np.intp), 0.2)
+                self._estimator.discount(np.array(below, dtype=np.intp), 0.5)
             return first + 1
         return 0
 
