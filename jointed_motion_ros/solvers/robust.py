@@ -445,7 +445,8 @@ class RobustSolver:
             if valid[end] and valid[start]:
                 ro, rd = raw_origins[end], raw_directions[end]
                 rt = float((starts[0] - ro) @ rd) / float(rd @ rd)
-                raw_distances[part] = float(np.linalg.norm(ro + rt * rd - starts[0]))
+                gap0 = ro + rt * rd - starts[0]
+                raw_distances[part] = math.sqrt(float(gap0 @ gap0))
             length = lengths[part]
             sigma_d[part] = noise * math.sqrt(2.0) * max(starts[0, 2], 0.1) / math.sqrt(
                 min(weights[start], weights[end]))
@@ -535,7 +536,8 @@ class RobustSolver:
             d = directions[end]
             dd = float(d @ d)
             t_c = float((joints[start] - o) @ d) / dd
-            dist = float(np.linalg.norm(o + t_c * d - joints[start]))
+            gap0 = o + t_c * d - joints[start]
+            dist = math.sqrt(float(gap0 @ gap0))
             length = lengths[part]
             measured = bool(valid[end] and valid[start])
             delta = self._track(part, dist, length, sigma_track[part], sigma_d[part], dd,

@@ -150,7 +150,7 @@ class HumanLimits:
                 continue
             fore = _unit(joints[:, wrist] - joints[:, elbow])
             bend = np.cross(upper, fore)
-            amount = np.linalg.norm(bend, axis=-1)
+            amount = np.sqrt(np.einsum('hi,hi->h', bend, bend))
             axis = _unit(bend)
             lateral = _unit(shoulder_right - _dot(shoulder_right, upper)[:, None] * upper)
             # The elbow flexes about an axis within about 95 degrees of the lateral one
@@ -172,7 +172,7 @@ class HumanLimits:
 
 def _unit(vectors: np.ndarray) -> np.ndarray:
     """Return (H, 3) unit vectors (NaN stays NaN; zero vectors become NaN)."""
-    norm = np.linalg.norm(vectors, axis=-1, keepdims=True)
+    norm = np.sqrt(np.einsum('hi,hi->h', vectors, vectors))[:, None]
     with np.errstate(invalid='ignore', divide='ignore'):
         return vectors / np.where(norm > 0.0, norm, np.nan)
 

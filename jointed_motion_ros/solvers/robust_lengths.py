@@ -207,12 +207,14 @@ class LengthEstimator:
         tau = np.broadcast_to(sigmas[:, None] * inverse, x.shape)
         log_tau = np.log(sigmas)[:, None] - self.log_grid[None, :]
         log_p = log_q(x, tau, log_tau)
-        share = self.spread_share()[parts][:, None]
-        if np.any(share < 1.0):
+        share = self.spread_share()[parts]
+        mixed = share < 1.0
+        if np.any(mixed):
             # Mixture with a part seen side-on (sine 1): a Rice density around the length.
-            side_on = _log_rice(x, 1.0, np.maximum(tau, 1e-6))
-            log_p = np.logaddexp(np.log(share) + log_p, np.log1p(-np.minimum(share, 0.999999))
-                                 + side_on)
+            w = share[mixed][:, None]
+            side_on = _log_rice(x[mixed], 1.0, np.maximum(tau[mixed], 1e-6))
+            log_p[mixed] = np.logaddexp(np.log(w) + log_p[mixed],
+                                        np.log1p(-np.minimum(w, 0.999999)) + side_on)
         log_p = log_p - self.log_grid[None, :]
         if self.outlier_rate > 0.0:
             log_p = np.logaddexp(np.log1p(-self.outlier_rate) + log_p,
