@@ -322,20 +322,14 @@ def bench_node(quick: bool, log_dir: Path, depth: int,
         node = bench_target('node', [sys.executable, '-m', 'jointed_motion_ros.node',
                                      '--ros-args', *NODE_PARAMS, *overrides], receiver,
                             frames_file, rates, seconds, env, log_dir)
-        fast = events = None
+        fast = None
         if prototype:
             fast = bench_target('prototype', [sys.executable, str(HERE / 'fast_node.py'),
                                               '--ros-args', *NODE_PARAMS, *overrides],
                                 receiver, frames_file, rates, seconds, env, log_dir)
-            events = bench_target('prototype_events',
-                                  [sys.executable, str(HERE / 'fast_node.py'),
-                                   '--events-executor', '--ros-args', *NODE_PARAMS,
-                                   *overrides], receiver, frames_file, rates, seconds, env,
-                                  log_dir)
     finally:
         receiver.close()
-    return {'domain': domain, 'depth': depth, 'relay': relay, 'node': node, 'prototype': fast,
-            'prototype_events': events}
+    return {'domain': domain, 'depth': depth, 'relay': relay, 'node': node, 'prototype': fast}
 
 
 def profile_node_path(frames: int = 5000) -> str:
@@ -417,13 +411,6 @@ def table(results: Dict[str, object]) -> str:
             lines.append(f'| prototype node (raw CDR in and out, `fast_node.py`), sustained | '
                          f'{fast_rate:,.0f} | prototype / relay = '
                          f'{fast_rate / relay_rate if relay_rate else float("nan"):.2f} |')
-        events = node.get('prototype_events')
-        if events:
-            events_best = sustained(events)
-            events_rate = events_best['rate'] if events_best else 0.0
-            lines.append(f'| prototype node + EventsExecutor, sustained | {events_rate:,.0f} | '
-                         f'prototype + events / relay = '
-                         f'{events_rate / relay_rate if relay_rate else float("nan"):.2f} |')
         lines.append(f'| SIGINT to exit (state saved), node / relay | '
                      f'{node["node"][0]["shutdown_s"]:.2f} s / '
                      f'{node["relay"][0]["shutdown_s"]:.2f} s | exit codes '
@@ -435,7 +422,7 @@ def table(results: Dict[str, object]) -> str:
         header = ('| offered /s | relay p50 | relay p99 | relay loss | node p50 | node p99 | '
                   'node loss | added p50 | added p99 |')
         rule = '| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |'
-        for extra, name in ((fast, 'prototype'), (events, '+ events')):
+        for extra, name in ((fast, 'prototype'),):
             if extra:
                 header += f' {name} p50 | {name} p99 | {name} loss |'
                 rule += ' ---: | ---: | ---: |'
@@ -447,7 +434,7 @@ def table(results: Dict[str, object]) -> str:
                     f'{100 * node_row["loss"]:.1f} % | '
                     f'{node_row["p50_ms"] - relay_row["p50_ms"]:+.2f} | '
                     f'{node_row["p99_ms"] - relay_row["p99_ms"]:+.2f} |')
-            for extra in (fast, events):
+            for extra in (fast,):
                 if extra and index < len(extra):
                     row = extra[index]
                     line += (f' {row["p50_ms"]:.2f} | {row["p99_ms"]:.2f} | '
