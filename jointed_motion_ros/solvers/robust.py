@@ -6,24 +6,30 @@ Per frame, top-down over the tree, a part's end joint lies on its viewing ray at
 depth offset ``delta`` (the two reflections). What differs from the paper:
 
 * Lengths (``robust_lengths``): each frame's ray distance is a noisy measurement of
-  ``L * sin(angle)``; a per-part log-likelihood on a fixed grid gives the maximum-likelihood
-  length over all history, with its uncertainty. Symmetric parts pool their evidence.
-* Keypoints are smoothed by a causal constant-velocity Kalman filter per joint (in angular
-  units); the noise level is estimated online from third differences of the raw keypoints
-  (or given); detection confidences scale each joint's noise.
+  ``L * sin(angle)`` (Rice noise scaled by depth over focal length); a per-part log-likelihood
+  on a fixed grid gives the maximum-likelihood length over all history, with its uncertainty.
+  The sine follows an isotropic spread mixed with "always side-on" for parts whose distance
+  hardly varies; symmetric parts pool their evidence; human models add a weak prior on their
+  proportions (free overall scale). Parts below a still-settling length forget old evidence.
+* Keypoints: a causal constant-velocity Kalman filter per joint (angular units) places the
+  joints; the noise level is estimated online from third differences of the raw keypoints (or
+  given); confidences weigh joints against each other; single-frame jumps are gated out.
 * Reflections: each part's signed depth offset is tracked by a constant-velocity Kalman filter
-  whose measurement is only its magnitude ``sqrt(L^2 - D^2)``; the sign follows the prediction,
-  so a part passing perpendicular to its ray crosses or bounces as its motion says. Which of the
-  two mirror-image tracks a part is on is decided by evidence accumulated over a window
-  (``branch_memory`` seconds): the human joint limits (``robust_anatomy``) and the consistency
-  of the parts below (a wrong start makes a child's ray miss its sphere), comparing the current
-  configuration with single-part, subtree, symmetric-pair and whole-body mirror hypotheses. A
-  hypothesis that wins by ``branch_threshold`` is adopted, which recovers from a wrong choice.
+  fed the magnitude ``sqrt(L^2 - D^2)`` (the distance itself near side-on); the sign follows
+  the prediction. Where the two reflections meet (a side-on episode) the side is held, and on
+  leaving it the part crossed if its distance reached its length (a least-squares parabola over
+  the episode) and bounced otherwise. Which of the two mirror-image tracks a part is on is
+  decided by evidence accumulated over a window (``branch_memory`` seconds): the human joint
+  limits (``robust_anatomy``) and the consistency of the parts below (a wrong start makes a
+  child's ray miss its sphere), comparing the current configuration with single-part, subtree,
+  symmetric-pair and whole-body mirror hypotheses. A hypothesis that wins by
+  ``branch_threshold`` is adopted (recovering from a wrong choice); within a frame the body can
+  also overrule a close call where the motion allows it.
 * Occlusion: a missing joint coasts on its 2D filter for up to ``max_coast`` frames so the
   parts below it are still placed; it is reported unplaced and no length learns from it.
 
 Everything is constant memory per part and constant time per frame; ``to_state`` carries the
-length log-likelihoods, the noise level and the trackers, so a restart continues without a jump.
+length log-likelihoods, the noise level and the trackers, so a restart continues exactly.
 """
 
 import math
@@ -61,7 +67,8 @@ class RobustSolver:
         ray_noise: keypoint noise as an angle (radians, i.e. pixels / focal length); -1 =
             estimate online, 0 = exact keypoints (lengths become the paper's bounds).
         initial_ray_noise: the noise assumed until the online estimate has data.
-        motion_accel: typical joint acceleration (m/s^2) for the keypoint and depth filters.
+        motion_accel: typical joint acceleration (m/s^2) of the keypoint filters (smaller
+            smooths more under noise and lags more in fast motion).
         branch_memory: time constant (s) of the evidence deciding between mirror tracks.
         branch_threshold: evidence margin for adopting a mirrored track.
         joint_limits: use human joint limits (only for models with human joint names).
@@ -71,6 +78,8 @@ class RobustSolver:
         outlier_rate: share of frames assumed to be gross detector errors.
         smoothing: filter keypoints before placing joints (lengths always use raw keypoints).
         lag: frames of smoothing delay; only 0 (causal) is implemented.
+        length_prior: weak prior on human proportions (free overall scale), human models only.
+        offset_accel: typical acceleration (m/s^2) of a part's depth offset (its filter).
         """
         if lag != 0:
             raise ValueError('robust solver: only lag 0 (causal) is implemented')
