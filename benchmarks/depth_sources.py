@@ -17,7 +17,8 @@ turn, wave, mixed; 10 s at 30 fps, about 3.5 m away, 1 px keypoint noise) seen b
   ``joints ref`` reads the pelvis only, ``joints auto`` takes the median of pelvis and hips.
 * ``constant``: 3.5 m for every frame.
 * ``ground_plane``: the true camera height (0.9 m) and pitch (0), or a height off by 1 % / 3 %,
-  or a pitch off by 1 degree; chain ``side-on`` (default) or ``lengths`` (learned lengths).
+  or a pitch off by 1 degree; chain ``side-on`` (default) or ``lengths`` (learned lengths),
+  also with ``method: seed``, whose bounds only rise.
 
 Columns: reference depth error over all solved frames (RMS and mean, mm); mean relative part
 length error at the last frame (%); frames solved / frames. Each figure is the mean over the
@@ -70,6 +71,9 @@ CASES = [
     ('constant', '3.5 m', {'reference_depth': DISTANCE}, {}),
     ('ground_plane', 'exact, chain side-on', {}, {}),
     ('ground_plane', 'exact, chain lengths', {'ground_use_lengths': True}, {}),
+    ('ground_plane', 'exact, chain side-on, method seed', {'method': 'seed'}, {}),
+    ('ground_plane', 'exact, chain lengths, method seed',
+     {'method': 'seed', 'ground_use_lengths': True}, {}),
     ('ground_plane', 'height +1 %', {}, {'height_error': 0.01}),
     ('ground_plane', 'height +3 %', {}, {'height_error': 0.03}),
     ('ground_plane', 'pitch +1 deg', {}, {'pitch_error': math.radians(1.0)}),
