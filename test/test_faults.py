@@ -33,7 +33,7 @@ from poses import random_pose
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
-from rclpy_fixtures import CX, CY, depth_msg, F, keypoints_msg, project
+from rclpy_fixtures import CX, CY, depth_msg, F, keypoints_msg, Peer, project
 import yaml
 
 REPO = Path(__file__).resolve().parent.parent
@@ -376,6 +376,106 @@ def test_node_sets_a_foreign_state_file_aside_and_runs_on(context, tmp_path, kin
     finally:
         assert node.close() is True
     assert load_state(path, SKELETON).solver_state['lengths'] == pytest.approx(list(LENGTHS))
+
+
+# ----------------------------------------------------------------------------- node process
+
+class NodeProcess:
+    """``python -m jointed_motion_ros.node`` from the source tree, output to a file."""
+
+    def __init__(self, tmp_path: Path, *params: str) -> None:
+        """Start the node with ``-p`` ``params`` (seed, fallback intrinsics)."""
+        self.output_path = tmp_path / f'node-{time.monotonic_ns()}.txt'
+        self._output = open(self.output_path, 'w')
+        args = ['-p', 'method:=seed', '-p', f'fx:={F}', '-p', f'fy:={F}', '-p', f'cx:={CX}',
+                '-p', f'cy:={CY}']
+        for param in params:
+            args += ['-p', param]
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+            [str(REPO), os.environ.get('PYTHONPATH', '')]), PYTHONUNBUFFERED='1')
+        self.process = subprocess.Popen(
+            [sys.executable, '-m', 'jointed_motion_ros.node', '--ros-args', *args],
+            stdout=self._output, stderr=subprocess.STDOUT, env=env, cwd=str(tmp_path))
+
+    def output(self) -> str:
+        """Return what the node printed so far."""
+        self._output.flush()
+        return self.output_path.read_text()
+
+    def wait_for(self, text: str, timeout: float = 30.0) -> None:
+        """Wait until the node printed ``text``."""
+        deadline = time.monotonic() + timeout
+        while text not in self.output():
+            assert self.process.poll() is None, self.output()
+            assert time.monotonic() < deadline, f'no {text!r} in:\n{self.output()}'
+            time.sleep(0.05)
+
+    def close(self) -> None:
+        """Kill the node if it still runs."""
+        if self.process.poll() is None:
+            self.process.kill()
+            self.process.wait(timeout=10.0)
+        self._output.close()
+
+
+@pytest.fixture
+def peer():
+    """Yield a peer node (publishes keypoints, depth; records joints_3d) in its own context."""
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    helper = Peer(ctx)
+    try:
+        yield helper
+    finally:
+        helper.destroy()
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_node_killed_while_saving_every_10_ms_leaves_a_loadable_state(tmp_path, peer):
+    """SIGKILL the node process while frames flow and it saves its state every 10 ms."""
+    path = tmp_path / 'state.yaml'
+    rng = random.Random(9)
+    for attempt in range(2):
+        node = NodeProcess(tmp_path, f'state_file:={path}', 'state_save_period:=0.01')
+        try:
+            node.wait_for('pairing /keypoints')
+            if attempt:
+                assert 'state loaded from' in node.output(), node.output()
+            peer.wait_connected(timeout=30.0)
+            base = (100 + 10 * attempt) * SECOND
+            deadline = time.monotonic() + rng.uniform(0.6, 1.2)
+            k = 0
+            while time.monotonic() < deadline or not path.exists():
+                peer.send_frame(base + k * 20 * MS, SIDE_ON)
+                peer.spin_for(0.01)
+                k += 1
+                assert k < 2000, node.output()
+            node.process.send_signal(signal.SIGKILL)
+            node.process.wait(timeout=10.0)
+        finally:
+            node.close()
+        loaded = load_state(path, SKELETON)
+        assert loaded is not None and loaded.set_aside_as is None, loaded
+        np.testing.assert_allclose(loaded.solver_state['lengths'], LENGTHS, rtol=1e-9)
+    assert not list(tmp_path.glob('state.yaml.rejected-*'))
+
+
+@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_node_exits_0_promptly_on_a_signal_and_saves(tmp_path, signum):
+    """A generous bound (5 s; the benchmark measures ~0.2 s) so that it cannot flake."""
+    path = tmp_path / 'state.yaml'
+    node = NodeProcess(tmp_path, f'state_file:={path}')
+    try:
+        node.wait_for('pairing /keypoints')
+        signalled = time.monotonic()
+        node.process.send_signal(signum)
+        code = node.process.wait(timeout=30.0)
+        elapsed = time.monotonic() - signalled
+    finally:
+        node.close()
+    assert code == 0, node.output()
+    assert elapsed < 5.0, f'{elapsed:.1f} s from signal to exit'
+    assert load_state(path, SKELETON).set_aside_as is None
 
 
 # ----------------------------------------------------------------------------- time

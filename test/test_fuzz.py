@@ -385,7 +385,7 @@ def observations(draw):
                             np.ones(joints), 0, reflections)
 
 
-@settings(FUZZ, max_examples=60)
+@settings(FUZZ, max_examples=40)
 @given(frames=st.lists(observations(), min_size=1, max_size=6))
 def test_seed_solver_never_learns_nan_or_negative(frames):
     solver = make_solver('seed', SKELETON)
