@@ -18,7 +18,12 @@ depth offset ``delta`` (the two reflections). What differs from the paper:
   fed the magnitude ``sqrt(L^2 - D^2)`` (the distance itself near side-on); the sign follows
   the prediction. Where the two reflections meet (a side-on episode) the side is held, and on
   leaving it the part crossed if its distance reached its length (a least-squares parabola over
-  the episode) and bounced otherwise. Which of the two mirror-image tracks a part is on is
+  the episode) and bounced otherwise. That peak test is weak (it needs the length to a
+  fraction of a percent), so the exit, like a first sighting, opens a test between the two
+  continuations for ``_pending_time``: the body's cost of the single-part mirror is summed
+  from there on and the part switches to the other continuation once it wins by
+  ``_pending_margin`` (at sigma 0 this cut wrong reflections from 15 % to 10 %). Which of the
+  two mirror-image tracks a part is on is
   decided by evidence accumulated over a window (``branch_memory`` seconds): the human joint
   limits (``robust_anatomy``) and the consistency of the parts below (a wrong start makes a
   child's ray miss its sphere), comparing the current configuration with single-part, subtree,
@@ -54,6 +59,16 @@ class RobustSolver:
     """Maximum-likelihood lengths, tracked reflections and joint-limit evidence (see module)."""
 
     method = 'robust'
+    # The open exit test (see _choose): how long it stays open (s), the evidence margin for
+    # switching to the other continuation, the prior evidence for the side the peak test
+    # chose (0: none, it proved hardly better than chance) and for a first sighting.
+    _pending_time = 1.0
+    _pending_margin = 0.3
+    _exit_prior = 0.0
+    _first_prior = 0.0
+    _exit_cap = 8.0
+    _reset_on_exit = True
+    _pending_in_episode = False
 
     def __init__(self, skeleton: Skeleton, ray_noise: float = -1.0,
                  initial_ray_noise: float = 0.002, motion_accel: float = 10.0,
@@ -115,6 +130,12 @@ class RobustSolver:
         if self._limits is not None and not self._limits.enabled:
             self._limits = None
         self._moves = self._build_moves()
+        self._single_row = np.zeros(num_parts, dtype=np.intp)
+        for index, move in enumerate(self._moves):
+            if move.size == 1:
+                self._single_row[int(move[0])] = index + 1
+        self._moves_of_part = [np.array([i for i, move in enumerate(self._moves) if part in move],
+                                        dtype=np.intp) for part in range(num_parts)]
         self._prior = None
         if length_prior:
             prior = typical_lengths(tuple(skeleton.joint_names), self._start, self._end)
@@ -165,6 +186,8 @@ class RobustSolver:
         self._episode_time = np.zeros(num_parts)
         self._band = np.zeros(num_parts)
         self._uncertainty_stat = np.full(num_parts, np.nan)
+        self._pending = np.zeros(num_parts)
+        self._pending_ev = np.zeros(num_parts)
 
     # ----------------------------------------------------------------- interface properties
     @property
@@ -437,6 +460,7 @@ class RobustSolver:
         child_cost = np.zeros(rows)
         sigma_d = np.zeros(num_parts)
         active = np.zeros(num_parts, dtype=bool)
+        opened = np.full(num_parts, np.nan)
         for part in self._topdown:
             start = int(self._start[part])
             end = int(self._end[part])
@@ -468,6 +492,8 @@ class RobustSolver:
                 h = np.zeros(rows)
             magnitude[:, part] = h
             exit_cost = None
+            if not live[part] and length > 0.0:
+                opened[part] = self._first_prior
             if live[part] and length > 0.0 and not (hints is not None and hints[part] != 0):
                 # Near side-on the two reflections meet and the offset says nothing about
                 # the side. Through such an episode the sign is held; on leaving it, the part
@@ -487,6 +513,7 @@ class RobustSolver:
                         pred_sign[part] = -pred_sign[part]
                         self._crossed[part] = True
                         self._armed[part] = False
+                        opened[part] = self._exit_prior
                 elif near and not self._near[part]:
                     self._near[part] = True
                     self._peak[part] = dist[0]
@@ -517,6 +544,8 @@ class RobustSolver:
                     # so the body can still overrule a close call.
                     exit_cost = min(0.5 * ((reach - 2.0 * sigma_reach)
                                            / max(sigma_reach, 1e-9)) ** 2, 8.0)
+                    opened[part] = min(exit_cost, self._exit_prior)
+                    exit_cost = min(exit_cost, self._exit_cap)
             sign = flips[:, part] * pred_sign[part]
             if exit_cost is not None:
                 motion_cost += np.where(flips[:, part] < 0.0, exit_cost, 0.0)
@@ -528,6 +557,25 @@ class RobustSolver:
                                         2.0 * h * abs(predicted[part]) / s_var, 0.0)
             hyp[:, end] = o + (t_c + sign * h)[:, None] * d
         chosen = self._choose(hyp, motion_cost, child_cost, dt, hints)
+        if self._pending_time > 0.0:
+            # An exit from a side-on episode (or a first sighting) opens a test between the
+            # two continuations: the body decides over the next frames (see _choose).
+            self._pending = np.maximum(self._pending - dt, 0.0)
+            if self._pending_in_episode:
+                # Through a side-on episode the test stays open too (the sign is held).
+                entered = self._near & (self._pending <= 0.0)
+                opened[entered & ~np.isfinite(opened)] = 0.0
+                self._pending[self._near & ~entered] = self._pending_time
+            else:
+                self._pending[self._near] = 0.0
+            new = np.isfinite(opened)
+            if hints is not None:
+                new &= hints == 0
+            self._pending[new] = self._pending_time
+            self._pending_ev[new] = opened[new]
+            if self._reset_on_exit:
+                for part in np.flatnonzero(new):
+                    self._evidence[self._moves_of_part[part]] = 0.0
         signs = flips[chosen] * pred_sign
         # A side-on episode keeps the side the body chose for it; a hint ends it.
         self._entry_sign = np.where(self._near, signs, self._entry_sign)
@@ -656,6 +704,18 @@ class RobustSolver:
         self._evidence *= decay
         if hints is not None and np.all(hints != 0):
             return 0
+        if self._pending_time > 0.0:
+            open_parts = np.flatnonzero(self._pending > 0.0)
+            if open_parts.size:
+                rows = self._single_row[open_parts]
+                self._pending_ev[open_parts] += body[rows] - body[0]
+                worst = int(np.argmin(self._pending_ev[open_parts]))
+                part = int(open_parts[worst])
+                if self._pending_ev[part] < -self._pending_margin:
+                    self._delta[part] *= -1.0
+                    self._pending_ev[part] = -self._pending_ev[part]
+                    self._evidence[self._moves_of_part[part]] = 0.0
+                    return int(self._single_row[part])
         total = body + motion_cost
         best = int(np.argmin(total))
         if best != 0 and total[best] < total[0] - 1.0:
@@ -780,6 +840,8 @@ class RobustSolver:
         self._fit[:] = 0.0
         self._episode_time[:] = 0.0
         self._crossed[:] = False
+        self._pending[:] = 0.0
+        self._pending_ev[:] = 0.0
 
     def to_state(self) -> dict:
         """
@@ -826,6 +888,8 @@ class RobustSolver:
                 'last_offset': _floats(self._last_h),
                 'dt': float(self._dt),
                 'evidence': _floats(self._evidence),
+                'pending': [_floats(row) for row in np.stack(
+                    [self._pending, self._pending_ev], axis=1)],
             },
         }
 
@@ -922,6 +986,12 @@ class RobustSolver:
         self._delta_live = live
         self._evidence = evidence
         self._last_stamp = stamp
+        try:
+            pending = _read(tracking, 'pending', (num_parts, 2))
+        except StateFileError:
+            pending = np.zeros((num_parts, 2))  # an older state: no exit test open
+        self._pending = pending[:, 0].copy()
+        self._pending_ev = pending[:, 1].copy()
 
 
 LOGLIK_FLOOR = 60.0
