@@ -30,6 +30,8 @@ jointed_motion_node:
     max_pending_frames: 100
     # Seconds an input stamp may go back before it counts as time jumping back.
     time_jump_threshold: 1.0
+    # Seconds a stamp may run ahead of the clock (replay: bag time); 0 = no check.
+    max_future_stamp: 5.0
     # Reference depth from: 'topic', 'depth_image', 'constant' or 'ground_plane'.
     reference_depth_source: topic
     # Fixed depth (m) of the reference joint for reference_depth_source 'constant'.

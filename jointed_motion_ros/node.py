@@ -297,13 +297,18 @@ class JointedMotionNode(Node):
             self._empty_frame_warned = True
             self.get_logger().warning('keypoints have an empty header.frame_id: joints_3d '
                                       'and skeleton_markers will have none either')
-        self._publish(self.pipeline.on_keypoints(stamp_ns, frame_id, pixels, confidences))
+        self._publish(self.pipeline.on_keypoints(stamp_ns, frame_id, pixels, confidences,
+                                                 self._now_ns()))
 
     def _on_depth(self, msg: Any) -> None:
         self._inputs['reference_depth'] += 1
         stamp_ns, depth = conversions.point_stamped_to_depth(msg)
         self._last_input_ns = stamp_ns
-        self._publish(self.pipeline.on_depth(stamp_ns, depth))
+        self._publish(self.pipeline.on_depth(stamp_ns, depth, self._now_ns()))
+
+    def _now_ns(self) -> int:
+        """Return the node clock (0 while sim time has no /clock yet: no future check)."""
+        return self.get_clock().now().nanoseconds
 
     def _on_camera_info(self, msg: Any) -> None:
         self._inputs['camera_info'] += 1
@@ -313,7 +318,8 @@ class JointedMotionNode(Node):
         self._inputs['depth_image'] += 1
         stamp_ns, frame_id, fields = conversions.image_to_depth_fields(msg)
         self._last_input_ns = stamp_ns
-        self._publish(self.pipeline.on_depth_image(stamp_ns, frame_id, **fields))
+        self._publish(self.pipeline.on_depth_image(stamp_ns, frame_id, **fields,
+                                                   now_ns=self._now_ns()))
 
     def _on_depth_camera_info(self, msg: Any) -> None:
         self._inputs['depth_camera_info'] += 1

@@ -135,6 +135,10 @@ PARAMETERS: list = [
         'Seconds an input stamp may go back before it counts as time jumping back.',
         range=(0.0, 3600.0), read_only=True, pipeline_field='time_jump_threshold'),
     ParameterSpec(
+        'max_future_stamp', 5.0, float,
+        'Seconds a stamp may run ahead of the clock (replay: bag time); 0 = no check.',
+        range=(0.0, 86400.0), read_only=True, pipeline_field='max_future_stamp'),
+    ParameterSpec(
         'reference_depth_source', 'topic', str,
         "Reference depth from: 'topic', 'depth_image', 'constant' or 'ground_plane'.",
         choices=DEPTH_SOURCES, read_only=True, pipeline_field='reference_depth_source'),

@@ -19,7 +19,7 @@ the depth it was solved with (``FrameResult.reference_depth``).
 from dataclasses import dataclass, field
 import math
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Optional, Tuple
 
 from jointed_motion_ros import depth_source
 from jointed_motion_ros.camera import CameraInfoData, CameraModel
@@ -56,6 +56,8 @@ class PipelineConfig:
     cy: float = math.nan
     max_pending: int = 100
     time_jump_threshold: float = 1.0
+    max_future_stamp: float = 5.0
+    """Seconds an input stamp may run ahead of ``now_ns`` before it is dropped; 0 = no check."""
     """Seconds a stamp may go back before it counts as time jumping back (a looped bag)."""
     solver_options: Dict[str, object] = field(default_factory=dict)
     reference_depth_source: str = 'topic'
@@ -142,11 +144,12 @@ class Pipeline:
         self._depth_camera_info: Optional[CameraInfoData] = None
         self._last_joints: Optional[np.ndarray] = None
         self._warned: set = set()
-        self._last_keypoints_ns: Optional[int] = None
-        self._last_depth_ns: Optional[int] = None
+        self._newest_ns: Dict[str, Optional[int]] = {'keypoints': None, 'depth': None}
         self._last_solved_ns: Optional[int] = None
         self._camera_info: Optional[CameraInfoData] = None
         self._jump_ns = int(round(config.time_jump_threshold * 1e9))
+        self._future_ns = int(round(config.max_future_stamp * 1e9))
+        self._held: Optional[Tuple[str, int, Callable[[], List[FrameResult]]]] = None
         self.state_path: Optional[Path] = Path(config.state_file) if config.state_file else None
         self._state_error = ''
         self._good_state: Optional[dict] = None
@@ -177,8 +180,13 @@ class Pipeline:
                               f'{info.distortion_model or "no distortion"})')
 
     def on_keypoints(self, stamp_ns: int, frame_id: str, pixels: np.ndarray,
-                     confidences: np.ndarray) -> List[FrameResult]:
-        """Offer one frame of 2D joints; return the frames solved by it (zero or one)."""
+                     confidences: np.ndarray, now_ns: Optional[int] = None) -> List[FrameResult]:
+        """
+        Offer one frame of 2D joints; return the frames solved by it (zero or one).
+
+        ``now_ns`` (the node clock, the bag time in the replay; None or 0 = unknown) lets a
+        stamp far in the future be dropped instead of solved.
+        """
         self._counters['keypoints_received'] += 1
         pixels = np.asarray(pixels, dtype=float)
         confidences = np.asarray(confidences, dtype=float)
@@ -189,17 +197,19 @@ class Pipeline:
                        f'{self.skeleton.name!r} has {joints} joints')
             return []
         stamp_ns = int(stamp_ns)
-        self._check_time(stamp_ns, self._last_keypoints_ns)
-        self._last_keypoints_ns = stamp_ns
-        if not self._after_last_solved(stamp_ns):
-            return []
         payload = _Keypoints(frame_id, pixels, confidences)
-        if self.depth_source in ('constant', 'ground_plane'):
-            result = self._solve_frame(stamp_ns, payload, None)
-            return [] if result is None else [result]
-        return self._solve_pairs(self._pairer.add_keypoints(stamp_ns, payload))
 
-    def on_depth(self, stamp_ns: int, depth: float) -> List[FrameResult]:
+        def process() -> List[FrameResult]:
+            if not self._after_last_solved(stamp_ns):
+                return []
+            if self.depth_source in ('constant', 'ground_plane'):
+                result = self._solve_frame(stamp_ns, payload, None)
+                return [] if result is None else [result]
+            return self._solve_pairs(self._pairer.add_keypoints(stamp_ns, payload))
+        return self._gate('keypoints', stamp_ns, now_ns, process)
+
+    def on_depth(self, stamp_ns: int, depth: float,
+                 now_ns: Optional[int] = None) -> List[FrameResult]:
         """Offer the reference joint's depth (m); return the frames solved by it."""
         self._counters['depths_received'] += 1
         if self.depth_source != 'topic':
@@ -212,12 +222,12 @@ class Pipeline:
                                     'number of metres > 0')
             return []
         stamp_ns = int(stamp_ns)
-        self._check_time(stamp_ns, self._last_depth_ns)
-        self._last_depth_ns = stamp_ns
-        return self._solve_pairs(self._pairer.add_depth(stamp_ns, depth))
+        return self._gate('depth', stamp_ns, now_ns,
+                          lambda: self._solve_pairs(self._pairer.add_depth(stamp_ns, depth)))
 
     def on_depth_image(self, stamp_ns: int, frame_id: str, encoding: str, is_bigendian: bool,
-                       step: int, width: int, height: int, data: Any) -> List[FrameResult]:
+                       step: int, width: int, height: int, data: Any,
+                       now_ns: Optional[int] = None) -> List[FrameResult]:
         """
         Offer a depth image (sensor_msgs/Image fields, registered to the keypoints' camera).
 
@@ -237,9 +247,8 @@ class Pipeline:
             self._drop(error.reason, f'depth image dropped: {error}')
             return []
         stamp_ns = int(stamp_ns)
-        self._check_time(stamp_ns, self._last_depth_ns)
-        self._last_depth_ns = stamp_ns
-        return self._solve_pairs(self._pairer.add_depth(stamp_ns, image))
+        return self._gate('depth', stamp_ns, now_ns,
+                          lambda: self._solve_pairs(self._pairer.add_depth(stamp_ns, image)))
 
     def on_depth_camera_info(self, info: CameraInfoData) -> None:
         """Keep the depth image's CameraInfo, to scale keypoint pixels into its resolution."""
@@ -273,8 +282,7 @@ class Pipeline:
                           'learned lengths kept')
         self._pairer.reset()
         self.solver.reset_tracking()
-        self._last_keypoints_ns = None
-        self._last_depth_ns = None
+        self._newest_ns = {'keypoints': None, 'depth': None}
         self._last_solved_ns = None
         self._last_joints = None
 
@@ -310,7 +318,10 @@ class Pipeline:
         return True
 
     def close(self) -> None:
-        """Save the state one last time."""
+        """Count a message still held for a time check as dropped; save the state."""
+        if self._held is not None:
+            self._held = None
+            self._drop('stale_stamp', 'a last message far behind its stream was dropped')
         self.save_state()
 
     # ----------------------------------------------------------------------------- internals
@@ -352,9 +363,41 @@ class Pipeline:
         except StateFileError:
             self.solver.reset()
 
-    def _check_time(self, stamp_ns: int, last_ns: Optional[int]) -> None:
-        if last_ns is not None and stamp_ns < last_ns - self._jump_ns:
-            self.on_time_jump_back()
+    def _gate(self, stream: str, stamp_ns: int, now_ns: Optional[int],
+              process: Callable[[], List[FrameResult]]) -> List[FrameResult]:
+        """
+        Watch one input stream's stamps, then ``process`` the message (or hold or drop it).
+
+        A stamp more than ``max_future_stamp`` ahead of ``now_ns`` is dropped (a broken
+        clock). A stamp more than ``time_jump_threshold`` behind its stream's newest is held
+        until the next message tells: if that one went back too, time really jumped back (a
+        looped bag): pairing and tracking reset and both are solved; if not, the held message
+        was a lone stale one and goes on to be dropped (and counted) by pairing.
+        """
+        if now_ns and self._future_ns and stamp_ns > now_ns + self._future_ns:
+            self._drop('future_stamp', f'{stream} stamped {(stamp_ns - now_ns) / 1e9:.3f} s '
+                                       'ahead of the clock dropped (check the clocks, or set '
+                                       'max_future_stamp: 0)')
+            return []
+        newest = self._newest_ns[stream]
+        stale = newest is not None and stamp_ns < newest - self._jump_ns
+        results: List[FrameResult] = []
+        if self._held is not None:
+            held_stream, held_stamp_ns, held_process = self._held
+            self._held = None
+            if stale:
+                self.on_time_jump_back()  # two messages back in a row: a real jump
+            results += held_process()
+            self._note_stamp(held_stream, held_stamp_ns)
+        elif stale:
+            self._held = (stream, stamp_ns, process)
+            return []
+        self._note_stamp(stream, stamp_ns)
+        return results + process()
+
+    def _note_stamp(self, stream: str, stamp_ns: int) -> None:
+        newest = self._newest_ns[stream]  # None again after a jump back
+        self._newest_ns[stream] = stamp_ns if newest is None else max(newest, stamp_ns)
 
     def _after_last_solved(self, stamp_ns: int) -> bool:
         """Tell whether a frame is newer than the last solved one; drop and count it if not."""

@@ -510,11 +510,11 @@ def _run(reader: Any, roles: Dict[int, str], typestore: Any, types: Any, pipelin
         read[role] += 1
         done += 1
         if role == 'keypoints':
-            results = pipeline.on_keypoints(stamp, frame_id, pixels, confidences)
+            results = pipeline.on_keypoints(stamp, frame_id, pixels, confidences, bag_time)
         elif role == 'depth':
-            results = pipeline.on_depth(stamp, depth)
+            results = pipeline.on_depth(stamp, depth, bag_time)
         elif role == 'depth_image':
-            results = pipeline.on_depth_image(stamp, frame_id, **fields)
+            results = pipeline.on_depth_image(stamp, frame_id, **fields, now_ns=bag_time)
         elif role == 'depth_camera_info':
             pipeline.on_depth_camera_info(info)
             results = []

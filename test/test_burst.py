@@ -200,10 +200,6 @@ def test_node_burst_drops_show_in_diagnostics(node):
     assert len(node._joints_pub.messages) == 2
 
 
-@pytest.mark.xfail(strict=True, reason='one stale message more than time_jump_threshold old '
-                                       'counts as time jumping back: it resets the pairing '
-                                       'buffers and the reflection tracking (pipeline.py '
-                                       '_check_time)')
 def test_one_stale_depth_does_not_reset_the_stream():
     pipe = pipeline()
     start = 100 * SECOND
@@ -213,6 +209,6 @@ def test_one_stale_depth_does_not_reset_the_stream():
     now = start + 100 * PERIOD
     pipe.on_keypoints(now, 'cam', PIXELS, ONES)       # waiting for its depth ...
     pipe.on_depth(start, DEPTH)                        # ... when a 3 s old depth turns up
-    assert pipe.counters['time_jumps_back'] == 0
-    assert pipe.counters['dropped_unpaired_depth'] == 1
     assert len(pipe.on_depth(now, DEPTH)) == 1          # the waiting frame still solves
+    assert pipe.counters['time_jumps_back'] == 0
+    assert pipe.counters['dropped_unpaired_depth'] == 1  # the stale one, once the next told

@@ -508,23 +508,20 @@ def test_a_looped_bag_resets_tracking_once_per_loop_and_keeps_the_lengths():
             solved += len(pipeline.on_depth(at, z0))
             solved += len(pipeline.on_keypoints(at, 'cam', project(joints),
                                                 np.ones(SKELETON.num_joints)))
+    # The first message back is held until the second proves the jump: no frame is lost.
     assert solved == 3 * len(poses)
     assert pipeline.counters['time_jumps_back'] == 2
     # kept, not reset (exact side-on views are tangents: rounding moves them ~1e-6 over 30)
     np.testing.assert_allclose(pipeline.solver.lengths, LENGTHS, rtol=1e-4)
 
 
-@pytest.mark.xfail(strict=True, reason='stamps far ahead of the node clock are not handled: '
-                                       'the frame is solved and published, and the next '
-                                       'normal frame counts as a time jump back (pipeline.py, '
-                                       'node.py)')
 def test_a_frame_stamped_far_in_the_future_is_dropped_and_counted(context):
     node = Node(context, state_file='')
     try:
         now = node.node.get_clock().now().nanoseconds
         assert node.solve(now)
         assert not node.solve(now + 24 * 3600 * SECOND)  # a day ahead: a broken clock
-        assert node.pipeline.counters.get('dropped_future_stamp') == 1
+        assert node.pipeline.counters.get('dropped_future_stamp') == 2  # keypoints and depth
         assert node.solve(now + 33 * MS)  # the stream goes on as if nothing happened
         assert node.pipeline.counters['time_jumps_back'] == 0
     finally:
@@ -532,7 +529,7 @@ def test_a_frame_stamped_far_in_the_future_is_dropped_and_counted(context):
 
 
 def test_a_far_future_frame_does_not_stop_the_stream_for_long(context):
-    """What happens today: one resync (counted as a time jump back), then frames solve."""
+    """A broken-clock frame costs that frame only: the stream goes straight on."""
     node = Node(context, state_file='')
     try:
         now = node.node.get_clock().now().nanoseconds

@@ -207,7 +207,10 @@ def make_node(context, method):
                  Parameter('fx', value=F), Parameter('fy', value=F),
                  Parameter('cx', value=CX), Parameter('cy', value=CY),
                  Parameter('diagnostics_period', value=0.0),
-                 Parameter('state_save_period', value=0.0)]
+                 Parameter('state_save_period', value=0.0),
+                 # fuzz stamps reach ~20 s past the wall clock; the future check has its own
+                 # test (test_faults), here every stamp must reach the pipeline
+                 Parameter('max_future_stamp', value=0.0)]
     node = JointedMotionNode(context=context, parameter_overrides=overrides)
     node.outputs = {name: Outputs() for name in ('joints', 'lengths', 'markers', 'diagnostics')}
     node._joints_pub = node.outputs['joints']
@@ -333,7 +336,7 @@ def run_pipeline_fuzz(method, projection, fuzz):
     np.testing.assert_allclose(results[0].joints[SKELETON.reference],
                                GOOD_POSE[SKELETON.reference], rtol=1e-9)
     assert_sane_state(pipeline.solver)
-    keypoint_drops = ('wrong_joint_count', 'out_of_order', 'repeated_stamp',
+    keypoint_drops = ('wrong_joint_count', 'out_of_order', 'repeated_stamp', 'future_stamp',
                       'unpaired_keypoints', 'keypoints_overflow', 'no_camera', 'bad_keypoints',
                       'reference_missing', 'solver_error')
     counters = pipeline.counters
