@@ -8,6 +8,7 @@ exists. Every wait is bounded.
 
 import fcntl
 import os
+import subprocess
 import tempfile
 import time
 from typing import Any, Callable, Dict, List, Optional, Sequence
@@ -232,3 +233,60 @@ class Peer:
         """Destroy the peer node and its executor."""
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
+
+
+class RecordingPublisher:
+    """Stands in for a publisher: keeps what the node publishes."""
+
+    def __init__(self, subscribers: int = 0) -> None:
+        """Report ``subscribers`` as the subscription count (markers publish only if > 0)."""
+        self.messages: List[Any] = []
+        self._subscribers = subscribers
+
+    def publish(self, msg: Any) -> None:
+        """Keep ``msg``."""
+        self.messages.append(msg)
+
+    def get_subscription_count(self) -> int:
+        """Return the configured subscription count."""
+        return self._subscribers
+
+
+class NodeProcess:
+    """A node command as a subprocess, its output in a file; stop or close it at the end."""
+
+    def __init__(self, command: Sequence[str], tmp_path: Any, env: Dict[str, str]) -> None:
+        """Start ``command`` in ``tmp_path`` with the environment ``env``."""
+        self.output_path = tmp_path / f'node-{time.monotonic_ns()}.txt'
+        self._output = open(self.output_path, 'w')
+        self.process = subprocess.Popen(list(command), stdout=self._output,
+                                        stderr=subprocess.STDOUT, env=env, cwd=str(tmp_path))
+
+    def output(self) -> str:
+        """Return what the node printed so far."""
+        self._output.flush()
+        return self.output_path.read_text()
+
+    def wait_for(self, text: str, timeout: float = 30.0) -> None:
+        """Wait until the node printed ``text`` (fail if it exits or times out first)."""
+        deadline = time.monotonic() + timeout
+        while text not in self.output():
+            assert self.process.poll() is None, self.output()
+            assert time.monotonic() < deadline, f'no {text!r} in:\n{self.output()}'
+            time.sleep(0.05)
+
+    def stop(self, signum: int, timeout: float = 15.0) -> int:
+        """Send ``signum`` and return the exit code (fail if it does not exit in time)."""
+        self.process.send_signal(signum)
+        try:
+            return self.process.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f'node did not exit within {timeout} s of signal {signum}:\n'
+                                 + self.output()) from None
+
+    def close(self) -> None:
+        """Kill the node if it still runs."""
+        if self.process.poll() is None:
+            self.process.kill()
+            self.process.wait(timeout=10.0)
+        self._output.close()

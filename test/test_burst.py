@@ -16,7 +16,8 @@ from poses import random_pose
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
-from rclpy_fixtures import CX, CY, depth_msg, diagnostic_values, F, keypoints_msg, project
+from rclpy_fixtures import (CX, CY, depth_msg, diagnostic_values, F, keypoints_msg, project,
+                            RecordingPublisher)
 
 SECOND = 1_000_000_000
 MS = 1_000_000
@@ -132,19 +133,6 @@ def test_the_bound_is_the_parameter(bound):
     assert pipe.counters['dropped_keypoints_overflow'] == 500 - bound
 
 
-class Outputs:
-    """Stands in for a publisher: keeps what the node publishes."""
-
-    def __init__(self):
-        self.messages = []
-
-    def publish(self, msg):
-        self.messages.append(msg)
-
-    def get_subscription_count(self):
-        return 0
-
-
 @pytest.fixture
 def node():
     """Yield a seed node, ``max_pending_frames`` = BOUND, its outputs captured."""
@@ -155,9 +143,9 @@ def node():
                  Parameter('cy', value=CY), Parameter('max_pending_frames', value=BOUND),
                  Parameter('diagnostics_period', value=0.0)]
     instance = JointedMotionNode(context=context, parameter_overrides=overrides)
-    instance._joints_pub = Outputs()
-    instance._lengths_pub = Outputs()
-    instance._diagnostics_pub = Outputs()
+    instance._joints_pub = RecordingPublisher()
+    instance._lengths_pub = RecordingPublisher()
+    instance._diagnostics_pub = RecordingPublisher()
     try:
         yield instance
     finally:

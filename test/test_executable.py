@@ -13,7 +13,7 @@ import numpy as np
 from poses import random_pose
 import pytest
 import rclpy
-from rclpy_fixtures import joints_of, Peer
+from rclpy_fixtures import joints_of, NodeProcess, Peer
 import yaml
 
 PACKAGE = 'jointed_motion_ros'
@@ -47,38 +47,13 @@ def environment() -> dict:
     return env
 
 
-class Running:
-    """The node as a subprocess, its output in a file; always stopped at the end."""
+class Running(NodeProcess):
+    """The installed node as a subprocess, its output in a file; always stopped at the end."""
 
     def __init__(self, tmp_path: Path, *ros_args: str, **env: str) -> None:
         """Start ``jointed_motion_node --ros-args <ros_args>`` (``env`` added to the env)."""
-        self.output_path = tmp_path / 'node-output.txt'
-        self._output = open(self.output_path, 'w')
-        self.process = subprocess.Popen(
-            [str(installed('jointed_motion_node')), '--ros-args', *ros_args],
-            stdout=self._output, stderr=subprocess.STDOUT, env={**environment(), **env},
-            cwd=str(tmp_path))
-
-    def output(self) -> str:
-        """Return what the node printed so far."""
-        self._output.flush()
-        return self.output_path.read_text()
-
-    def stop(self, signum: int, timeout: float = 15.0) -> int:
-        """Send ``signum`` and return the exit code (fail if it does not exit in time)."""
-        self.process.send_signal(signum)
-        try:
-            return self.process.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            pytest.fail(f'node did not exit within {timeout} s of signal {signum}:\n'
-                        + self.output())
-
-    def close(self) -> None:
-        """Kill the node if it still runs."""
-        if self.process.poll() is None:
-            self.process.kill()
-            self.process.wait(timeout=10.0)
-        self._output.close()
+        super().__init__([str(installed('jointed_motion_node')), '--ros-args', *ros_args],
+                         tmp_path, {**environment(), **env})
 
 
 @pytest.fixture

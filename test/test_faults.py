@@ -33,7 +33,8 @@ from poses import random_pose
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
-from rclpy_fixtures import CX, CY, depth_msg, F, keypoints_msg, Peer, project
+from rclpy_fixtures import (CX, CY, depth_msg, F, keypoints_msg, NodeProcess, Peer, project,
+                            RecordingPublisher)
 import yaml
 
 REPO = Path(__file__).resolve().parent.parent
@@ -207,19 +208,6 @@ def test_a_directory_where_the_state_file_should_be_is_set_aside(tmp_path):
 
 # ----------------------------------------------------------------------------- the node
 
-class Outputs:
-    """Stands in for a publisher: keeps what the node publishes."""
-
-    def __init__(self):
-        self.messages = []
-
-    def publish(self, msg):
-        self.messages.append(msg)
-
-    def get_subscription_count(self):
-        return 0
-
-
 class RecordingNode(JointedMotionNode):
     """The node, with what its pipeline logs kept (from construction on) in ``recorded``."""
 
@@ -241,10 +229,10 @@ class Node:
         self.node = RecordingNode(
             context=context,
             parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-        self.joints = Outputs()
+        self.joints = RecordingPublisher()
         self.node._joints_pub = self.joints
-        self.node._lengths_pub = Outputs()
-        self.node._diagnostics_pub = self.diagnostics = Outputs()
+        self.node._lengths_pub = RecordingPublisher()
+        self.node._diagnostics_pub = self.diagnostics = RecordingPublisher()
         self.pipeline = self.node.pipeline
         self.logs = self.node.__dict__.setdefault('recorded', [])
 
@@ -380,42 +368,19 @@ def test_node_sets_a_foreign_state_file_aside_and_runs_on(context, tmp_path, kin
 
 # ----------------------------------------------------------------------------- node process
 
-class NodeProcess:
+class SourceNode(NodeProcess):
     """``python -m jointed_motion_ros.node`` from the source tree, output to a file."""
 
     def __init__(self, tmp_path: Path, *params: str) -> None:
         """Start the node with ``-p`` ``params`` (seed, fallback intrinsics)."""
-        self.output_path = tmp_path / f'node-{time.monotonic_ns()}.txt'
-        self._output = open(self.output_path, 'w')
         args = ['-p', 'method:=seed', '-p', f'fx:={F}', '-p', f'fy:={F}', '-p', f'cx:={CX}',
                 '-p', f'cy:={CY}']
         for param in params:
             args += ['-p', param]
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(
             [str(REPO), os.environ.get('PYTHONPATH', '')]), PYTHONUNBUFFERED='1')
-        self.process = subprocess.Popen(
-            [sys.executable, '-m', 'jointed_motion_ros.node', '--ros-args', *args],
-            stdout=self._output, stderr=subprocess.STDOUT, env=env, cwd=str(tmp_path))
-
-    def output(self) -> str:
-        """Return what the node printed so far."""
-        self._output.flush()
-        return self.output_path.read_text()
-
-    def wait_for(self, text: str, timeout: float = 30.0) -> None:
-        """Wait until the node printed ``text``."""
-        deadline = time.monotonic() + timeout
-        while text not in self.output():
-            assert self.process.poll() is None, self.output()
-            assert time.monotonic() < deadline, f'no {text!r} in:\n{self.output()}'
-            time.sleep(0.05)
-
-    def close(self) -> None:
-        """Kill the node if it still runs."""
-        if self.process.poll() is None:
-            self.process.kill()
-            self.process.wait(timeout=10.0)
-        self._output.close()
+        super().__init__([sys.executable, '-m', 'jointed_motion_ros.node', '--ros-args', *args],
+                         tmp_path, env)
 
 
 @pytest.fixture
@@ -436,7 +401,7 @@ def test_node_killed_while_saving_every_10_ms_leaves_a_loadable_state(tmp_path, 
     path = tmp_path / 'state.yaml'
     rng = random.Random(9)
     for attempt in range(2):
-        node = NodeProcess(tmp_path, f'state_file:={path}', 'state_save_period:=0.01')
+        node = SourceNode(tmp_path, f'state_file:={path}', 'state_save_period:=0.01')
         try:
             node.wait_for('pairing /keypoints')
             if attempt:
@@ -464,7 +429,7 @@ def test_node_killed_while_saving_every_10_ms_leaves_a_loadable_state(tmp_path, 
 def test_node_exits_0_promptly_on_a_signal_and_saves(tmp_path, signum):
     """A generous bound (5 s; the benchmark measures ~0.2 s) so that it cannot flake."""
     path = tmp_path / 'state.yaml'
-    node = NodeProcess(tmp_path, f'state_file:={path}')
+    node = SourceNode(tmp_path, f'state_file:={path}')
     try:
         node.wait_for('pairing /keypoints')
         signalled = time.monotonic()

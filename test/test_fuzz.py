@@ -23,7 +23,8 @@ from poses import random_pose
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
-from rclpy_fixtures import camera_info_msg, CX, CY, depth_msg, F, keypoints_msg, project
+from rclpy_fixtures import (camera_info_msg, CX, CY, depth_msg, F, keypoints_msg, project,
+                            RecordingPublisher)
 from sensor_msgs.msg import CameraInfo
 
 SECOND = 1_000_000_000
@@ -177,19 +178,6 @@ def last_stamp(fuzz) -> int:
 
 # ----------------------------------------------------------------------------- the node
 
-class Outputs:
-    """Stands in for a publisher: keeps what the node publishes."""
-
-    def __init__(self):
-        self.messages = []
-
-    def publish(self, msg):
-        self.messages.append(msg)
-
-    def get_subscription_count(self):
-        return 1
-
-
 @pytest.fixture(scope='module')
 def context():
     """Yield an rclpy context for the module's nodes."""
@@ -212,7 +200,8 @@ def make_node(context, method):
                  # test (test_faults), here every stamp must reach the pipeline
                  Parameter('max_future_stamp', value=0.0)]
     node = JointedMotionNode(context=context, parameter_overrides=overrides)
-    node.outputs = {name: Outputs() for name in ('joints', 'lengths', 'markers', 'diagnostics')}
+    node.outputs = {name: RecordingPublisher(subscribers=1)
+                    for name in ('joints', 'lengths', 'markers', 'diagnostics')}
     node._joints_pub = node.outputs['joints']
     node._lengths_pub = node.outputs['lengths']
     node._markers_pub = node.outputs['markers']
