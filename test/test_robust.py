@@ -224,3 +224,52 @@ def test_options_are_checked(human):
         RobustSolver(skeleton, lag=3)
     with pytest.raises(TypeError):
         RobustSolver(skeleton, no_such_option=1)
+
+
+def _wrong_share(skeleton, joints3d, solved) -> float:
+    """Return the share of clearly out-of-plane part-frames on the wrong side (benchmark rule)."""
+    truth = synthetic.true_reflections(skeleton, joints3d)
+    estimate = synthetic.true_reflections(skeleton, np.where(np.isfinite(solved), solved,
+                                                             joints3d))
+    start = joints3d[:, skeleton.part_start]
+    end = joints3d[:, skeleton.part_end]
+    part = (end - start) / np.linalg.norm(end - start, axis=2, keepdims=True)
+    ray = end / np.linalg.norm(end, axis=2, keepdims=True)
+    clear = np.abs(np.sum(part * ray, axis=2)) >= math.sin(math.radians(20.0))
+    return float(np.mean(estimate[clear] != truth[clear]))
+
+
+def test_exit_test_lets_the_body_choose_the_continuation(human):
+    """After a side-on episode the body decides between crossing and bouncing back."""
+    skeleton, lengths, camera = human
+    joints = synthetic.make_motion(skeleton, lengths, 120, motion='turn', distance=4.0,
+                                   seed=4)
+    shares = []
+    for window in (RobustSolver._pending_time, 0.0):
+        solver = RobustSolver(skeleton)
+        solver._pending_time = window
+        solved = np.array([solver.solve(obs).joints for obs in observations(camera, joints)])
+        shares.append(_wrong_share(skeleton, joints, solved))
+    with_test, without = shares
+    assert with_test < 0.15
+    assert with_test < 0.7 * without
+
+
+def test_open_exit_tests_persist_and_older_states_still_load(human):
+    """The open exit tests are part of the state; a state without them loads with none open."""
+    skeleton, lengths, camera = human
+    joints = synthetic.make_motion(skeleton, lengths, 40, motion='turn', seed=4)
+    solver = RobustSolver(skeleton)
+    for obs in observations(camera, joints):
+        solver.solve(obs)
+    state = yaml.safe_load(yaml.safe_dump(solver.to_state()))
+    assert len(state['tracking']['pending']) == skeleton.num_parts
+    restored = RobustSolver(skeleton)
+    restored.from_state(state)
+    np.testing.assert_allclose(restored._pending, solver._pending)
+    np.testing.assert_allclose(restored._pending_ev, solver._pending_ev)
+    del state['tracking']['pending']
+    older = RobustSolver(skeleton)
+    older.from_state(state)
+    assert np.all(older._pending == 0.0)
+    np.testing.assert_allclose(older._delta, solver._delta)

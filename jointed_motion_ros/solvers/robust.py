@@ -68,7 +68,6 @@ class RobustSolver:
     _first_prior = 0.0
     _exit_cap = 8.0
     _reset_on_exit = True
-    _pending_in_episode = False
 
     def __init__(self, skeleton: Skeleton, ray_noise: float = -1.0,
                  initial_ray_noise: float = 0.002, motion_accel: float = 10.0,
@@ -561,13 +560,7 @@ class RobustSolver:
             # An exit from a side-on episode (or a first sighting) opens a test between the
             # two continuations: the body decides over the next frames (see _choose).
             self._pending = np.maximum(self._pending - dt, 0.0)
-            if self._pending_in_episode:
-                # Through a side-on episode the test stays open too (the sign is held).
-                entered = self._near & (self._pending <= 0.0)
-                opened[entered & ~np.isfinite(opened)] = 0.0
-                self._pending[self._near & ~entered] = self._pending_time
-            else:
-                self._pending[self._near] = 0.0
+            self._pending[self._near] = 0.0  # a new episode closes the test
             new = np.isfinite(opened)
             if hints is not None:
                 new &= hints == 0
@@ -706,6 +699,8 @@ class RobustSolver:
             return 0
         if self._pending_time > 0.0:
             open_parts = np.flatnonzero(self._pending > 0.0)
+            if hints is not None:
+                open_parts = open_parts[hints[open_parts] == 0]
             if open_parts.size:
                 rows = self._single_row[open_parts]
                 self._pending_ev[open_parts] += body[rows] - body[0]
