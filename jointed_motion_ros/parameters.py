@@ -30,13 +30,13 @@ import sys
 from typing import Any, Dict, Iterable, Mapping, Optional, Tuple
 
 from jointed_motion_ros.errors import ParameterError
+from jointed_motion_ros.reference_depth import DEPTH_SOURCES
 import yaml
 
 
 NODE_NAME = 'jointed_motion_node'
 DEFAULT_STATE_FILE = '$ROS_HOME/jointed_motion_ros/state.yaml'
 BUILTIN_SKELETONS = ('h36m17', 'coco17', 'body25')
-DEPTH_SOURCES = ('topic', 'depth_image', 'constant', 'ground_plane')
 
 
 @dataclass(frozen=True)

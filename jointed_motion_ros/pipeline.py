@@ -7,7 +7,7 @@ returned ``FrameResult`` back into messages, so the same inputs in the same orde
 outputs. Bad input never raises out of ``on_*``: it is logged (the 1st, 10th, 100th, ... time)
 and counted in ``counters``.
 
-The frame's known point comes from ``reference_depth_source`` (``depth_source.py`` holds the
+The frame's known point comes from ``reference_depth_source`` (``reference_depth.py`` and ``depth_source.py`` hold the
 numbers): ``topic`` pairs ``on_depth`` values with the keypoints by stamp; ``depth_image``
 pairs ``on_depth_image`` images the same way and reads the depth joints' windows from them
 (scaled through ``on_depth_camera_info`` when the sizes differ); ``constant`` and
@@ -21,12 +21,12 @@ import math
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Tuple
 
-from jointed_motion_ros import depth_source
 from jointed_motion_ros.camera import CameraInfoData, CameraModel
-from jointed_motion_ros.depth_source import DepthImage, GroundPlane
+from jointed_motion_ros.depth_source import DepthImage, map_pixels
 from jointed_motion_ros.errors import CameraError, FrameError, JointedMotionError
-from jointed_motion_ros.errors import ParameterError, StateFileError
+from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.pairing import Pair, StampPairer
+from jointed_motion_ros.reference_depth import DepthContext, k_of, ReferenceDepth
 from jointed_motion_ros.skeleton import load_skeleton, Skeleton
 from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import FrameObservation, FrameSolution
@@ -105,7 +105,6 @@ class _Keypoints:
     confidences: np.ndarray
 
 
-DEPTH_SOURCES = ('topic', 'depth_image', 'constant', 'ground_plane')
 DEPTH_IMAGE_MAX_PENDING = 10
 """Depth images (and keypoint frames) waiting for their partner at most, to bound memory."""
 
@@ -130,8 +129,9 @@ class Pipeline:
             self.camera = CameraModel.from_intrinsics(config.fx, config.fy, config.cx,
                                                       config.cy, projection=config.projection)
             self.camera_source = 'parameters'
-        self.depth_source = config.reference_depth_source
-        self._setup_depth_source(config)
+        self.reference_depth = ReferenceDepth(config, self.skeleton, self._warn_once)
+        self.depth_source = self.reference_depth.source
+        self.depth_image_joints = self.reference_depth.depth_image_joints
         pending = config.max_pending if self.depth_source != 'depth_image' else \
             min(config.max_pending, DEPTH_IMAGE_MAX_PENDING)
         self._pairer: StampPairer[_Keypoints] = StampPairer(
@@ -255,7 +255,7 @@ class Pipeline:
         self._counters['depth_camera_infos_received'] = \
             self._counters.get('depth_camera_infos_received', 0) + 1
         try:
-            depth_source.map_pixels(np.zeros((1, 2)), _k_of(info), _k_of(info))
+            map_pixels(np.zeros((1, 2)), k_of(info), k_of(info))
             if not (info.width > 0 and info.height > 0):
                 raise ValueError('no size')
         except (ValueError, np.linalg.LinAlgError):
@@ -440,7 +440,10 @@ class Pipeline:
             self._drop_reference_missing()
             return None
         try:
-            depth = self._reference_depth(keypoints, present, depth_input)
+            depth = self.reference_depth.depth(
+                keypoints.pixels, keypoints.frame_id, present, depth_input,
+                DepthContext(self.camera, self._camera_info, self._depth_camera_info,
+                             self.solver.lower_bounds, self._last_joints))
             observation = self._observe(keypoints, depth, stamp_ns)
         except FrameError as error:
             self._drop(error.reason, f'frame dropped: {error}')
@@ -481,160 +484,6 @@ class Pipeline:
         return np.all(np.isfinite(keypoints.pixels), axis=1) & \
             np.isfinite(keypoints.confidences) & \
             (keypoints.confidences >= self.config.confidence_threshold)
-
-    # ----------------------------------------------------------------------------- depth
-
-    def _setup_depth_source(self, config: PipelineConfig) -> None:
-        """Check the depth source's settings against the skeleton; ParameterError if unfit."""
-        source = config.reference_depth_source
-        if source not in DEPTH_SOURCES:
-            raise ParameterError(f'unknown reference_depth_source {source!r}; choose one of '
-                                 f'{", ".join(DEPTH_SOURCES)}')
-        skeleton = self.skeleton
-        names = skeleton.joint_names
-        self.depth_image_joints = [skeleton.reference]
-        spec = config.depth_image_joints.strip()
-        if spec == 'auto':
-            for first, second in skeleton.symmetric_parts:
-                if skeleton.part_start[first] == skeleton.part_start[second] == \
-                        skeleton.reference:
-                    self.depth_image_joints += [int(skeleton.part_end[first]),
-                                                int(skeleton.part_end[second])]
-        elif spec:
-            self.depth_image_joints = [self._joint(name.strip(), 'depth_image_joints')
-                                       for name in spec.split(',') if name.strip()]
-        self._ground: Optional[GroundPlane] = None
-        self._contact_joints: List[int] = []
-        if source == 'constant' and not (math.isfinite(config.reference_depth)
-                                         and config.reference_depth > 0.0):
-            raise ParameterError("reference_depth_source 'constant' needs reference_depth > 0 "
-                                 f'(metres), got {config.reference_depth!r}')
-        if source == 'ground_plane':
-            values = (config.ground_camera_height, config.ground_camera_pitch,
-                      config.ground_contact_height)
-            if not all(math.isfinite(v) for v in values) or \
-                    not config.ground_camera_height > config.ground_contact_height >= 0.0:
-                raise ParameterError("reference_depth_source 'ground_plane' needs a finite "
-                                     'ground_camera_height above ground_contact_height >= 0')
-            if config.projection != 'perspective':
-                raise ParameterError("reference_depth_source 'ground_plane' needs projection "
-                                     "'perspective'")
-            self._ground = GroundPlane(config.ground_camera_height, config.ground_camera_pitch,
-                                       config.ground_contact_height)
-            if config.ground_contact_joint:
-                self._contact_joints = [self._joint(config.ground_contact_joint,
-                                                    'ground_contact_joint')]
-            else:
-                self._contact_joints = [i for i, name in enumerate(names)
-                                        if 'ankle' in name.lower()]
-                if not self._contact_joints:
-                    raise ParameterError(f'skeleton {skeleton.name!r} has no joint named like '
-                                         'an ankle: set ground_contact_joint')
-            self._paths = {joint: depth_source.path_to_reference(
-                skeleton.part_start, skeleton.part_end, skeleton.part_of_joint, joint)
-                for joint in self._contact_joints}
-
-    def _joint(self, name: str, parameter: str) -> int:
-        if name not in self.skeleton.joint_names:
-            raise ParameterError(f'{parameter}: skeleton {self.skeleton.name!r} has no joint '
-                                 f'{name!r} (joints: {", ".join(self.skeleton.joint_names)})')
-        return self.skeleton.joint_names.index(name)
-
-    def _reference_depth(self, keypoints: _Keypoints, present: np.ndarray,
-                         depth_input: Any) -> float:
-        """Return the frame's reference depth (m) from the configured source, or FrameError."""
-        source = self.depth_source
-        if source == 'topic':
-            return float(depth_input)
-        if source == 'constant':
-            return float(self.config.reference_depth)
-        if source == 'depth_image':
-            depth = self._depth_from_image(keypoints, present, depth_input)
-        else:
-            depth = self._depth_from_ground(keypoints, present)
-        if not (math.isfinite(depth) and depth > 0.0):
-            raise FrameError('bad_depth', f'the {source} gave a reference depth of {depth!r}')
-        return depth
-
-    def _depth_from_image(self, keypoints: _Keypoints, present: np.ndarray,
-                          image: DepthImage) -> float:
-        config = self.config
-        if image.frame_id and keypoints.frame_id and image.frame_id != keypoints.frame_id:
-            self._warn_once('depth_frame', f'depth image frame {image.frame_id!r} is not the '
-                                           f'keypoints frame {keypoints.frame_id!r}: is it '
-                                           'registered (aligned) to the keypoints camera?')
-        joints = [j for j in self.depth_image_joints if present[j]]
-        if not joints:
-            raise FrameError('depth_window_invalid', 'none of the depth_image_joints is seen')
-        pixels = self._depth_pixels(keypoints.pixels[joints], image)
-        _, directions = self.camera.rays(keypoints.pixels[joints], 1.0)
-        depths, first_error = [], None
-        for joint, (u, v), direction in zip(joints, pixels, directions):
-            try:
-                surface, _ = depth_source.window_depth(image, u, v, config.depth_image_window,
-                                                       config.depth_image_min_valid)
-            except FrameError as error:
-                first_error = first_error or error
-                continue
-            if np.all(np.isfinite(direction)):
-                depths.append(depth_source.surface_to_centre(surface, direction,
-                                                             config.depth_image_offset))
-        if not depths:
-            raise first_error or FrameError('depth_window_invalid', 'no valid depth')
-        return depth_source.combine_depths(depths)
-
-    def _depth_pixels(self, pixels: np.ndarray, image: DepthImage) -> np.ndarray:
-        """Keypoint pixels in the depth image: the same, or scaled through the two K."""
-        info, depth_info = self._camera_info, self._depth_camera_info
-        size = (image.width, image.height)
-        if info is not None and size == (info.width, info.height):
-            return pixels
-        if depth_info is not None and size == (depth_info.width, depth_info.height):
-            if info is not None:
-                k_from = _k_of(info, self.config.keypoints_rectified)
-            else:
-                c = self.config
-                k_from = (c.fx, 0.0, c.cx, 0.0, c.fy, c.cy, 0.0, 0.0, 1.0)
-            return depth_source.map_pixels(pixels, k_from,
-                                           _k_of(depth_info, self.config.keypoints_rectified))
-        if info is None:
-            self._warn_once('depth_size', f'depth image {size[0]}x{size[1]}: no camera_info '
-                                          'gives the keypoints image size, so the depth image '
-                                          'is taken to be registered pixel for pixel')
-            return pixels
-        raise FrameError('depth_image_size',
-                         f'depth image is {size[0]}x{size[1]} but the keypoints camera_info '
-                         f'is {info.width}x{info.height}, and no depth_camera_info of '
-                         f'{size[0]}x{size[1]} has arrived to scale between them')
-
-    def _depth_from_ground(self, keypoints: _Keypoints, present: np.ndarray) -> float:
-        """
-        Return the reference depth from the floor: the nearest of the candidates' chains.
-
-        Every candidate (each ankle) is at or above the floor, so where its ray meets the floor
-        is as far as it can be, and the reference depth climbed from there is as far as the
-        reference can be; the candidate that really stands gives the nearest one.
-        """
-        pixels = np.where(present[:, None], keypoints.pixels, np.nan)
-        origins, directions = self.camera.rays(pixels, 1.0)
-        depths, first_error = [], None
-        for contact in self._contact_joints:
-            try:
-                if not (present[contact] and np.all(np.isfinite(directions[contact]))):
-                    raise FrameError('ground_no_contact', 'no contact joint (' + ', '.join(
-                        self.skeleton.joint_names[j] for j in self._contact_joints) +
-                        ') seen in this frame')
-                point = self._ground.intersect(origins[contact], directions[contact])
-                lengths = self.solver.lower_bounds if self.config.ground_use_lengths else \
-                    np.zeros(self.skeleton.num_parts)
-                depths.append(depth_source.chain_depth(
-                    point, self._paths[contact], origins, directions, lengths,
-                    self._last_joints))
-            except FrameError as error:
-                first_error = first_error or error
-        if not depths:
-            raise first_error
-        return min(depths)
 
     def _warn_once(self, key: str, message: str) -> None:
         if key not in self._warned:
@@ -678,14 +527,6 @@ def part_orientations(skeleton: Skeleton, solution: FrameSolution) -> np.ndarray
     quaternions /= np.linalg.norm(quaternions, axis=1, keepdims=True)
     orientations[skeleton.part_end[usable]] = quaternions
     return orientations
-
-
-def _k_of(info: CameraInfoData, rectified: bool = False) -> tuple:
-    """Return the 3x3 pixel matrix (row-major) of a CameraInfo: K, or P's left part."""
-    if rectified and any(info.p):
-        p = info.p
-        return (p[0], p[1], p[2], p[4], p[5], p[6], p[8], p[9], p[10])
-    return tuple(info.k)
 
 
 def _state_is_sane(solution: FrameSolution) -> bool:
