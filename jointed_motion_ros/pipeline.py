@@ -7,8 +7,8 @@ returned ``FrameResult`` back into messages, so the same inputs in the same orde
 outputs. Bad input never raises out of ``on_*``: it is logged (the 1st, 10th, 100th, ... time)
 and counted in ``counters``.
 
-The frame's known point comes from ``reference_depth_source`` (``reference_depth.py`` and ``depth_source.py`` hold the
-numbers): ``topic`` pairs ``on_depth`` values with the keypoints by stamp; ``depth_image``
+The frame's known point comes from ``reference_depth_source`` (``reference_depth.py`` holds
+the choices, ``depth_source.py`` the numbers): ``topic`` pairs ``on_depth`` values with the keypoints by stamp; ``depth_image``
 pairs ``on_depth_image`` images the same way and reads the depth joints' windows from them
 (scaled through ``on_depth_camera_info`` when the sizes differ); ``constant`` and
 ``ground_plane`` solve each keypoints frame as it arrives. Only the reference depth differs:
