@@ -10,10 +10,11 @@ and counted in ``counters``.
 The frame's known point comes from ``reference_depth_source`` (``reference_depth.py`` holds
 the choices, ``depth_source.py`` the numbers): ``topic`` pairs ``on_depth`` values with the
 keypoints by stamp; ``depth_image`` pairs ``on_depth_image`` images the same way and reads
-the depth joints' windows from them (scaled through ``on_depth_camera_info`` when the sizes differ); ``constant`` and
-``ground_plane`` solve each keypoints frame as it arrives. Only the reference depth differs:
-the solver, its state and the results are the same for every source, and each result carries
-the depth it was solved with (``FrameResult.reference_depth``).
+the depth joints' windows from them (scaled through ``on_depth_camera_info`` when the sizes
+differ); ``constant`` and ``ground_plane`` solve each keypoints frame as it arrives. Only the
+reference depth differs: the solver, its state and the results are the same for every
+source, and each result carries the depth it was solved with
+(``FrameResult.reference_depth``).
 """
 
 from dataclasses import dataclass, field
