@@ -62,3 +62,32 @@ jointed_motion_node:
     publish_markers: true
     # Joint sphere diameter (m) in skeleton_markers; bones are drawn half as wide.
     marker_scale: 0.04
+    robust:
+      # Keypoint noise as an angle (px / focal length); -1 = estimate online, 0 = exact.
+      ray_noise: -1.0
+      # Keypoint noise angle assumed until the online estimate has data.
+      initial_ray_noise: 0.002
+      # Keypoint filter acceleration (m/s^2): smaller smooths more but lags fast motion.
+      motion_accel: 10.0
+      # Filter acceleration (m/s^2) of each part's depth offset (its reflection track).
+      offset_accel: 40.0
+      # Seconds of evidence weighed before a part switches to its mirror-image track.
+      branch_memory: 1.0
+      # Evidence margin a mirror-image track needs to be adopted.
+      branch_threshold: 2.0
+      # Use human joint limits (models with human joint names) to choose reflections.
+      joint_limits: true
+      # Pool the evidence of the skeleton's symmetric part pairs (equal lengths).
+      symmetry: true
+      # Weak prior on human body proportions (free overall size) for human models.
+      length_prior: true
+      # Filter the keypoints (causal Kalman) before placing the joints.
+      smoothing: true
+      # Frames a missing joint is predicted so that the parts below it are still placed.
+      max_coast: 15
+      # Seconds without frames after which tracking restarts (lengths are kept).
+      max_gap: 0.5
+      # Share of frames assumed to be gross detector errors in the length likelihood.
+      outlier_rate: 0.02
+      # Smoothing lag (frames): 0 = causal, solved on arrival (the only lag implemented).
+      lag: 0

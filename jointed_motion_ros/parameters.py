@@ -197,6 +197,62 @@ PARAMETERS: list = [
         'marker_scale', 0.04, float,
         'Joint sphere diameter (m) in skeleton_markers; bones are drawn half as wide.',
         range=(0.001, 1.0)),
+    ParameterSpec(
+        'robust.ray_noise', -1.0, float,
+        'Keypoint noise as an angle (px / focal length); -1 = estimate online, 0 = exact.',
+        range=(-1.0, 1.0), read_only=True, solver_option=True, for_method='robust'),
+    ParameterSpec(
+        'robust.initial_ray_noise', 0.002, float,
+        'Keypoint noise angle assumed until the online estimate has data.',
+        range=(1e-6, 1.0), read_only=True, solver_option=True, for_method='robust'),
+    ParameterSpec(
+        'robust.motion_accel', 10.0, float,
+        'Keypoint filter acceleration (m/s^2): smaller smooths more but lags fast motion.',
+        range=(0.01, 1000.0), read_only=True, solver_option=True, for_method='robust'),
+    ParameterSpec(
+        'robust.offset_accel', 40.0, float,
+        "Filter acceleration (m/s^2) of each part's depth offset (its reflection track).",
+        range=(0.01, 1000.0), read_only=True, solver_option=True, for_method='robust'),
+    ParameterSpec(
+        'robust.branch_memory', 1.0, float,
+        'Seconds of evidence weighed before a part switches to its mirror-image track.',
+        range=(0.01, 60.0), read_only=True, solver_option=True, for_method='robust'),
+    ParameterSpec(
+        'robust.branch_threshold', 2.0, float,
+        'Evidence margin a mirror-image track needs to be adopted.',
+        range=(0.0, 100.0), read_only=True, solver_option=True, for_method='robust'),
+    ParameterSpec(
+        'robust.joint_limits', True, bool,
+        'Use human joint limits (models with human joint names) to choose reflections.',
+        read_only=True, solver_option=True, for_method='robust'),
+    ParameterSpec(
+        'robust.symmetry', True, bool,
+        "Pool the evidence of the skeleton's symmetric part pairs (equal lengths).",
+        read_only=True, solver_option=True, for_method='robust'),
+    ParameterSpec(
+        'robust.length_prior', True, bool,
+        'Weak prior on human body proportions (free overall size) for human models.',
+        read_only=True, solver_option=True, for_method='robust'),
+    ParameterSpec(
+        'robust.smoothing', True, bool,
+        'Filter the keypoints (causal Kalman) before placing the joints.',
+        read_only=True, solver_option=True, for_method='robust'),
+    ParameterSpec(
+        'robust.max_coast', 15, int,
+        'Frames a missing joint is predicted so that the parts below it are still placed.',
+        range=(0, 1000), read_only=True, solver_option=True, for_method='robust'),
+    ParameterSpec(
+        'robust.max_gap', 0.5, float,
+        'Seconds without frames after which tracking restarts (lengths are kept).',
+        range=(0.01, 3600.0), read_only=True, solver_option=True, for_method='robust'),
+    ParameterSpec(
+        'robust.outlier_rate', 0.02, float,
+        'Share of frames assumed to be gross detector errors in the length likelihood.',
+        range=(0.0, 0.5), read_only=True, solver_option=True, for_method='robust'),
+    ParameterSpec(
+        'robust.lag', 0, int,
+        'Smoothing lag (frames): 0 = causal, solved on arrival (the only lag implemented).',
+        range=(0, 0), read_only=True, solver_option=True, for_method='robust'),
 ]
 """Every parameter of the node and the replay, in the order params.yaml lists them."""
 
@@ -385,9 +441,15 @@ def render_params_yaml(specs: Iterable[ParameterSpec] = ()) -> str:
         f'{NODE_NAME}:',
         '  ros__parameters:',
     ]
+    group = ''
     for spec in (list(specs) or PARAMETERS):
-        lines.append(f'    # {spec.description}')
-        lines.append(f'    {spec.name}: {_yaml_scalar(spec.default)}')
+        prefix, _, name = spec.name.rpartition('.')
+        if prefix != group:  # dotted names nest, as ROS parameter files write them
+            group = prefix
+            lines.append(f'    {prefix}:')
+        indent = '      ' if prefix else '    '
+        lines.append(f'{indent}# {spec.description}')
+        lines.append(f'{indent}{name}: {_yaml_scalar(spec.default)}')
     return '\n'.join(lines) + '\n'
 
 

@@ -60,8 +60,10 @@ def test_params_yaml_lists_exactly_the_table():
 def test_params_yaml_has_a_comment_per_parameter():
     lines = PARAMS_YAML.read_text(encoding='utf-8').splitlines()
     for spec in parameters.PARAMETERS:
-        index = next(i for i, line in enumerate(lines)
-                     if line.strip().startswith(spec.name + ':'))
+        prefix, _, name = spec.name.rpartition('.')  # dotted names are nested in the file
+        start = lines.index(f'    {prefix}:') if prefix else 0
+        index = next(i for i, line in enumerate(lines) if i > start and
+                     line.strip().startswith(name + ':'))
         assert lines[index - 1].strip().startswith('#'), spec.name
     assert all(len(line) <= 99 for line in lines)
 
@@ -168,7 +170,10 @@ def test_config_from_values_defaults(monkeypatch, tmp_path):
     assert config.state_file == str(tmp_path / 'jointed_motion_ros' / 'state.yaml')
     assert all(math.isnan(v) for v in (config.fx, config.fy, config.cx, config.cy))
     assert config.max_pending == 100
-    assert config.solver_options == {}
+    from jointed_motion_ros.solvers.robust import RobustSolver
+    from jointed_motion_ros.skeleton import load_skeleton
+    RobustSolver(load_skeleton('h36m17'), **config.solver_options)  # every option it takes
+    assert config.solver_options['lag'] == 0 and config.solver_options['ray_noise'] == -1.0
 
 
 def test_config_from_values_maps_everything():
@@ -192,6 +197,7 @@ def test_solver_options_go_to_their_method(monkeypatch):
                                       solver_option=True)
     monkeypatch.setattr(parameters, 'PARAMETERS', parameters.PARAMETERS + [option, common])
     robust = parameters.config_from_values({'state_file': '', 'robust.test_gain': 3.0})
-    assert robust.solver_options == {'test_gain': 3.0, 'test_flag': True}
+    assert robust.solver_options['test_gain'] == 3.0 and robust.solver_options['test_flag']
+    assert robust.solver_options['lag'] == 0  # the shipped robust options go along
     seed = parameters.config_from_values({'state_file': '', 'method': 'seed'})
     assert seed.solver_options == {'test_flag': True}
