@@ -308,7 +308,8 @@ class CameraModel:
         _check_intrinsics(k, 'K')
         if not np.any(r):
             r = np.eye(3)       # all-zero R: uncalibrated driver, no rectification
-        if not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
+        if np.any(np.abs(r) > 1.0 + 1e-6) or \
+                not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
             raise CameraError(f'camera_info R is not a rotation matrix: {r.tolist()}')
         if keypoints_rectified:
             if not np.any(p):
