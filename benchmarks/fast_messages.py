@@ -1,92 +1,30 @@
 """
-Prototype: the node's output messages serialised straight from numpy (for conversions.py).
+Prototype, now in the package: the node's output messages serialised straight from numpy.
 
 ``joints_3d`` and ``part_lengths`` are fixed-layout messages, so their CDR bytes can be built
 from the numpy arrays with one ``tobytes()`` instead of 17 ``Pose`` objects assigned field by
 field; rclpy publishes ``bytes`` as they are (``Publisher.publish`` -> ``publish_raw``), and
 the replay can hand the same bytes to the rosbags writer instead of ``serialize_cdr``.
 ``check()`` proves rclpy deserialises the bytes to the very messages ``conversions`` builds
-today; ``compare()`` times the three ways (field by field, reused message
-objects, raw bytes). Run: ``PYTHONPATH=. .venv/bin/python benchmarks/fast_messages.py``.
+today (``test/test_conversions.py`` does it for the package's
+``conversions.joints_to_pose_array_cdr``, ``lengths_to_multiarray_cdr`` and
+``keypoints_from_cdr``, which this script now uses); ``compare()`` times the three ways
+(field by field, reused message objects, raw bytes).
+Run: ``PYTHONPATH=. .venv/bin/python benchmarks/fast_messages.py``.
 """
 
-import struct
 import sys
 import time
 
+from jointed_motion_ros import conversions
 import numpy as np
 
-_ENCAPSULATION = b'\x00\x01\x00\x00'  # CDR, little endian
 _NS = 1_000_000_000
 
-
-def _pad(buffer: bytearray, alignment: int) -> None:
-    """Pad ``buffer`` (encapsulation included) to ``alignment`` bytes of the CDR payload."""
-    buffer.extend(b'\x00' * (-(len(buffer) - 4) % alignment))
-
-
-def _header(buffer: bytearray, stamp_ns: int, frame_id: str) -> None:
-    sec, nanosec = divmod(int(stamp_ns), _NS)
-    name = frame_id.encode('utf-8') + b'\x00'
-    buffer.extend(struct.pack('<iII', sec, nanosec, len(name)))
-    buffer.extend(name)
-
-
-def pose_array_cdr(stamp_ns: int, frame_id: str, joints: np.ndarray,
-                   orientations: np.ndarray) -> bytes:
-    """Return the CDR bytes of a joints_3d PoseArray: pose i = joint i, orientation i."""
-    joints = np.asarray(joints, dtype='<f8').reshape(-1, 3)
-    orientations = np.asarray(orientations, dtype='<f8').reshape(-1, 4)
-    if len(joints) != len(orientations):
-        raise ValueError(f'{len(joints)} joints but {len(orientations)} orientations')
-    buffer = bytearray(_ENCAPSULATION)
-    _header(buffer, stamp_ns, frame_id)
-    _pad(buffer, 4)
-    buffer.extend(struct.pack('<I', len(joints)))
-    if len(joints):
-        _pad(buffer, 8)
-        buffer.extend(np.hstack([joints, orientations]).tobytes())
-    return bytes(buffer)
-
-
-def multiarray_cdr(lengths: np.ndarray) -> bytes:
-    """Return the CDR bytes of a part_lengths Float64MultiArray (one dim labelled 'parts')."""
-    data = np.asarray(lengths, dtype='<f8').reshape(-1)
-    count = int(data.size)
-    label = b'parts\x00'
-    buffer = bytearray(_ENCAPSULATION)
-    buffer.extend(struct.pack('<II', 1, len(label)))
-    buffer.extend(label)
-    _pad(buffer, 4)
-    buffer.extend(struct.pack('<IIII', count, count, 0, count))
-    if count:
-        _pad(buffer, 8)
-        buffer.extend(data.tobytes())
-    return bytes(buffer)
-
-
-def keypoints_from_cdr(raw: bytes) -> tuple:
-    """
-    Read a keypoints PoseArray from its CDR bytes (a raw subscription), without messages.
-
-    Return ``(stamp_ns, frame_id, pixels (J, 2), confidences (J,))`` as
-    ``conversions.pose_array_to_keypoints`` does. Raises ValueError on truncated bytes.
-    """
-    if len(raw) < 20 or raw[:2] != b'\x00\x01':
-        raise ValueError('not a little-endian CDR message')
-    sec, nanosec, size = struct.unpack_from('<iII', raw, 4)
-    end = 16 + size
-    if size < 1 or end > len(raw):
-        raise ValueError('truncated frame_id')
-    frame_id = raw[16:end - 1].decode('utf-8')
-    offset = end + (-(end - 4) % 4)
-    (count,) = struct.unpack_from('<I', raw, offset)
-    offset += 4
-    if count:
-        offset += -(offset - 4) % 8
-    values = np.frombuffer(raw, dtype='<f8', count=7 * count, offset=offset).reshape(count, 7)
-    return (sec * _NS + nanosec, frame_id, values[:, :2].astype(float),
-            values[:, 2].astype(float))
+# The fast paths now live in the package; the old prototype names are kept for the scripts.
+pose_array_cdr = conversions.joints_to_pose_array_cdr
+multiarray_cdr = conversions.lengths_to_multiarray_cdr
+keypoints_from_cdr = conversions.keypoints_from_cdr
 
 
 def check() -> None:
@@ -96,7 +34,6 @@ def check() -> None:
     (Not a byte comparison: rclpy leaves CDR padding bytes uninitialised.)
     """
     from geometry_msgs.msg import PoseArray
-    from jointed_motion_ros import conversions
     from rclpy.serialization import deserialize_message, serialize_message
     from std_msgs.msg import Float64MultiArray
     types = conversions.rclpy_message_types()
@@ -160,7 +97,6 @@ class ReusedPoseArray:
 def compare(frames: int = 3000) -> dict:
     """Return microseconds per 17-joint message: three ways to write, two to read."""
     from geometry_msgs.msg import PoseArray
-    from jointed_motion_ros import conversions
     from rclpy.serialization import deserialize_message, serialize_message
     types = conversions.rclpy_message_types()
     rng = np.random.default_rng(1)

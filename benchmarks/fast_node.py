@@ -2,13 +2,14 @@
 Prototype: the live node with raw (CDR) keypoints in and joints_3d / part_lengths out.
 
 ``JointedMotionNode`` unchanged but for the two message conversions that dominate its
-profile: the keypoints subscription is raw and read with ``fast_messages.keypoints_from_cdr``
+profile: the keypoints subscription is raw and read with ``conversions.keypoints_from_cdr``
 (no 17 Pose objects), and the outputs are published as bytes from
-``fast_messages.pose_array_cdr`` / ``multiarray_cdr``. ``throughput.py --prototype`` measures
-it beside the node and the relay, to show what moving these into ``conversions.py`` and
-``node.py`` would give. Same parameters and command line as ``jointed_motion_node``;
-``--events-executor`` (before ``--ros-args``) spins with rclpy's experimental EventsExecutor
-instead of the default SingleThreadedExecutor.
+``conversions.joints_to_pose_array_cdr`` / ``lengths_to_multiarray_cdr``.
+``throughput.py --prototype`` measures it beside the node and the relay, to show what
+moving these into ``node.py`` would give (``conversions.py`` has them now). Same parameters
+and command line as ``jointed_motion_node``; ``--events-executor`` (before ``--ros-args``)
+spins with rclpy's experimental EventsExecutor instead of the default
+SingleThreadedExecutor.
 """
 
 import sys
@@ -16,14 +17,13 @@ from typing import Any, List
 
 from geometry_msgs.msg import PoseArray
 from jointed_motion_ros import visuals
+from jointed_motion_ros.conversions import joints_to_pose_array_cdr as pose_array_cdr
+from jointed_motion_ros.conversions import keypoints_from_cdr
+from jointed_motion_ros.conversions import lengths_to_multiarray_cdr as multiarray_cdr
 from jointed_motion_ros.node import JointedMotionNode
 from jointed_motion_ros.pipeline import FrameResult
 import rclpy
 from rclpy.executors import ExternalShutdownException
-
-sys.path.insert(0, __file__.rsplit('/', 1)[0])
-
-from fast_messages import keypoints_from_cdr, multiarray_cdr, pose_array_cdr  # noqa: E402, I100
 
 
 class FastNode(JointedMotionNode):

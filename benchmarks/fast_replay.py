@@ -2,11 +2,12 @@
 Prototype: the replay's inner loop with raw CDR in and out (for replay.py).
 
 The same Pipeline fed in the same bag order as ``jointed_motion_replay``, but keypoints are read
-from their CDR bytes (``fast_messages.keypoints_from_cdr``), depths with one ``struct`` read, a
+from their CDR bytes (``conversions.keypoints_from_cdr``), depths with one ``struct`` read, a
 camera_info only deserialised when its bytes after the header change, and the outputs written
-as CDR bytes built from numpy (``pose_array_cdr``, ``multiarray_cdr``) instead of rosbags
-dataclasses and ``serialize_cdr``. ``main`` checks the output equals the replay's on a bag and
-prints frames/s of both.
+as CDR bytes built from numpy (``conversions.joints_to_pose_array_cdr``,
+``lengths_to_multiarray_cdr``; ``jointed_motion_replay`` now reads keypoints and writes its
+outputs this way too). ``main`` checks the output equals the replay's on a bag and prints
+frames/s of both.
 
 Run: ``PYTHONPATH=. .venv/bin/python benchmarks/fast_replay.py [FRAMES]``.
 """
@@ -17,11 +18,12 @@ import sys
 import tempfile
 import time
 
+from jointed_motion_ros.conversions import joints_to_pose_array_cdr as pose_array_cdr
+from jointed_motion_ros.conversions import keypoints_from_cdr
+from jointed_motion_ros.conversions import lengths_to_multiarray_cdr as multiarray_cdr
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from fast_messages import keypoints_from_cdr, multiarray_cdr, pose_array_cdr  # noqa: E402, I100
 
 
 def _after_header(raw: bytes) -> int:

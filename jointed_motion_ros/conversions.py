@@ -7,9 +7,17 @@ build with; :func:`rclpy_message_types` and :func:`rosbags_message_types` make o
 flavour. rclpy messages are filled by attribute assignment (measured faster than keyword
 construction: about 50 us against 80 us for a 17-joint PoseArray); rosbags dataclasses need
 every field at construction, so they are built with keywords.
+
+The fixed-layout messages also have byte-level fast paths (measured in
+``benchmarks/fast_messages.py``): :func:`joints_to_pose_array_cdr` and
+:func:`lengths_to_multiarray_cdr` return the CDR bytes (little endian) of the messages
+:func:`joints_to_pose_array` and :func:`lengths_to_multiarray` build, straight from numpy;
+:func:`keypoints_from_cdr` reads a keypoints PoseArray from its CDR bytes as
+:func:`pose_array_to_keypoints` reads the message.
 """
 
 from dataclasses import dataclass
+import struct
 from typing import Any, Sequence, TYPE_CHECKING
 
 import numpy as np
@@ -276,3 +284,87 @@ def depth_image_message(types: MessageTypes, stamp_ns: int, frame_id: str, encod
     msg.step = int(step)
     msg.data = raw.tobytes()
     return msg
+
+
+# --- CDR bytes (fast paths) ------------------------------------------------------------------
+
+CDR_LE = b'\x00\x01\x00\x00'
+"""The encapsulation header of a little-endian (plain) CDR message."""
+
+_HEADER = struct.Struct('<iII')  # stamp.sec, stamp.nanosec, frame_id length (with its NUL)
+_COUNT = struct.Struct('<I')
+_MULTIARRAY_HEAD = CDR_LE + struct.pack('<II', 1, 6) + b'parts\x00\x00\x00'  # 1 dim, label
+
+
+def _cdr_header(stamp_ns: int, frame_id: str) -> bytearray:
+    """Return encapsulation + std_msgs/Header, padded to 4 (the next field is a uint32)."""
+    sec, nanosec = ns_to_stamp_fields(stamp_ns)
+    name = frame_id.encode('utf-8') + b'\x00'
+    buffer = bytearray(CDR_LE)
+    buffer += _HEADER.pack(sec, nanosec, len(name))
+    buffer += name
+    buffer += b'\x00' * (-len(name) % 4)  # the payload is 4-aligned before the name
+    return buffer
+
+
+def joints_to_pose_array_cdr(stamp_ns: int, frame_id: str, joints: np.ndarray,
+                             orientations: np.ndarray) -> bytes:
+    """
+    Return the CDR bytes of the PoseArray :func:`joints_to_pose_array` builds.
+
+    Little-endian CDR with the encapsulation header, as rclpy ``publish(bytes)`` and the
+    rosbags writer take it; padding bytes are zero. NaN joints stay NaN.
+    """
+    joints = np.asarray(joints, dtype='<f8').reshape(-1, 3)
+    orientations = np.asarray(orientations, dtype='<f8').reshape(-1, 4)
+    if len(joints) != len(orientations):
+        raise ValueError(f'{len(joints)} joints but {len(orientations)} orientations')
+    buffer = _cdr_header(stamp_ns, frame_id)
+    buffer += _COUNT.pack(len(joints))
+    if len(joints):
+        buffer += b'\x00' * (-(len(buffer) - 4) % 8)
+        buffer += np.hstack([joints, orientations]).tobytes()
+    return bytes(buffer)
+
+
+def lengths_to_multiarray_cdr(lengths: np.ndarray) -> bytes:
+    """Return the CDR bytes of the Float64MultiArray :func:`lengths_to_multiarray` builds."""
+    data = np.asarray(lengths, dtype='<f8').reshape(-1)
+    count = int(data.size)
+    # dim[0].size, dim[0].stride, layout.data_offset, len(data): the payload is 32 bytes here
+    buffer = _MULTIARRAY_HEAD + struct.pack('<IIII', count, count, 0, count)
+    if count:
+        buffer += data.tobytes()  # already 8-aligned (payload offset 32)
+    return buffer
+
+
+def keypoints_from_cdr(raw: bytes) -> tuple[int, str, np.ndarray, np.ndarray]:
+    """
+    Read a keypoints PoseArray from its CDR bytes, as :func:`pose_array_to_keypoints`.
+
+    Returns ``(stamp_ns, frame_id, pixels (J, 2), confidences (J,))``. Only little-endian CDR
+    laid out exactly as rclpy and rosbags write it is read; anything else (big endian,
+    truncated, trailing bytes, a frame_id without its NUL or not UTF-8) raises ValueError, so
+    a caller can fall back to a full deserialisation, which reads or refuses it.
+    """
+    raw = bytes(raw)
+    size = len(raw)
+    if size < 20 or raw[:4] != CDR_LE:
+        raise ValueError('not a little-endian CDR message')
+    sec, nanosec, name_size = _HEADER.unpack_from(raw, 4)
+    end = 16 + name_size
+    if name_size < 1 or end + 4 > size or raw[end - 1] != 0:
+        raise ValueError('bad header.frame_id')
+    frame_id = raw[16:end - 1].decode('utf-8')
+    offset = end + (-end % 4)
+    if offset + 4 > size:
+        raise ValueError('truncated PoseArray')
+    (count,) = _COUNT.unpack_from(raw, offset)
+    offset += 4
+    if count:
+        offset += -(offset - 4) % 8
+    if offset + 56 * count != size:
+        raise ValueError('PoseArray size mismatch')
+    values = np.frombuffer(raw, dtype='<f8', count=7 * count, offset=offset).reshape(count, 7)
+    return (sec * NS_PER_SEC + nanosec, frame_id,
+            values[:, :2].astype(np.float64), values[:, 2].astype(np.float64))

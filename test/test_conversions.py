@@ -131,3 +131,118 @@ def test_input_builders_round_trip_through_the_readers_in_both_flavours():
         assert (stamp, frame_id) == (7_000_000_001, 'cam')
         np.testing.assert_array_equal(read_pixels, pixels)
         np.testing.assert_array_equal(read_confidences, confidences)
+
+
+# --- CDR bytes fast paths ---------------------------------------------------------------------
+
+def _pose_fields(msg):
+    values = [(p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y,
+               p.orientation.z, p.orientation.w) for p in msg.poses]
+    return (int(msg.header.stamp.sec), int(msg.header.stamp.nanosec), msg.header.frame_id,
+            np.array(values, dtype=np.float64).reshape(-1, 7))
+
+
+def _assert_same_pose_array(got, expected):
+    assert _pose_fields(got)[:3] == _pose_fields(expected)[:3]
+    np.testing.assert_array_equal(_pose_fields(got)[3], _pose_fields(expected)[3])
+
+
+CDR_CASES = [(count, frame_id, stamp_ns)
+             for count in (0, 1, 2, 17, 25)
+             for frame_id in ('', 'a', 'ab', 'abc', 'cam', 'camera_optical_frame', 'kamera_ü')
+             for stamp_ns in (0, 1, 1_234_567_890_123, 5 * conversions.NS_PER_SEC - 1,
+                              1_797_173_000_123_456_789, -1)]
+
+
+def _joints(count, seed=0):
+    rng = np.random.default_rng(seed + count)
+    joints = rng.normal(size=(count, 3))
+    orientations = rng.normal(size=(count, 4))
+    if count > 2:
+        joints[1] = np.nan
+        orientations[2, 1] = np.nan
+    return joints, orientations
+
+
+@pytest.mark.parametrize('count, frame_id, stamp_ns', CDR_CASES)
+def test_joints_cdr_bytes_deserialise_to_the_builders_message(count, frame_id, stamp_ns):
+    from geometry_msgs.msg import PoseArray
+    from rclpy.serialization import deserialize_message
+    joints, orientations = _joints(count)
+    raw = conversions.joints_to_pose_array_cdr(stamp_ns, frame_id, joints, orientations)
+    assert isinstance(raw, bytes)
+    expected = conversions.joints_to_pose_array(conversions.rclpy_message_types(), stamp_ns,
+                                                frame_id, joints, orientations)
+    assert len(raw) == len(serialize_message(expected))
+    _assert_same_pose_array(deserialize_message(raw, PoseArray), expected)
+    # rosbags: reads the same, and writes the very same bytes (its padding is zero too)
+    bag_msg = conversions.joints_to_pose_array(conversions.rosbags_message_types(TYPESTORE),
+                                               stamp_ns, frame_id, joints, orientations)
+    _assert_same_pose_array(TYPESTORE.deserialize_cdr(raw, 'geometry_msgs/msg/PoseArray'),
+                            bag_msg)
+    assert raw == bytes(TYPESTORE.serialize_cdr(bag_msg, 'geometry_msgs/msg/PoseArray'))
+
+
+@pytest.mark.parametrize('count', [0, 1, 2, 5, 16, 24])
+def test_lengths_cdr_bytes_deserialise_to_the_builders_message(count):
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Float64MultiArray
+    lengths = np.random.default_rng(count).uniform(size=count)
+    if count > 1:
+        lengths[1] = np.nan
+    raw = conversions.lengths_to_multiarray_cdr(lengths)
+    assert isinstance(raw, bytes)
+    expected = conversions.lengths_to_multiarray(conversions.rclpy_message_types(), lengths)
+    assert len(raw) == len(serialize_message(expected))
+    for back in (deserialize_message(raw, Float64MultiArray),
+                 TYPESTORE.deserialize_cdr(raw, 'std_msgs/msg/Float64MultiArray')):
+        assert [(d.label, d.size, d.stride) for d in back.layout.dim] == \
+            [(d.label, d.size, d.stride) for d in expected.layout.dim] == \
+            [('parts', count, count)]
+        assert back.layout.data_offset == 0
+        np.testing.assert_array_equal(np.asarray(back.data, dtype=np.float64).reshape(-1),
+                                      np.asarray(expected.data, dtype=np.float64).reshape(-1))
+    bag_msg = conversions.lengths_to_multiarray(conversions.rosbags_message_types(TYPESTORE),
+                                                lengths)
+    assert raw == bytes(TYPESTORE.serialize_cdr(bag_msg, 'std_msgs/msg/Float64MultiArray'))
+
+
+def test_joints_cdr_needs_one_orientation_each():
+    with pytest.raises(ValueError, match='3 joints but 2 orientations'):
+        conversions.joints_to_pose_array_cdr(0, '', JOINTS, ORIENTATIONS[:2])
+
+
+@pytest.mark.parametrize('count, frame_id, stamp_ns', CDR_CASES)
+def test_keypoints_from_cdr_reads_as_pose_array_to_keypoints(count, frame_id, stamp_ns):
+    joints, _ = _joints(count, seed=7)
+    confidences = np.linspace(0.0, 1.0, count)
+    if count > 3:
+        confidences[3] = np.nan
+    for _, types in flavours():
+        msg = conversions.keypoints_to_pose_array(types, stamp_ns, frame_id, joints[:, :2],
+                                                  confidences)
+        raw = (bytes(TYPESTORE.serialize_cdr(msg, 'geometry_msgs/msg/PoseArray'))
+               if types.rosbags else serialize_message(msg))
+        got = conversions.keypoints_from_cdr(raw)
+        expected = conversions.pose_array_to_keypoints(msg)
+        assert got[:2] == expected[:2]
+        assert type(got[0]) is int and type(got[1]) is str
+        for a, b in zip(got[2:], expected[2:]):
+            assert a.dtype == b.dtype and a.shape == b.shape and a.flags.writeable
+            np.testing.assert_array_equal(a, b)
+
+
+def test_keypoints_from_cdr_refuses_what_it_cannot_read_exactly():
+    raw = serialize_message(conversions.keypoints_to_pose_array(
+        conversions.rclpy_message_types(), 5, 'cam', JOINTS[:, :2], JOINTS[:, 2]))
+    big_endian = bytes(TYPESTORE.serialize_cdr(
+        TYPESTORE.deserialize_cdr(raw, 'geometry_msgs/msg/PoseArray'),
+        'geometry_msgs/msg/PoseArray', little_endian=False))
+    no_nul = bytearray(raw)
+    no_nul[16 + 3] = ord('x')  # 'cam\0' -> 'camx'
+    not_utf8 = bytearray(raw)
+    not_utf8[16] = 0xff
+    for bad in (b'', raw[:19], raw[:-1], raw[:-8], raw + b'\0', big_endian, bytes(no_nul),
+                bytes(not_utf8), b'\x00\x01\x00\x00' + b'\xff' * 40):
+        with pytest.raises(ValueError):
+            conversions.keypoints_from_cdr(bad)
