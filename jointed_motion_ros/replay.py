@@ -10,8 +10,9 @@ Usage::
         [--node-name jointed_motion_node] [-q | -v]
 
 The replay is a thin shell: it reads the bag with rosbags, turns each message into numbers with
-``conversions``, feeds the one :class:`~jointed_motion_ros.pipeline.Pipeline` (the node's code
-path) and writes every solved frame back with the ``conversions`` builders.
+``conversions`` (keypoints straight from their CDR bytes), feeds the one
+:class:`~jointed_motion_ros.pipeline.Pipeline` (the node's code path) and writes every solved
+frame back as the CDR bytes of the ``conversions`` builders' messages, built from numpy.
 
 Depth sources
     The parameter ``reference_depth_source`` picks the topics read, as it picks the node's
@@ -73,9 +74,9 @@ import time
 from typing import Any, Callable, Dict, List, Optional, Sequence, TextIO
 
 from jointed_motion_ros.conversions import (camera_info_to_data, image_to_depth_fields,
-                                            joints_to_pose_array, lengths_to_multiarray,
-                                            point_stamped_to_depth, pose_array_to_keypoints,
-                                            rosbags_message_types)
+                                            joints_to_pose_array_cdr, keypoints_from_cdr,
+                                            lengths_to_multiarray_cdr, point_stamped_to_depth,
+                                            pose_array_to_keypoints)
 from jointed_motion_ros.errors import BagError, JointedMotionError, ParameterError
 from jointed_motion_ros.parameters import NODE_NAME
 import numpy as np
@@ -427,7 +428,6 @@ def replay(input_bag: str, output_bag: str, values: Dict[str, Any],
                                     config.reference_depth_source)
         storage = output_storage or input_storage(source)
         typestore = get_typestore(Stores.ROS2_JAZZY)
-        types = rosbags_message_types(typestore)
         pipeline = Pipeline(config, log=_warning_printer(warnings, verbose))
         summary = ReplaySummary(
             input_bag=str(source), output_bag=str(target), output_storage=storage,
@@ -439,7 +439,7 @@ def replay(input_bag: str, output_bag: str, values: Dict[str, Any],
         writer = _AtomicBagWriter(target, storage, provenance)
         try:
             try:
-                _run(reader, roles, typestore, types, pipeline, writer, summary, source,
+                _run(reader, roles, typestore, pipeline, writer, summary, source,
                      _Progress(progress, sum(c.msgcount for c in reader.connections
                                              if c.id in roles)))
             finally:
@@ -467,7 +467,7 @@ def replay(input_bag: str, output_bag: str, values: Dict[str, Any],
     return summary
 
 
-def _run(reader: Any, roles: Dict[int, str], typestore: Any, types: Any, pipeline: Any,
+def _run(reader: Any, roles: Dict[int, str], typestore: Any, pipeline: Any,
          writer: _AtomicBagWriter, summary: ReplaySummary, source: Path,
          progress: _Progress) -> None:
     """Feed the messages in bag order to the pipeline; write the solved frames."""
@@ -475,7 +475,6 @@ def _run(reader: Any, roles: Dict[int, str], typestore: Any, types: Any, pipelin
     out_joints = writer.writer.add_connection(JOINTS_TOPIC, JOINTS_TYPE, typestore=typestore)
     out_lengths = writer.writer.add_connection(LENGTHS_TOPIC, LENGTHS_TYPE, typestore=typestore)
     deserialize = typestore.deserialize_cdr
-    serialize = typestore.serialize_cdr
     read = {'keypoints': 0, 'camera_info': 0}
     if pipeline.depth_source == 'topic':
         read['depth'] = 0
@@ -493,15 +492,18 @@ def _run(reader: Any, roles: Dict[int, str], typestore: Any, types: Any, pipelin
                 break
             conn, bag_time, raw = item
             role = roles[conn.id]
-            msg = deserialize(raw, conn.msgtype)
             if role == 'keypoints':
-                stamp, frame_id, pixels, confidences = pose_array_to_keypoints(msg)
+                try:  # the CDR bytes as rclpy and rosbags write them, read without a message
+                    stamp, frame_id, pixels, confidences = keypoints_from_cdr(raw)
+                except ValueError:  # anything else: deserialised (read or refused) as before
+                    stamp, frame_id, pixels, confidences = pose_array_to_keypoints(
+                        deserialize(raw, conn.msgtype))
             elif role == 'depth':
-                stamp, depth = point_stamped_to_depth(msg)
+                stamp, depth = point_stamped_to_depth(deserialize(raw, conn.msgtype))
             elif role == 'depth_image':
-                stamp, frame_id, fields = image_to_depth_fields(msg)
+                stamp, frame_id, fields = image_to_depth_fields(deserialize(raw, conn.msgtype))
             else:
-                info = camera_info_to_data(msg)
+                info = camera_info_to_data(deserialize(raw, conn.msgtype))
         except Exception as error:  # noqa: B902 (corrupt data raises many kinds)
             where = f' on {conn.topic}' if conn is not None else ''
             raise ReplayError(EXIT_INPUT, f'input bag {source} is corrupt or truncated after '
@@ -522,14 +524,14 @@ def _run(reader: Any, roles: Dict[int, str], typestore: Any, types: Any, pipelin
             pipeline.on_camera_info(info)
             results = []
         for result in results:
-            joints = joints_to_pose_array(types, result.stamp_ns, result.frame_id,
-                                          result.joints, result.orientations)
-            part_lengths = lengths_to_multiarray(types, result.lengths)
+            # CDR bytes straight from numpy: the bytes serialize_cdr makes of the conversions
+            # builders' messages (test_conversions checks it)
+            joints = joints_to_pose_array_cdr(result.stamp_ns, result.frame_id,
+                                              result.joints, result.orientations)
+            part_lengths = lengths_to_multiarray_cdr(result.lengths)
             try:
-                writer.writer.write(out_joints, result.stamp_ns,
-                                    serialize(joints, JOINTS_TYPE))
-                writer.writer.write(out_lengths, result.stamp_ns,
-                                    serialize(part_lengths, LENGTHS_TYPE))
+                writer.writer.write(out_joints, result.stamp_ns, joints)
+                writer.writer.write(out_lengths, result.stamp_ns, part_lengths)
             except Exception as error:  # noqa: B902 (rosbags/apsw/OS errors)
                 raise ReplayError(EXIT_OUTPUT, f'cannot write output bag {writer.output}: '
                                                f'{_first_line(error)}') from None
