@@ -33,6 +33,7 @@ from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.synthetic import default_camera, HUMAN_LENGTHS_H36M, make_motion
 from jointed_motion_ros.synthetic import observe
 import numpy as np
+from report import write_between_markers
 
 PERIOD_NS = 33_333_333
 F, WIDTH, HEIGHT = 1100.0, 1280, 720
@@ -223,15 +224,8 @@ def table(rows: List[Dict[str, object]]) -> str:
 
 
 def write_table(path: Path, text: str) -> None:
-    """Put ``text`` between the soak markers of ``path`` (appending them if absent)."""
-    document = path.read_text() if path.exists() else ''
-    block = f'{MARK_BEGIN}\n{text}\n{MARK_END}'
-    if MARK_BEGIN in document and MARK_END in document:
-        head, rest = document.split(MARK_BEGIN, 1)
-        document = head + block + rest.split(MARK_END, 1)[1]
-    else:
-        document = document + ('\n' if document else '') + block + '\n'
-    path.write_text(document)
+    """Put ``text`` between this script's markers in ``path`` (appending them if absent)."""
+    write_between_markers(path, text, MARK_BEGIN, MARK_END)
 
 
 def main() -> int:
