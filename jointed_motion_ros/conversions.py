@@ -338,6 +338,18 @@ def lengths_to_multiarray_cdr(lengths: np.ndarray) -> bytes:
     return buffer
 
 
+def _read_cdr_header(raw: bytes, what: str) -> tuple[int, str, int]:
+    """Return ``(stamp_ns, frame_id, offset after the header)`` of little-endian CDR bytes."""
+    size = len(raw)
+    if size < 20 or raw[:4] != CDR_LE:
+        raise ValueError('not a little-endian CDR message')
+    sec, nanosec, name_size = _HEADER.unpack_from(raw, 4)
+    end = 16 + name_size
+    if name_size < 1 or end + 4 > size or raw[end - 1] != 0:
+        raise ValueError(f'bad {what} header.frame_id')
+    return sec * NS_PER_SEC + nanosec, raw[16:end - 1].decode('utf-8'), end
+
+
 def keypoints_from_cdr(raw: bytes) -> tuple[int, str, np.ndarray, np.ndarray]:
     """
     Read a keypoints PoseArray from its CDR bytes, as :func:`pose_array_to_keypoints`.
@@ -348,23 +360,34 @@ def keypoints_from_cdr(raw: bytes) -> tuple[int, str, np.ndarray, np.ndarray]:
     a caller can fall back to a full deserialisation, which reads or refuses it.
     """
     raw = bytes(raw)
-    size = len(raw)
-    if size < 20 or raw[:4] != CDR_LE:
-        raise ValueError('not a little-endian CDR message')
-    sec, nanosec, name_size = _HEADER.unpack_from(raw, 4)
-    end = 16 + name_size
-    if name_size < 1 or end + 4 > size or raw[end - 1] != 0:
-        raise ValueError('bad header.frame_id')
-    frame_id = raw[16:end - 1].decode('utf-8')
+    stamp_ns, frame_id, end = _read_cdr_header(raw, 'PoseArray')
     offset = end + (-end % 4)
-    if offset + 4 > size:
+    if offset + 4 > len(raw):
         raise ValueError('truncated PoseArray')
     (count,) = _COUNT.unpack_from(raw, offset)
     offset += 4
     if count:
         offset += -(offset - 4) % 8
-    if offset + 56 * count != size:
+    if offset + 56 * count != len(raw):
         raise ValueError('PoseArray size mismatch')
     values = np.frombuffer(raw, dtype='<f8', count=7 * count, offset=offset).reshape(count, 7)
-    return (sec * NS_PER_SEC + nanosec, frame_id,
+    return (stamp_ns, frame_id,
             values[:, :2].astype(np.float64), values[:, 2].astype(np.float64))
+
+
+_POINT = struct.Struct('<ddd')
+
+
+def depth_from_cdr(raw: bytes) -> tuple[int, float]:
+    """
+    Read a reference-depth PointStamped from its CDR bytes, as :func:`point_stamped_to_depth`.
+
+    Returns ``(stamp_ns, point.z)``; like :func:`keypoints_from_cdr` it raises ValueError for
+    anything not laid out exactly as rclpy and rosbags write it.
+    """
+    raw = bytes(raw)
+    stamp_ns, _, end = _read_cdr_header(raw, 'PointStamped')
+    offset = end + (-(end - 4) % 8)
+    if offset + _POINT.size != len(raw):
+        raise ValueError('PointStamped size mismatch')
+    return stamp_ns, _POINT.unpack_from(raw, offset)[2]

@@ -246,3 +246,32 @@ def test_keypoints_from_cdr_refuses_what_it_cannot_read_exactly():
                 bytes(not_utf8), b'\x00\x01\x00\x00' + b'\xff' * 40):
         with pytest.raises(ValueError):
             conversions.keypoints_from_cdr(bad)
+
+
+@pytest.mark.parametrize('frame_id, stamp_ns', sorted({case[1:] for case in CDR_CASES}))
+def test_depth_from_cdr_reads_as_point_stamped_to_depth(frame_id, stamp_ns):
+    for _, types in flavours():
+        for depth in (2.5, 1e-300, -1.0, float('inf'), 0.0):
+            msg = conversions.depth_to_point_stamped(types, stamp_ns, frame_id, depth)
+            raw = (bytes(TYPESTORE.serialize_cdr(msg, 'geometry_msgs/msg/PointStamped'))
+                   if types.rosbags else serialize_message(msg))
+            got = conversions.depth_from_cdr(raw)
+            assert got == conversions.point_stamped_to_depth(msg)
+            assert type(got[0]) is int and type(got[1]) is float
+    nan_msg = conversions.depth_to_point_stamped(conversions.rclpy_message_types(), stamp_ns,
+                                                 frame_id, float('nan'))
+    assert np.isnan(conversions.depth_from_cdr(serialize_message(nan_msg))[1])
+
+
+def test_depth_from_cdr_refuses_what_it_cannot_read_exactly():
+    raw = serialize_message(conversions.depth_to_point_stamped(
+        conversions.rclpy_message_types(), 5, 'cam', 2.0))
+    big_endian = bytes(TYPESTORE.serialize_cdr(
+        TYPESTORE.deserialize_cdr(raw, 'geometry_msgs/msg/PointStamped'),
+        'geometry_msgs/msg/PointStamped', little_endian=False))
+    no_nul = bytearray(raw)
+    no_nul[16 + 3] = ord('x')
+    for bad in (b'', raw[:19], raw[:-1], raw[:-8], raw + b'\0', big_endian, bytes(no_nul),
+                b'\x00\x01\x00\x00' + b'\xff' * 40):
+        with pytest.raises(ValueError):
+            conversions.depth_from_cdr(bad)
