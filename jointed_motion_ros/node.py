@@ -42,6 +42,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.qos_overriding_options import InvalidQosOverridesError, QoSOverridingOptions
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
 
@@ -118,14 +119,16 @@ class JointedMotionNode(Node):
         self._diagnostics_pub = self._publisher(visuals.DiagnosticArray, '/diagnostics')
 
         self._inputs = {'keypoints': 0, 'camera_info': 0}
+        # keypoints and reference_depth arrive as CDR bytes (raw subscriptions), read straight
+        # into numpy: rclpy would build 17 Pose objects first, costing more than the solve
         self._keypoints_sub = self._subscription(PoseArray, 'keypoints', SENSOR_QOS,
-                                                 self._on_keypoints)
+                                                 self._on_keypoints, raw=True)
         self._depth_sub = self._depth_camera_info_sub = None
         source = config.reference_depth_source
         if source == 'topic':
             self._inputs['reference_depth'] = 0
             self._depth_sub = self._subscription(PointStamped, 'reference_depth', SENSOR_QOS,
-                                                 self._on_depth)
+                                                 self._on_depth, raw=True)
         elif source == 'depth_image':
             self._inputs.update(depth_image=0, depth_camera_info=0)
             self._depth_sub = self._subscription(Image, 'depth_image', SENSOR_QOS,
@@ -166,11 +169,11 @@ class JointedMotionNode(Node):
             raise ParameterError(f'QoS override for {topic} refused: {error}') from None
 
     def _subscription(self, msg_type: Any, topic: str, qos: tuple,
-                      callback: Callable[[Any], None]):
+                      callback: Callable[[Any], None], raw: bool = False):
         try:
             return self.create_subscription(
                 msg_type, topic, self._guard(callback), _profile(qos),
-                qos_overriding_options=QoSOverridingOptions.with_default_policies())
+                qos_overriding_options=QoSOverridingOptions.with_default_policies(), raw=raw)
         except (InvalidQosOverridesError, RuntimeError, InvalidParameterTypeException) as error:
             raise ParameterError(f'QoS override for {topic} refused: {error}') from None
 
@@ -289,9 +292,10 @@ class JointedMotionNode(Node):
 
     # ------------------------------------------------------------------------- inputs
 
-    def _on_keypoints(self, msg: Any) -> None:
+    def _on_keypoints(self, raw: bytes) -> None:
         self._inputs['keypoints'] += 1
-        stamp_ns, frame_id, pixels, confidences = conversions.pose_array_to_keypoints(msg)
+        stamp_ns, frame_id, pixels, confidences = _read_raw(
+            raw, conversions.keypoints_from_cdr, PoseArray, conversions.pose_array_to_keypoints)
         self._last_input_ns = stamp_ns
         if not frame_id and not self._empty_frame_warned:
             self._empty_frame_warned = True
@@ -300,9 +304,10 @@ class JointedMotionNode(Node):
         self._publish(self.pipeline.on_keypoints(stamp_ns, frame_id, pixels, confidences,
                                                  self._now_ns()))
 
-    def _on_depth(self, msg: Any) -> None:
+    def _on_depth(self, raw: bytes) -> None:
         self._inputs['reference_depth'] += 1
-        stamp_ns, depth = conversions.point_stamped_to_depth(msg)
+        stamp_ns, depth = _read_raw(raw, conversions.depth_from_cdr, PointStamped,
+                                    conversions.point_stamped_to_depth)
         self._last_input_ns = stamp_ns
         self._publish(self.pipeline.on_depth(stamp_ns, depth, self._now_ns()))
 
@@ -343,11 +348,11 @@ class JointedMotionNode(Node):
         for result in results:
             self._last_result = result
             self._last_frame_id = result.frame_id
-            self._joints_pub.publish(conversions.joints_to_pose_array(
-                self._types, result.stamp_ns, result.frame_id, result.joints,
-                result.orientations))
-            self._lengths_pub.publish(conversions.lengths_to_multiarray(self._types,
-                                                                        result.lengths))
+            # CDR bytes from numpy, published as they are (rclpy publish_raw): the bytes
+            # rclpy would serialise from conversions.joints_to_pose_array (test_conversions)
+            self._joints_pub.publish(conversions.joints_to_pose_array_cdr(
+                result.stamp_ns, result.frame_id, result.joints, result.orientations))
+            self._lengths_pub.publish(conversions.lengths_to_multiarray_cdr(result.lengths))
             if self._publish_markers and self._markers_pub.get_subscription_count() > 0:
                 self._markers_pub.publish(visuals.skeleton_markers(
                     result.stamp_ns, result.frame_id, result.joints, self._part_start,
@@ -403,6 +408,15 @@ class JointedMotionNode(Node):
             return False
         self._closed = True
         return self.pipeline.save_state()
+
+
+def _read_raw(raw: bytes, read_cdr: Callable[[bytes], Any], msg_type: Any,
+              read_message: Callable[[Any], Any]) -> Any:
+    """Read CDR bytes with the fast reader; anything it cannot read exactly, via rclpy."""
+    try:
+        return read_cdr(raw)
+    except ValueError:  # e.g. big-endian CDR: rclpy reads it (or raises for garbage)
+        return read_message(deserialize_message(raw, msg_type))
 
 
 def main(args: Optional[List[str]] = None) -> int:

@@ -106,6 +106,10 @@ class _Keypoints:
     confidences: np.ndarray
 
 
+STAMP_MIN_NS = -(2 ** 31) * 1_000_000_000
+STAMP_MAX_NS = (2 ** 31 - 1) * 1_000_000_000 + 999_999_999
+"""The stamps a builtin_interfaces/Time (int32 sec, nanosec < 1e9) holds; others are dropped."""
+
 DEPTH_IMAGE_MAX_PENDING = 10
 """Depth images (and keypoint frames) waiting for their partner at most, to bound memory."""
 
@@ -375,6 +379,12 @@ class Pipeline:
         looped bag): pairing and tracking reset and both are solved; if not, the held message
         was a lone stale one and goes on to be dropped (and counted) by pairing.
         """
+        if not STAMP_MIN_NS <= stamp_ns <= STAMP_MAX_NS:
+            self._drop(f'bad_{stream}_stamp',
+                       f'{stream} stamped {stamp_ns} ns dropped: outside what a '
+                       'builtin_interfaces/Time can hold, so no output could carry it '
+                       '(nanosec >= 1e9?)')
+            return []
         if now_ns and self._future_ns and stamp_ns > now_ns + self._future_ns:
             self._drop('future_stamp', f'{stream} stamped {(stamp_ns - now_ns) / 1e9:.3f} s '
                                        'ahead of the clock dropped (check the clocks, or set '

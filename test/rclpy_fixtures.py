@@ -24,6 +24,7 @@ from rcl_interfaces.msg import Log
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Float64MultiArray
@@ -92,6 +93,17 @@ def keypoints_msg(stamp_ns: int, pixels: np.ndarray, confidences: Optional[Seque
 def depth_msg(stamp_ns: int, depth: float, frame_id: str = 'camera_optical_frame'):
     """Return the reference_depth PointStamped (point.z = depth)."""
     return depth_to_point_stamped(RCLPY_TYPES, stamp_ns, frame_id, depth)
+
+
+def keypoints_raw(stamp_ns: int, pixels: np.ndarray, confidences: Optional[Sequence] = None,
+                  frame_id: str = 'camera_optical_frame') -> bytes:
+    """Return the CDR bytes of :func:`keypoints_msg`, as the node's raw subscription gets them."""
+    return serialize_message(keypoints_msg(stamp_ns, pixels, confidences, frame_id))
+
+
+def depth_raw(stamp_ns: int, depth: float, frame_id: str = 'camera_optical_frame') -> bytes:
+    """Return the CDR bytes of :func:`depth_msg`, as the node's raw subscription gets them."""
+    return serialize_message(depth_msg(stamp_ns, depth, frame_id))
 
 
 def camera_info_msg(frame_id: str = 'camera_optical_frame') -> CameraInfo:
@@ -236,15 +248,31 @@ class Peer:
 
 
 class RecordingPublisher:
-    """Stands in for a publisher: keeps what the node publishes."""
+    """Stands in for a publisher: keeps what the node publishes, as message objects."""
 
-    def __init__(self, subscribers: int = 0) -> None:
-        """Report ``subscribers`` as the subscription count (markers publish only if > 0)."""
+    def __init__(self, msg_type: Any = None, subscribers: int = 0) -> None:
+        """
+        Record messages of ``msg_type``; report ``subscribers`` as the subscription count.
+
+        Like an rclpy publisher it takes a message of its type or CDR bytes (which it
+        deserialises, so that a test sees what a subscriber would); markers publish only if
+        ``subscribers`` > 0.
+        """
         self.messages: List[Any] = []
+        self.msg_type = msg_type
         self._subscribers = subscribers
 
+    @classmethod
+    def replacing(cls, publisher: Any, subscribers: int = 0) -> 'RecordingPublisher':
+        """Return a recorder for the message type of a real ``publisher``."""
+        return cls(publisher.msg_type, subscribers)
+
     def publish(self, msg: Any) -> None:
-        """Keep ``msg``."""
+        """Keep ``msg`` (deserialised if it is bytes); TypeError for another type, as rclpy."""
+        if isinstance(msg, bytes) and self.msg_type is not None:
+            msg = deserialize_message(msg, self.msg_type)
+        elif self.msg_type is not None and not isinstance(msg, self.msg_type):
+            raise TypeError(f'Expected {self.msg_type}, got {type(msg)}')
         self.messages.append(msg)
 
     def get_subscription_count(self) -> int:

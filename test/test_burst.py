@@ -16,8 +16,9 @@ from poses import random_pose
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
-from rclpy_fixtures import (CX, CY, depth_msg, diagnostic_values, F, keypoints_msg, project,
-                            RecordingPublisher)
+from rclpy.serialization import serialize_message
+from rclpy_fixtures import (CX, CY, depth_raw, diagnostic_values, F, keypoints_msg,
+                            keypoints_raw, project, RecordingPublisher)
 
 SECOND = 1_000_000_000
 MS = 1_000_000
@@ -143,9 +144,8 @@ def node():
                  Parameter('cy', value=CY), Parameter('max_pending_frames', value=BOUND),
                  Parameter('diagnostics_period', value=0.0)]
     instance = JointedMotionNode(context=context, parameter_overrides=overrides)
-    instance._joints_pub = RecordingPublisher()
-    instance._lengths_pub = RecordingPublisher()
-    instance._diagnostics_pub = RecordingPublisher()
+    for name in ('_joints_pub', '_lengths_pub', '_diagnostics_pub'):
+        setattr(instance, name, RecordingPublisher.replacing(getattr(instance, name)))
     try:
         yield instance
     finally:
@@ -159,7 +159,7 @@ def test_node_burst_drops_show_in_diagnostics(node):
     for i in range(BURST):
         stamp = divmod(start + i * PERIOD, SECOND)
         message.header.stamp.sec, message.header.stamp.nanosec = stamp
-        node._on_keypoints(message)
+        node._on_keypoints(serialize_message(message))
     pending = node.pipeline._pairer.pending
     assert pending == (BOUND, 0)
     node.publish_diagnostics()
@@ -168,9 +168,9 @@ def test_node_burst_drops_show_in_diagnostics(node):
     assert int(values['keypoints_received']) == BURST
     assert values['level'] == b'\x01'  # WARN: inputs dropped in the last period
     # Late depth for the newest frame, then depths out of order.
-    node._on_depth(depth_msg(start + (BURST - 1) * PERIOD, DEPTH))
+    node._on_depth(depth_raw(start + (BURST - 1) * PERIOD, DEPTH))
     for i in range(10):
-        node._on_depth(depth_msg(start + (BURST - 20 + i) * PERIOD, DEPTH))
+        node._on_depth(depth_raw(start + (BURST - 20 + i) * PERIOD, DEPTH))
     node.publish_diagnostics()
     values = diagnostic_values(node._diagnostics_pub.messages[-1])
     assert int(values['frames_solved']) == 1
@@ -180,8 +180,8 @@ def test_node_burst_drops_show_in_diagnostics(node):
     assert len(node._joints_pub.messages) == 1
     # A quiet period after the burst: OK again, and the stream goes on.
     after = start + BURST * PERIOD
-    node._on_depth(depth_msg(after, DEPTH))
-    node._on_keypoints(keypoints_msg(after, PIXELS))
+    node._on_depth(depth_raw(after, DEPTH))
+    node._on_keypoints(keypoints_raw(after, PIXELS))
     node.publish_diagnostics()
     node.publish_diagnostics()
     assert diagnostic_values(node._diagnostics_pub.messages[-1])['level'] == b'\x00'

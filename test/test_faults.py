@@ -33,7 +33,7 @@ from poses import random_pose
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
-from rclpy_fixtures import (CX, CY, depth_msg, F, keypoints_msg, NodeProcess, Peer, project,
+from rclpy_fixtures import (CX, CY, depth_raw, F, keypoints_raw, NodeProcess, Peer, project,
                             RecordingPublisher)
 import yaml
 
@@ -229,18 +229,19 @@ class Node:
         self.node = RecordingNode(
             context=context,
             parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-        self.joints = RecordingPublisher()
+        self.joints = RecordingPublisher.replacing(self.node._joints_pub)
         self.node._joints_pub = self.joints
-        self.node._lengths_pub = RecordingPublisher()
-        self.node._diagnostics_pub = self.diagnostics = RecordingPublisher()
+        self.node._lengths_pub = RecordingPublisher.replacing(self.node._lengths_pub)
+        self.node._diagnostics_pub = self.diagnostics = \
+            RecordingPublisher.replacing(self.node._diagnostics_pub)
         self.pipeline = self.node.pipeline
         self.logs = self.node.__dict__.setdefault('recorded', [])
 
     def solve(self, stamp_ns: int, joints=SIDE_ON) -> bool:
         """Feed one exact frame; return whether it was solved and published."""
         before = len(self.joints.messages)
-        self.node._on_depth(depth_msg(stamp_ns, float(joints[SKELETON.reference, 2])))
-        self.node._on_keypoints(keypoints_msg(stamp_ns, project(joints)))
+        self.node._on_depth(depth_raw(stamp_ns, float(joints[SKELETON.reference, 2])))
+        self.node._on_keypoints(keypoints_raw(stamp_ns, project(joints)))
         return len(self.joints.messages) == before + 1
 
     def warnings(self, text: str) -> list:
@@ -489,6 +490,22 @@ def test_a_frame_stamped_far_in_the_future_is_dropped_and_counted(context):
         assert node.pipeline.counters.get('dropped_future_stamp') == 2  # keypoints and depth
         assert node.solve(now + 33 * MS)  # the stream goes on as if nothing happened
         assert node.pipeline.counters['time_jumps_back'] == 0
+    finally:
+        node.close()
+
+
+def test_a_stamp_no_builtin_time_can_hold_is_dropped_and_counted(context):
+    """nanosec >= 1e9 in the last int32 second: no output could carry it, so it is dropped."""
+    node = Node(context, state_file='', max_future_stamp=0.0)
+    try:
+        top = (2 ** 31 - 1) * SECOND
+        assert node.solve(top - SECOND)
+        raw = bytearray(keypoints_raw(top, project(SIDE_ON)))
+        raw[8:12] = (4_000_000_000).to_bytes(4, 'little')  # header.stamp.nanosec
+        node.node._on_keypoints(bytes(raw))
+        assert node.pipeline.counters.get('dropped_bad_keypoints_stamp') == 1
+        assert node.node._callback_errors == 0
+        assert node.solve(top + 999_999_999)  # the last stamp there is still fine
     finally:
         node.close()
 

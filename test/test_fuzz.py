@@ -13,7 +13,7 @@ from geometry_msgs.msg import PointStamped, Pose, PoseArray
 from hypothesis import given, HealthCheck, settings, strategies as st
 from jointed_motion_ros.camera import CameraInfoData, CameraModel
 from jointed_motion_ros.node import JointedMotionNode
-from jointed_motion_ros.pipeline import Pipeline, PipelineConfig
+from jointed_motion_ros.pipeline import Pipeline, PipelineConfig, STAMP_MAX_NS, STAMP_MIN_NS
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import FrameObservation, ray_sphere
@@ -23,7 +23,8 @@ from poses import random_pose
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
-from rclpy_fixtures import (camera_info_msg, CX, CY, depth_msg, F, keypoints_msg, project,
+from rclpy.serialization import serialize_message
+from rclpy_fixtures import (camera_info_msg, CX, CY, depth_raw, F, keypoints_raw, project,
                             RecordingPublisher)
 from sensor_msgs.msg import CameraInfo
 
@@ -170,10 +171,16 @@ def assert_sane_state(solver) -> None:
         assert all(math.isfinite(v) and v >= 0.0 for v in state[name]), (name, state[name])
 
 
-def last_stamp(fuzz) -> int:
-    """Return the latest stamp in the events (or the base time)."""
-    stamps = [stamp_ns(e[1], e[2]) for e in fuzz if e[0] != 'camera_info']
-    return max(stamps + [BASE_SEC * SECOND])
+def good_frame_stamp(stamps) -> int:
+    """
+    Return a stamp for a good frame after ``stamps``: 2 s after the latest one taken.
+
+    Stamps a builtin_interfaces/Time cannot hold (nanosec >= 1e9 past the last second) are
+    dropped (``bad_keypoints_stamp``, ``bad_depth_stamp``), so they do not count; the good
+    frame stays within the range.
+    """
+    taken = [stamp for stamp in stamps if STAMP_MIN_NS <= stamp <= STAMP_MAX_NS]
+    return min(max(taken + [BASE_SEC * SECOND]) + 2 * SECOND, STAMP_MAX_NS)
 
 
 # ----------------------------------------------------------------------------- the node
@@ -200,12 +207,11 @@ def make_node(context, method):
                  # test (test_faults), here every stamp must reach the pipeline
                  Parameter('max_future_stamp', value=0.0)]
     node = JointedMotionNode(context=context, parameter_overrides=overrides)
-    node.outputs = {name: RecordingPublisher(subscribers=1)
-                    for name in ('joints', 'lengths', 'markers', 'diagnostics')}
-    node._joints_pub = node.outputs['joints']
-    node._lengths_pub = node.outputs['lengths']
-    node._markers_pub = node.outputs['markers']
-    node._diagnostics_pub = node.outputs['diagnostics']
+    node.outputs = {}
+    for name in ('joints', 'lengths', 'markers', 'diagnostics'):
+        attribute = f'_{name}_pub'
+        node.outputs[name] = RecordingPublisher.replacing(getattr(node, attribute), 1)
+        setattr(node, attribute, node.outputs[name])
     return node
 
 
@@ -213,8 +219,8 @@ def solve_good_frame(node, at_ns: int) -> None:
     """Feed a good camera_info and frame at ``at_ns``: it must be solved and published."""
     node._on_camera_info(camera_info_msg())
     before = len(node.outputs['joints'].messages)
-    node._on_depth(depth_msg(at_ns, float(GOOD_POSE[SKELETON.reference, 2])))
-    node._on_keypoints(keypoints_msg(at_ns, project(GOOD_POSE)))
+    node._on_depth(depth_raw(at_ns, float(GOOD_POSE[SKELETON.reference, 2])))
+    node._on_keypoints(keypoints_raw(at_ns, project(GOOD_POSE)))
     published = node.outputs['joints'].messages[before:]
     assert len(published) == 1, node.pipeline.counters
     msg = published[0]
@@ -230,9 +236,9 @@ def run_node_fuzz(context, method, fuzz):
     try:
         for event in fuzz:
             if event[0] == 'keypoints':
-                node._on_keypoints(pose_array(*event[1:]))
+                node._on_keypoints(serialize_message(pose_array(*event[1:])))
             elif event[0] == 'depth':
-                node._on_depth(point_stamped(*event[1:]))
+                node._on_depth(serialize_message(point_stamped(*event[1:])))
             else:
                 node._on_camera_info(camera_info(event[1]))
             assert_sane_state(node.pipeline.solver)
@@ -240,7 +246,8 @@ def run_node_fuzz(context, method, fuzz):
         assert node._callback_errors == 0, 'an exception reached the callback guard'
         for msg in node.outputs['joints'].messages:
             assert len(msg.poses) == SKELETON.num_joints
-        solve_good_frame(node, last_stamp(fuzz) + 2 * SECOND)
+        solve_good_frame(node, good_frame_stamp(
+            [stamp_ns(e[1], e[2]) for e in fuzz if e[0] != 'camera_info']))
         assert_sane_state(node.pipeline.solver)
         assert node._callback_errors == 0
     finally:
@@ -315,7 +322,7 @@ def run_pipeline_fuzz(method, projection, fuzz):
                           k=tuple(good_k), r=(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
                           p=(F, 0.0, CX, 0.0, 0.0, F, CY, 0.0, 0.0, 0.0, 1.0, 0.0))
     pipeline.on_camera_info(good)
-    at = max([e[1] for e in fuzz if e[0] != 'camera_info'] + [BASE_SEC * SECOND]) + 2 * SECOND
+    at = good_frame_stamp([e[1] for e in fuzz if e[0] != 'camera_info'])
     depth = float(GOOD_POSE[SKELETON.reference, 2])
     camera = CameraModel.from_camera_info(good, projection=projection)
     pixels = camera.project(GOOD_POSE, reference_depth=depth)
@@ -326,8 +333,8 @@ def run_pipeline_fuzz(method, projection, fuzz):
                                GOOD_POSE[SKELETON.reference], rtol=1e-9)
     assert_sane_state(pipeline.solver)
     keypoint_drops = ('wrong_joint_count', 'out_of_order', 'repeated_stamp', 'future_stamp',
-                      'unpaired_keypoints', 'keypoints_overflow', 'no_camera', 'bad_keypoints',
-                      'reference_missing', 'solver_error')
+                      'bad_keypoints_stamp', 'unpaired_keypoints', 'keypoints_overflow',
+                      'no_camera', 'bad_keypoints', 'reference_missing', 'solver_error')
     counters = pipeline.counters
     accounted = counters['frames_solved'] + pipeline._pairer.pending[0] + sum(
         counters.get('dropped_' + reason, 0) for reason in keypoint_drops)
