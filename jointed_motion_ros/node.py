@@ -91,6 +91,7 @@ class JointedMotionNode(Node):
         super().__init__(node_name, **kwargs)
         self._specs = specs_by_name()
         self._callback_errors = 0
+        self._undecodable = 0
         self._closed = False
         self._declared = False  # cross-parameter checks start once every one is declared
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -292,10 +293,36 @@ class JointedMotionNode(Node):
 
     # ------------------------------------------------------------------------- inputs
 
+    def _read(self, raw: bytes, read_cdr: Callable[[bytes], Any], msg_type: Any,
+              read_message: Callable[[Any], Any]) -> Any:
+        """
+        Read CDR bytes with the fast reader, else with rclpy; None (counted) if neither can.
+
+        The fast reader takes the layout rclpy and rosbags write; anything else (big-endian
+        CDR, say) goes through rclpy's deserialisation, and bytes that are no message of the
+        type at all are dropped as ``undecodable_messages``.
+        """
+        try:
+            return read_cdr(raw)
+        except ValueError:
+            pass
+        try:
+            return read_message(deserialize_message(raw, msg_type))
+        except RuntimeError as error:  # rclpy's RMWError: no such message in these bytes
+            self._undecodable += 1
+            self.get_logger().warning(
+                f'undecodable {msg_type.__name__} dropped ({error}) '
+                f'[{self._undecodable} undecodable messages so far]',
+                throttle_duration_sec=LOG_THROTTLE_S)
+            return None
+
     def _on_keypoints(self, raw: bytes) -> None:
         self._inputs['keypoints'] += 1
-        stamp_ns, frame_id, pixels, confidences = _read_raw(
-            raw, conversions.keypoints_from_cdr, PoseArray, conversions.pose_array_to_keypoints)
+        keypoints = self._read(raw, conversions.keypoints_from_cdr, PoseArray,
+                               conversions.pose_array_to_keypoints)
+        if keypoints is None:
+            return
+        stamp_ns, frame_id, pixels, confidences = keypoints
         self._last_input_ns = stamp_ns
         if not frame_id and not self._empty_frame_warned:
             self._empty_frame_warned = True
@@ -306,8 +333,11 @@ class JointedMotionNode(Node):
 
     def _on_depth(self, raw: bytes) -> None:
         self._inputs['reference_depth'] += 1
-        stamp_ns, depth = _read_raw(raw, conversions.depth_from_cdr, PointStamped,
-                                    conversions.point_stamped_to_depth)
+        depth_input = self._read(raw, conversions.depth_from_cdr, PointStamped,
+                                 conversions.point_stamped_to_depth)
+        if depth_input is None:
+            return
+        stamp_ns, depth = depth_input
         self._last_input_ns = stamp_ns
         self._publish(self.pipeline.on_depth(stamp_ns, depth, self._now_ns()))
 
@@ -368,7 +398,8 @@ class JointedMotionNode(Node):
         self._rate_window = (now, dict(self._inputs))
         counters = dict(self.pipeline.counters)
         counters['callback_errors'] = self._callback_errors
-        drops = self.pipeline.frames_dropped + self._callback_errors
+        counters['dropped_undecodable_messages'] = self._undecodable
+        drops = self.pipeline.frames_dropped + self._callback_errors + self._undecodable
         drops_in_period = drops - self._drops_at_diagnostics
         self._drops_at_diagnostics = drops
         solver = self.pipeline.solver
@@ -408,15 +439,6 @@ class JointedMotionNode(Node):
             return False
         self._closed = True
         return self.pipeline.save_state()
-
-
-def _read_raw(raw: bytes, read_cdr: Callable[[bytes], Any], msg_type: Any,
-              read_message: Callable[[Any], Any]) -> Any:
-    """Read CDR bytes with the fast reader; anything it cannot read exactly, via rclpy."""
-    try:
-        return read_cdr(raw)
-    except ValueError:  # e.g. big-endian CDR: rclpy reads it (or raises for garbage)
-        return read_message(deserialize_message(raw, msg_type))
 
 
 def main(args: Optional[List[str]] = None) -> int:

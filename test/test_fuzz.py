@@ -230,6 +230,24 @@ def solve_good_frame(node, at_ns: int) -> None:
                                GOOD_POSE[SKELETON.reference], rtol=1e-9)
 
 
+@settings(FUZZ, max_examples=100)
+@given(raw=st.one_of(st.binary(max_size=300),
+                     st.binary(max_size=300).map(lambda b: b'\x00\x01\x00\x00' + b)))
+def test_node_drops_bytes_that_are_no_message(context, raw):
+    node = make_node(context, 'seed')
+    try:
+        before = node._undecodable
+        node._on_keypoints(raw)
+        node._on_depth(raw)
+        assert node._callback_errors == 0
+        assert node._undecodable - before + node.pipeline.counters['keypoints_received'] + \
+            node.pipeline.counters['depths_received'] == 2
+        assert_sane_state(node.pipeline.solver)
+        solve_good_frame(node, BASE_SEC * SECOND + 10 * SECOND)
+    finally:
+        node.destroy_node()
+
+
 def run_node_fuzz(context, method, fuzz):
     """Feed the events to a fresh node's callbacks; check the invariants."""
     node = make_node(context, method)
