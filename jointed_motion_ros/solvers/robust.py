@@ -154,6 +154,16 @@ class RobustSolver:
                 parent = int(skeleton.parent_part[parent])
             self._ancestors.append(tuple(chain))
         self._move_matrix = self._flip_signs[1:] < 0.0
+        self._flip_neg = (self._flip_signs < 0.0).astype(float)
+        self._start_l = [int(v) for v in self._start]
+        self._end_l = [int(v) for v in self._end]
+        # The tree levels (parts with as many ancestors), each in top-down order.
+        depth = [len(chain) for chain in self._ancestors]
+        self._levels = []
+        for level in range(max(depth, default=-1) + 1):
+            parts = [p for p in self._topdown if depth[p] == level]
+            self._levels.append((parts, [self._start_l[p] for p in parts],
+                                 [self._end_l[p] for p in parts]))
         self._estimator = LengthEstimator(num_parts, outlier_rate=outlier_rate)
         self._bounds = np.zeros(num_parts)
         self._exact_lengths = np.zeros(num_parts)
@@ -416,6 +426,10 @@ class RobustSolver:
         prediction's motion cost (a crossing decided by the body), and over a window it can
         win outright (the whole track was mirrored). Pass 2 updates the depth filters with
         the chosen signs and places the joints with the filtered offsets.
+
+        Pass 1 runs one tree level at a time, every part of the level and every hypothesis
+        in the same array operations; the per-part decisions and pass 2 (one hypothesis) use
+        plain floats.
         """
         skeleton = self.skeleton
         num_parts = skeleton.num_parts
@@ -430,170 +444,241 @@ class RobustSolver:
                 o, d = ray_o[ref], ray_d[ref]
                 reference = o + (obs.reference_depth - o[2]) / d[2] * d
                 break
-        joints = np.full((skeleton.num_joints, 3), np.nan)
         if reference is None:
             self._delta_live[:] = False
-            return joints, distances, raw_distances, start_depth
+            return (np.full((skeleton.num_joints, 3), np.nan), distances, raw_distances,
+                    start_depth)
         lengths = self._lengths
-        sigma_unc = np.nan_to_num(self._uncertainty, nan=0.0)
-        sigma_track = np.nan_to_num(self._uncertainty_stat, nan=0.0) + 0.003 * lengths
-        self._crossed[:] = False
+        length_l = lengths.tolist()
+        sigma_unc = np.nan_to_num(self._uncertainty, nan=0.0).tolist()
+        sigma_track = (np.nan_to_num(self._uncertainty_stat, nan=0.0)
+                       + 0.003 * lengths).tolist()
+        crossed = [False] * num_parts
+        # Predict every live depth filter (plain floats; written back before _choose).
         q = self.offset_accel ** 2 * 0.1
-        fq = np.array([[1.0, dt], [0.0, 1.0]])
-        qd = q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
-        # Predict every live depth filter.
-        live = self._delta_live
-        self._delta[live] = self._delta[live] @ fq.T
-        self._delta_cov[live] = fq @ self._delta_cov[live] @ fq.T + qd
-        predicted = self._delta[:, 0].copy()
-        pred_sign = np.where(predicted > 0.0, 1.0, -1.0)
+        q00, q01, q11 = q * (dt ** 3 / 3.0), q * (dt ** 2 / 2.0), q * dt
+        x0, x1 = self._delta[:, 0].tolist(), self._delta[:, 1].tolist()
+        c00, c01, c10, c11 = self._delta_cov.reshape(-1, 4).T.tolist()
+        live = self._delta_live.tolist()
+        for part in range(num_parts):
+            if live[part]:
+                x0[part] = x0[part] + x1[part] * dt
+                a00 = c00[part] + dt * c10[part]
+                a01 = c01[part] + dt * c11[part]
+                c00[part] = a00 + a01 * dt + q00
+                c01[part] = a01 + q01
+                c10[part] = c10[part] + c11[part] * dt + q01
+                c11[part] = c11[part] + q11
+        predicted = x0
+        pred_sign = [1.0 if value > 0.0 else -1.0 for value in predicted]
+        hinted = [False] * num_parts
         if hints is not None:
-            pred_sign = np.where(hints != 0, hints, pred_sign)
-        moves = self._moves
-        rows = 1 + len(moves)
+            for part, value in enumerate(hints.tolist()):
+                if value != 0:
+                    pred_sign[part] = value
+                    hinted[part] = True
+        near_l = self._near.tolist()
+        armed = self._armed.tolist()
+        band_l = self._band.tolist()
+        last_h = self._last_h.tolist()
+        weight_l = weights.tolist()
+        valid_l = valid.tolist()
+        usable_l = usable.tolist()
         flips = self._flip_signs
+        flipped = self._flip_neg
+        rows = flips.shape[0]
         hyp = np.full((rows, skeleton.num_joints, 3), np.nan)
         hyp[:, ref] = reference
-        magnitude = np.zeros((rows, num_parts))
+        placed = [False] * skeleton.num_joints
+        placed[ref] = True
         motion_cost = np.zeros(rows)
         child_cost = np.zeros(rows)
-        sigma_d = np.zeros(num_parts)
-        active = np.zeros(num_parts, dtype=bool)
-        opened = np.full(num_parts, np.nan)
-        for part in self._topdown:
-            start = int(self._start[part])
-            end = int(self._end[part])
-            starts = hyp[:, start]
-            if not usable[end] or not np.isfinite(starts[0, 0]):
+        sigma_d = [0.0] * num_parts
+        active = [False] * num_parts
+        opened = [None] * num_parts
+        root2 = math.sqrt(2.0)
+        for level_parts, level_starts, level_ends in self._levels:
+            pick = [i for i, (s, e) in enumerate(zip(level_starts, level_ends))
+                    if usable_l[e] and placed[s]]
+            if not pick:
                 continue
-            o = origins[end]
-            d = directions[end]
-            dd = float(d @ d)
-            t_c = ((starts - o) @ d) / dd
-            gap = o + t_c[:, None] * d - starts
-            dist = np.sqrt(np.einsum('hi,hi->h', gap, gap))
-            distances[part] = dist[0]
-            start_depth[part] = starts[0, 2]
-            if valid[end] and valid[start]:
-                ro, rd = raw_origins[end], raw_directions[end]
-                rt = float((starts[0] - ro) @ rd) / float(rd @ rd)
-                gap0 = ro + rt * rd - starts[0]
-                raw_distances[part] = math.sqrt(float(gap0 @ gap0))
-            length = lengths[part]
-            sigma_d[part] = noise * math.sqrt(2.0) * max(starts[0, 2], 0.1) / math.sqrt(
-                min(weights[start], weights[end]))
-            active[part] = True
-            if length > 0.0:
-                miss = np.maximum(dist - length, 0.0) / (sigma_d[part] + 0.01 * length)
-                child_cost += 0.5 * np.minimum(miss * miss, 9.0)
-                h = np.sqrt(np.maximum(length * length - dist * dist, 0.0) / dd)
-            else:
-                h = np.zeros(rows)
-            magnitude[:, part] = h
-            exit_cost = None
-            if not live[part] and length > 0.0:
-                opened[part] = self._first_prior
-            if live[part] and length > 0.0 and not (hints is not None and hints[part] != 0):
-                # Near side-on the two reflections meet and the offset says nothing about
-                # the side. Through such an episode the sign is held; on leaving it, the part
-                # crossed if the distance reached the length (D = L only when side-on), and
-                # bounced if it turned back short of it.
-                band = 2.0 * math.sqrt(length * (sigma_d[part] + sigma_track[part]) / dd)
-                self._band[part] = band
-                near = h[0] < band
-                if self._peak_rule_limit < band / length:
-                    # Noisy: the peak says little; the motion decides (old rule).
-                    x_pred, rate = predicted[part], self._delta[part, 1]
-                    self._near[part] = False
-                    if abs(x_pred) > band and h[0] > band:
-                        self._armed[part] = True
-                    elif (self._armed[part] and abs(x_pred) < band and x_pred * rate < 0.0
-                            and h[0] >= self._last_h[part]):
-                        pred_sign[part] = -pred_sign[part]
-                        self._crossed[part] = True
-                        self._armed[part] = False
-                        opened[part] = self._exit_prior
-                elif near and not self._near[part]:
-                    self._near[part] = True
-                    self._peak[part] = dist[0]
-                    self._entry_sign[part] = pred_sign[part]
-                    self._fit[part] = 0.0
-                    self._episode_time[part] = 0.0
-                    self._add_sample(part, dist[0])
-                elif near:
-                    self._peak[part] = max(self._peak[part], dist[0])
-                    self._episode_time[part] += dt
-                    self._add_sample(part, dist[0])
-                if self._near[part]:
-                    pred_sign[part] = self._entry_sign[part]
-                if self._near[part] and not near:
-                    self._near[part] = False
-                    peak, spread = self._episode_peak(part)
-                    reach = length - peak
-                    # The start joint's depth error scales the distance (perspective).
-                    depth_var = sum(max(self._delta_cov[a, 0, 0], 0.0)
-                                    for a in self._ancestors[part])
-                    start_error = peak * math.sqrt(depth_var) / max(starts[0, 2], 0.1)
-                    sigma_reach = math.sqrt(spread ** 2 + sigma_track[part] ** 2
-                                            + start_error ** 2)
-                    if reach < 2.0 * sigma_reach:
-                        pred_sign[part] = -self._entry_sign[part]
-                    self._crossed[part] = True
-                    # How sure the peak test is: the price of the other choice this frame,
-                    # so the body can still overrule a close call.
-                    exit_cost = min(0.5 * ((reach - 2.0 * sigma_reach)
-                                           / max(sigma_reach, 1e-9)) ** 2, 8.0)
-                    opened[part] = min(exit_cost, self._exit_prior)
-                    exit_cost = min(exit_cost, self._exit_cap)
-            sign = flips[:, part] * pred_sign[part]
-            if exit_cost is not None:
-                motion_cost += np.where(flips[:, part] < 0.0, exit_cost, 0.0)
-            elif live[part] and not (hints is not None and hints[part] != 0):
-                var = self._measurement_var(dist[0], length, sigma_d[part], sigma_unc[part],
-                                            h[0], dd)
-                s_var = self._delta_cov[part, 0, 0] + var
-                motion_cost += np.where(flips[:, part] < 0.0,
-                                        2.0 * h * abs(predicted[part]) / s_var, 0.0)
-            hyp[:, end] = o + (t_c + sign * h)[:, None] * d
+            if len(pick) < len(level_parts):
+                level_parts = [level_parts[i] for i in pick]
+                level_starts = [level_starts[i] for i in pick]
+                level_ends = [level_ends[i] for i in pick]
+            starts = hyp[:, level_starts]
+            o = origins[level_ends]
+            d = directions[level_ends]
+            dd = np.einsum('nk,nk->n', d, d)
+            t_c = np.einsum('rnk,nk->rn', starts - o, d) / dd
+            gap = o + t_c[:, :, None] * d - starts
+            dist = np.sqrt(np.einsum('rnk,rnk->rn', gap, gap))
+            length = lengths[level_parts]
+            h = np.sqrt(np.maximum(length * length - dist * dist, 0.0) / dd)
+            start0 = starts[0]
+            depth0 = start0[:, 2].tolist()
+            dist0 = dist[0].tolist()
+            h0 = h[0].tolist()
+            dd_l = dd.tolist()
+            distances[level_parts] = dist0
+            start_depth[level_parts] = depth0
+            raw_pick = [i for i, (s, e) in enumerate(zip(level_starts, level_ends))
+                        if valid_l[e] and valid_l[s]]
+            if raw_pick:
+                ends = [level_ends[i] for i in raw_pick]
+                ro, rd = raw_origins[ends], raw_directions[ends]
+                s0 = start0[raw_pick]
+                rt = np.einsum('nk,nk->n', s0 - ro, rd) / np.einsum('nk,nk->n', rd, rd)
+                gap0 = ro + rt[:, None] * rd - s0
+                raw_distances[[level_parts[i] for i in raw_pick]] = np.sqrt(
+                    np.einsum('nk,nk->n', gap0, gap0))
+            coef = [0.0] * len(level_parts)
+            const = [0.0] * len(level_parts)
+            scale = [0.0] * len(level_parts)
+            for i, part in enumerate(level_parts):
+                start = level_starts[i]
+                end = level_ends[i]
+                placed[end] = True
+                length_p = length_l[part]
+                sd = noise * root2 * max(depth0[i], 0.1) / math.sqrt(
+                    min(weight_l[start], weight_l[end]))
+                sigma_d[part] = sd
+                active[part] = True
+                if length_p > 0.0:
+                    scale[i] = 1.0 / (sd + 0.01 * length_p)
+                h_0 = h0[i]
+                dist_0 = dist0[i]
+                dd_p = dd_l[i]
+                exit_cost = None
+                if not live[part] and length_p > 0.0:
+                    opened[part] = self._first_prior
+                if live[part] and length_p > 0.0 and not hinted[part]:
+                    # Near side-on the two reflections meet and the offset says nothing about
+                    # the side. Through such an episode the sign is held; on leaving it, the
+                    # part crossed if the distance reached the length (D = L only when
+                    # side-on), and bounced if it turned back short of it.
+                    band = 2.0 * math.sqrt(length_p * (sd + sigma_track[part]) / dd_p)
+                    band_l[part] = band
+                    near = h_0 < band
+                    if self._peak_rule_limit < band / length_p:
+                        # Noisy: the peak says little; the motion decides (old rule).
+                        x_pred, rate = predicted[part], x1[part]
+                        near_l[part] = False
+                        if abs(x_pred) > band and h_0 > band:
+                            armed[part] = True
+                        elif (armed[part] and abs(x_pred) < band and x_pred * rate < 0.0
+                                and h_0 >= last_h[part]):
+                            pred_sign[part] = -pred_sign[part]
+                            crossed[part] = True
+                            armed[part] = False
+                            opened[part] = self._exit_prior
+                    elif near and not near_l[part]:
+                        near_l[part] = True
+                        self._peak[part] = dist_0
+                        self._entry_sign[part] = pred_sign[part]
+                        self._fit[part] = 0.0
+                        self._episode_time[part] = 0.0
+                        self._add_sample(part, dist_0)
+                    elif near:
+                        self._peak[part] = max(self._peak[part], dist_0)
+                        self._episode_time[part] += dt
+                        self._add_sample(part, dist_0)
+                    if near_l[part]:
+                        pred_sign[part] = float(self._entry_sign[part])
+                    if near_l[part] and not near:
+                        near_l[part] = False
+                        peak, spread = self._episode_peak(part)
+                        reach = length_p - peak
+                        # The start joint's depth error scales the distance (perspective).
+                        depth_var = sum(max(c00[a], 0.0) for a in self._ancestors[part])
+                        start_error = peak * math.sqrt(depth_var) / max(depth0[i], 0.1)
+                        sigma_reach = math.sqrt(spread ** 2 + sigma_track[part] ** 2
+                                                + start_error ** 2)
+                        if reach < 2.0 * sigma_reach:
+                            pred_sign[part] = -float(self._entry_sign[part])
+                        crossed[part] = True
+                        # How sure the peak test is: the price of the other choice this
+                        # frame, so the body can still overrule a close call.
+                        exit_cost = min(0.5 * ((reach - 2.0 * sigma_reach)
+                                               / max(sigma_reach, 1e-9)) ** 2, 8.0)
+                        opened[part] = min(exit_cost, self._exit_prior)
+                        exit_cost = min(exit_cost, self._exit_cap)
+                if exit_cost is not None:
+                    const[i] = exit_cost
+                elif live[part] and not hinted[part]:
+                    var = self._measurement_var(dist_0, length_p, sd, sigma_unc[part], h_0,
+                                                dd_p)
+                    s_var = c00[part] + var
+                    coef[i] = 2.0 * abs(predicted[part]) / s_var
+            miss = np.maximum(dist - length, 0.0) * scale
+            child_cost += 0.5 * np.sum(np.minimum(miss * miss, 9.0), axis=1)
+            flip = flipped[:, level_parts]
+            motion_cost += np.sum(flip * (np.array(const) + np.array(coef) * h), axis=1)
+            sign = flips[:, level_parts] * np.array([pred_sign[p] for p in level_parts])
+            hyp[:, level_ends] = o + (t_c + sign * h)[:, :, None] * d
+        self._crossed = np.array(crossed, dtype=bool)
+        self._band = np.array(band_l)
+        self._armed = np.array(armed, dtype=bool)
+        self._delta = np.array([x0, x1]).T
+        self._delta_cov = np.array([c00, c01, c10, c11]).T.reshape(-1, 2, 2)
+        near = np.array(near_l, dtype=bool)
+        self._near = near
+        pred_sign = np.array(pred_sign)
         chosen = self._choose(hyp, motion_cost, child_cost, dt, hints)
         if self._pending_time > 0.0:
             # An exit from a side-on episode (or a first sighting) opens a test between the
             # two continuations: the body decides over the next frames (see _choose).
             self._pending = np.maximum(self._pending - dt, 0.0)
-            self._pending[self._near] = 0.0  # a new episode closes the test
-            new = np.isfinite(opened)
-            if hints is not None:
-                new &= hints == 0
-            self._pending[new] = self._pending_time
-            self._pending_ev[new] = opened[new]
-            if self._reset_on_exit:
-                for part in np.flatnonzero(new):
-                    self._evidence[self._moves_of_part[part]] = 0.0
+            self._pending[near] = 0.0  # a new episode closes the test
+            for part in range(num_parts):
+                if opened[part] is not None and not hinted[part]:
+                    self._pending[part] = self._pending_time
+                    self._pending_ev[part] = opened[part]
+                    if self._reset_on_exit:
+                        self._evidence[self._moves_of_part[part]] = 0.0
         signs = flips[chosen] * pred_sign
         # A side-on episode keeps the side the body chose for it; a hint ends it.
-        self._entry_sign = np.where(self._near, signs, self._entry_sign)
+        self._entry_sign = np.where(near, signs, self._entry_sign)
         if hints is not None:
             self._near[hints != 0] = False
         # Pass 2: update the depth filters with the chosen signs, place with their estimates.
-        joints[ref] = reference
+        signs = signs.tolist()
+        state = (self._delta[:, 0].tolist(), self._delta[:, 1].tolist(),
+                 *self._delta_cov.reshape(-1, 4).T.tolist())
+        origin_l = origins.tolist()
+        direction_l = directions.tolist()
+        joints = [None] * skeleton.num_joints
+        joints[ref] = reference.tolist()
         for part in self._topdown:
-            start = int(self._start[part])
-            end = int(self._end[part])
-            if not active[part] or not np.isfinite(joints[start, 0]):
-                self._delta_live[part] = False if not usable[end] else self._delta_live[part]
+            start = self._start_l[part]
+            end = self._end_l[part]
+            s = joints[start]
+            if not active[part] or s is None:
+                if not usable_l[end]:
+                    live[part] = False
                 continue
-            o = origins[end]
-            d = directions[end]
-            dd = float(d @ d)
-            t_c = float((joints[start] - o) @ d) / dd
-            gap0 = o + t_c * d - joints[start]
-            dist = math.sqrt(float(gap0 @ gap0))
-            length = lengths[part]
-            measured = bool(valid[end] and valid[start])
+            o0, o1, o2 = origin_l[end]
+            d0, d1, d2 = direction_l[end]
+            dd = d0 * d0 + d1 * d1 + d2 * d2
+            t_c = ((s[0] - o0) * d0 + (s[1] - o1) * d1 + (s[2] - o2) * d2) / dd
+            g0 = o0 + t_c * d0 - s[0]
+            g1 = o1 + t_c * d1 - s[1]
+            g2 = o2 + t_c * d2 - s[2]
+            dist = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+            length = length_l[part]
+            measured = valid_l[end] and valid_l[start]
             delta = self._track(part, dist, length, sigma_track[part], sigma_d[part], dd,
-                                signs[part], measured)
-            self._last_h[part] = math.sqrt(max(length * length - dist * dist, 0.0) / dd)
-            joints[end] = o + (t_c + delta) * d
+                                signs[part], measured, state, live, crossed, band_l)
+            last_h[part] = math.sqrt(max(length * length - dist * dist, 0.0) / dd)
+            t = t_c + delta
+            joints[end] = [o0 + t * d0, o1 + t * d1, o2 + t * d2]
+        x0, x1, c00, c01, c10, c11 = state
+        self._delta = np.array([x0, x1]).T
+        self._delta_cov = np.array([c00, c01, c10, c11]).T.reshape(-1, 2, 2)
+        self._delta_live = np.array(live, dtype=bool)
+        self._last_h = np.array(last_h)
+        nan3 = [math.nan] * 3
+        joints = np.array([nan3 if j is None else j for j in joints])
         return joints, distances, raw_distances, start_depth
 
     def _add_sample(self, part: int, distance: float) -> None:
@@ -638,54 +723,78 @@ class RobustSolver:
                 / (magnitude * magnitude + spread + 1e-12))
 
     def _track(self, part: int, distance: float, length: float, sigma_length: float,
-               sigma_d: float, dd: float, sign: float, measured: bool) -> float:
-        """Update the part's (already predicted) depth-offset filter; return the offset."""
-        x = self._delta[part]
-        c = self._delta_cov[part]
+               sigma_d: float, dd: float, sign: float, measured: bool, state: tuple,
+               live: list, crossed: list, band: list) -> float:
+        """
+        Update the part's (already predicted) depth-offset filter; return the offset.
+
+        ``state`` holds the filters as lists of floats (offset, rate, covariance entries
+        00, 01, 10, 11), ``live``, ``crossed`` and ``band`` the per-part flags and bands.
+        """
+        x0, x1, c00, c01, c10, c11 = state
         if length <= 0.0:
-            self._delta_live[part] = False
-            x[:] = 0.0
+            live[part] = False
+            x0[part] = 0.0
+            x1[part] = 0.0
             return 0.0
         limit = length / math.sqrt(dd)
         magnitude = math.sqrt(max(length * length - distance * distance, 0.0) / dd)
         var = self._measurement_var(distance, length, sigma_d, sigma_length, magnitude, dd)
-        if not self._delta_live[part]:
-            x[0] = sign * magnitude
-            x[1] = 0.0
-            c[:, :] = 0.0
-            c[0, 0] = var + (0.1 * length) ** 2
-            c[1, 1] = (2.0 * length) ** 2
-            self._delta_live[part] = True
-            return float(x[0])
-        if measured and self._crossed[part]:
+        if not live[part]:
+            x0[part] = sign * magnitude
+            x1[part] = 0.0
+            c00[part] = var + (0.1 * length) ** 2
+            c01[part] = 0.0
+            c10[part] = 0.0
+            c11[part] = (2.0 * length) ** 2
+            live[part] = True
+            return x0[part]
+        a, b = x0[part], x1[part]
+        if measured and crossed[part]:
             # Leaving a side-on episode: restart on the decided side, moving away from it.
-            x[0] = sign * magnitude
+            a = sign * magnitude
             if self._near_rule:
-                x[1] = sign * abs(x[1])
-            c[0, 0] = max(c[0, 0], var)
-        elif measured and not self._exact and magnitude < 0.5 * self._band[part]:
+                b = sign * abs(b)
+            c00[part] = max(c00[part], var)
+        elif measured and not self._exact and magnitude < 0.5 * band[part]:
             # At the tangency the offset says nothing about the side, and sqrt(L^2 - D^2) is
             # biased: use the distance itself (extended Kalman, D = sqrt(L^2 - x^2 |d|^2)).
-            predicted_d = math.sqrt(max(length * length - x[0] * x[0] * dd, 1e-12))
-            slope = -x[0] * dd / predicted_d
+            predicted_d = math.sqrt(max(length * length - a * a * dd, 1e-12))
+            slope = -a * dd / predicted_d
             noise_d = sigma_d * sigma_d + (sigma_length * length / predicted_d) ** 2
-            s_var = slope * slope * c[0, 0] + noise_d
-            gain = c[:, 0] * slope / s_var
-            x += gain * (distance - predicted_d)
-            c[:, :] = c - np.outer(gain, slope * c[0, :])
-            if x[0] * sign < 0.0 and abs(x[0]) > 0.0:
-                x[0] = sign * 1e-6
+            p00, p01, p10, p11 = c00[part], c01[part], c10[part], c11[part]
+            s_var = slope * slope * p00 + noise_d
+            g0 = p00 * slope / s_var
+            g1 = p10 * slope / s_var
+            innovation = distance - predicted_d
+            a = a + g0 * innovation
+            b = b + g1 * innovation
+            v0, v1 = slope * p00, slope * p01
+            c00[part] = p00 - g0 * v0
+            c01[part] = p01 - g0 * v1
+            c10[part] = p10 - g1 * v0
+            c11[part] = p11 - g1 * v1
+            if a * sign < 0.0 and abs(a) > 0.0:
+                a = sign * 1e-6
         elif measured and self._exact:
-            x[1] = (sign * magnitude - x[0]) / max(self._dt, 1e-6)
-            x[0] = sign * magnitude
+            b = (sign * magnitude - a) / max(self._dt, 1e-6)
+            a = sign * magnitude
         elif measured:
-            innovation = sign * magnitude - x[0]
-            s_var = c[0, 0] + var
-            gain = c[:, 0] / s_var
-            x += gain * innovation
-            c[:, :] = c - np.outer(gain, c[0, :])
-        x[0] = max(-limit, min(limit, x[0]))
-        return float(x[0])
+            innovation = sign * magnitude - a
+            p00, p01, p10, p11 = c00[part], c01[part], c10[part], c11[part]
+            s_var = p00 + var
+            g0 = p00 / s_var
+            g1 = p10 / s_var
+            a = a + g0 * innovation
+            b = b + g1 * innovation
+            c00[part] = p00 - g0 * p00
+            c01[part] = p01 - g0 * p01
+            c10[part] = p10 - g1 * p00
+            c11[part] = p11 - g1 * p01
+        a = max(-limit, min(limit, a))
+        x0[part] = a
+        x1[part] = b
+        return a
 
     def _choose(self, hyp: np.ndarray, motion_cost: np.ndarray, child_cost: np.ndarray,
                 dt: float, hints: Optional[np.ndarray]) -> int:

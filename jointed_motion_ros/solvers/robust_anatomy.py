@@ -90,9 +90,18 @@ class HumanLimits:
         self.r_wrist, self.l_wrist = find('rwrist'), find('lwrist')
         self.enabled = (self.r_hip is not None and self.l_hip is not None
                         and (self.r_knee is not None or self.l_knee is not None))
+        self._plan: Optional[_Plan] = None
 
     def cost(self, joints: np.ndarray) -> np.ndarray:
         """Return the (H,) penalty of (H, J, 3) joint hypotheses (NaN joints add nothing)."""
+        if not self.enabled or self.weight <= 0.0:
+            return np.zeros(joints.shape[0])
+        if self._plan is None:
+            self._plan = _Plan(self, joints.shape[1])
+        return self._plan.cost(joints, self.weight)
+
+    def cost_reference(self, joints: np.ndarray) -> np.ndarray:
+        """Return ``cost`` computed rule by rule (the readable form ``cost`` batches)."""
         total = np.zeros(joints.shape[0])
         if not self.enabled or self.weight <= 0.0:
             return total
@@ -168,6 +177,184 @@ class HumanLimits:
             head = _unit(joints[:, self.head] - joints[:, self.thorax])
             total += _hinge(-0.3 - _dot(head, forward), 0.2)
         return self.weight * total
+
+
+class _Plan:
+    """
+    The rules of ``HumanLimits.cost_reference`` as a few batched array operations.
+
+    All the unit vectors the rules use are joint differences (taken in one gather), every
+    rule is a hinge of ``a * dot + b`` (evaluated in one go), and the cross products are
+    batched, so a call costs a few dozen numpy operations whatever the number of hypotheses.
+    """
+
+    def __init__(self, limits: HumanLimits, num_joints: int) -> None:
+        """Lay out the vectors, dot products and hinges for ``limits`` (J joints)."""
+        vectors: list[tuple[int, int]] = []
+
+        def vector(a: int, b: int) -> int:
+            vectors.append((a, b))
+            return len(vectors) - 1
+
+        hips_mid = num_joints
+        shoulders_mid = num_joints + 1
+        self.mids = []
+        shoulders = limits.r_shoulder is not None and limits.l_shoulder is not None
+        right = vector(limits.r_hip, limits.l_hip)
+        base = limits.pelvis
+        if base is None:
+            base = hips_mid
+            self.mids.append((limits.r_hip, limits.l_hip))
+        # Stage 1: dots of two unit vectors, hinged as a * dot + b (abs where flagged).
+        pairs, scale, offset, width, absolute = [], [], [], [], []
+
+        def rule(first: int, second: int, a: float, b: float, w: float,
+                 use_abs: bool = False) -> None:
+            pairs.append((first, second))
+            scale.append(a)
+            offset.append(b)
+            width.append(w)
+            absolute.append(use_abs)
+
+        if limits.pelvis is not None:
+            rule(vector(limits.r_hip, base), vector(limits.l_hip, base), 1.0, 0.8, 0.15)
+        top = None
+        line = None
+        if shoulders:
+            line = vector(limits.r_shoulder, limits.l_shoulder)
+            rule(line, right, -1.0, 0.5, 0.2)
+            if limits.thorax is not None:
+                rule(vector(limits.r_shoulder, limits.thorax),
+                     vector(limits.l_shoulder, limits.thorax), 1.0, 0.6, 0.2)
+            top = shoulders_mid
+        if limits.thorax is not None:
+            top = limits.thorax
+        self.enabled = top is not None
+        if top == shoulders_mid:
+            if not self.mids:
+                self.mids.append((limits.r_hip, limits.l_hip))  # keeps the slot numbering
+            self.mids.append((limits.r_shoulder, limits.l_shoulder))
+        self.cross_a: list[int] = []
+        self.cross_b: list[int] = []
+        forward_rules, forward_scale, forward_offset, forward_width = [], [], [], []
+        self.knees: list[int] = []
+        uppers, fores = [], []
+        if self.enabled:
+            up = vector(top, base)
+            rule(up, right, 1.0, -0.35, 0.2, use_abs=True)
+            self.cross_a.append(up)
+            self.cross_b.append(right)
+
+            def forward_rule(index: int, a: float, b: float, w: float) -> None:
+                forward_rules.append(index)
+                forward_scale.append(a)
+                forward_offset.append(b)
+                forward_width.append(w)
+
+            for hip, knee, ankle in ((limits.r_hip, limits.r_knee, limits.r_ankle),
+                                     (limits.l_hip, limits.l_knee, limits.l_ankle)):
+                if knee is None:
+                    continue
+                thigh = vector(knee, hip)
+                forward_rule(thigh, -1.0, -0.4, 0.15)
+                if ankle is None:
+                    continue
+                self.knees.append(len(self.cross_a))
+                self.cross_a.append(thigh)
+                self.cross_b.append(vector(ankle, knee))
+            for shoulder, elbow, wrist in ((limits.r_shoulder, limits.r_elbow, limits.r_wrist),
+                                           (limits.l_shoulder, limits.l_elbow, limits.l_wrist)):
+                if shoulder is None or elbow is None:
+                    continue
+                upper = vector(elbow, shoulder)
+                forward_rule(upper, -1.0, -0.85, 0.15)
+                if wrist is None:
+                    continue
+                uppers.append(upper)
+                fores.append(len(self.cross_a))
+                self.cross_a.append(upper)
+                self.cross_b.append(vector(wrist, elbow))
+            if limits.neck is not None and limits.thorax is not None:
+                forward_rule(vector(limits.neck, limits.thorax), -1.0, 0.0, 0.15)
+                if limits.head is not None:
+                    forward_rule(vector(limits.head, limits.neck), 1.0, -0.15, 0.15)
+            if (limits.head is not None and limits.thorax is not None
+                    and limits.head != limits.thorax):
+                forward_rule(vector(limits.head, limits.thorax), -1.0, -0.3, 0.2)
+        self.right = right
+        self.shoulder_right = line if shoulders else right
+        self.va = np.array([a for a, _ in vectors], dtype=np.intp)
+        self.vb = np.array([b for _, b in vectors], dtype=np.intp)
+        self.pa = np.array([a for a, _ in pairs], dtype=np.intp)
+        self.pb = np.array([b for _, b in pairs], dtype=np.intp)
+        self.abs_cols = np.flatnonzero(absolute)
+        self.forward_rules = np.array(forward_rules, dtype=np.intp)
+        self.knees = np.array(self.knees, dtype=np.intp)
+        self.uppers = np.array(uppers, dtype=np.intp)
+        self.elbows = np.array(fores, dtype=np.intp)
+        self.cross_a = np.array(self.cross_a, dtype=np.intp)
+        self.cross_b = np.array(self.cross_b, dtype=np.intp)
+        n_first = len(pairs)
+        n_forward = len(forward_rules)
+        n_knee = len(self.knees)
+        self.n_first, self.n_forward = n_first, n_forward
+        self.scale = np.array(scale + forward_scale + [1.0] * n_knee)
+        self.offset = np.array(offset + forward_offset + [-0.1] * n_knee)
+        self.width = np.array(width + forward_width + [0.15] * n_knee)
+
+    def cost(self, joints: np.ndarray, weight: float) -> np.ndarray:
+        """Return the (H,) weighted penalty of (H, J, 3) hypotheses."""
+        if self.mids:
+            extra = np.stack([0.5 * (joints[:, a] + joints[:, b]) for a, b in self.mids], 1)
+            joints = np.concatenate([joints, extra], axis=1)
+        vectors = joints[:, self.va] - joints[:, self.vb]
+        units = _unit_rows(vectors)
+        first = np.einsum('hki,hki->hk', units[:, self.pa], units[:, self.pb])
+        if not self.enabled:
+            violation = first * self.scale + self.offset
+            return weight * np.sum(_hinge_rows(violation, self.width), axis=1)
+        first[:, self.abs_cols] = np.abs(first[:, self.abs_cols])
+        crosses = _cross_rows(units[:, self.cross_a], units[:, self.cross_b])
+        forward = _unit_rows(crosses[:, 0:1])
+        right = units[:, self.right]
+        along = np.einsum('hki,hi->hk', units[:, self.forward_rules], forward[:, 0])
+        knee = np.einsum('hki,hi->hk', crosses[:, self.knees], right)
+        violation = np.concatenate([first, along, knee], axis=1) * self.scale + self.offset
+        total = np.sum(_hinge_rows(violation, self.width), axis=1)
+        if self.elbows.size:
+            bend = crosses[:, self.elbows]
+            amount = np.sqrt(np.einsum('hki,hki->hk', bend, bend))
+            axis = bend / np.where(amount > 0.0, amount, np.nan)[..., None]
+            upper = units[:, self.uppers]
+            shoulder_right = units[:, self.shoulder_right]
+            along_upper = np.einsum('hi,hki->hk', shoulder_right, upper)
+            lateral = _unit_rows(shoulder_right[:, None] - along_upper[..., None] * upper)
+            elbow = -0.1 - np.einsum('hki,hki->hk', axis, lateral)
+            total += np.sum(np.minimum(amount / 0.3, 1.0)
+                            * _hinge_rows(elbow, 0.2), axis=1)
+        return weight * total
+
+
+_ROLL_1 = np.array([1, 2, 0])
+_ROLL_2 = np.array([2, 0, 1])
+
+
+def _unit_rows(vectors: np.ndarray) -> np.ndarray:
+    """Return (..., 3) unit vectors (NaN stays NaN; zero vectors become NaN)."""
+    norm = np.sqrt(np.einsum('...i,...i->...', vectors, vectors))[..., None]
+    with np.errstate(invalid='ignore', divide='ignore'):
+        return vectors / np.where(norm > 0.0, norm, np.nan)
+
+
+def _cross_rows(first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """Return the cross products of two (..., 3) arrays (as ``np.cross``, fewer calls)."""
+    return first[..., _ROLL_1] * second[..., _ROLL_2] - first[..., _ROLL_2] * second[..., _ROLL_1]
+
+
+def _hinge_rows(violation: np.ndarray, width, cap: float = 9.0) -> np.ndarray:
+    """Return ``_hinge`` of an array of violations with a width per column."""
+    value = np.minimum(np.square(np.maximum(violation, 0.0) / width), cap)
+    return np.where(np.isnan(value), 0.0, value)
 
 
 def _unit(vectors: np.ndarray) -> np.ndarray:
