@@ -155,6 +155,9 @@ class RobustSolver:
             self._ancestors.append(tuple(chain))
         self._move_matrix = self._flip_signs[1:] < 0.0
         self._flip_neg = (self._flip_signs < 0.0).astype(float)
+        self._ancestor_matrix = np.zeros((num_parts, num_parts), dtype=bool)
+        for part, chain in enumerate(self._ancestors):
+            self._ancestor_matrix[part, list(chain)] = True
         self._start_l = [int(v) for v in self._start]
         self._end_l = [int(v) for v in self._end]
         # The tree levels (parts with as many ancestors), each in top-down order.
@@ -197,6 +200,7 @@ class RobustSolver:
         self._uncertainty_stat = np.full(num_parts, np.nan)
         self._pending = np.zeros(num_parts)
         self._pending_ev = np.zeros(num_parts)
+        self._unsettled_now: Optional[np.ndarray] = None
 
     # ----------------------------------------------------------------- interface properties
     @property
@@ -244,6 +248,7 @@ class RobustSolver:
     def solve(self, obs: FrameObservation) -> FrameSolution:
         """Place the frame's joints, update lengths, trackers and reflection evidence."""
         skeleton = self.skeleton
+        self._unsettled_now = None
         dt = self._advance_time(obs.stamp_ns)
         self._dt = dt
         z_ref = float(obs.reference_depth)
@@ -842,17 +847,20 @@ class RobustSolver:
 
     def _unsettled(self) -> np.ndarray:
         """Return (P,) in [0, 1]: 1 where a length still moves fast against its uncertainty."""
+        if self._unsettled_now is not None:
+            return self._unsettled_now  # this frame's, the lengths have not changed since
         with np.errstate(invalid='ignore', divide='ignore'):
             relative = np.nan_to_num(self._uncertainty / self._lengths, nan=1.0)
         limit = np.maximum(0.1 * relative, 0.01)
         value = np.clip(self._length_rate / limit - 1.0, 0.0, 1.0)
         value[self._lengths <= 0.0] = 1.0
+        self._unsettled_now = value
         return value
 
     def _maturity_of_moves(self) -> np.ndarray:
         """Return (M,) weights in [0, 1]: how settled the lengths of each move's parts are."""
         part_maturity = np.maximum(1.0 - self._unsettled(), 0.3)
-        return np.array([float(np.min(part_maturity[move])) for move in self._moves])
+        return np.min(np.where(self._move_matrix, part_maturity, np.inf), axis=1)
 
     def _update_lengths(self, seen: np.ndarray, raw_distances: np.ndarray,
                         start_depth: np.ndarray, weights: np.ndarray, noise: float,
@@ -882,8 +890,7 @@ class RobustSolver:
         # Parts whose ancestors are still settling forget old evidence (measured from a start
         # joint that has since moved): a bounded, exponentially weighted history.
         unsettled = self._unsettled()
-        forget = np.array([max((unsettled[a] for a in self._ancestors[part]), default=0.0)
-                           for part in range(num_parts)])
+        forget = np.max(np.where(self._ancestor_matrix, unsettled, 0.0), axis=1)
         if np.any(forget > 0.0):
             self._estimator.discount(np.arange(num_parts), 1.0 - 0.05 * forget)
         self._estimator.update(parts, distance, np.maximum(sigma, 1e-6))

@@ -116,6 +116,102 @@ def _log_tail(x: np.ndarray, tau):
             + 0.5 * np.log(np.pi * tau * tau / (2.0 * a)))
 
 
+def _table() -> tuple[np.ndarray, float, float]:
+    """Return the ``log q`` table and its tau axis (built on first use)."""
+    global _TABLE
+    if _TABLE is None:
+        _TABLE = _build_table()
+    return _TABLE
+
+
+class _Rows:
+    """
+    ``log q`` and the side-on Rice density on a fixed length grid, for one distance per row.
+
+    The same values as ``log_q`` and ``_log_rice`` of ``x = D / L``, ``tau = sigma / L``,
+    with the per-column factors precomputed and the bilinear lookup done as two gathers of
+    value and x slope (``np.take`` on the flat table), so a frame costs a few dozen array
+    operations on the (parts, grid) block.
+    """
+
+    def __init__(self, grid: np.ndarray) -> None:
+        """Precompute the per-column factors of ``grid`` (lengths, m)."""
+        table, log_tau0, log_tau_step = _table()
+        self.n_tau, self.n_x = table.shape
+        self.flat = np.ascontiguousarray(table).ravel()
+        slope = np.zeros_like(table)
+        slope[:, :-1] = table[:, 1:] - table[:, :-1]
+        self.slope = slope.ravel()
+        self.log_tau0 = log_tau0
+        self.log_tau_step = log_tau_step
+        self.inverse = 1.0 / grid
+        self.x_scale = self.inverse / TABLE_X_STEP
+        self.log_grid = np.log(grid)
+        self.tau_column = self.log_grid / log_tau_step
+        self.tau_top = self.n_tau - 1.000001
+        self.x_top = self.n_x - 1.000001
+        self.beyond = TABLE_X_MAX / TABLE_X_STEP
+
+    def log_q(self, distances: np.ndarray, log_sigma: np.ndarray) -> np.ndarray:
+        """Return (n, G) ``log q(D / L, sigma / L)`` (as ``log_q``, up to rounding)."""
+        ft = ((log_sigma - self.log_tau0) / self.log_tau_step)[:, None] - self.tau_column
+        np.clip(ft, 0.0, self.tau_top, out=ft)
+        it = ft.astype(np.intp)
+        wt = ft - it
+        fx = distances[:, None] * self.x_scale
+        beyond = fx > self.beyond
+        np.minimum(fx, self.x_top, out=fx)
+        ix = fx.astype(np.intp)
+        wx = fx - ix
+        index = it * self.n_x + ix
+        low = np.take(self.flat, index) + wx * np.take(self.slope, index)
+        index += self.n_x
+        high = np.take(self.flat, index) + wx * np.take(self.slope, index)
+        value = low + wt * (high - low)
+        if beyond[:, 0].any():
+            # Beyond the table (a prefix of the columns: x falls along a row): the tail.
+            width = int(np.count_nonzero(beyond.any(axis=0)))
+            x = distances[:, None] * self.inverse[:width]
+            tau = np.maximum(np.exp(log_sigma[:, None] - self.log_grid[:width]),
+                             math.exp(self.log_tau0))
+            block = value[:, :width]
+            np.copyto(block, _log_tail(x, tau), where=beyond[:, :width])
+        return value
+
+    def log_side_on(self, distances: np.ndarray, sigmas: np.ndarray) -> np.ndarray:
+        """Return (n, G) ``_log_rice(D / L, 1, sigma / L)`` (the part seen side-on)."""
+        x = np.maximum(distances[:, None] * self.inverse, 1e-12)
+        tau = np.maximum(sigmas[:, None] * self.inverse, 1e-6)
+        ratio = (x - 1.0) / tau
+        return (np.log(x) - 2.0 * np.log(tau) - 0.5 * ratio * ratio
+                + _log_i0e_fast(x / (tau * tau)))
+
+
+def _logaddexp(first: np.ndarray, second) -> np.ndarray:
+    """Return ``np.logaddexp(first, second)`` for finite values (the ufunc is slow)."""
+    top = np.maximum(first, second)
+    gap = np.abs(first - second)
+    np.negative(gap, out=gap)
+    np.exp(gap, out=gap)
+    np.log1p(gap, out=gap)
+    gap += top
+    return gap
+
+
+def _log_i0e_fast(z: np.ndarray) -> np.ndarray:
+    """Return ``_log_i0e(z)`` with the large-argument branch everywhere, small where needed."""
+    small = z < 3.75
+    zl = np.maximum(z, 3.75)
+    u = 3.75 / zl
+    poly = (0.39894228 + u * (0.01328592 + u * (0.00225319 + u * (
+        -0.00157565 + u * (0.00916281 + u * (-0.02057706 + u * (0.02635537 + u * (
+            -0.01647633 + u * 0.00392377))))))))
+    value = np.log(poly) - 0.5 * np.log(zl)
+    if small.any():
+        value[small] = _log_i0e(z[small])
+    return value
+
+
 def log_q(x: np.ndarray, tau: np.ndarray, log_tau: Optional[np.ndarray] = None) -> np.ndarray:
     """Return ``log q(x, tau)`` (bilinear in the table; Gaussian tail beyond it)."""
     global _TABLE
@@ -157,6 +253,7 @@ class LengthEstimator:
         self.count = np.zeros(num_parts)
         self.moments = np.zeros((num_parts, 4))
         """Running sums per part: frames, distance, distance squared, noise variance."""
+        self._rows: Optional[_Rows] = None
 
     def reset(self, parts: Optional[np.ndarray] = None) -> None:
         """Forget the evidence of ``parts`` (all when None)."""
@@ -200,31 +297,33 @@ class LengthEstimator:
         """Add one frame's distance measurements of ``parts`` (arrays of equal length)."""
         if len(parts) == 0:
             return
-        self.moments[parts] += np.stack([np.ones(len(parts)), distances, distances ** 2,
-                                         sigmas ** 2], axis=1)
-        inverse = 1.0 / self.grid[None, :]
-        x = distances[:, None] * inverse
-        tau = np.broadcast_to(sigmas[:, None] * inverse, x.shape)
-        log_tau = np.log(sigmas)[:, None] - self.log_grid[None, :]
-        log_p = log_q(x, tau, log_tau)
+        moments = self.moments
+        moments[parts, 0] += 1.0
+        moments[parts, 1] += distances
+        moments[parts, 2] += distances * distances
+        moments[parts, 3] += sigmas * sigmas
+        if self._rows is None:
+            self._rows = _Rows(self.grid)
+        rows = self._rows
+        log_p = rows.log_q(distances, np.log(sigmas))
         share = self.spread_share()[parts]
-        mixed = share < 1.0
-        if np.any(mixed):
+        mixed = np.flatnonzero(share < 1.0)
+        if mixed.size:
             # Mixture with a part seen side-on (sine 1): a Rice density around the length.
             w = share[mixed][:, None]
-            side_on = _log_rice(x[mixed], 1.0, np.maximum(tau[mixed], 1e-6))
-            log_p[mixed] = np.logaddexp(np.log(w) + log_p[mixed],
-                                        np.log1p(-np.minimum(w, 0.999999)) + side_on)
-        log_p = log_p - self.log_grid[None, :]
+            side_on = rows.log_side_on(distances[mixed], sigmas[mixed])
+            log_p[mixed] = _logaddexp(np.log(w) + log_p[mixed],
+                                      np.log1p(-np.minimum(w, 0.999999)) + side_on)
+        log_p -= self.log_grid
         if self.outlier_rate > 0.0:
-            log_p = np.logaddexp(np.log1p(-self.outlier_rate) + log_p,
-                                 np.log(self.outlier_rate / self.outlier_range))
+            log_p = _logaddexp(log_p + math.log1p(-self.outlier_rate),
+                               math.log(self.outlier_rate / self.outlier_range))
         if weights is not None:
             log_p = log_p * weights[:, None]
             self.count[parts] += weights
         else:
             self.count[parts] += 1.0
-        if len(np.unique(parts)) == len(parts):
+        if len(set(parts.tolist())) == len(parts):
             self.loglik[parts] += log_p
         else:
             np.add.at(self.loglik, parts, log_p)
@@ -241,11 +340,11 @@ class LengthEstimator:
         ``1 + prior_weight * frames`` pseudo frames (data seen side-on still dominate it).
         Parts with no evidence get length 0 and uncertainty NaN.
         """
-        total = self.loglik.copy()
+        total, count = self._pooled(pairs, pair_weight)
         if prior is not None:
             known = np.isfinite(prior) & (self.count > 0)
             if np.count_nonzero(known) >= 2:
-                first, _ = self.estimate(pairs, pair_weight)
+                first, _ = self._peak(total, count)
                 ratio = np.log(first[known]) - np.log(prior[known])
                 weight = self.count[known]
                 order = np.argsort(ratio)
@@ -255,13 +354,33 @@ class LengthEstimator:
                 strength = 1.0 + prior_weight * weight
                 total[known] -= 0.5 * strength[:, None] * (
                     (self.log_grid[None, :] - centre[:, None]) / prior_sigma) ** 2
-        for first, second in pairs:
+        return self._peak(total, count)
+
+    def _pooled(self, pairs: tuple[tuple[int, int], ...],
+                pair_weight: float) -> tuple[np.ndarray, np.ndarray]:
+        """Return the log-likelihoods and frame counts with symmetric pairs pooled."""
+        total = self.loglik.copy()
+        count = self.count.copy()
+        if not pairs:
+            return total, count
+        first = [a for a, _ in pairs]
+        second = [b for _, b in pairs]
+        if len(set(first + second)) == 2 * len(pairs):
             total[first] += pair_weight * self.loglik[second]
             total[second] += pair_weight * self.loglik[first]
-        count = self.count.copy()
-        for first, second in pairs:
             count[first] += pair_weight * self.count[second]
             count[second] += pair_weight * self.count[first]
+            return total, count
+        for a, b in pairs:
+            total[a] += pair_weight * self.loglik[b]
+            total[b] += pair_weight * self.loglik[a]
+        for a, b in pairs:
+            count[a] += pair_weight * self.count[b]
+            count[b] += pair_weight * self.count[a]
+        return total, count
+
+    def _peak(self, total: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return (lengths, one-sigma uncertainty) at the maxima of the rows of ``total``."""
         best = np.argmax(total, axis=1)
         size = self.grid.size
         inner = np.clip(best, 1, size - 2)
