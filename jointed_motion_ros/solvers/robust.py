@@ -163,10 +163,19 @@ class RobustSolver:
         # The tree levels (parts with as many ancestors), each in top-down order.
         depth = [len(chain) for chain in self._ancestors]
         self._levels = []
+        order: list[int] = []
         for level in range(max(depth, default=-1) + 1):
             parts = [p for p in self._topdown if depth[p] == level]
-            self._levels.append((parts, [self._start_l[p] for p in parts],
-                                 [self._end_l[p] for p in parts]))
+            if parts:
+                self._levels.append((len(order), len(order) + len(parts), parts,
+                                     [self._start_l[p] for p in parts],
+                                     [self._end_l[p] for p in parts]))
+                order.extend(parts)
+        self._order = np.array(order, dtype=np.intp)
+        self._order_start = self._start[self._order]
+        self._order_end = self._end[self._order]
+        self._flip_order = self._flip_signs[:, self._order]
+        self._flipped_order = self._flip_neg[:, self._order]
         self._estimator = LengthEstimator(num_parts, outlier_rate=outlier_rate)
         self._bounds = np.zeros(num_parts)
         self._exact_lengths = np.zeros(num_parts)
@@ -490,70 +499,89 @@ class RobustSolver:
         valid_l = valid.tolist()
         usable_l = usable.tolist()
         flips = self._flip_signs
-        flipped = self._flip_neg
         rows = flips.shape[0]
-        hyp = np.full((rows, skeleton.num_joints, 3), np.nan)
-        hyp[:, ref] = reference
+        # Every joint of every hypothesis lies on its (filtered) ray, p = o + t d (the
+        # reference joint: o = the reference point, d = 0), so pass 1 tracks only t. For a
+        # part with start s and end e: the end ray's parameter closest to the start is
+        # alpha + beta * t_s and the squared distance is A + t_s (B + C t_s), coefficients
+        # of this frame's rays taken for all parts at once (in level order).
+        ray_o = origins.copy()
+        ray_d = directions.copy()
+        ray_o[ref] = reference
+        ray_d[ref] = 0.0
+        order_start, order_end = self._order_start, self._order_end
+        o = ray_o[order_end]
+        d = ray_d[order_end]
+        o_s = ray_o[order_start]
+        d_s = ray_d[order_start]
+        dd_all = np.einsum('nk,nk->n', d, d)
+        alpha = np.einsum('nk,nk->n', o_s - o, d) / dd_all
+        beta = np.einsum('nk,nk->n', d_s, d) / dd_all
+        g0 = o - o_s + alpha[:, None] * d
+        g1 = beta[:, None] * d - d_s
+        coef_a = np.einsum('nk,nk->n', g0, g0)
+        coef_b = 2.0 * np.einsum('nk,nk->n', g0, g1)
+        coef_c = np.einsum('nk,nk->n', g1, g1)
+        length_o = lengths[self._order]
+        length_sq = length_o * length_o
+        order_len = len(self._order)
+        dist_all = np.zeros((rows, order_len))
+        h_all = np.zeros((rows, order_len))
+        coef = [0.0] * order_len
+        const = [0.0] * order_len
+        scale = [0.0] * order_len
+        t = np.full((rows, skeleton.num_joints), np.nan)
+        t[:, ref] = 0.0
+        origin_z = ray_o[:, 2].tolist()
+        direction_z = ray_d[:, 2].tolist()
+        dd_l = dd_all.tolist()
         placed = [False] * skeleton.num_joints
         placed[ref] = True
-        motion_cost = np.zeros(rows)
-        child_cost = np.zeros(rows)
         sigma_d = [0.0] * num_parts
         active = [False] * num_parts
         opened = [None] * num_parts
         root2 = math.sqrt(2.0)
-        for level_parts, level_starts, level_ends in self._levels:
-            pick = [i for i, (s, e) in enumerate(zip(level_starts, level_ends))
-                    if usable_l[e] and placed[s]]
+        for first, last, level_parts, level_starts, level_ends in self._levels:
+            pick = [i for i in range(last - first)
+                    if usable_l[level_ends[i]] and placed[level_starts[i]]]
             if not pick:
                 continue
-            if len(pick) < len(level_parts):
+            if len(pick) == last - first:
+                cols = slice(first, last)
+            else:
+                cols = np.array([first + i for i in pick], dtype=np.intp)
                 level_parts = [level_parts[i] for i in pick]
                 level_starts = [level_starts[i] for i in pick]
                 level_ends = [level_ends[i] for i in pick]
-            starts = hyp[:, level_starts]
-            o = origins[level_ends]
-            d = directions[level_ends]
-            dd = np.einsum('nk,nk->n', d, d)
-            t_c = np.einsum('rnk,nk->rn', starts - o, d) / dd
-            gap = o + t_c[:, :, None] * d - starts
-            dist = np.sqrt(np.einsum('rnk,rnk->rn', gap, gap))
-            length = lengths[level_parts]
-            h = np.sqrt(np.maximum(length * length - dist * dist, 0.0) / dd)
-            start0 = starts[0]
-            depth0 = start0[:, 2].tolist()
+            t_s = t[:, level_starts]
+            t_c = alpha[cols] + beta[cols] * t_s
+            dist_sq = coef_a[cols] + t_s * (coef_b[cols] + coef_c[cols] * t_s)
+            np.maximum(dist_sq, 0.0, out=dist_sq)
+            dist = np.sqrt(dist_sq)
+            h = np.sqrt(np.maximum(length_sq[cols] - dist_sq, 0.0) / dd_all[cols])
+            dist_all[:, cols] = dist
+            h_all[:, cols] = h
             dist0 = dist[0].tolist()
             h0 = h[0].tolist()
-            dd_l = dd.tolist()
-            distances[level_parts] = dist0
-            start_depth[level_parts] = depth0
-            raw_pick = [i for i, (s, e) in enumerate(zip(level_starts, level_ends))
-                        if valid_l[e] and valid_l[s]]
-            if raw_pick:
-                ends = [level_ends[i] for i in raw_pick]
-                ro, rd = raw_origins[ends], raw_directions[ends]
-                s0 = start0[raw_pick]
-                rt = np.einsum('nk,nk->n', s0 - ro, rd) / np.einsum('nk,nk->n', rd, rd)
-                gap0 = ro + rt[:, None] * rd - s0
-                raw_distances[[level_parts[i] for i in raw_pick]] = np.sqrt(
-                    np.einsum('nk,nk->n', gap0, gap0))
-            coef = [0.0] * len(level_parts)
-            const = [0.0] * len(level_parts)
-            scale = [0.0] * len(level_parts)
+            t0 = t_s[0].tolist()
             for i, part in enumerate(level_parts):
                 start = level_starts[i]
                 end = level_ends[i]
+                column = first + pick[i]
                 placed[end] = True
                 length_p = length_l[part]
-                sd = noise * root2 * max(depth0[i], 0.1) / math.sqrt(
+                depth = origin_z[start] + t0[i] * direction_z[start]
+                distances[part] = dist0[i]
+                start_depth[part] = depth
+                sd = noise * root2 * max(depth, 0.1) / math.sqrt(
                     min(weight_l[start], weight_l[end]))
                 sigma_d[part] = sd
                 active[part] = True
                 if length_p > 0.0:
-                    scale[i] = 1.0 / (sd + 0.01 * length_p)
+                    scale[column] = 1.0 / (sd + 0.01 * length_p)
                 h_0 = h0[i]
                 dist_0 = dist0[i]
-                dd_p = dd_l[i]
+                dd_p = dd_l[column]
                 exit_cost = None
                 if not live[part] and length_p > 0.0:
                     opened[part] = self._first_prior
@@ -596,7 +624,7 @@ class RobustSolver:
                         reach = length_p - peak
                         # The start joint's depth error scales the distance (perspective).
                         depth_var = sum(max(c00[a], 0.0) for a in self._ancestors[part])
-                        start_error = peak * math.sqrt(depth_var) / max(depth0[i], 0.1)
+                        start_error = peak * math.sqrt(depth_var) / max(depth, 0.1)
                         sigma_reach = math.sqrt(spread ** 2 + sigma_track[part] ** 2
                                                 + start_error ** 2)
                         if reach < 2.0 * sigma_reach:
@@ -609,18 +637,31 @@ class RobustSolver:
                         opened[part] = min(exit_cost, self._exit_prior)
                         exit_cost = min(exit_cost, self._exit_cap)
                 if exit_cost is not None:
-                    const[i] = exit_cost
+                    const[column] = exit_cost
                 elif live[part] and not hinted[part]:
                     var = self._measurement_var(dist_0, length_p, sd, sigma_unc[part], h_0,
                                                 dd_p)
                     s_var = c00[part] + var
-                    coef[i] = 2.0 * abs(predicted[part]) / s_var
-            miss = np.maximum(dist - length, 0.0) * scale
-            child_cost += 0.5 * np.sum(np.minimum(miss * miss, 9.0), axis=1)
-            flip = flipped[:, level_parts]
-            motion_cost += np.sum(flip * (np.array(const) + np.array(coef) * h), axis=1)
-            sign = flips[:, level_parts] * np.array([pred_sign[p] for p in level_parts])
-            hyp[:, level_ends] = o + (t_c + sign * h)[:, :, None] * d
+                    coef[column] = 2.0 * abs(predicted[part]) / s_var
+            sign = self._flip_order[:, cols] * np.array([pred_sign[p] for p in level_parts])
+            t[:, level_ends] = t_c + sign * h
+        # The body's costs of all hypotheses: a child missing its sphere, a part against
+        # the motion of its depth offset (or the exit test's price).
+        miss = np.maximum(dist_all - length_o, 0.0) * np.array(scale)
+        child_cost = 0.5 * np.sum(np.minimum(miss * miss, 9.0), axis=1)
+        motion_cost = np.sum(self._flipped_order * (np.array(const) + np.array(coef) * h_all),
+                             axis=1)
+        hyp = ray_o + t[:, :, None] * ray_d
+        # Raw distances (lengths learn from the raw keypoints), from the placed start joints.
+        measured = [p for p in range(num_parts) if active[p] and valid_l[self._end_l[p]]
+                    and valid_l[self._start_l[p]]]
+        if measured:
+            ends = self._end[measured]
+            ro, rd = raw_origins[ends], raw_directions[ends]
+            s0 = hyp[0, self._start[measured]]
+            rt = np.einsum('nk,nk->n', s0 - ro, rd) / np.einsum('nk,nk->n', rd, rd)
+            gap0 = ro + rt[:, None] * rd - s0
+            raw_distances[measured] = np.sqrt(np.einsum('nk,nk->n', gap0, gap0))
         self._crossed = np.array(crossed, dtype=bool)
         self._band = np.array(band_l)
         self._armed = np.array(armed, dtype=bool)

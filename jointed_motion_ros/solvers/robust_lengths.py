@@ -138,15 +138,20 @@ class _Rows:
         """Precompute the per-column factors of ``grid`` (lengths, m)."""
         table, log_tau0, log_tau_step = _table()
         self.n_tau, self.n_x = table.shape
-        self.flat = np.ascontiguousarray(table).ravel()
         slope = np.zeros_like(table)
         slope[:, :-1] = table[:, 1:] - table[:, :-1]
-        self.slope = slope.ravel()
+        below = np.zeros_like(table)
+        below[:-1] = table[1:]
+        below_slope = np.zeros_like(table)
+        below_slope[:-1] = slope[1:]
+        # One gather fetches a cell's value and x slope in its tau row and the next one.
+        self.cells = np.stack([table, slope, below, below_slope], axis=-1).reshape(-1, 4)
         self.log_tau0 = log_tau0
         self.log_tau_step = log_tau_step
         self.inverse = 1.0 / grid
         self.x_scale = self.inverse / TABLE_X_STEP
         self.log_grid = np.log(grid)
+        self.half_log_grid = 0.5 * self.log_grid
         self.tau_column = self.log_grid / log_tau_step
         self.tau_top = self.n_tau - 1.000001
         self.x_top = self.n_x - 1.000001
@@ -164,9 +169,9 @@ class _Rows:
         ix = fx.astype(np.intp)
         wx = fx - ix
         index = it * self.n_x + ix
-        low = np.take(self.flat, index) + wx * np.take(self.slope, index)
-        index += self.n_x
-        high = np.take(self.flat, index) + wx * np.take(self.slope, index)
+        cell = np.take(self.cells, index, axis=0)
+        low = cell[..., 0] + wx * cell[..., 1]
+        high = cell[..., 2] + wx * cell[..., 3]
         value = low + wt * (high - low)
         if beyond[:, 0].any():
             # Beyond the table (a prefix of the columns: x falls along a row): the tail.
@@ -179,12 +184,31 @@ class _Rows:
         return value
 
     def log_side_on(self, distances: np.ndarray, sigmas: np.ndarray) -> np.ndarray:
-        """Return (n, G) ``_log_rice(D / L, 1, sigma / L)`` (the part seen side-on)."""
-        x = np.maximum(distances[:, None] * self.inverse, 1e-12)
-        tau = np.maximum(sigmas[:, None] * self.inverse, 1e-6)
-        ratio = (x - 1.0) / tau
-        return (np.log(x) - 2.0 * np.log(tau) - 0.5 * ratio * ratio
-                + _log_i0e_fast(x / (tau * tau)))
+        """
+        Return (n, G) ``_log_rice(D / L, 1, sigma / L)`` (the part seen side-on).
+
+        With ``x = D / L``, ``tau = sigma / L`` and ``z = x / tau^2 = D L / sigma^2`` the log
+        terms collapse to ``log D / 2 - log sigma + log L / 2``, the Gaussian term is
+        ``((D - L) / sigma)^2 / 2`` and the Bessel term needs only ``3.75 / z``: the same
+        density in a third of the operations. Where a clamp of ``_log_rice`` or the small
+        argument branch of ``_log_i0e`` would apply, the plain formula is used.
+        """
+        grid = 1.0 / self.inverse
+        if (np.min(distances) <= 1e-12 * grid[-1] or np.min(sigmas) <= 1e-6 * grid[-1]
+                or np.min(distances / (sigmas * sigmas)) * grid[0] < 3.75):
+            x = np.maximum(distances[:, None] * self.inverse, 1e-12)
+            tau = np.maximum(sigmas[:, None] * self.inverse, 1e-6)
+            return _log_rice(x, 1.0, tau)
+        inverse_sigma = 1.0 / sigmas
+        ratio = (distances[:, None] - grid) * inverse_sigma[:, None]
+        u = (3.75 * sigmas * sigmas / distances)[:, None] * self.inverse
+        poly = (0.39894228 + u * (0.01328592 + u * (0.00225319 + u * (
+            -0.00157565 + u * (0.00916281 + u * (-0.02057706 + u * (0.02635537 + u * (
+                -0.01647633 + u * 0.00392377))))))))
+        value = np.log(poly)
+        value -= 0.5 * ratio * ratio
+        value += (0.5 * np.log(distances) - np.log(sigmas))[:, None] + self.half_log_grid
+        return value
 
 
 def _logaddexp(first: np.ndarray, second) -> np.ndarray:
@@ -283,14 +307,18 @@ class LengthEstimator:
         the part's noise-corrected coefficient of variation of the distance over the
         isotropic one (0.28), from running moments (constant memory).
         """
-        n, s1, s2, ss = (self.moments[:, k] for k in range(4))
-        with np.errstate(invalid='ignore', divide='ignore'):
+        share = []
+        for n, s1, s2, ss in self.moments.tolist():
+            if n < 10.0:
+                share.append(1.0)
+                continue
             mean = s1 / n
-            variance = np.maximum(s2 / n - mean * mean - ss / n, 0.0)
-            ratio = np.sqrt(variance) / mean
-        share = np.clip(np.nan_to_num(ratio, nan=1.0) / ISOTROPIC_CV, MIN_SPREAD, 1.0)
-        share[n < 10.0] = 1.0
-        return share
+            variance = max(s2 / n - mean * mean - ss / n, 0.0)
+            ratio = math.sqrt(variance) / mean if mean != 0.0 else math.nan
+            if not math.isfinite(ratio):
+                ratio = 1.0 if math.isnan(ratio) else ratio
+            share.append(min(max(ratio / ISOTROPIC_CV, MIN_SPREAD), 1.0))
+        return np.array(share)
 
     def update(self, parts: np.ndarray, distances: np.ndarray, sigmas: np.ndarray,
                weights: Optional[np.ndarray] = None) -> None:
