@@ -6,8 +6,9 @@ path of node and replay, without messages) for ``--frames`` frames (default 1 00
 repeating walk with faults mixed in at fixed rates: keypoints with no depth, depths with no
 keypoints, late depths, out-of-order and repeated stamps, wrong joint counts, NaN and negative
 depths, a time jump back every 200 000 frames. ``node`` mode does the same through the
-node's callbacks (``_on_depth``, ``_on_keypoints`` with real rclpy messages; outputs published
-with no subscriber; /diagnostics every 1000 frames) at a smaller scale (default 100 000).
+node's callbacks (``_on_depth``, ``_on_keypoints`` fed the CDR bytes of real rclpy messages,
+as their raw subscriptions are; outputs published with no subscriber; /diagnostics every 1000
+frames) at a smaller scale (default 100 000).
 
 Resident memory (VmRSS from /proc/self/status) is sampled every ``--every`` frames; the
 start figure is taken after a warm-up (the first 5 % of the frames, at least 10 000), so
@@ -129,6 +130,7 @@ def run_node(total: int, method: str, every: int) -> Dict[str, object]:
     from geometry_msgs.msg import PointStamped, Pose, PoseArray
     import rclpy
     from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
     from jointed_motion_ros.node import JointedMotionNode
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -151,13 +153,13 @@ def run_node(total: int, method: str, every: int) -> Dict[str, object]:
             pose.position.x, pose.position.y, pose.position.z = u, v, c
             poses.append(pose)
         msg.poses = poses
-        node._on_keypoints(msg)
+        node._on_keypoints(serialize_message(msg))  # the raw subscription's bytes
 
     def depth(stamp: int, value: float) -> None:
         msg = PointStamped()
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
         msg.point.z = value
-        node._on_depth(msg)
+        node._on_depth(serialize_message(msg))
 
     def sample(t: int) -> None:
         if t % 1000 == 0:

@@ -55,7 +55,7 @@ from report import write_between_markers
 
 REPO = Path(__file__).resolve().parent.parent
 HERE = Path(__file__).resolve().parent
-RATES = (200, 400, 600, 800, 1000, 1200, 1500, 2000, 3000, 5000)
+RATES = (200, 400, 600, 800, 1000, 1200, 1400, 1700, 2000, 3000, 5000)
 LOSS_ALLOWED = 0.001
 F, WIDTH, HEIGHT = 1100.0, 1280, 720
 NODE_PARAMS = ('-p', 'method:=seed', '-p', "state_file:=''", '-p', f'fx:={F}', '-p', f'fy:={F}',
@@ -252,6 +252,7 @@ def bench_target(name: str, command: List[str], receiver: Receiver, frames_file:
     log = open(log_dir / f'{name}.log', 'w')
     target = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env,
                               cwd=str(log_dir))
+    cpu = CpuSampler(target.pid)
     try:
         deadline = time.monotonic() + 30.0
         while receiver.publishers() == 0:
@@ -264,6 +265,7 @@ def bench_target(name: str, command: List[str], receiver: Receiver, frames_file:
             capture_output=True, text=True, env=env, timeout=60 + len(rates) * (seconds + 3))
         time.sleep(0.5)
     finally:
+        cpu.stop()
         signalled = time.monotonic()
         target.send_signal(signal.SIGINT)
         try:
@@ -282,12 +284,54 @@ def bench_target(name: str, command: List[str], receiver: Receiver, frames_file:
         inside = (received[:, 0] >= step['start_ns']) & (received[:, 0] <= step['end_ns'])
         latency_ms = (received[inside, 1] - received[inside, 0]) / 1e6
         got = int(inside.sum())
+        cpu_s = cpu.seconds_between(step['start_ns'], step['end_ns'])
         rows.append({'rate': step['rate'], 'achieved': step['achieved'], 'sent': step['sent'],
                      'received': got, 'loss': 1.0 - got / step['sent'],
+                     'received_per_s': got / ((step['end_ns'] - step['start_ns']) / 1e9),
+                     'cpu_us_per_frame': 1e6 * cpu_s / step['sent'],
                      'p50_ms': float(np.percentile(latency_ms, 50)) if got else float('nan'),
                      'p99_ms': float(np.percentile(latency_ms, 99)) if got else float('nan'),
                      'shutdown_s': shutdown_s, 'exit_code': target.returncode})
     return rows
+
+
+class CpuSampler:
+    """Samples a process's CPU time (user + system, /proc/<pid>/stat) every 20 ms."""
+
+    def __init__(self, pid: int) -> None:
+        """Start sampling ``pid`` in a thread."""
+        self.pid = pid
+        self.samples: List[tuple] = []  # (time.time_ns(), cpu seconds)
+        self._tick = os.sysconf('SC_CLK_TCK')
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.02):
+            try:
+                fields = Path(f'/proc/{self.pid}/stat').read_text().rsplit(')', 1)[1].split()
+            except OSError:
+                return
+            self.samples.append((time.time_ns(), (int(fields[11]) + int(fields[12])) / self._tick))
+
+    def stop(self) -> None:
+        """Stop sampling."""
+        self._stop.set()
+        self.thread.join(timeout=1.0)
+
+    def seconds_between(self, start_ns: int, end_ns: int) -> float:
+        """Return the CPU seconds the process used from ``start_ns`` to ``end_ns``."""
+        if len(self.samples) < 2:
+            return float('nan')
+        times, cpu = np.array(self.samples, dtype=float).T
+        return float(np.interp(end_ns, times, cpu) - np.interp(start_ns, times, cpu))
+
+
+def cpu_per_frame(rows: List[Dict[str, float]], below: float) -> float:
+    """Return the median CPU us per frame over the steps offered below ``below`` frames/s."""
+    values = [row['cpu_us_per_frame'] for row in rows if row['rate'] < below]
+    return float(np.median(values)) if values else float('nan')
 
 
 def sustained(rows: List[Dict[str, float]]) -> Optional[Dict[str, float]]:
@@ -300,9 +344,8 @@ def sustained(rows: List[Dict[str, float]]) -> Optional[Dict[str, float]]:
     return best
 
 
-def bench_node(quick: bool, log_dir: Path, depth: int,
-               prototype: bool = False) -> Dict[str, object]:
-    """Node and relay (and the prototype) over DDS, input queues ``depth`` deep, rate steps."""
+def bench_node(quick: bool, log_dir: Path, depth: int) -> Dict[str, object]:
+    """Relay and node over DDS, input queues ``depth`` deep, through the rate steps."""
     domain = reserve_domain_id()
     os.environ['ROS_DOMAIN_ID'] = str(domain)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -323,20 +366,16 @@ def bench_node(quick: bool, log_dir: Path, depth: int,
         node = bench_target('node', [sys.executable, '-m', 'jointed_motion_ros.node',
                                      '--ros-args', *NODE_PARAMS, *overrides], receiver,
                             frames_file, rates, seconds, env, log_dir)
-        fast = None
-        if prototype:
-            fast = bench_target('prototype', [sys.executable, str(HERE / 'fast_node.py'),
-                                              '--ros-args', *NODE_PARAMS, *overrides],
-                                receiver, frames_file, rates, seconds, env, log_dir)
     finally:
         receiver.close()
-    return {'domain': domain, 'depth': depth, 'relay': relay, 'node': node, 'prototype': fast}
+    return {'domain': domain, 'depth': depth, 'relay': relay, 'node': node}
 
 
 def profile_node_path(frames: int = 5000) -> str:
-    """Profile the node's callbacks (rclpy messages in, out) in-process, without DDS."""
+    """Profile the node's callbacks (CDR bytes in, out) in-process, without DDS."""
     import rclpy
     from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
     from jointed_motion_ros.node import JointedMotionNode
     from geometry_msgs.msg import PointStamped, Pose, PoseArray
     _, _, _, pixels, _, depths = scene(frames)
@@ -360,7 +399,7 @@ def profile_node_path(frames: int = 5000) -> str:
         depth = PointStamped()
         depth.header = keypoints.header
         depth.point.z = float(depths[t])
-        messages.append((keypoints, depth))
+        messages.append((serialize_message(keypoints), serialize_message(depth)))
     profiler = cProfile.Profile()
     started = time.perf_counter()
     profiler.enable()
@@ -405,13 +444,16 @@ def table(results: Dict[str, object]) -> str:
         lines.append(f'| live node `seed` over DDS, sustained (<= 0.1 % loss) | '
                      f'{node_rate:,.0f} | node / relay = {ratio:.2f}; input queues {depth} '
                      'deep |')
-        fast = node.get('prototype')
-        if fast:
-            fast_best = sustained(fast)
-            fast_rate = fast_best['rate'] if fast_best else 0.0
-            lines.append(f'| prototype node (raw CDR in and out, `fast_node.py`), sustained | '
-                         f'{fast_rate:,.0f} | prototype / relay = '
-                         f'{fast_rate / relay_rate if relay_rate else float("nan"):.2f} |')
+        relay_cpu, node_cpu = cpu_per_frame(node['relay'], 1000), cpu_per_frame(node['node'], 1000)
+        lines.append(f'| CPU per frame below 1 000/s (median of the steps), node / relay | '
+                     f'{node_cpu:.0f} us / {relay_cpu:.0f} us | relay / node = '
+                     f'{relay_cpu / node_cpu:.2f}: the rates one core could sustain |')
+        relay_peak = max(row['received_per_s'] for row in node['relay'])
+        node_peak = max(row['received_per_s'] for row in node['node'])
+        lines.append(f'| most frames/s delivered at any step, node / relay | '
+                     f'{node_peak:,.0f} / {relay_peak:,.0f} | node / relay = '
+                     f'{node_peak / relay_peak:.2f} (overloaded: the node loses a frame when '
+                     'either of its two inputs is dropped) |')
         lines.append(f'| SIGINT to exit (state saved), node / relay | '
                      f'{node["node"][0]["shutdown_s"]:.2f} s / '
                      f'{node["relay"][0]["shutdown_s"]:.2f} s | exit codes '
@@ -420,27 +462,18 @@ def table(results: Dict[str, object]) -> str:
         lines.append('Latency, keypoints stamp to joints_3d receipt (ms), per offered rate; '
                      'loss = share of frames never received:')
         lines.append('')
-        header = ('| offered /s | relay p50 | relay p99 | relay loss | node p50 | node p99 | '
-                  'node loss | added p50 | added p99 |')
-        rule = '| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |'
-        for extra, name in ((fast, 'prototype'),):
-            if extra:
-                header += f' {name} p50 | {name} p99 | {name} loss |'
-                rule += ' ---: | ---: | ---: |'
+        header = ('| offered /s | relay p50 | relay p99 | relay loss | relay CPU us | node p50 | '
+                  'node p99 | node loss | node CPU us | added p50 | added p99 |')
+        rule = '| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |'
         lines += [header, rule]
-        for index, (relay_row, node_row) in enumerate(zip(node['relay'], node['node'])):
-            line = (f'| {relay_row["rate"]:,.0f} | {relay_row["p50_ms"]:.2f} | '
-                    f'{relay_row["p99_ms"]:.2f} | {100 * relay_row["loss"]:.1f} % | '
-                    f'{node_row["p50_ms"]:.2f} | {node_row["p99_ms"]:.2f} | '
-                    f'{100 * node_row["loss"]:.1f} % | '
-                    f'{node_row["p50_ms"] - relay_row["p50_ms"]:+.2f} | '
-                    f'{node_row["p99_ms"] - relay_row["p99_ms"]:+.2f} |')
-            for extra in (fast,):
-                if extra and index < len(extra):
-                    row = extra[index]
-                    line += (f' {row["p50_ms"]:.2f} | {row["p99_ms"]:.2f} | '
-                             f'{100 * row["loss"]:.1f} % |')
-            lines.append(line)
+        for relay_row, node_row in zip(node['relay'], node['node']):
+            lines.append(f'| {relay_row["rate"]:,.0f} | {relay_row["p50_ms"]:.2f} | '
+                         f'{relay_row["p99_ms"]:.2f} | {100 * relay_row["loss"]:.1f} % | '
+                         f'{relay_row["cpu_us_per_frame"]:.0f} | '
+                         f'{node_row["p50_ms"]:.2f} | {node_row["p99_ms"]:.2f} | '
+                         f'{100 * node_row["loss"]:.1f} % | {node_row["cpu_us_per_frame"]:.0f} | '
+                         f'{node_row["p50_ms"] - relay_row["p50_ms"]:+.2f} | '
+                         f'{node_row["p99_ms"] - relay_row["p99_ms"]:+.2f} |')
     lines.append('')
     lines.append(f'Measured {time.strftime("%Y-%m-%d %H:%M", time.gmtime())} UTC on '
                  f'{os.cpu_count()} cores, Python {sys.version.split()[0]}, one run of '
@@ -463,8 +496,6 @@ def main() -> int:
     parser.add_argument('--profile', action='store_true', help='print cProfile listings')
     parser.add_argument('--depth', type=int, default=100,
                         help='input queue depth of node and relay (node default: 10)')
-    parser.add_argument('--prototype', action='store_true',
-                        help='also measure benchmarks/fast_node.py (raw messages in and out)')
     parser.add_argument('--json', type=Path, default=None, help='write the raw results')
     args = parser.parse_args()
     only = set(args.only.split(','))
@@ -485,8 +516,7 @@ def main() -> int:
         print(profile_node_path())
     if 'node' in only:
         with tempfile.TemporaryDirectory(prefix='jointed_motion_ros-throughput-') as directory:
-            results['node'] = bench_node(args.quick, Path(directory), args.depth,
-                                         args.prototype)
+            results['node'] = bench_node(args.quick, Path(directory), args.depth)
         print(json.dumps(results['node']), file=sys.stderr)
     text = table(results)
     print(text)
