@@ -288,6 +288,18 @@ class CameraModel:
         self._pixel_inverse = np.linalg.inv(self._pixel_matrix)
         for array in (self.K, self.R, self.P, self._pixel_matrix, self._pixel_inverse):
             array.flags.writeable = False
+        # the common case, cached per camera: rays straight from the inverse pixel matrix
+        self._plain = (self.projection == 'perspective' and not self.keypoints_rectified
+                       and distortion.kind == 'none')
+        m = self._pixel_inverse
+        self._inverse_terms = (float(m[0, 0]), float(m[0, 1]), float(m[0, 2]),
+                               float(m[1, 1]), float(m[1, 2]))
+        # no skew and cx != 0: x = m00 u + m02 is m00 u + m01 v + m02 to the bit wherever v is
+        # finite (m01 v is +-0 and cannot change a non-zero sum), and rows with v not finite
+        # are NaN either way, so x and y come from one multiply and one add
+        self._diagonal = float(m[0, 1]) == 0.0 and float(m[0, 2]) != 0.0
+        self._scale = np.array([m[0, 0], m[1, 1]])
+        self._offset = np.array([m[0, 2], m[1, 2]])
 
     # --- construction -----------------------------------------------------------------
 
@@ -427,6 +439,8 @@ class CameraModel:
         (required then). NaN pixels, and pixels with no undistorted inverse, give NaN rows.
         """
         rows, shape = self._as_rows(pixels, 2, 'pixels')
+        if self._plain:
+            return self._plain_rays(rows, shape)
         x, y = self._image_xy(rows)
         ones, zeros = np.ones_like(x), np.zeros_like(x)
         if self.projection == 'perspective':
@@ -446,6 +460,28 @@ class CameraModel:
         bad = ~(np.all(np.isfinite(directions), axis=1) & np.all(np.isfinite(origins), axis=1))
         origins[bad] = np.nan
         directions[bad] = np.nan
+        return origins.reshape(shape + (3,)), directions.reshape(shape + (3,))
+
+    def _plain_rays(self, rows: np.ndarray, shape: tuple) -> tuple[np.ndarray, np.ndarray]:
+        """``rays`` for a perspective camera, raw keypoints, no distortion: the same numbers."""
+        directions = np.empty((len(rows), 3))
+        xy = directions[:, :2]
+        if self._diagonal:
+            np.multiply(rows, self._scale, out=xy)
+            np.add(xy, self._offset, out=xy)
+        else:
+            m00, m01, m02, m11, m12 = self._inverse_terms
+            u, v = rows[:, 0], rows[:, 1]
+            with np.errstate(invalid='ignore'):
+                np.add(m00 * u + m01 * v, m02, out=directions[:, 0])
+                np.add(m11 * v, m12, out=directions[:, 1])
+        directions[:, 2] = 1.0
+        origins = np.zeros((len(rows), 3))
+        finite = np.isfinite(xy)
+        if not np.logical_and.reduce(finite, axis=None):
+            bad = ~np.logical_and.reduce(finite, axis=1)
+            origins[bad] = np.nan
+            directions[bad] = np.nan
         return origins.reshape(shape + (3,)), directions.reshape(shape + (3,))
 
     def project(self, points: np.ndarray, reference_depth: Optional[float] = None) -> np.ndarray:

@@ -167,7 +167,7 @@ class Pipeline:
     def on_camera_info(self, info: CameraInfoData) -> None:
         """Use new intrinsics from now on; unusable ones are refused and the old ones kept."""
         self._counters['camera_infos_received'] += 1
-        if info == self._camera_info:
+        if info is self._camera_info or info == self._camera_info:
             return
         try:
             camera = CameraModel.from_camera_info(
@@ -447,15 +447,21 @@ class Pipeline:
                                     'fx, fy, cx, cy parameters set')
             return None
         present = self._present(keypoints)
-        if not present[self.skeleton.reference]:
+        reference = self.skeleton.reference
+        if not present[reference]:
             self._drop_reference_missing()
             return None
+        all_present = bool(present.all())
         try:
-            depth = self.reference_depth.depth(
-                keypoints.pixels, keypoints.frame_id, present, depth_input,
-                DepthContext(self.camera, self._camera_info, self._depth_camera_info,
-                             self.solver.lower_bounds, self._last_joints))
-            observation = self._observe(keypoints, depth, stamp_ns)
+            if self.depth_source in ('topic', 'constant'):  # the depth needs no context
+                depth = self.reference_depth.depth(keypoints.pixels, keypoints.frame_id,
+                                                   present, depth_input, None)
+            else:
+                depth = self.reference_depth.depth(
+                    keypoints.pixels, keypoints.frame_id, present, depth_input,
+                    DepthContext(self.camera, self._camera_info, self._depth_camera_info,
+                                 self.solver.lower_bounds, self._last_joints))
+            observation = self._observe(keypoints, depth, stamp_ns, present, all_present)
         except FrameError as error:
             self._drop(error.reason, f'frame dropped: {error}')
             return None
@@ -477,14 +483,12 @@ class Pipeline:
             self._restore_good_state()
             return None
         self._last_solved_ns = stamp_ns
-        self._last_joints = solution.joints.copy()
+        joints = solution.joints
+        self._last_joints = joints.copy()
         self._counters['frames_solved'] += 1
-        return FrameResult(stamp_ns=stamp_ns, frame_id=keypoints.frame_id,
-                           joints=solution.joints,
-                           orientations=part_orientations(self.skeleton, solution),
-                           lengths=solution.lengths, lower_bounds=solution.lower_bounds,
-                           uncertainty=solution.uncertainty, placed=solution.placed,
-                           reference_depth=depth)
+        return FrameResult(stamp_ns, keypoints.frame_id, joints,
+                           part_orientations(self.skeleton, solution), solution.lengths,
+                           solution.lower_bounds, solution.uncertainty, solution.placed, depth)
 
     def _drop_reference_missing(self) -> None:
         self._drop('reference_missing',
@@ -492,57 +496,73 @@ class Pipeline:
                    f'{self.skeleton.joint_names[self.skeleton.reference]!r} is missing')
 
     def _present(self, keypoints: _Keypoints) -> np.ndarray:
-        return np.all(np.isfinite(keypoints.pixels), axis=1) & \
-            np.isfinite(keypoints.confidences) & \
-            (keypoints.confidences >= self.config.confidence_threshold)
+        finite = np.isfinite(keypoints.pixels)
+        confidences = keypoints.confidences
+        return finite[:, 0] & finite[:, 1] & np.isfinite(confidences) & \
+            (confidences >= self.config.confidence_threshold)
 
     def _warn_once(self, key: str, message: str) -> None:
         if key not in self._warned:
             self._warned.add(key)
             self._log('warn', message)
 
-    def _observe(self, keypoints: _Keypoints, depth: float,
-                 stamp_ns: int) -> Optional[FrameObservation]:
-        """Turn pixels into rays; None if the reference joint is missing."""
+    def _observe(self, keypoints: _Keypoints, depth: float, stamp_ns: int,
+                 present: np.ndarray, all_present: bool) -> Optional[FrameObservation]:
+        """Turn pixels into rays; None if the reference joint's ray is unusable."""
         pixels = keypoints.pixels
         confidences = keypoints.confidences
-        present = self._present(keypoints)
-        if not present[self.skeleton.reference]:
+        if not all_present:
+            pixels = np.where(present[:, None], pixels, np.nan)
+            confidences = np.where(present, confidences, 0.0)
+        # rows with any non-finite number come back all NaN
+        origins, directions = self.camera.rays(pixels, depth)
+        if math.isnan(directions[self.skeleton.reference, 0]):
             return None
-        origins, directions = self.camera.rays(np.where(present[:, None], pixels, np.nan),
-                                               depth)
-        bad = ~(np.all(np.isfinite(origins), axis=1) & np.all(np.isfinite(directions), axis=1))
-        origins[bad] = np.nan
-        directions[bad] = np.nan
-        if bad[self.skeleton.reference]:
-            return None
-        weights = np.clip(np.where(present, confidences, 0.0), 0.0, 1.0)
-        return FrameObservation(origins=origins, directions=directions, reference_depth=depth,
-                                weights=weights, stamp_ns=stamp_ns)
+        return FrameObservation(origins, directions, depth, confidences.clip(0.0, 1.0),
+                                stamp_ns)
 
 
 def part_orientations(skeleton: Skeleton, solution: FrameSolution) -> np.ndarray:
     """Quaternions (x, y, z, w) taking +x onto each joint's incoming part; identity elsewhere."""
     orientations = np.zeros((skeleton.num_joints, 4))
     orientations[:, 3] = 1.0
-    starts = solution.joints[skeleton.part_start]
-    ends = solution.joints[skeleton.part_end]
-    vectors = ends - starts
-    norms = np.linalg.norm(vectors, axis=1)
+    joints = solution.joints
+    vectors = joints[skeleton.part_end] - joints[skeleton.part_start]
+    norms = _row_norms(vectors)
     usable = np.isfinite(norms) & (norms > 0.0)
-    directions = vectors[usable] / norms[usable, None]
-    quaternions = np.column_stack([np.zeros(len(directions)), -directions[:, 2],
-                                   directions[:, 1], 1.0 + directions[:, 0]])
+    ends = skeleton.part_end
+    if usable.all():  # every part placed and of non-zero length: no boolean indexing
+        directions = vectors / norms[:, None]
+    else:
+        directions = vectors[usable] / norms[usable, None]
+        ends = ends[usable]
+    # the rotation about (0, -dz, dy) taking +x onto d, unnormalised: (0, -dz, dy, 1 + dx)
+    quaternions = np.empty((len(directions), 4))
+    quaternions[:, 0] = 0.0
+    np.negative(directions[:, 2], out=quaternions[:, 1])
+    quaternions[:, 2] = directions[:, 1]
+    np.add(1.0, directions[:, 0], out=quaternions[:, 3])
     opposite = quaternions[:, 3] < 1e-12
-    quaternions[opposite] = (0.0, 0.0, 1.0, 0.0)  # +x onto -x: half turn about z
-    quaternions /= np.linalg.norm(quaternions, axis=1, keepdims=True)
-    orientations[skeleton.part_end[usable]] = quaternions
+    if opposite.any():
+        quaternions[opposite] = (0.0, 0.0, 1.0, 0.0)  # +x onto -x: half turn about z
+    quaternions /= _row_norms(quaternions)[:, None]
+    orientations[ends] = quaternions
     return orientations
+
+
+def _row_norms(rows: np.ndarray) -> np.ndarray:
+    """Return ``np.linalg.norm(rows, axis=1)`` (the same sums) without its dispatch."""
+    return np.sqrt(np.add.reduce(rows * rows, axis=1))
 
 
 def _state_is_sane(solution: FrameSolution) -> bool:
     """Tell whether the lengths and bounds a solver returned may enter the state."""
-    values = np.concatenate([solution.lengths, solution.lower_bounds])
+    lengths, bounds = solution.lengths, solution.lower_bounds
+    if isinstance(lengths, np.ndarray) and isinstance(bounds, np.ndarray):
+        values = lengths.tolist() + bounds.tolist()
+        if values and isinstance(values[0], float) and math.isfinite(sum(values)):
+            return min(values) >= 0.0  # a finite sum: no NaN or infinity anywhere
+    values = np.concatenate([lengths, bounds])
     return bool(np.all(np.isfinite(values)) and np.all(values >= 0.0))
 
 

@@ -73,10 +73,10 @@ import threading
 import time
 from typing import Any, Callable, Dict, List, Optional, Sequence, TextIO
 
-from jointed_motion_ros.conversions import (camera_info_to_data, image_to_depth_fields,
-                                            joints_to_pose_array_cdr, keypoints_from_cdr,
-                                            lengths_to_multiarray_cdr, point_stamped_to_depth,
-                                            pose_array_to_keypoints)
+from jointed_motion_ros.conversions import (camera_info_to_data, depth_from_cdr,
+                                            image_to_depth_fields, joints_to_pose_array_cdr,
+                                            keypoints_from_cdr, lengths_to_multiarray_cdr,
+                                            point_stamped_to_depth, pose_array_to_keypoints)
 from jointed_motion_ros.errors import BagError, JointedMotionError, ParameterError
 from jointed_motion_ros.parameters import NODE_NAME
 import numpy as np
@@ -484,6 +484,9 @@ def _run(reader: Any, roles: Dict[int, str], typestore: Any, pipeline: Any,
     done = 0
     lengths = None
     messages = reader.messages(connections=conns)
+    # the last camera_info read per role, as (its bytes but the stamp, its CameraInfoData): a
+    # camera_info equal to the previous one but for the stamp reads as the same data
+    last_info: Dict[str, tuple] = {}
     while True:
         conn = None
         try:
@@ -499,11 +502,15 @@ def _run(reader: Any, roles: Dict[int, str], typestore: Any, pipeline: Any,
                     stamp, frame_id, pixels, confidences = pose_array_to_keypoints(
                         deserialize(raw, conn.msgtype))
             elif role == 'depth':
-                stamp, depth = point_stamped_to_depth(deserialize(raw, conn.msgtype))
+                try:  # as for keypoints
+                    stamp, depth = depth_from_cdr(raw)
+                except ValueError:
+                    stamp, depth = point_stamped_to_depth(deserialize(raw, conn.msgtype))
             elif role == 'depth_image':
                 stamp, frame_id, fields = image_to_depth_fields(deserialize(raw, conn.msgtype))
             else:
-                info = camera_info_to_data(deserialize(raw, conn.msgtype))
+                info = _camera_info(raw, role, last_info,
+                                    lambda: deserialize(raw, conn.msgtype))
         except Exception as error:  # noqa: B902 (corrupt data raises many kinds)
             where = f' on {conn.topic}' if conn is not None else ''
             raise ReplayError(EXIT_INPUT, f'input bag {source} is corrupt or truncated after '
@@ -540,6 +547,25 @@ def _run(reader: Any, roles: Dict[int, str], typestore: Any, pipeline: Any,
         progress.tick(done, read['keypoints'], summary.frames_written)
     summary.lengths = np.array(lengths if lengths is not None else pipeline.solver.lengths,
                                dtype=float)
+
+
+def _camera_info(raw: bytes, role: str, last: Dict[str, tuple],
+                 deserialize: Callable[[], Any]) -> Any:
+    """
+    Return a camera_info's CameraInfoData; deserialise it only if it differs from the last.
+
+    ``last[role]`` keeps the previous message's bytes without the stamp (bytes 4 to 12 of
+    the CDR: header.stamp) and its data. Every other byte equal means the same fields
+    (CameraInfoData holds no stamp), so the data is reused as it is.
+    """
+    raw = bytes(raw)
+    key = raw[:4] + raw[12:]
+    previous = last.get(role)
+    if previous is not None and previous[0] == key:
+        return previous[1]
+    info = camera_info_to_data(deserialize())
+    last[role] = (key, info)
+    return info
 
 
 def _nothing_solved(summary: ReplaySummary, topics: Topics) -> str:

@@ -13,6 +13,7 @@ end joint is nearer the joint's previous position, and on a first sighting the o
 camera (smaller depth).
 """
 
+from itertools import chain
 import math
 from typing import List, Optional, Sequence, Tuple
 
@@ -26,6 +27,7 @@ TANGENT_TOLERANCE = 1e-12
 
 Vector = Tuple[float, float, float]
 _NAN3 = (math.nan, math.nan, math.nan)
+_TANGENT_SCALE = 1.0 + TANGENT_TOLERANCE
 
 
 def state_array(state: dict, key: str, size: int) -> np.ndarray:
@@ -65,54 +67,6 @@ def _on_ray_at_depth(origin: Sequence[float], direction: Sequence[float],
     return None
 
 
-def _place_end(start: Vector, origin: Sequence[float], direction: Sequence[float],
-               bound: float, hint: int,
-               previous: Sequence[float]) -> Optional[Tuple[Vector, Optional[float]]]:
-    """
-    Place a part's end joint on its ray (the paper's steps 1 and 2, in plain floats).
-
-    Return ``(end, None)`` when the ray meets the sphere of radius ``bound`` around
-    ``start`` (the reflection chosen by ``hint``, else nearer ``previous``, else nearer the
-    camera), ``(closest point, distance)`` when it misses (the bound must rise to
-    ``distance``), or None for a degenerate ray (zero length, or overflowing): then the
-    joint stays unplaced and no bound changes, so nothing non-finite enters the state.
-    This is ``base.ray_sphere`` (formulas (1)-(2)) written out per component: the per-part
-    numpy calls cost more than the arithmetic.
-    """
-    sx, sy, sz = start
-    ox, oy, oz = origin
-    dx, dy, dz = direction
-    dd = dx * dx + dy * dy + dz * dz
-    if not (dd > 0.0 and math.isfinite(dd)):
-        return None
-    t_closest = (dx * (sx - ox) + dy * (sy - oy) + dz * (sz - oz)) / dd
-    cx, cy, cz = ox + t_closest * dx, oy + t_closest * dy, oz + t_closest * dz
-    ex, ey, ez = cx - sx, cy - sy, cz - sz
-    distance = math.sqrt(ex * ex + ey * ey + ez * ez)
-    if not math.isfinite(distance):
-        return None
-    slack = bound * bound - distance * distance
-    if slack >= 0.0:
-        half_width = math.sqrt(slack / dd)
-    elif distance <= bound * (1.0 + TANGENT_TOLERANCE):
-        half_width = 0.0  # a tangent within rounding: the bound stands
-    else:
-        return (cx, cy, cz), distance
-    t_near, t_far = t_closest - half_width, t_closest + half_width
-    near = (ox + t_near * dx, oy + t_near * dy, oz + t_near * dz)
-    far = (ox + t_far * dx, oy + t_far * dy, oz + t_far * dz)
-    if hint != 0:
-        return (far if hint > 0 else near), None
-    px, py, pz = previous
-    if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
-        return near, None
-    to_near = math.sqrt((near[0] - px) * (near[0] - px) + (near[1] - py) * (near[1] - py) +
-                        (near[2] - pz) * (near[2] - pz))
-    to_far = math.sqrt((far[0] - px) * (far[0] - px) + (far[1] - py) * (far[1] - py) +
-                       (far[2] - pz) * (far[2] - pz))
-    return (near if to_near <= to_far else far), None
-
-
 class SeedSolver:
     """Webb's 1980 lower-bound algorithm, exactly as stated in the paper."""
 
@@ -145,12 +99,10 @@ class SeedSolver:
         skeleton = self.skeleton
         origins_array = np.asarray(obs.origins, dtype=float)
         directions_array = np.asarray(obs.directions, dtype=float)
-        usable = (np.isfinite(origins_array).all(axis=1) &
-                  np.isfinite(directions_array).all(axis=1)).tolist()
+        usable = np.logical_and.reduce(
+            np.isfinite(origins_array) & np.isfinite(directions_array), axis=1).tolist()
         origins = origins_array.tolist()
         directions = directions_array.tolist()
-        hints = self._hints(obs.reflections)
-        previous = self._previous.tolist()
         bounds = self._bounds.tolist()
         joints: List[Optional[Vector]] = [None] * skeleton.num_joints
         placed = [False] * skeleton.num_parts
@@ -160,30 +112,91 @@ class SeedSolver:
             joints[reference] = _on_ray_at_depth(origins[reference], directions[reference],
                                                  float(obs.reference_depth))
         if joints[reference] is not None:
-            for part, start_index, end, below in self._plan:
-                start = joints[start_index]
-                if start is None or not usable[end]:
-                    continue
-                placement = _place_end(start, origins[end], directions[end], bounds[part],
-                                       hints[part], previous[end])
-                if placement is None:
-                    continue  # a degenerate ray (zero or overflowing): unplaced, as missing
-                joints[end], distance = placement
-                placed[part] = True
-                if distance is not None:
-                    # Step 2: the ray missed the sphere; the bound rises to its distance.
-                    bounds[part] = distance
-                    raised[part] = True
-                    for other in below:
-                        bounds[other] = 0.0
-        joints_array = np.array([_NAN3 if joint is None else joint for joint in joints])
+            self._place(joints, origins, directions, usable, bounds, placed, raised,
+                        self._hints(obs.reflections), self._previous.tolist())
+        joints_array = np.fromiter(
+            chain.from_iterable([_NAN3 if joint is None else joint for joint in joints]),
+            float, 3 * len(joints)).reshape(-1, 3)
         if any(raised):
             self._bounds[:] = bounds
         self._previous = np.where(np.isfinite(joints_array), joints_array, self._previous)
+        parts = skeleton.num_parts
         return FrameSolution(joints=joints_array, lengths=self.lengths,
                              lower_bounds=self.lower_bounds,
-                             uncertainty=np.full(skeleton.num_parts, np.nan),
-                             placed=np.array(placed), raised=np.array(raised))
+                             uncertainty=np.full(parts, np.nan),
+                             placed=np.fromiter(placed, bool, parts),
+                             raised=np.fromiter(raised, bool, parts))
+
+    def _place(self, joints: List[Optional[Vector]], origins: List[List[float]],
+               directions: List[List[float]], usable: List[bool], bounds: List[float],
+               placed: List[bool], raised: List[bool], hints: List[int],
+               previous: List[List[float]]) -> None:
+        """
+        Place every part's end joint on its ray, top-down (the paper's steps 1 and 2).
+
+        Where the ray meets the sphere of radius ``bounds[part]`` around the placed start
+        joint, the end goes to the reflection chosen by the hint, else the one nearer its
+        previous position, else the one nearer the camera. Where it misses, the end goes to
+        the ray's closest point and the bound rises to the ray's distance (the bounds below
+        reset to 0). A degenerate ray (zero length, or overflowing) leaves the joint unplaced
+        and changes no bound, so nothing non-finite enters the state. This is
+        ``base.ray_sphere`` (formulas (1)-(2)) written out per component in plain floats,
+        in one loop: per-part numpy calls, or even function calls, cost more than the
+        arithmetic.
+        """
+        sqrt, isfinite = math.sqrt, math.isfinite
+        for part, start_index, end, below in self._plan:
+            start = joints[start_index]
+            if start is None or not usable[end]:
+                continue
+            sx, sy, sz = start
+            ox, oy, oz = origins[end]
+            dx, dy, dz = directions[end]
+            dd = dx * dx + dy * dy + dz * dz
+            if not (dd > 0.0 and isfinite(dd)):
+                continue  # a degenerate ray: unplaced, as missing
+            t_closest = (dx * (sx - ox) + dy * (sy - oy) + dz * (sz - oz)) / dd
+            cx, cy, cz = ox + t_closest * dx, oy + t_closest * dy, oz + t_closest * dz
+            ex, ey, ez = cx - sx, cy - sy, cz - sz
+            distance = sqrt(ex * ex + ey * ey + ez * ez)
+            if not isfinite(distance):
+                continue
+            bound = bounds[part]
+            slack = bound * bound - distance * distance
+            if slack >= 0.0:
+                half_width = sqrt(slack / dd)
+            elif distance <= bound * _TANGENT_SCALE:
+                half_width = 0.0  # a tangent within rounding: the bound stands
+            else:
+                # Step 2: the ray missed the sphere; the bound rises to its distance.
+                joints[end] = (cx, cy, cz)
+                placed[part] = True
+                bounds[part] = distance
+                raised[part] = True
+                for other in below:
+                    bounds[other] = 0.0
+                continue
+            placed[part] = True
+            t_near, t_far = t_closest - half_width, t_closest + half_width
+            hint = hints[part]
+            if hint > 0:
+                joints[end] = (ox + t_far * dx, oy + t_far * dy, oz + t_far * dz)
+                continue
+            nx, ny, nz = ox + t_near * dx, oy + t_near * dy, oz + t_near * dz
+            if hint < 0:
+                joints[end] = (nx, ny, nz)
+                continue
+            px, py, pz = previous[end]
+            if not (isfinite(px) and isfinite(py) and isfinite(pz)):
+                joints[end] = (nx, ny, nz)
+                continue
+            fx, fy, fz = ox + t_far * dx, oy + t_far * dy, oz + t_far * dz
+            ax, ay, az = nx - px, ny - py, nz - pz
+            bx, by, bz = fx - px, fy - py, fz - pz
+            if sqrt(ax * ax + ay * ay + az * az) <= sqrt(bx * bx + by * by + bz * bz):
+                joints[end] = (nx, ny, nz)
+            else:
+                joints[end] = (fx, fy, fz)
 
     def _hints(self, reflections: Optional[np.ndarray]) -> List[int]:
         """Return the oracle's reflection per part (+1 far, -1 near, 0 none)."""
