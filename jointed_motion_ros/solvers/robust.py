@@ -266,8 +266,10 @@ class RobustSolver:
         valid = np.all(np.isfinite(origins), axis=1) & np.all(np.isfinite(directions), axis=1)
         # Confidences weigh joints against each other: the noise level itself is measured,
         # so a detector that is never sure of anything is not penalised twice.
-        weights = np.nan_to_num(np.asarray(obs.weights, dtype=float), nan=1.0)
-        typical = float(np.median(weights[valid])) if np.any(valid) else 1.0
+        weights = np.asarray(obs.weights, dtype=float)
+        if not np.isfinite(weights).all():
+            weights = np.nan_to_num(weights, nan=1.0)
+        typical = _median(weights[valid].tolist()) if valid.any() else 1.0
         weights = np.clip(weights / max(typical, MIN_WEIGHT), MIN_WEIGHT, 1.0)
         raw_m = self._angular(origins, directions, z_ref)
         raw_m[~valid] = np.nan
@@ -330,7 +332,7 @@ class RobustSolver:
             values = third[np.all(np.isfinite(third), axis=1)].ravel()
             if values.size >= 4:
                 # Var of a third difference of white noise is 20 sigma^2; median of chi2_1.
-                estimate = float(np.median(values * values)) / (20.0 * 0.4549)
+                estimate = _median((values * values).tolist()) / (20.0 * 0.4549)
                 self._noise_frames += 1.0
                 rate = max(1.0 / self._noise_frames, 0.01)
                 self._noise_sq += rate * (estimate - self._noise_sq)
@@ -1148,6 +1150,15 @@ class RobustSolver:
 
 LOGLIK_FLOOR = 60.0
 """Stored log-likelihoods are clipped this far below each part's peak (they matter no more)."""
+
+
+def _median(values: list) -> float:
+    """Return the median of a non-empty list of floats (as ``np.median``)."""
+    values = sorted(values)
+    middle = len(values) // 2
+    if len(values) % 2:
+        return float(values[middle])
+    return float((values[middle - 1] + values[middle]) / 2.0)
 
 
 def _floats(values: np.ndarray, digits: Optional[int] = None) -> list:

@@ -211,6 +211,9 @@ class _Rows:
         return value
 
 
+_AROUND = np.array([-1, 0, 1])
+
+
 def _logaddexp(first: np.ndarray, second) -> np.ndarray:
     """Return ``np.logaddexp(first, second)`` for finite values (the ufunc is slow)."""
     top = np.maximum(first, second)
@@ -278,6 +281,7 @@ class LengthEstimator:
         self.moments = np.zeros((num_parts, 4))
         """Running sums per part: frames, distance, distance squared, noise variance."""
         self._rows: Optional[_Rows] = None
+        self._log_grid_list = self.log_grid.tolist()
 
     def reset(self, parts: Optional[np.ndarray] = None) -> None:
         """Forget the evidence of ``parts`` (all when None)."""
@@ -409,24 +413,27 @@ class LengthEstimator:
 
     def _peak(self, total: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Return (lengths, one-sigma uncertainty) at the maxima of the rows of ``total``."""
-        best = np.argmax(total, axis=1)
         size = self.grid.size
-        inner = np.clip(best, 1, size - 2)
-        rows = np.arange(self.num_parts)
-        left = total[rows, inner - 1]
-        mid = total[rows, inner]
-        right = total[rows, inner + 1]
-        curvature = left - 2.0 * mid + right
-        safe = curvature < -1e-12
-        shift = np.where(safe, 0.5 * (left - right) / np.where(safe, curvature, -1.0), 0.0)
-        shift = np.clip(shift, -0.5, 0.5)
-        log_length = self.log_grid[inner] + shift * self.log_step
-        lengths = np.exp(log_length)
-        # One sigma in log length from the curvature (per grid step squared).
-        sigma_log = np.where(safe, self.log_step / np.sqrt(-np.where(safe, curvature, -1.0)),
-                             np.inf)
-        uncertainty = lengths * np.minimum(sigma_log, 10.0)
-        empty = count <= 0.0
-        lengths[empty] = 0.0
-        uncertainty[empty] = np.nan
-        return lengths, uncertainty
+        inner = np.clip(np.argmax(total, axis=1), 1, size - 2)
+        around = np.take_along_axis(total, inner[:, None] + _AROUND, axis=1).tolist()
+        log_grid = self._log_grid_list
+        step = self.log_step
+        lengths = []
+        uncertainty = []
+        for k, (left, mid, right), n in zip(inner.tolist(), around, count.tolist()):
+            if n <= 0.0:
+                lengths.append(0.0)
+                uncertainty.append(math.nan)
+                continue
+            curvature = left - 2.0 * mid + right
+            if curvature < -1e-12:
+                shift = min(max(0.5 * (left - right) / curvature, -0.5), 0.5)
+                sigma_log = step / math.sqrt(-curvature)
+            else:
+                shift = 0.0
+                sigma_log = math.inf
+            length = math.exp(log_grid[k] + shift * step)
+            lengths.append(length)
+            # One sigma in log length from the curvature (per grid step squared).
+            uncertainty.append(length * min(sigma_log, 10.0))
+        return np.array(lengths), np.array(uncertainty)
