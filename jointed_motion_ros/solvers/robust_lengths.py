@@ -384,8 +384,14 @@ class LengthEstimator:
                 scale = ratio[order][np.searchsorted(cumulative, 0.5 * cumulative[-1])]
                 centre = np.log(prior[known]) + scale
                 strength = 1.0 + prior_weight * weight
-                total[known] -= 0.5 * strength[:, None] * (
-                    (self.log_grid[None, :] - centre[:, None]) / prior_sigma) ** 2
+                offset = self.log_grid[None, :] - centre[:, None]
+                offset /= prior_sigma
+                np.square(offset, out=offset)
+                offset *= (0.5 * strength)[:, None]
+                if np.all(known):
+                    total -= offset
+                else:
+                    total[known] -= offset
         return self._peak(total, count)
 
     def _pooled(self, pairs: tuple[tuple[int, int], ...],
