@@ -155,6 +155,7 @@ class _Rows:
         self.tau_column = self.log_grid / log_tau_step
         self.tau_top = self.n_tau - 1.000001
         self.x_top = self.n_x - 1.000001
+        self.tau_floor = math.exp(log_tau0)
         self.beyond = TABLE_X_MAX / TABLE_X_STEP
 
     def log_q(self, distances: np.ndarray, log_sigma: np.ndarray) -> np.ndarray:
@@ -174,13 +175,23 @@ class _Rows:
         high = cell[..., 2] + wx * cell[..., 3]
         value = low + wt * (high - low)
         if beyond[:, 0].any():
-            # Beyond the table (a prefix of the columns: x falls along a row): the tail.
+            # Beyond the table (a prefix of the columns: x falls along a row): the tail,
+            # ``_log_tail`` with its log tau terms cancelled.
             width = int(np.count_nonzero(beyond.any(axis=0)))
-            x = distances[:, None] * self.inverse[:width]
-            tau = np.maximum(np.exp(log_sigma[:, None] - self.log_grid[:width]),
-                             math.exp(self.log_tau0))
-            block = value[:, :width]
-            np.copyto(block, _log_tail(x, tau), where=beyond[:, :width])
+            inverse = self.inverse[:width]
+            a = distances[:, None] * inverse
+            a -= 1.0
+            np.maximum(a, 1e-12, out=a)
+            tau = np.exp(log_sigma)[:, None] * inverse
+            np.maximum(tau, self.tau_floor, out=tau)
+            tail = np.log(a)
+            tail *= -0.5
+            tail -= _LOG_2
+            a /= tau
+            np.square(a, out=a)
+            a *= 0.5
+            tail -= a
+            np.copyto(value[:, :width], tail, where=beyond[:, :width])
         return value
 
     def log_side_on(self, distances: np.ndarray, sigmas: np.ndarray) -> np.ndarray:
@@ -202,9 +213,11 @@ class _Rows:
         inverse_sigma = 1.0 / sigmas
         ratio = (distances[:, None] - grid) * inverse_sigma[:, None]
         u = (3.75 * sigmas * sigmas / distances)[:, None] * self.inverse
-        poly = (0.39894228 + u * (0.01328592 + u * (0.00225319 + u * (
-            -0.00157565 + u * (0.00916281 + u * (-0.02057706 + u * (0.02635537 + u * (
-                -0.01647633 + u * 0.00392377))))))))
+        poly = np.multiply(u, 0.00392377)
+        for coefficient in _I0E_LARGE:
+            poly += coefficient
+            poly *= u
+        poly += 0.39894228
         value = np.log(poly)
         value -= 0.5 * ratio * ratio
         value += (0.5 * np.log(distances) - np.log(sigmas))[:, None] + self.half_log_grid
@@ -212,6 +225,10 @@ class _Rows:
 
 
 _AROUND = np.array([-1, 0, 1])
+_LOG_2 = math.log(2.0)
+_I0E_LARGE = (-0.01647633, 0.02635537, -0.02057706, 0.00916281, -0.00157565, 0.00225319,
+              0.01328592)
+"""The large-argument coefficients of ``_log_i0e`` after the constant, highest first."""
 
 
 def _logaddexp(first: np.ndarray, second) -> np.ndarray:
