@@ -351,60 +351,90 @@ class RobustSolver:
     def _filter_keypoints(self, raw_m: np.ndarray, valid: np.ndarray, weights: np.ndarray,
                           noise: float, dt: float, z_ref: float
                           ) -> tuple[np.ndarray, np.ndarray]:
-        """Run each joint's constant-velocity filter; return positions and a usable mask."""
-        m, mv, mc = self._m, self._mv, self._mc
+        """
+        Run each joint's constant-velocity filter; return positions and a usable mask.
+
+        One filter per joint and axis (x and y share the covariance), in plain floats.
+        """
         accel = self.motion_accel / max(z_ref, 0.1)
         q = accel * accel * 0.1
-        f = np.array([[1.0, dt], [0.0, 1.0]])
-        qm = q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
-        live = np.isfinite(m[:, 0])
-        # Predict.
-        m[live] = m[live] + dt * mv[live]
-        mc[live] = f @ mc[live] @ f.T + qm
-        self._coast[live] += 1
-        # Update (or start) with this frame's measurements.
-        r = (noise * noise + 1e-12) / weights
-        start = valid & ~live
-        m[start] = raw_m[start]
-        mv[start] = 0.0
-        mc[start] = 0.0
-        mc[start, 0, 0] = r[start]
-        mc[start, 1, 1] = (0.5 / max(z_ref, 0.1)) ** 2
-        upd = valid & live
-        if np.any(upd):
-            # Gate gross detector errors (a keypoint jumping to another limb for a frame):
-            # an innovation beyond GATE sigmas is ignored once; a second one in a row is
-            # believed (the joint really moved fast) and restarts the joint's velocity.
-            innovation = raw_m - m
-            s_all = mc[:, 0, 0] + r
-            with np.errstate(invalid='ignore'):
-                chi2 = np.sum(innovation * innovation, axis=1) / s_all
-            outlier = upd & (chi2 > GATE * GATE) & (not self._exact)
-            believe = outlier & self._gated
-            self._gated = outlier & ~believe
-            m[believe] = raw_m[believe]
-            mv[believe] = 0.0
-            mc[believe] = 0.0
-            mc[believe, 0, 0] = r[believe]
-            mc[believe, 1, 1] = (0.5 / max(z_ref, 0.1)) ** 2
-            upd = upd & ~outlier
-            self.last_gated = self._gated.copy()
-        else:
-            self._gated[:] = False
-            self.last_gated = self._gated.copy()
-        if np.any(upd):
-            s = mc[upd, 0, 0] + r[upd]
-            gain = mc[upd, :, 0] / s[:, None]
-            innovation = raw_m[upd] - m[upd]
-            m[upd] = m[upd] + gain[:, 0:1] * innovation
-            mv[upd] = mv[upd] + gain[:, 1:2] * innovation
-            mc[upd] = mc[upd] - gain[:, :, None] * mc[upd, 0:1, :]
-        self._coast[valid & ~self._gated] = 0
-        lost = ~valid & (self._coast > self.max_coast)
-        m[lost] = np.nan
-        mv[lost] = 0.0
-        usable = np.isfinite(m[:, 0])
-        return m.copy(), usable
+        q00, q01, q11 = q * (dt ** 3 / 3.0), q * (dt ** 2 / 2.0), q * dt
+        rate_var = (0.5 / max(z_ref, 0.1)) ** 2
+        base_r = noise * noise + 1e-12
+        gate = GATE * GATE
+        exact = self._exact
+        max_coast = self.max_coast
+        m = self._m.tolist()
+        mv = self._mv.tolist()
+        mc = self._mc.reshape(-1, 4).tolist()
+        coast = self._coast.tolist()
+        gated = self._gated.tolist()
+        raw = raw_m.tolist()
+        weight = weights.tolist()
+        nan = math.nan
+        for j, seen in enumerate(valid.tolist()):
+            mj, vj, cj = m[j], mv[j], mc[j]
+            live = math.isfinite(mj[0])
+            if live:
+                # Predict.
+                mj[0] = mj[0] + dt * vj[0]
+                mj[1] = mj[1] + dt * vj[1]
+                c00, c01, c10, c11 = cj
+                a00 = c00 + dt * c10
+                a01 = c01 + dt * c11
+                cj[0] = a00 + a01 * dt + q00
+                cj[1] = a01 + q01
+                cj[2] = c10 + c11 * dt + q01
+                cj[3] = c11 + q11
+                coast[j] += 1
+            was_gated = gated[j]
+            gated[j] = False
+            if seen:
+                r = base_r / weight[j]
+                x, y = raw[j]
+                restart = not live
+                if live:
+                    # Gate gross detector errors (a keypoint jumping to another limb for a
+                    # frame): an innovation beyond GATE sigmas is ignored once; a second one
+                    # in a row is believed (the joint really moved fast) and restarts the
+                    # joint's velocity.
+                    i0, i1 = x - mj[0], y - mj[1]
+                    s_all = cj[0] + r
+                    chi2 = (i0 * i0 + i1 * i1) / s_all
+                    if chi2 > gate and not exact:
+                        if was_gated:
+                            restart = True
+                        else:
+                            gated[j] = True
+                    else:
+                        g0 = cj[0] / s_all
+                        g1 = cj[2] / s_all
+                        mj[0] = mj[0] + g0 * i0
+                        mj[1] = mj[1] + g0 * i1
+                        vj[0] = vj[0] + g1 * i0
+                        vj[1] = vj[1] + g1 * i1
+                        c00, c01, c10, c11 = cj
+                        cj[0] = c00 - g0 * c00
+                        cj[1] = c01 - g0 * c01
+                        cj[2] = c10 - g1 * c00
+                        cj[3] = c11 - g1 * c01
+                if restart:
+                    mj[0], mj[1] = x, y
+                    vj[0] = vj[1] = 0.0
+                    cj[0], cj[1], cj[2], cj[3] = r, 0.0, 0.0, rate_var
+                if not gated[j]:
+                    coast[j] = 0
+            elif coast[j] > max_coast:
+                mj[0] = mj[1] = nan
+                vj[0] = vj[1] = 0.0
+        self._m = np.array(m)
+        self._mv = np.array(mv)
+        self._mc = np.array(mc).reshape(-1, 2, 2)
+        self._coast = np.array(coast, dtype=np.intp)
+        self._gated = np.array(gated, dtype=bool)
+        self.last_gated = self._gated.copy()
+        usable = np.isfinite(self._m[:, 0])
+        return self._m.copy(), usable
 
     @staticmethod
     def _shift_rays(origins: np.ndarray, directions: np.ndarray, raw_m: np.ndarray,
