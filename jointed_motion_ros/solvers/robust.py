@@ -441,18 +441,31 @@ class RobustSolver:
                     fil_m: np.ndarray, valid: np.ndarray, usable: np.ndarray,
                     z_ref: float) -> tuple[np.ndarray, np.ndarray]:
         """Return rays through the filtered positions (same projection family as the input)."""
-        f_origins = np.where(valid[:, None], origins, 0.0)
-        f_directions = np.where(valid[:, None], directions, np.array([0.0, 0.0, 1.0]))
-        parallel = valid & (np.abs(directions[:, 0]) + np.abs(directions[:, 1]) == 0.0)
-        shift = np.where(valid[:, None], fil_m - raw_m, fil_m)
-        shift = np.nan_to_num(shift, nan=0.0)
-        # Perspective rays turn; parallel rays translate. Unseen joints get perspective rays.
-        persp = ~parallel
-        f_directions[persp, :2] = f_directions[persp, :2] + shift[persp]
-        f_origins[parallel, :2] = f_origins[parallel, :2] + z_ref * shift[parallel]
-        f_origins[~usable] = np.nan
-        f_directions[~usable] = np.nan
-        return f_origins, f_directions
+        out_o = []
+        out_d = []
+        nan3 = [math.nan] * 3
+        for o, d, raw, fil, seen, ok in zip(origins.tolist(), directions.tolist(),
+                                            raw_m.tolist(), fil_m.tolist(), valid.tolist(),
+                                            usable.tolist()):
+            if not ok:
+                out_o.append(nan3)
+                out_d.append(nan3)
+                continue
+            if seen:
+                sx, sy = fil[0] - raw[0], fil[1] - raw[1]
+            else:
+                o, d = [0.0, 0.0, 0.0], [0.0, 0.0, 1.0]
+                sx, sy = fil
+            sx = 0.0 if math.isnan(sx) else sx
+            sy = 0.0 if math.isnan(sy) else sy
+            if seen and abs(d[0]) + abs(d[1]) == 0.0:
+                # Parallel rays translate; perspective (and unseen joints') rays turn.
+                out_o.append([o[0] + z_ref * sx, o[1] + z_ref * sy, o[2]])
+                out_d.append(d)
+            else:
+                out_o.append(o)
+                out_d.append([d[0] + sx, d[1] + sy, d[2]])
+        return np.array(out_o), np.array(out_d)
 
     def _measurement_sigma(self, depth_start: np.ndarray, depth_end: np.ndarray,
                            w_start: np.ndarray, w_end: np.ndarray, noise: float) -> np.ndarray:
