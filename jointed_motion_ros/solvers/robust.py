@@ -509,9 +509,8 @@ class RobustSolver:
                     start_depth)
         lengths = self._lengths
         length_l = lengths.tolist()
-        sigma_unc = np.nan_to_num(self._uncertainty, nan=0.0).tolist()
-        sigma_track = (np.nan_to_num(self._uncertainty_stat, nan=0.0)
-                       + 0.003 * lengths).tolist()
+        sigma_unc = _nan_to_num(self._uncertainty, 0.0).tolist()
+        sigma_track = (_nan_to_num(self._uncertainty_stat, 0.0) + 0.003 * lengths).tolist()
         crossed = [False] * num_parts
         # Predict every live depth filter (plain floats; written back before _choose).
         q = self.offset_accel ** 2 * 0.1
@@ -935,8 +934,12 @@ class RobustSolver:
         """Return (P,) in [0, 1]: 1 where a length still moves fast against its uncertainty."""
         if self._unsettled_now is not None:
             return self._unsettled_now  # this frame's, the lengths have not changed since
-        with np.errstate(invalid='ignore', divide='ignore'):
-            relative = np.nan_to_num(self._uncertainty / self._lengths, nan=1.0)
+        lengths = self._lengths
+        if np.all(lengths > 0.0):
+            relative = _nan_to_num(self._uncertainty / lengths, 1.0)
+        else:
+            with np.errstate(invalid='ignore', divide='ignore'):
+                relative = np.nan_to_num(self._uncertainty / lengths, nan=1.0)
         limit = np.maximum(0.1 * relative, 0.01)
         value = np.clip(self._length_rate / limit - 1.0, 0.0, 1.0)
         value[self._lengths <= 0.0] = 1.0
@@ -986,9 +989,8 @@ class RobustSolver:
         self._bounds[parts[rise]] = bound[rise]
         pairs = self._pairs if self.symmetry else ()
         lengths, uncertainty = self._estimator.estimate(pairs, prior=self._prior)
-        with np.errstate(invalid='ignore', divide='ignore'):
-            change = np.abs(lengths - self._lengths) / np.maximum(lengths, 1e-9)
-        self._length_rate += 0.1 * (np.nan_to_num(change) - self._length_rate)
+        change = np.abs(lengths - self._lengths) / np.maximum(lengths, 1e-9)
+        self._length_rate += 0.1 * (_nan_to_num(change, 0.0) - self._length_rate)
         self._lengths = lengths
         self._uncertainty_stat = uncertainty
         # Honest one sigma: the statistics, plus model error (the sine prior, the start
@@ -1193,6 +1195,13 @@ class RobustSolver:
 
 LOGLIK_FLOOR = 60.0
 """Stored log-likelihoods are clipped this far below each part's peak (they matter no more)."""
+
+
+def _nan_to_num(values: np.ndarray, nan: float) -> np.ndarray:
+    """Return ``np.nan_to_num(values, nan=nan)``, without its cost when all are finite."""
+    if np.isfinite(values).all():
+        return values
+    return np.nan_to_num(values, nan=nan)
 
 
 def _median(values: list) -> float:

@@ -342,8 +342,8 @@ _ROLL_2 = np.array([2, 0, 1])
 def _unit_rows(vectors: np.ndarray) -> np.ndarray:
     """Return (..., 3) unit vectors (NaN stays NaN; zero vectors become NaN)."""
     norm = np.sqrt(np.einsum('...i,...i->...', vectors, vectors))[..., None]
-    with np.errstate(invalid='ignore', divide='ignore'):
-        return vectors / np.where(norm > 0.0, norm, np.nan)
+    # NaN operands propagate quietly; only infinite ones could warn (never placed).
+    return vectors / np.where(norm > 0.0, norm, np.nan)
 
 
 def _cross_rows(first: np.ndarray, second: np.ndarray) -> np.ndarray:
