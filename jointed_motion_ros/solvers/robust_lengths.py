@@ -299,6 +299,7 @@ class LengthEstimator:
         """Running sums per part: frames, distance, distance squared, noise variance."""
         self._rows: Optional[_Rows] = None
         self._log_grid_list = self.log_grid.tolist()
+        self._pooling: Optional[tuple] = None
 
     def reset(self, parts: Optional[np.ndarray] = None) -> None:
         """Forget the evidence of ``parts`` (all when None)."""
@@ -414,25 +415,18 @@ class LengthEstimator:
     def _pooled(self, pairs: tuple[tuple[int, int], ...],
                 pair_weight: float) -> tuple[np.ndarray, np.ndarray]:
         """Return the log-likelihoods and frame counts with symmetric pairs pooled."""
-        total = self.loglik.copy()
-        count = self.count.copy()
         if not pairs:
-            return total, count
-        first = [a for a, _ in pairs]
-        second = [b for _, b in pairs]
-        if len(set(first + second)) == 2 * len(pairs):
-            total[first] += pair_weight * self.loglik[second]
-            total[second] += pair_weight * self.loglik[first]
-            count[first] += pair_weight * self.count[second]
-            count[second] += pair_weight * self.count[first]
-            return total, count
-        for a, b in pairs:
-            total[a] += pair_weight * self.loglik[b]
-            total[b] += pair_weight * self.loglik[a]
-        for a, b in pairs:
-            count[a] += pair_weight * self.count[b]
-            count[b] += pair_weight * self.count[a]
-        return total, count
+            return self.loglik.copy(), self.count.copy()
+        key = (tuple(pairs), float(pair_weight))
+        if self._pooling is None or self._pooling[0] != key:
+            # Pooling is linear: each part adds pair_weight times its partners' evidence.
+            matrix = np.eye(self.num_parts)
+            for a, b in pairs:
+                matrix[a, b] += pair_weight
+                matrix[b, a] += pair_weight
+            self._pooling = (key, matrix)
+        matrix = self._pooling[1]
+        return matrix @ self.loglik, matrix @ self.count
 
     def _peak(self, total: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Return (lengths, one-sigma uncertainty) at the maxima of the rows of ``total``."""
