@@ -482,6 +482,8 @@ class CameraModel:
             bad = ~np.logical_and.reduce(finite, axis=1)
             origins[bad] = np.nan
             directions[bad] = np.nan
+        if len(shape) == 1:
+            return origins, directions
         return origins.reshape(shape + (3,)), directions.reshape(shape + (3,))
 
     def project(self, points: np.ndarray, reference_depth: Optional[float] = None) -> np.ndarray:

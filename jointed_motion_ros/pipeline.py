@@ -18,6 +18,7 @@ source, and each result carries the depth it was solved with
 """
 
 from dataclasses import dataclass, field
+from itertools import chain
 import math
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Tuple
@@ -128,6 +129,9 @@ class Pipeline:
         self._log = log or (lambda level, message: None)
         self.skeleton: Skeleton = load_skeleton(config.skeleton, config.reference_joint or None)
         self.solver = make_solver(config.method, self.skeleton, **config.solver_options)
+        self._orientations = _Orientations(self.skeleton)
+        self._all_present = np.ones(self.skeleton.num_joints, dtype=bool)
+        self._all_present.flags.writeable = False
         self.camera: Optional[CameraModel] = None
         self.camera_source = 'none'
         if config.has_fallback_intrinsics():
@@ -446,12 +450,11 @@ class Pipeline:
             self._drop('no_camera', 'frame dropped: no camera_info received and no fallback '
                                     'fx, fy, cx, cy parameters set')
             return None
-        present = self._present(keypoints)
-        reference = self.skeleton.reference
-        if not present[reference]:
+        all_present = self._all_seen(keypoints)
+        present = self._all_present if all_present else self._present(keypoints)
+        if not present[self.skeleton.reference]:
             self._drop_reference_missing()
             return None
-        all_present = bool(present.all())
         try:
             if self.depth_source in ('topic', 'constant'):  # the depth needs no context
                 depth = self.reference_depth.depth(keypoints.pixels, keypoints.frame_id,
@@ -487,13 +490,20 @@ class Pipeline:
         self._last_joints = joints.copy()
         self._counters['frames_solved'] += 1
         return FrameResult(stamp_ns, keypoints.frame_id, joints,
-                           part_orientations(self.skeleton, solution), solution.lengths,
+                           self._orientations(joints), solution.lengths,
                            solution.lower_bounds, solution.uncertainty, solution.placed, depth)
 
     def _drop_reference_missing(self) -> None:
         self._drop('reference_missing',
                    f'frame dropped: reference joint '
                    f'{self.skeleton.joint_names[self.skeleton.reference]!r} is missing')
+
+    def _all_seen(self, keypoints: _Keypoints) -> bool:
+        """Tell whether every joint is present (``_present`` all True), in four reductions."""
+        confidences = keypoints.confidences
+        return bool(np.logical_and.reduce(np.isfinite(keypoints.pixels), axis=None)
+                    and np.maximum.reduce(confidences) < math.inf
+                    and np.minimum.reduce(confidences) >= self.config.confidence_threshold)
 
     def _present(self, keypoints: _Keypoints) -> np.ndarray:
         finite = np.isfinite(keypoints.pixels)
@@ -524,35 +534,41 @@ class Pipeline:
 
 def part_orientations(skeleton: Skeleton, solution: FrameSolution) -> np.ndarray:
     """Quaternions (x, y, z, w) taking +x onto each joint's incoming part; identity elsewhere."""
-    orientations = np.zeros((skeleton.num_joints, 4))
-    orientations[:, 3] = 1.0
-    joints = solution.joints
-    vectors = joints[skeleton.part_end] - joints[skeleton.part_start]
-    norms = _row_norms(vectors)
-    usable = np.isfinite(norms) & (norms > 0.0)
-    ends = skeleton.part_end
-    if usable.all():  # every part placed and of non-zero length: no boolean indexing
-        directions = vectors / norms[:, None]
-    else:
-        directions = vectors[usable] / norms[usable, None]
-        ends = ends[usable]
-    # the rotation about (0, -dz, dy) taking +x onto d, unnormalised: (0, -dz, dy, 1 + dx)
-    quaternions = np.empty((len(directions), 4))
-    quaternions[:, 0] = 0.0
-    np.negative(directions[:, 2], out=quaternions[:, 1])
-    quaternions[:, 2] = directions[:, 1]
-    np.add(1.0, directions[:, 0], out=quaternions[:, 3])
-    opposite = quaternions[:, 3] < 1e-12
-    if opposite.any():
-        quaternions[opposite] = (0.0, 0.0, 1.0, 0.0)  # +x onto -x: half turn about z
-    quaternions /= _row_norms(quaternions)[:, None]
-    orientations[ends] = quaternions
-    return orientations
+    return _Orientations(skeleton)(solution.joints)
 
 
-def _row_norms(rows: np.ndarray) -> np.ndarray:
-    """Return ``np.linalg.norm(rows, axis=1)`` (the same sums) without its dispatch."""
-    return np.sqrt(np.add.reduce(rows * rows, axis=1))
+class _Orientations:
+    """
+    ``part_orientations`` for one skeleton, in plain floats (17 rows: numpy calls cost more).
+
+    The same operations in the same order as the numpy form it replaced (norms summed x, y,
+    z; the quaternion's 0, -dz, dy, 1 + dx), so the same bits.
+    """
+
+    def __init__(self, skeleton: Skeleton) -> None:
+        self.parts = tuple(zip(skeleton.part_start.tolist(), skeleton.part_end.tolist()))
+        self.joints = skeleton.num_joints
+        self.identity = [(0.0, 0.0, 0.0, 1.0)] * skeleton.num_joints
+
+    def __call__(self, joints: np.ndarray) -> np.ndarray:
+        sqrt, isfinite = math.sqrt, math.isfinite
+        points = np.asarray(joints, dtype=float).tolist()
+        rows = list(self.identity)
+        for start, end in self.parts:
+            sx, sy, sz = points[start]
+            ex, ey, ez = points[end]
+            vx, vy, vz = ex - sx, ey - sy, ez - sz
+            norm = sqrt(vx * vx + vy * vy + vz * vz)
+            if not (norm > 0.0 and isfinite(norm)):
+                continue  # unplaced or of zero length: identity
+            dx, dy, dz = vx / norm, vy / norm, vz / norm
+            w = 1.0 + dx
+            if w < 1e-12:
+                rows[end] = (0.0, 0.0, 1.0, 0.0)  # +x onto -x: half turn about z
+                continue
+            size = sqrt(dz * dz + dy * dy + w * w)
+            rows[end] = (0.0, -dz / size, dy / size, w / size)
+        return np.fromiter(chain.from_iterable(rows), float, 4 * self.joints).reshape(-1, 4)
 
 
 def _state_is_sane(solution: FrameSolution) -> bool:
