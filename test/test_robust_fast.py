@@ -185,3 +185,48 @@ def test_helpers_equal_numpy():
     for n in range(1, 36):
         sample = rng.random(n)
         assert _median(sample.tolist()) == float(np.median(sample))
+
+
+def _reference_update(estimator: LengthEstimator, parts, distances, sigmas) -> None:
+    """Add one frame as the implementation before the speed-up did (log space, log_q)."""
+    estimator.moments[parts] += np.stack([np.ones(len(parts)), distances, distances ** 2,
+                                          sigmas ** 2], axis=1)
+    inverse = 1.0 / estimator.grid[None, :]
+    x = distances[:, None] * inverse
+    tau = np.broadcast_to(sigmas[:, None] * inverse, x.shape)
+    log_p = log_q(x, tau, np.log(sigmas)[:, None] - estimator.log_grid[None, :])
+    share = estimator.spread_share()[parts]
+    mixed = share < 1.0
+    if np.any(mixed):
+        w = share[mixed][:, None]
+        side_on = _log_rice(x[mixed], 1.0, np.maximum(tau[mixed], 1e-6))
+        log_p[mixed] = np.logaddexp(np.log(w) + log_p[mixed],
+                                    np.log1p(-np.minimum(w, 0.999999)) + side_on)
+    log_p = log_p - estimator.log_grid[None, :]
+    if estimator.outlier_rate > 0.0:
+        log_p = np.logaddexp(np.log1p(-estimator.outlier_rate) + log_p,
+                             np.log(estimator.outlier_rate / estimator.outlier_range))
+    estimator.count[parts] += 1.0
+    estimator.loglik[parts] += log_p
+
+
+@pytest.mark.parametrize('outlier_rate', [0.02, 0.0, 0.2])
+def test_length_update_equals_the_log_space_form(outlier_rate):
+    """The fast update (probability-space mixtures) keeps the old log-likelihoods."""
+    rng = np.random.default_rng(5)
+    fast = LengthEstimator(16, outlier_rate=outlier_rate)
+    slow = LengthEstimator(16, outlier_rate=outlier_rate)
+    for _ in range(200):
+        parts = np.flatnonzero(rng.random(16) < 0.9)
+        true = np.linspace(0.1, 0.45, 16)[parts]
+        sines = np.sin(np.arccos(rng.uniform(0.0, 1.0, len(parts))))
+        sines = np.where(parts % 2 == 0, 0.995, sines)  # even parts side-on: mixed rows
+        sigmas = np.exp(rng.uniform(math.log(1e-5), math.log(0.05), len(parts)))
+        distances = np.abs(true * sines + rng.normal(0.0, 1.0, len(parts)) * sigmas)
+        fast.update(parts, distances, sigmas)
+        _reference_update(slow, parts, distances, sigmas)
+    assert np.count_nonzero(fast.spread_share() < 1.0) >= 4
+    got = fast.loglik - fast.loglik.max(axis=1, keepdims=True)
+    want = slow.loglik - slow.loglik.max(axis=1, keepdims=True)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(fast.estimate()[0], slow.estimate()[0], rtol=1e-12)

@@ -358,16 +358,28 @@ class LengthEstimator:
         log_p = rows.log_q(distances, np.log(sigmas))
         share = self.spread_share()[parts]
         mixed = np.flatnonzero(share < 1.0)
-        if mixed.size:
-            # Mixture with a part seen side-on (sine 1): a Rice density around the length.
-            w = share[mixed][:, None]
-            side_on = rows.log_side_on(distances[mixed], sigmas[mixed])
-            log_p[mixed] = _logaddexp(np.log(w) + log_p[mixed],
-                                      np.log1p(-np.minimum(w, 0.999999)) + side_on)
-        log_p -= self.log_grid
         if self.outlier_rate > 0.0:
-            log_p = _logaddexp(log_p + math.log1p(-self.outlier_rate),
-                               math.log(self.outlier_rate / self.outlier_range))
+            # The mixtures in probability space: with the outlier floor r / range added
+            # nothing underflows to a log of zero, and exp + log are 4 passes where two
+            # log-space mixtures take 16 (the same values to rounding).
+            prob = np.exp(log_p)
+            if mixed.size:
+                # Mixture with a part seen side-on (sine 1): a Rice density around the length.
+                w = share[mixed][:, None]
+                side_on = np.exp(rows.log_side_on(distances[mixed], sigmas[mixed]))
+                side_on *= 1.0 - np.minimum(w, 0.999999)
+                side_on += w * prob[mixed]
+                prob[mixed] = side_on
+            prob *= rows.inverse * (1.0 - self.outlier_rate)
+            prob += self.outlier_rate / self.outlier_range
+            log_p = np.log(prob, out=prob)
+        else:
+            if mixed.size:
+                w = share[mixed][:, None]
+                side_on = rows.log_side_on(distances[mixed], sigmas[mixed])
+                log_p[mixed] = _logaddexp(np.log(w) + log_p[mixed],
+                                          np.log1p(-np.minimum(w, 0.999999)) + side_on)
+            log_p -= self.log_grid
         if weights is not None:
             log_p = log_p * weights[:, None]
             self.count[parts] += weights
