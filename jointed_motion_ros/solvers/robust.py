@@ -35,6 +35,12 @@ depth offset ``delta`` (the two reflections). What differs from the paper:
 
 Everything is constant memory per part and constant time per frame; ``to_state`` carries the
 length log-likelihoods, the noise level and the trackers, so a restart continues exactly.
+
+Speed: a frame is a few hundred small numpy operations, not thousands. Pass 1 evaluates all
+hypotheses of one tree level at once on the joints' ray parameters; the per-part decisions, the
+keypoint and depth filters and pass 2 run in plain floats; the joint-limit rules and the length
+grid update are batched (see ``robust_anatomy._Plan`` and ``robust_lengths._Rows``). The
+results equal the per-part implementation's up to rounding (``test/test_robust_fast.py``).
 """
 
 import math

@@ -242,20 +242,6 @@ def _logaddexp(first: np.ndarray, second) -> np.ndarray:
     return gap
 
 
-def _log_i0e_fast(z: np.ndarray) -> np.ndarray:
-    """Return ``_log_i0e(z)`` with the large-argument branch everywhere, small where needed."""
-    small = z < 3.75
-    zl = np.maximum(z, 3.75)
-    u = 3.75 / zl
-    poly = (0.39894228 + u * (0.01328592 + u * (0.00225319 + u * (
-        -0.00157565 + u * (0.00916281 + u * (-0.02057706 + u * (0.02635537 + u * (
-            -0.01647633 + u * 0.00392377))))))))
-    value = np.log(poly) - 0.5 * np.log(zl)
-    if small.any():
-        value[small] = _log_i0e(z[small])
-    return value
-
-
 def log_q(x: np.ndarray, tau: np.ndarray, log_tau: Optional[np.ndarray] = None) -> np.ndarray:
     """Return ``log q(x, tau)`` (bilinear in the table; Gaussian tail beyond it)."""
     global _TABLE
