@@ -499,11 +499,13 @@ class Pipeline:
                    f'{self.skeleton.joint_names[self.skeleton.reference]!r} is missing')
 
     def _all_seen(self, keypoints: _Keypoints) -> bool:
-        """Tell whether every joint is present (``_present`` all True), in four reductions."""
-        confidences = keypoints.confidences
-        return bool(np.logical_and.reduce(np.isfinite(keypoints.pixels), axis=None)
-                    and np.maximum.reduce(confidences) < math.inf
-                    and np.minimum.reduce(confidences) >= self.config.confidence_threshold)
+        """Tell whether every joint is present (``_present`` all True), in plain floats."""
+        confidences = keypoints.confidences.tolist()
+        # a finite sum has no NaN or infinity in it (Python floats never warn on the way);
+        # a finite sum overflowing says False here and ``_present`` decides
+        return (math.isfinite(sum(keypoints.pixels.ravel().tolist()))
+                and math.isfinite(sum(confidences))
+                and min(confidences) >= self.config.confidence_threshold)
 
     def _present(self, keypoints: _Keypoints) -> np.ndarray:
         finite = np.isfinite(keypoints.pixels)
@@ -528,8 +530,12 @@ class Pipeline:
         origins, directions = self.camera.rays(pixels, depth)
         if math.isnan(directions[self.skeleton.reference, 0]):
             return None
-        return FrameObservation(origins, directions, depth, confidences.clip(0.0, 1.0),
-                                stamp_ns)
+        listed = confidences.tolist() if all_present else None  # then all finite
+        if listed and min(listed) >= 0.0 and max(listed) <= 1.0:
+            weights = confidences.copy()  # what clip gives (it keeps a -0.0, too)
+        else:
+            weights = confidences.clip(0.0, 1.0)
+        return FrameObservation(origins, directions, depth, weights, stamp_ns)
 
 
 def part_orientations(skeleton: Skeleton, solution: FrameSolution) -> np.ndarray:

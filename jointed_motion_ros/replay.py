@@ -544,7 +544,8 @@ def _run(reader: Any, roles: Dict[int, str], typestore: Any, pipeline: Any,
                                                f'{_first_line(error)}') from None
             summary.frames_written += 1
             lengths = result.lengths
-        progress.tick(done, read['keypoints'], summary.frames_written)
+        if role == 'keypoints':
+            progress.tick(done, read['keypoints'], summary.frames_written)
     summary.lengths = np.array(lengths if lengths is not None else pipeline.solver.lengths,
                                dtype=float)
 

@@ -78,6 +78,7 @@ class SeedSolver:
         self._bounds = np.zeros(skeleton.num_parts)
         self._previous = np.full((skeleton.num_joints, 3), np.nan)
         self._reference = int(skeleton.reference)
+        self._no_uncertainty = np.full(skeleton.num_parts, np.nan)
         # top-down: (part, start joint, end joint, parts below), as plain ints
         self._plan = tuple((int(part), int(skeleton.part_start[part]),
                             int(skeleton.part_end[part]),
@@ -123,7 +124,7 @@ class SeedSolver:
         parts = skeleton.num_parts
         return FrameSolution(joints=joints_array, lengths=self.lengths,
                              lower_bounds=self.lower_bounds,
-                             uncertainty=np.full(parts, np.nan),
+                             uncertainty=self._no_uncertainty.copy(),
                              placed=np.fromiter(placed, bool, parts),
                              raised=np.fromiter(raised, bool, parts))
 
