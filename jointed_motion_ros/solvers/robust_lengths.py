@@ -286,6 +286,7 @@ class LengthEstimator:
         self._rows: Optional[_Rows] = None
         self._log_grid_list = self.log_grid.tolist()
         self._pooling: Optional[tuple] = None
+        self._row_index = np.arange(num_parts)[:, None]
 
     def reset(self, parts: Optional[np.ndarray] = None) -> None:
         """Forget the evidence of ``parts`` (all when None)."""
@@ -430,7 +431,7 @@ class LengthEstimator:
         """Return (lengths, one-sigma uncertainty) at the maxima of the rows of ``total``."""
         size = self.grid.size
         inner = np.clip(np.argmax(total, axis=1), 1, size - 2)
-        around = np.take_along_axis(total, inner[:, None] + _AROUND, axis=1).tolist()
+        around = total[self._row_index, inner[:, None] + _AROUND].tolist()
         log_grid = self._log_grid_list
         step = self.log_step
         lengths = []
