@@ -230,3 +230,14 @@ def test_length_update_equals_the_log_space_form(outlier_rate):
     want = slow.loglik - slow.loglik.max(axis=1, keepdims=True)
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9)
     np.testing.assert_allclose(fast.estimate()[0], slow.estimate()[0], rtol=1e-12)
+
+
+def test_an_unplaced_arm_joint_adds_nothing_to_the_joint_limits():
+    """A missing wrist leaves the other rules' costs finite (it used to turn them all NaN)."""
+    skeleton = load_skeleton('h36m17')
+    limits = HumanLimits(tuple(skeleton.joint_names))
+    joints = np.random.default_rng(4).normal(size=(5, skeleton.num_joints, 3))
+    wrist = [i for i, name in enumerate(skeleton.joint_names) if 'wrist' in name.lower()][0]
+    joints[:, wrist] = np.nan
+    assert np.all(np.isfinite(limits.cost(joints)))
+    np.testing.assert_allclose(limits.cost(joints), limits.cost_reference(joints))

@@ -164,7 +164,9 @@ class HumanLimits:
             lateral = _unit(shoulder_right - _dot(shoulder_right, upper)[:, None] * upper)
             # The elbow flexes about an axis within about 95 degrees of the lateral one
             # (humeral rotation), so the forearm does not fold backwards.
-            total += np.minimum(amount / 0.3, 1.0) * _hinge(-0.1 - _dot(axis, lateral), 0.2)
+            # (An unplaced arm joint adds nothing: its NaN bend counts 0, not NaN.)
+            total += np.nan_to_num(np.minimum(amount / 0.3, 1.0)) * _hinge(
+                -0.1 - _dot(axis, lateral), 0.2)
         if self.neck is not None and self.thorax is not None:
             # The h36m 'neck' point (nose) sits in front of the thorax...
             total += _hinge(-_dot(_unit(joints[:, self.neck] - joints[:, self.thorax]),
@@ -330,8 +332,9 @@ class _Plan:
             along_upper = np.einsum('hi,hki->hk', shoulder_right, upper)
             lateral = _unit_rows(shoulder_right[:, None] - along_upper[..., None] * upper)
             elbow = -0.1 - np.einsum('hki,hki->hk', axis, lateral)
-            total += np.sum(np.minimum(amount / 0.3, 1.0)
-                            * _hinge_rows(elbow, 0.2), axis=1)
+            bent = np.minimum(amount / 0.3, 1.0)
+            bent[np.isnan(bent)] = 0.0  # an unplaced arm joint adds nothing, not NaN
+            total += np.sum(bent * _hinge_rows(elbow, 0.2), axis=1)
         return weight * total
 
 
