@@ -495,7 +495,7 @@ def test_a_frame_stamped_far_in_the_future_is_dropped_and_counted(context):
 
 
 def test_a_stamp_no_builtin_time_can_hold_is_dropped_and_counted(context):
-    """nanosec >= 1e9 in the last int32 second: no output could carry it, so it is dropped."""
+    """A nanosec >= 1e9 in the last int32 second: no output could carry it, so it is dropped."""
     node = Node(context, state_file='', max_future_stamp=0.0)
     try:
         top = (2 ** 31 - 1) * SECOND
