@@ -408,7 +408,7 @@ class Pipeline:
             self._held = (stream, stamp_ns, process)
             return []
         self._note_stamp(stream, stamp_ns)
-        return results + process()
+        return results + process() if results else process()
 
     def _note_stamp(self, stream: str, stamp_ns: int) -> None:
         newest = self._newest_ns[stream]  # None again after a jump back
@@ -433,13 +433,10 @@ class Pipeline:
     def _solve_pairs(self, pairs: List[Pair]) -> List[FrameResult]:
         results = []
         for pair in pairs:
-            result = self._solve(pair)
+            result = self._solve_frame(pair.keypoints_stamp_ns, pair.keypoints, pair.depth)
             if result is not None:
                 results.append(result)
         return results
-
-    def _solve(self, pair: Pair) -> Optional[FrameResult]:
-        return self._solve_frame(pair.keypoints_stamp_ns, pair.keypoints, pair.depth)
 
     def _solve_frame(self, stamp_ns: int, keypoints: _Keypoints,
                      depth_input: Any) -> Optional[FrameResult]:

@@ -67,6 +67,25 @@ def _on_ray_at_depth(origin: Sequence[float], direction: Sequence[float],
     return None
 
 
+def _merge_previous(joints: Sequence[Optional[Vector]],
+                    previous: Sequence[Vector]) -> List[Vector]:
+    """Return each coordinate of ``joints`` where it is finite, else the previous one's."""
+    isfinite = math.isfinite
+    merged = []
+    for joint, old in zip(joints, previous):
+        if joint is None:
+            merged.append(old)
+            continue
+        x, y, z = joint
+        if isfinite(x) and isfinite(y) and isfinite(z):
+            merged.append(joint)
+        else:
+            ox, oy, oz = old
+            merged.append((x if isfinite(x) else ox, y if isfinite(y) else oy,
+                           z if isfinite(z) else oz))
+    return merged
+
+
 class SeedSolver:
     """Webb's 1980 lower-bound algorithm, exactly as stated in the paper."""
 
@@ -76,7 +95,9 @@ class SeedSolver:
         """Start with all lower bounds at zero, as the paper does in the first frame."""
         self.skeleton = skeleton
         self._bounds = np.zeros(skeleton.num_parts)
-        self._previous = np.full((skeleton.num_joints, 3), np.nan)
+        # each joint's last placed position (x, y, z), NaN where never placed: plain floats,
+        # read and replaced by ``solve`` without numpy
+        self._previous: List[Vector] = [_NAN3] * skeleton.num_joints
         self._reference = int(skeleton.reference)
         self._no_uncertainty = np.full(skeleton.num_parts, np.nan)
         # top-down: (part, start joint, end joint, parts below), as plain ints
@@ -100,10 +121,15 @@ class SeedSolver:
         skeleton = self.skeleton
         origins_array = np.asarray(obs.origins, dtype=float)
         directions_array = np.asarray(obs.directions, dtype=float)
-        usable = np.logical_and.reduce(
-            np.isfinite(origins_array) & np.isfinite(directions_array), axis=1).tolist()
         origins = origins_array.tolist()
         directions = directions_array.tolist()
+        if origins_array.ndim == 2 and origins_array.shape == directions_array.shape and \
+                math.isfinite(sum(chain.from_iterable(origins))) and \
+                math.isfinite(sum(chain.from_iterable(directions))):
+            usable = [True] * len(origins)  # a finite sum: nothing non-finite in it
+        else:
+            usable = np.logical_and.reduce(
+                np.isfinite(origins_array) & np.isfinite(directions_array), axis=1).tolist()
         bounds = self._bounds.tolist()
         joints: List[Optional[Vector]] = [None] * skeleton.num_joints
         placed = [False] * skeleton.num_parts
@@ -114,13 +140,16 @@ class SeedSolver:
                                                  float(obs.reference_depth))
         if joints[reference] is not None:
             self._place(joints, origins, directions, usable, bounds, placed, raised,
-                        self._hints(obs.reflections), self._previous.tolist())
-        joints_array = np.fromiter(
-            chain.from_iterable([_NAN3 if joint is None else joint for joint in joints]),
-            float, 3 * len(joints)).reshape(-1, 3)
+                        self._hints(obs.reflections), self._previous)
+        flat = list(chain.from_iterable([_NAN3 if joint is None else joint
+                                         for joint in joints]))
+        joints_array = np.fromiter(flat, float, len(flat)).reshape(-1, 3)
         if any(raised):
             self._bounds[:] = bounds
-        self._previous = np.where(np.isfinite(joints_array), joints_array, self._previous)
+        if math.isfinite(sum(flat)):
+            self._previous = joints  # every joint placed, every coordinate finite
+        else:
+            self._previous = _merge_previous(joints, self._previous)
         parts = skeleton.num_parts
         return FrameSolution(joints=joints_array, lengths=self.lengths,
                              lower_bounds=self.lower_bounds,
@@ -213,7 +242,7 @@ class SeedSolver:
 
     def reset_tracking(self) -> None:
         """Forget the previous joint positions used to choose reflections."""
-        self._previous[:] = np.nan
+        self._previous = [_NAN3] * self.skeleton.num_joints
 
     def to_state(self) -> dict:
         """Return the lower bounds (which are also the lengths) as plain data."""
