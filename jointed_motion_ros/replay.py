@@ -10,7 +10,8 @@ Usage::
         [--node-name jointed_motion_node] [-q | -v]
 
 The replay is a thin shell: it reads the bag with rosbags, turns each message into numbers with
-``conversions`` (keypoints straight from their CDR bytes), feeds the one
+``conversions`` (keypoints and depths straight from their CDR bytes; a camera_info is
+deserialised only when its bytes, but the stamp, differ from the previous one's), feeds the one
 :class:`~jointed_motion_ros.pipeline.Pipeline` (the node's code path) and writes every solved
 frame back as the CDR bytes of the ``conversions`` builders' messages, built from numpy.
 
