@@ -89,6 +89,16 @@ class JointedMotionNode(Node):
         configuration that cannot work, with the reason. ``kwargs`` go to ``rclpy.node.Node``.
         """
         super().__init__(node_name, **kwargs)
+        try:
+            self._set_up()
+        except BaseException:
+            # Not left to the garbage collector: a half-built node keeps its entities, and when
+            # it is collected rcl drops the /rosout publisher of its name, which a later node
+            # of the same name in this process (a retry, a test) is then logging through.
+            self.destroy_node()
+            raise
+
+    def _set_up(self) -> None:
         self._specs = specs_by_name()
         self._callback_errors = 0
         self._undecodable = 0

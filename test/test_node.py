@@ -1,5 +1,6 @@
 """The node in-process: known 3D joints projected to keypoints in, checked answers out."""
 
+import gc
 import math
 
 from jointed_motion_ros.errors import ParameterError, SkeletonError
@@ -350,6 +351,16 @@ def test_unknown_skeleton_is_refused_with_the_reason_and_others_still_start(ros)
         ros.start(connect=False, camera_info=False, skeleton='no_such_model')
     ros.start()
     ros.peer.solve(10 * SECOND, side_on_pose())
+
+
+def test_a_refused_start_leaves_nothing_that_takes_the_next_nodes_rosout(ros):
+    """A half-built node is destroyed at once, not by the garbage collector later."""
+    with pytest.raises(ParameterError):
+        ros.start(connect=False, camera_info=False, max_pending_frames=0)
+    node = ros.start()
+    gc.collect()  # a half-built node collected now would drop rcl's /rosout entry of the name
+    node.get_logger().warning('still on rosout after the refused start')
+    ros.peer.wait_log('still on rosout after the refused start')
 
 
 @pytest.mark.parametrize('params, message', [
