@@ -64,6 +64,7 @@ import argparse
 from collections import Counter
 from dataclasses import dataclass, field
 import math
+from operator import itemgetter
 import os
 from pathlib import Path
 import shutil
@@ -109,6 +110,8 @@ LENGTHS_TYPE = 'std_msgs/msg/Float64MultiArray'
 STORAGES = ('sqlite3', 'mcap')
 PROGRESS_INTERVAL_S = 2.0
 MAX_WARNINGS = 20
+WRITE_BATCH = 2048
+"""sqlite3 output: messages kept before one ``executemany``."""
 
 
 class ReplayError(BagError):
@@ -246,10 +249,21 @@ def input_storage(path: Path) -> str:
 
 
 class _AtomicBagWriter:
-    """A rosbags Writer in a hidden sibling directory, renamed into place by ``commit()``."""
+    """
+    A rosbags Writer in a hidden sibling directory, renamed into place by ``commit()``.
+
+    For sqlite3 the messages are not written one ``Writer.write`` (one ``execute``) each:
+    :meth:`add` keeps them, and :meth:`flush` (every ``WRITE_BATCH`` messages and in
+    ``commit()``) inserts them with one ``executemany`` on the rosbags storage's own cursor, in
+    the order given (so the same rows and ids), then adds to the Writer's message counts and
+    time range what ``Writer.write`` would have added. The schema, the topics, the metadata
+    table and ``metadata.yaml`` stay the Writer's own (``Writer.close``). mcap goes through
+    ``Writer.write``.
+    """
 
     def __init__(self, output: Path, storage: str, custom_data: Dict[str, str]) -> None:
-        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.rosbag2 import CompressionMode, StoragePlugin, Writer
+        from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
         self.output = output
         parent = output.parent if str(output.parent) else Path('.')
         try:
@@ -269,9 +283,38 @@ class _AtomicBagWriter:
             shutil.rmtree(self.tmpdir, ignore_errors=True)
             raise ReplayError(EXIT_OUTPUT, f'cannot create output bag {output}: '
                                            f'{_first_line(error)}') from None
+        # the list add() fills, or None: every message through Writer.write
+        self.pending: Optional[List[tuple]] = (
+            [] if type(self.writer.storage) is Sqlite3Writer
+            and self.writer.compression_mode == CompressionMode.NONE else None)
+
+    def add(self, connection: Any, timestamp: int, data: bytes) -> None:
+        """Write one message (sqlite3: keep it for the next :meth:`flush`)."""
+        pending = self.pending
+        if pending is None:
+            self.writer.write(connection, timestamp, data)
+            return
+        pending.append((connection.id, timestamp, data))
+        if len(pending) >= WRITE_BATCH:
+            self.flush()
+
+    def flush(self) -> None:
+        """Insert the kept messages, as many ``Writer.write`` calls would."""
+        rows = self.pending
+        if not rows:
+            return
+        self.pending = []
+        writer = self.writer
+        writer.storage.cursor.executemany(_INSERT_MESSAGE, rows)
+        for cid, count in Counter(map(itemgetter(0), rows)).items():
+            writer.counts[cid] += count
+        stamps = list(map(itemgetter(1), rows))
+        writer.min_timestamp = min(writer.min_timestamp, min(stamps))
+        writer.max_timestamp = max(writer.max_timestamp, max(stamps))
 
     def commit(self) -> None:
         """Close the bag and rename it to the output path (refusing to replace anything)."""
+        self.flush()
         self.writer.close()
         self.closed = True
         if self.output.exists() or self.output.is_symlink():
@@ -282,12 +325,17 @@ class _AtomicBagWriter:
 
     def discard(self) -> None:
         """Drop everything written so far."""
+        self.pending = None
         if not self.closed:
             try:
                 self.writer.abort()
             except Exception:  # noqa: B902 (best effort on the way out)
                 pass
         shutil.rmtree(self.tmpdir, ignore_errors=True)
+
+
+_INSERT_MESSAGE = 'INSERT INTO messages (topic_id, timestamp, data) VALUES(?, ?, ?)'
+"""rosbags' ``Sqlite3Writer.write`` statement."""
 
 
 @dataclass
@@ -468,6 +516,41 @@ def replay(input_bag: str, output_bag: str, values: Dict[str, Any],
     return summary
 
 
+def _bag_order_messages(reader: Any, conns: List[Any]) -> tuple:
+    """
+    Return ``(rows, conn_by_id)``: the messages of ``conns`` in bag order as ``(id, time, raw)``.
+
+    A bag of one uncompressed sqlite3 file is read with rosbags' own query (the text
+    ``Sqlite3Reader.messages`` runs: the same rows in the same order) on the storage's own
+    connection, without rosbags' two generators per message; ``conn_by_id`` maps the storage's
+    topic ids to ``conns``, matched as rosbags matches them. Anything else (mcap, several
+    files, compression) reads through ``reader.messages``.
+    """
+    from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
+    storage = getattr(reader, 'storage', None)
+    files = getattr(storage, 'storages', None)
+    if files is not None:  # a bag directory
+        compressed = getattr(getattr(storage, 'metadata', None), 'compression_mode', None)
+        storage = files[0] if len(files) == 1 and not compressed else None
+    if type(storage) is Sqlite3Reader and storage.dbconn is not None:
+        conn_by_id = {}
+        for x in storage.connections:  # as rosbags' DirectoryReader.messages pairs them
+            match = next((y for y in conns if y.topic == x.topic and y.msgtype == x.msgtype
+                          and y.ext == x.ext
+                          and (not x.digest or not y.digest or y.digest == x.digest)), None)
+            if match is not None:
+                conn_by_id[x.id] = match
+        if not conn_by_id:
+            return iter(()), {}
+        ids = tuple({x.id for x in storage.connections if x.id in conn_by_id})
+        query = ('SELECT topics.id,messages.timestamp,messages.data FROM messages JOIN topics '
+                 f'ON messages.topic_id=topics.id WHERE topics.id IN ({",".join("?" * len(ids))})'
+                 ' ORDER BY timestamp')
+        return iter(storage.dbconn.execute(query, ids)), conn_by_id
+    return ((c.id, t, raw) for c, t, raw in reader.messages(connections=conns)), \
+        {c.id: c for c in conns}
+
+
 def _run(reader: Any, roles: Dict[int, str], typestore: Any, pipeline: Any,
          writer: _AtomicBagWriter, summary: ReplaySummary, source: Path,
          progress: _Progress) -> None:
@@ -484,18 +567,23 @@ def _run(reader: Any, roles: Dict[int, str], typestore: Any, pipeline: Any,
     summary.messages_read = read
     done = 0
     lengths = None
-    messages = reader.messages(connections=conns)
+    rows, conn_by_id = _bag_order_messages(reader, conns)
+    # per storage id: (role, the reader's connection)
+    lookup = {cid: (roles[conn.id], conn) for cid, conn in conn_by_id.items()}
+    on_keypoints, on_depth = pipeline.on_keypoints, pipeline.on_depth
+    write = writer.add
+    tick = progress.tick
     # the last camera_info read per role, as (its bytes but the stamp, its CameraInfoData): a
     # camera_info equal to the previous one but for the stamp reads as the same data
     last_info: Dict[str, tuple] = {}
     while True:
         conn = None
         try:
-            item = next(messages, None)
+            item = next(rows, None)
             if item is None:
                 break
-            conn, bag_time, raw = item
-            role = roles[conn.id]
+            cid, bag_time, raw = item
+            role, conn = lookup[cid]
             if role == 'keypoints':
                 try:  # the CDR bytes as rclpy and rosbags write them, read without a message
                     stamp, frame_id, pixels, confidences = keypoints_from_cdr(raw)
@@ -520,17 +608,17 @@ def _run(reader: Any, roles: Dict[int, str], typestore: Any, pipeline: Any,
         read[role] += 1
         done += 1
         if role == 'keypoints':
-            results = pipeline.on_keypoints(stamp, frame_id, pixels, confidences, bag_time)
+            results = on_keypoints(stamp, frame_id, pixels, confidences, bag_time)
         elif role == 'depth':
-            results = pipeline.on_depth(stamp, depth, bag_time)
+            results = on_depth(stamp, depth, bag_time)
+        elif role == 'camera_info':
+            pipeline.on_camera_info(info)
+            continue
         elif role == 'depth_image':
             results = pipeline.on_depth_image(stamp, frame_id, **fields, now_ns=bag_time)
-        elif role == 'depth_camera_info':
-            pipeline.on_depth_camera_info(info)
-            results = []
         else:
-            pipeline.on_camera_info(info)
-            results = []
+            pipeline.on_depth_camera_info(info)
+            continue
         for result in results:
             # CDR bytes straight from numpy: the bytes serialize_cdr makes of the conversions
             # builders' messages (test_conversions checks it)
@@ -538,15 +626,15 @@ def _run(reader: Any, roles: Dict[int, str], typestore: Any, pipeline: Any,
                                               result.joints, result.orientations)
             part_lengths = lengths_to_multiarray_cdr(result.lengths)
             try:
-                writer.writer.write(out_joints, result.stamp_ns, joints)
-                writer.writer.write(out_lengths, result.stamp_ns, part_lengths)
-            except Exception as error:  # noqa: B902 (rosbags/apsw/OS errors)
+                write(out_joints, result.stamp_ns, joints)
+                write(out_lengths, result.stamp_ns, part_lengths)
+            except Exception as error:  # noqa: B902 (rosbags/sqlite3/OS errors)
                 raise ReplayError(EXIT_OUTPUT, f'cannot write output bag {writer.output}: '
                                                f'{_first_line(error)}') from None
             summary.frames_written += 1
             lengths = result.lengths
         if role == 'keypoints':
-            progress.tick(done, read['keypoints'], summary.frames_written)
+            tick(done, read['keypoints'], summary.frames_written)
     summary.lengths = np.array(lengths if lengths is not None else pipeline.solver.lengths,
                                dtype=float)
 

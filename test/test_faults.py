@@ -591,6 +591,7 @@ def test_replay_input_that_is_not_a_bag(tmp_path, capsys):
 
 
 def test_replay_output_disk_full_midway_leaves_nothing(frames, tmp_path, capsys, monkeypatch):
+    """The mcap output: ``Writer.write`` fails with ENOSPC after 20 messages."""
     from rosbags.rosbag2 import Writer
     bag = write_bag(tmp_path / 'in', frames)
     real_write = Writer.write
@@ -603,8 +604,38 @@ def test_replay_output_disk_full_midway_leaves_nothing(frames, tmp_path, capsys,
         return real_write(self, *args, **kwargs)
 
     monkeypatch.setattr(Writer, 'write', filling_up)
+    refused(capsys, [str(bag), str(tmp_path / 'out'), '--output-storage', 'mcap'] + OFF,
+            replay_module.EXIT_OUTPUT, 'No space left on device')
+    assert calls['n'] > 20
+
+
+@pytest.mark.parametrize('batch', [8, replay_module.WRITE_BATCH])
+def test_replay_sqlite3_output_disk_full_midway_leaves_nothing(frames, tmp_path, capsys,
+                                                               monkeypatch, batch):
+    """
+    sqlite3 output: the database itself fills up (SQLITE_FULL) after a few pages.
+
+    The replay writes sqlite3 messages in ``executemany`` batches, not through
+    ``Writer.write``, so the fault is made where both paths end: sqlite's
+    ``max_page_count`` makes the real inserts fail with ``database or disk is full``. A batch
+    of 8 fails midway through the frames, the default batch when ``commit()`` flushes it.
+    """
+    from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
+    bag = write_bag(tmp_path / 'in', frames)
+    real_init = Sqlite3Writer.__init__
+    limits = []
+
+    def small_disk(self, *args, **kwargs):
+        real_init(self, *args, **kwargs)
+        (pages,) = self.conn.execute('PRAGMA page_count').fetchone()
+        self.conn.execute(f'PRAGMA max_page_count = {pages + 3}')
+        limits.append(pages + 3)
+
+    monkeypatch.setattr(Sqlite3Writer, '__init__', small_disk)
+    monkeypatch.setattr(replay_module, 'WRITE_BATCH', batch)
     refused(capsys, [str(bag), str(tmp_path / 'out')] + OFF, replay_module.EXIT_OUTPUT,
-            'No space left on device')
+            'database or disk is full')
+    assert limits
 
 
 def test_replay_bag_with_stamps_repeating_and_going_back(frames, tmp_path, capsys):
