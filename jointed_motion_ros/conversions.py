@@ -18,7 +18,7 @@ The fixed-layout messages also have byte-level fast paths (measured in
 
 from dataclasses import dataclass
 import struct
-from typing import Any, Sequence, TYPE_CHECKING
+from typing import Any, Dict, Sequence, TYPE_CHECKING
 
 import numpy as np
 
@@ -296,15 +296,20 @@ _COUNT = struct.Struct('<I')
 _MULTIARRAY_HEAD = CDR_LE + struct.pack('<II', 1, 6) + b'parts\x00\x00\x00'  # 1 dim, label
 
 
-def _cdr_header(stamp_ns: int, frame_id: str) -> bytearray:
-    """Return encapsulation + std_msgs/Header, padded to 4 (the next field is a uint32)."""
-    sec, nanosec = ns_to_stamp_fields(stamp_ns)
-    name = frame_id.encode('utf-8') + b'\x00'
-    buffer = bytearray(CDR_LE)
-    buffer += _HEADER.pack(sec, nanosec, len(name))
-    buffer += name
-    buffer += b'\x00' * (-len(name) % 4)  # the payload is 4-aligned before the name
-    return buffer
+_POSE_ARRAY_TAILS: Dict[str, tuple] = {}
+"""frame_id -> (its CDR bytes with the NUL and padding, the padding before the poses)."""
+
+
+def _pose_array_tail(frame_id: str) -> tuple:
+    tail = _POSE_ARRAY_TAILS.get(frame_id)
+    if tail is None:
+        name = frame_id.encode('utf-8') + b'\x00'
+        size = 16 + len(name) + (-len(name) % 4) + 4  # encapsulation, header, poses count
+        tail = (len(name), name + b'\x00' * (-len(name) % 4), b'\x00' * (-(size - 4) % 8))
+        if len(_POSE_ARRAY_TAILS) >= 64:
+            _POSE_ARRAY_TAILS.clear()
+        _POSE_ARRAY_TAILS[frame_id] = tail
+    return tail
 
 
 def joints_to_pose_array_cdr(stamp_ns: int, frame_id: str, joints: np.ndarray,
@@ -317,14 +322,15 @@ def joints_to_pose_array_cdr(stamp_ns: int, frame_id: str, joints: np.ndarray,
     """
     joints = np.asarray(joints, dtype='<f8').reshape(-1, 3)
     orientations = np.asarray(orientations, dtype='<f8').reshape(-1, 4)
-    if len(joints) != len(orientations):
-        raise ValueError(f'{len(joints)} joints but {len(orientations)} orientations')
-    buffer = _cdr_header(stamp_ns, frame_id)
-    buffer += _COUNT.pack(len(joints))
-    if len(joints):
-        buffer += b'\x00' * (-(len(buffer) - 4) % 8)
-        buffer += np.hstack([joints, orientations]).tobytes()
-    return bytes(buffer)
+    count = len(joints)
+    if count != len(orientations):
+        raise ValueError(f'{count} joints but {len(orientations)} orientations')
+    sec, nanosec = ns_to_stamp_fields(stamp_ns)
+    name_size, name, pad = _pose_array_tail(frame_id)
+    head = CDR_LE + _HEADER.pack(sec, nanosec, name_size) + name + _COUNT.pack(count)
+    if not count:
+        return head
+    return head + pad + np.concatenate((joints, orientations), axis=1).tobytes()
 
 
 def lengths_to_multiarray_cdr(lengths: np.ndarray) -> bytes:
