@@ -9,11 +9,15 @@ Usage::
         [--depth-camera-info-topic /depth_camera_info] [--output-storage sqlite3|mcap]
         [--node-name jointed_motion_node] [-q | -v]
 
-The replay is a thin shell: it reads the bag with rosbags, turns each message into numbers with
-``conversions`` (keypoints and depths straight from their CDR bytes; a camera_info is
-deserialised only when its bytes, but the stamp, differ from the previous one's), feeds the one
+The replay is a thin shell: it opens the bag with rosbags (a bag of one uncompressed sqlite3
+file is then read with rosbags' own message query on rosbags' own connection: the same rows in
+the same order), turns each message into numbers with ``conversions`` (keypoints and depths
+straight from their CDR bytes; a camera_info is deserialised only when its bytes, but the
+stamp, differ from the previous one's), feeds the one
 :class:`~jointed_motion_ros.pipeline.Pipeline` (the node's code path) and writes every solved
-frame back as the CDR bytes of the ``conversions`` builders' messages, built from numpy.
+frame back as the CDR bytes of the ``conversions`` builders' messages, built from numpy, with a
+rosbags Writer (sqlite3: the messages inserted in ``executemany`` batches on the Writer's own
+storage; the bag and its metadata are the ones ``Writer.write`` would give).
 
 Depth sources
     The parameter ``reference_depth_source`` picks the topics read, as it picks the node's
