@@ -3,7 +3,8 @@ A/B timing of the replay: two source trees, alternated in fresh processes, one b
 
 The machine is noisy, so the two trees run in turn (A, B, A, B, ...) on the same cached
 throughput bag (``throughput.cached_bag``), method seed, and the medians and their ratio are
-printed. Run: ``.venv/bin/python benchmarks/replay_ab.py OLD_TREE NEW_TREE [--frames N]
+printed, per wall second and per CPU second of the process (less
+sensitive to other load). Run: ``.venv/bin/python benchmarks/replay_ab.py OLD_TREE NEW_TREE [--frames N]
 [--rounds R]``, e.g. with ``OLD_TREE`` from ``git archive HEAD | tar -x -C /tmp/old``.
 """
 
@@ -22,21 +23,22 @@ from throughput import cached_bag
 from jointed_motion_ros.replay import replay
 bag = cached_bag({frames})
 with tempfile.TemporaryDirectory() as directory:
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), time.process_time()
     summary = replay(str(bag), directory + '/out', {{'method': 'seed', 'state_file': ''}})
-    elapsed = time.perf_counter() - started
+    elapsed, cpu = time.perf_counter() - started, time.process_time() - cpu
 assert summary.frames_solved == {frames}, summary.text()
-print({frames} / elapsed)
+print({frames} / elapsed, {frames} / cpu)
 """
 
 
-def run(tree: str, frames: int) -> float:
-    """Return the frames/s of one replay with ``tree`` first on the path."""
+def run(tree: str, frames: int) -> tuple:
+    """Return the frames per wall and per CPU second of one replay with ``tree`` on the path."""
     env = dict(os.environ, PYTHONPATH=str(Path(tree).resolve()))
     code = CHILD.format(bench=str(HERE), frames=frames)
     out = subprocess.run([sys.executable, '-c', code], env=env, check=True,
                          capture_output=True, text=True).stdout
-    return float(out.split()[-1])
+    wall, cpu = out.split()[-2:]
+    return float(wall), float(cpu)
 
 
 def main() -> None:
@@ -51,9 +53,12 @@ def main() -> None:
     for _ in range(args.rounds):
         for name, tree in (('old', args.old), ('new', args.new)):
             rates[name].append(run(tree, args.frames))
-            print(f'{name} {rates[name][-1]:8.0f} frames/s', flush=True)
-    old, new = statistics.median(rates['old']), statistics.median(rates['new'])
-    print(f'median old {old:.0f}, new {new:.0f} frames/s, new/old {new / old:.3f}')
+            wall, cpu = rates[name][-1]
+            print(f'{name} {wall:8.0f} frames/s, {cpu:8.0f} frames/CPU s', flush=True)
+    for index, unit in ((0, 'frames/s'), (1, 'frames/CPU s')):
+        old = statistics.median(r[index] for r in rates['old'])
+        new = statistics.median(r[index] for r in rates['new'])
+        print(f'median old {old:.0f}, new {new:.0f} {unit}, new/old {new / old:.3f}')
 
 
 if __name__ == '__main__':
