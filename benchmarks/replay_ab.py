@@ -3,9 +3,9 @@ A/B timing of the replay: two source trees, alternated in fresh processes, one b
 
 The machine is noisy, so the two trees run in turn (A, B, A, B, ...) on the same cached
 throughput bag (``throughput.cached_bag``), method seed, and the medians and their ratio are
-printed, per wall second and per CPU second of the process (less
-sensitive to other load). Run: ``.venv/bin/python benchmarks/replay_ab.py OLD_TREE NEW_TREE [--frames N]
-[--rounds R]``, e.g. with ``OLD_TREE`` from ``git archive HEAD | tar -x -C /tmp/old``.
+printed, per wall second and per CPU second of the process (less sensitive to other load).
+Run: ``.venv/bin/python benchmarks/replay_ab.py OLD_TREE NEW_TREE [--frames N] [--rounds R]``,
+e.g. with ``OLD_TREE`` from ``git archive HEAD | tar -x -C /tmp/old``.
 """
 
 import argparse
