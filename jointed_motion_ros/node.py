@@ -36,7 +36,8 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 import rclpy
 from rclpy.clock import Clock, ClockType, JumpThreshold, TimeJump
 from rclpy.duration import Duration
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.exceptions import InvalidHandle, InvalidParameterTypeException
+from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -53,6 +54,8 @@ CAMERA_INFO_QOS = (ReliabilityPolicy.RELIABLE, 1)
 DEPTH_CAMERA_INFO_QOS = (ReliabilityPolicy.BEST_EFFORT, 1)
 OUTPUT_QOS = (ReliabilityPolicy.RELIABLE, 10)
 LOG_THROTTLE_S = 5.0
+DRAIN_ROUNDS = 50
+"""Queued keypoints + depth messages the node takes in one executor wake at most."""
 
 _ROS_TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
               float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
@@ -134,12 +137,14 @@ class JointedMotionNode(Node):
         # into numpy: rclpy would build 17 Pose objects first, costing more than the solve
         self._keypoints_sub = self._subscription(PoseArray, 'keypoints', SENSOR_QOS,
                                                  self._on_keypoints, raw=True)
+        self._drained = [(self._keypoints_sub, self._keypoints_sub.callback)]
         self._depth_sub = self._depth_camera_info_sub = None
         source = config.reference_depth_source
         if source == 'topic':
             self._inputs['reference_depth'] = 0
             self._depth_sub = self._subscription(PointStamped, 'reference_depth', SENSOR_QOS,
                                                  self._on_depth, raw=True)
+            self._drained.append((self._depth_sub, self._depth_sub.callback))
         elif source == 'depth_image':
             self._inputs.update(depth_image=0, depth_camera_info=0)
             self._depth_sub = self._subscription(Image, 'depth_image', SENSOR_QOS,
@@ -149,6 +154,9 @@ class JointedMotionNode(Node):
                 self._on_depth_camera_info)
         self._camera_info_sub = self._subscription(CameraInfo, 'camera_info', CAMERA_INFO_QOS,
                                                    self._on_camera_info)
+        self._guarded_drain = self._guard(self._drain)
+        for subscription, handle in self._drained:
+            subscription.callback = self._then_drain(handle)
         self._reset_srv = self.create_service(Trigger, '~/reset', self._guard(self._on_reset))
 
         backward_ns = max(1, int(round(config.time_jump_threshold * 1e9)))
@@ -325,6 +333,37 @@ class JointedMotionNode(Node):
                 f'[{self._undecodable} undecodable messages so far]',
                 throttle_duration_sec=LOG_THROTTLE_S)
             return None
+
+    def _then_drain(self, handle: Callable[[bytes], None]) -> Callable[[bytes], None]:
+        """Return a raw-input callback: ``handle`` the message, then :meth:`_drain`."""
+        def callback(raw: bytes) -> None:
+            handle(raw)
+            self._guarded_drain()
+        return callback
+
+    def _drain(self) -> None:
+        """
+        Take what else waits on the raw inputs (keypoints, reference_depth) in this wake.
+
+        Each wake of rclpy's executor costs ~230 us here (its wait set is rebuilt), more than
+        a frame's own work, and it hands over one message per subscription; after a stall
+        the node would catch up one frame per two wakes. At most ``DRAIN_ROUNDS`` rounds, so
+        timers and services still get their turn under a flood. Each message goes through
+        its guarded handler, as from the executor.
+        """
+        for _ in range(DRAIN_ROUNDS):
+            taken = False
+            for subscription, handle in self._drained:
+                try:
+                    with subscription.handle:
+                        message = subscription.handle.take_message(subscription.msg_type, True)
+                except InvalidHandle:  # destroyed meanwhile (shutdown)
+                    return
+                if message is not None:
+                    taken = True
+                    handle(message[0])
+            if not taken:
+                return
 
     def _on_keypoints(self, raw: bytes) -> None:
         self._inputs['keypoints'] += 1

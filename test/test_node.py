@@ -2,6 +2,7 @@
 
 import gc
 import math
+import time
 
 from jointed_motion_ros.errors import ParameterError, SkeletonError
 from jointed_motion_ros.node import JointedMotionNode
@@ -10,6 +11,7 @@ import numpy as np
 from poses import random_pose
 import pytest
 import rclpy
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
 from rclpy_fixtures import diagnostic_values, joints_of, Peer, project
@@ -342,6 +344,27 @@ def test_an_exception_in_a_callback_is_contained(ros, monkeypatch):
     monkeypatch.undo()
     ros.peer.solve(11 * SECOND, side_on_pose())
     assert node._callback_errors == 1
+
+
+def test_one_executor_wake_takes_every_frame_already_queued(ros):
+    """After a stall the node catches up in one wake, not one frame per two wakes."""
+    node = ros.start(diagnostics_period=0.0)
+    ros.peer.executor.remove_node(node)
+    executor = SingleThreadedExecutor(context=ros.context)
+    executor.add_node(node)
+    try:
+        truth = side_on_pose()
+        for i in range(5):
+            ros.peer.send_frame((10 + i) * SECOND, truth)
+        time.sleep(1.0)  # delivered into the node's queues, not yet taken
+        executor.spin_once(timeout_sec=5.0)  # one callback: it drains the rest
+        assert node.pipeline.counters['frames_solved'] == 5
+        assert node.pipeline.counters['keypoints_received'] == 5
+        assert node.pipeline.counters['depths_received'] == 5
+    finally:
+        executor.remove_node(node)
+        executor.shutdown(timeout_sec=1.0)
+        ros.peer.add(node)
 
 
 # ----------------------------------------------------------------------------- configuration
