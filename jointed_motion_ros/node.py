@@ -13,6 +13,11 @@ registered to the keypoints' camera) and ``depth_camera_info`` (its CameraInfo, 
 its resolution differs from ``camera_info``'s); ``constant`` and ``ground_plane`` need no depth
 input at all. The depth logic itself is the pipeline's (``depth_source.py``).
 
+Speed: ``keypoints`` and ``reference_depth`` are raw subscriptions, read from their CDR bytes
+straight into numpy, and each callback takes what else is already queued on both in the same
+executor wake (an rclpy wake costs more than a frame's work); ``joints_3d`` and
+``part_lengths`` are published as CDR bytes built from numpy.
+
 QoS (each overridable with ``qos_overrides.<topic>.<publisher|subscription>.<policy>``):
 ``keypoints``, ``reference_depth`` and ``depth_image`` best effort, keep last 10 (sensor data;
 matches reliable and best-effort publishers, and 10 deep so pairing partners are not lost);
