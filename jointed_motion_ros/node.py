@@ -140,16 +140,16 @@ class JointedMotionNode(Node):
         self._inputs = {'keypoints': 0, 'camera_info': 0}
         # keypoints and reference_depth arrive as CDR bytes (raw subscriptions), read straight
         # into numpy: rclpy would build 17 Pose objects first, costing more than the solve
+        self._drained: List[tuple] = []  # (raw subscription, its guarded handler)
+        self._guarded_drain = self._guard(self._drain)
         self._keypoints_sub = self._subscription(PoseArray, 'keypoints', SENSOR_QOS,
                                                  self._on_keypoints, raw=True)
-        self._drained = [(self._keypoints_sub, self._keypoints_sub.callback)]
         self._depth_sub = self._depth_camera_info_sub = None
         source = config.reference_depth_source
         if source == 'topic':
             self._inputs['reference_depth'] = 0
             self._depth_sub = self._subscription(PointStamped, 'reference_depth', SENSOR_QOS,
                                                  self._on_depth, raw=True)
-            self._drained.append((self._depth_sub, self._depth_sub.callback))
         elif source == 'depth_image':
             self._inputs.update(depth_image=0, depth_camera_info=0)
             self._depth_sub = self._subscription(Image, 'depth_image', SENSOR_QOS,
@@ -159,9 +159,6 @@ class JointedMotionNode(Node):
                 self._on_depth_camera_info)
         self._camera_info_sub = self._subscription(CameraInfo, 'camera_info', CAMERA_INFO_QOS,
                                                    self._on_camera_info)
-        self._guarded_drain = self._guard(self._drain)
-        for subscription, handle in self._drained:
-            subscription.callback = self._then_drain(handle)
         self._reset_srv = self.create_service(Trigger, '~/reset', self._guard(self._on_reset))
 
         backward_ns = max(1, int(round(config.time_jump_threshold * 1e9)))
@@ -194,12 +191,17 @@ class JointedMotionNode(Node):
 
     def _subscription(self, msg_type: Any, topic: str, qos: tuple,
                       callback: Callable[[Any], None], raw: bool = False):
+        """Subscribe with a guarded ``callback``; a ``raw`` one also drains its queue."""
+        handle = self._guard(callback)
         try:
-            return self.create_subscription(
-                msg_type, topic, self._guard(callback), _profile(qos),
+            subscription = self.create_subscription(
+                msg_type, topic, self._then_drain(handle) if raw else handle, _profile(qos),
                 qos_overriding_options=QoSOverridingOptions.with_default_policies(), raw=raw)
         except (InvalidQosOverridesError, RuntimeError, InvalidParameterTypeException) as error:
             raise ParameterError(f'QoS override for {topic} refused: {error}') from None
+        if raw:
+            self._drained.append((subscription, handle))
+        return subscription
 
     def _parameter_values(self) -> Dict[str, Any]:
         return {spec.name: self.get_parameter(spec.name).value for spec in PARAMETERS}
