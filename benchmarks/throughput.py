@@ -30,7 +30,6 @@ Run: ``PYTHONPATH=. .venv/bin/python benchmarks/throughput.py [--quick] [--only 
 
 import argparse
 import cProfile
-import fcntl
 import io
 import json
 import os
@@ -63,7 +62,6 @@ NODE_PARAMS = ('-p', 'method:=seed', '-p', "state_file:=''", '-p', f'fx:={F}', '
                '-p', 'diagnostics_period:=1.0')
 MARK_BEGIN = '<!-- throughput:begin -->'
 MARK_END = '<!-- throughput:end -->'
-_LOCKS: list = []
 
 
 # ----------------------------------------------------------------------------- data
@@ -172,20 +170,10 @@ def bench_replay(method: str, frames: int, profile: bool = False) -> Dict[str, f
 # ----------------------------------------------------------------------------- node
 
 def reserve_domain_id() -> int:
-    """Return a DDS domain no test process holds (the tests' lock files), and hold it."""
-    start = (os.getpid() + 50) % 100
-    for offset in range(100):
-        domain = 1 + (start + offset) % 100
-        path = os.path.join(tempfile.gettempdir(), f'jointed_motion_ros-domain-{domain}.lock')
-        handle = open(path, 'a')
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            continue
-        _LOCKS.append(handle)
-        return domain
-    raise RuntimeError('no free DDS domain')
+    """Return a DDS domain no test process holds, and hold it (the tests' own reservation)."""
+    sys.path.insert(0, str(REPO / 'test'))
+    from rclpy_fixtures import reserve_domain_id as reserve  # the tests' lock files
+    return reserve()
 
 
 class Receiver:

@@ -6,12 +6,13 @@ against other test processes) and keeps discovery on this machine, before any rc
 exists. Every wait is bounded.
 """
 
+from contextlib import contextmanager
 import fcntl
 import os
 import subprocess
 import tempfile
 import time
-from typing import Any, Callable, Dict, List, Optional, Sequence
+from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
@@ -53,6 +54,17 @@ def reserve_domain_id() -> int:
         _DOMAIN_LOCKS.append(handle)
         return domain
     return 1 + start
+
+
+@contextmanager
+def rclpy_context() -> Iterator[Any]:
+    """Yield an initialised rclpy context of its own; shut it down afterwards."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        yield context
+    finally:
+        rclpy.try_shutdown(context=context)
 
 
 # rcl reads these when a context is initialised, so setting them on import is early enough.

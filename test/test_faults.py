@@ -31,10 +31,9 @@ from jointed_motion_ros.state import load_state, save_state
 import numpy as np
 from poses import random_pose
 import pytest
-import rclpy
 from rclpy.parameter import Parameter
 from rclpy_fixtures import (CX, CY, depth_raw, F, keypoints_raw, NodeProcess, Peer, project,
-                            RecordingPublisher)
+                            rclpy_context, RecordingPublisher)
 import yaml
 
 REPO = Path(__file__).resolve().parent.parent
@@ -258,12 +257,8 @@ class Node:
 @pytest.fixture
 def context():
     """Yield an rclpy context."""
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    try:
+    with rclpy_context() as ctx:
         yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
 
 
 def unwritable_state_path(tmp_path: Path) -> Path:
@@ -387,14 +382,12 @@ class SourceNode(NodeProcess):
 @pytest.fixture
 def peer():
     """Yield a peer node (publishes keypoints, depth; records joints_3d) in its own context."""
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    helper = Peer(ctx)
-    try:
-        yield helper
-    finally:
-        helper.destroy()
-        rclpy.try_shutdown(context=ctx)
+    with rclpy_context() as ctx:
+        helper = Peer(ctx)
+        try:
+            yield helper
+        finally:
+            helper.destroy()
 
 
 def test_node_killed_while_saving_every_10_ms_leaves_a_loadable_state(tmp_path, peer):

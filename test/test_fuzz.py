@@ -21,11 +21,10 @@ from jointed_motion_ros.solvers.seed import TANGENT_TOLERANCE
 import numpy as np
 from poses import random_pose
 import pytest
-import rclpy
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
 from rclpy_fixtures import (camera_info_msg, CX, CY, depth_raw, F, keypoints_raw, project,
-                            RecordingPublisher)
+                            rclpy_context, RecordingPublisher)
 from sensor_msgs.msg import CameraInfo
 
 SECOND = 1_000_000_000
@@ -188,12 +187,8 @@ def good_frame_stamp(stamps) -> int:
 @pytest.fixture(scope='module')
 def context():
     """Yield an rclpy context for the module's nodes."""
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    try:
+    with rclpy_context() as ctx:
         yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
 
 
 def make_node(context, method):
