@@ -29,8 +29,9 @@ is ``origins[i] + z * directions[i]``.
 """
 
 from dataclasses import dataclass
+from itertools import chain
 import math
-from typing import Optional, Sequence
+from typing import List, Optional, Sequence
 
 from jointed_motion_ros.errors import CameraError
 import numpy as np
@@ -461,6 +462,25 @@ class CameraModel:
         origins[bad] = np.nan
         directions[bad] = np.nan
         return origins.reshape(shape + (3,)), directions.reshape(shape + (3,))
+
+    def ray_direction_rows(self, pixels: Sequence[Sequence[float]]) -> Optional[List[List[float]]]:
+        """
+        Return ``rays``' directions for finite (u, v) pixels as plain [x, y, 1.0] rows, or None.
+
+        The same numbers as ``rays`` (whose origins are all 0 then), without numpy, for the
+        common camera only (perspective, raw keypoints, no distortion): None for any other
+        camera, or if a direction is not finite (``rays`` then tells the rows apart).
+        """
+        if not self._plain:
+            return None
+        m00, m01, m02, m11, m12 = self._inverse_terms
+        if self._diagonal:  # as in _plain_rays: m00 u + m02 is m00 u + m01 v + m02 here
+            rows = [[m00 * u + m02, m11 * v + m12, 1.0] for u, v in pixels]
+        else:
+            rows = [[m00 * u + m01 * v + m02, m11 * v + m12, 1.0] for u, v in pixels]
+        if not math.isfinite(sum(chain.from_iterable(rows))):
+            return None  # a finite sum has no NaN or infinity in it
+        return rows
 
     def _plain_rays(self, rows: np.ndarray, shape: tuple) -> tuple[np.ndarray, np.ndarray]:
         """``rays`` for a perspective camera, raw keypoints, no distortion: the same numbers."""

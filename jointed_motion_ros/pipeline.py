@@ -114,6 +114,8 @@ STAMP_MAX_NS = (2 ** 31 - 1) * 1_000_000_000 + 999_999_999
 DEPTH_IMAGE_MAX_PENDING = 10
 """Depth images (and keypoint frames) waiting for their partner at most, to bound memory."""
 
+_ZERO_ROW = (0.0, 0.0, 0.0)  # a ray origin of the perspective camera
+
 
 class Pipeline:
     """Keypoints, depths and camera info in; solved frames out; state file kept."""
@@ -523,15 +525,21 @@ class Pipeline:
         if not all_present:
             pixels = np.where(present[:, None], pixels, np.nan)
             confidences = np.where(present, confidences, 0.0)
-        # rows with any non-finite number come back all NaN
-        origins, directions = self.camera.rays(pixels, depth)
-        if math.isnan(directions[self.skeleton.reference, 0]):
-            return None
         listed = confidences.tolist() if all_present else None  # then all finite
         if listed and min(listed) >= 0.0 and max(listed) <= 1.0:
             weights = confidences.copy()  # what clip gives (it keeps a -0.0, too)
         else:
             weights = confidences.clip(0.0, 1.0)
+        if all_present:  # the common camera gives plain rows, which the seed solver reads
+            directions = self.camera.ray_direction_rows(pixels.tolist())
+            if directions is not None:
+                origins = [_ZERO_ROW] * len(directions)
+                return FrameObservation(None, None, depth, weights, stamp_ns,
+                                        rows=(origins, directions))
+        # rows with any non-finite number come back all NaN
+        origins, directions = self.camera.rays(pixels, depth)
+        if math.isnan(directions[self.skeleton.reference, 0]):
+            return None
         return FrameObservation(origins, directions, depth, weights, stamp_ns)
 
 

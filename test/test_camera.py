@@ -370,3 +370,24 @@ def test_error_bad_shapes_and_values():
         CameraModel.from_intrinsics('a', 1, 0, 0)
     with pytest.raises(CameraError, match='not a list of numbers'):
         CameraModel.from_camera_info(info(k=('a',) * 9))
+
+
+@pytest.mark.parametrize('k', [K, (1100.0, 3.5, 640.0, 0.0, 1050.0, 360.0, 0.0, 0.0, 1.0)])
+def test_ray_direction_rows_are_the_numbers_of_rays(k):
+    camera = CameraModel.from_camera_info(info(k=k))
+    pixels = camera.project(scene(200))
+    origins, directions = camera.rays(pixels)
+    rows = camera.ray_direction_rows(pixels.tolist())
+    assert np.array_equal(np.array(rows), directions)  # to the bit
+    assert not origins.any()
+
+
+def test_ray_direction_rows_only_for_the_plain_camera_and_finite_rays():
+    plain = CameraModel.from_camera_info(info())
+    assert plain.ray_direction_rows([[1.0, 2.0], [math.nan, 3.0]]) is None
+    assert plain.ray_direction_rows([[math.inf, 2.0]]) is None
+    assert plain.ray_direction_rows([[1.0, 2.0]]) is not None
+    for other in (CameraModel.from_camera_info(info(d=STRONG['plumb_bob'])),
+                  CameraModel.from_camera_info(info(), keypoints_rectified=True),
+                  CameraModel.from_camera_info(info(), projection='orthographic')):
+        assert other.ray_direction_rows([[1.0, 2.0]]) is None

@@ -146,3 +146,34 @@ def test_theorem_case_through_a_distorted_camera(model):
                                       np.ones(skeleton.num_joints),
                                       reflections=true_reflections(skeleton, joints[index])))
     np.testing.assert_allclose(solver.lengths, lengths, rtol=1e-9)
+
+
+def test_plain_rows_give_the_same_solutions_as_arrays():
+    """The pipeline's plain-float rows and the arrays are one input: the same bits out."""
+    skeleton = load_skeleton('h36m17')
+    joints = synthetic.make_motion(skeleton, synthetic.HUMAN_LENGTHS_H36M, 60, seed=3)
+    _, camera = synthetic.default_camera()
+    pixels, _, depths = synthetic.observe(camera, joints, noise_px=2.0, seed=3,
+                                          reference=skeleton)
+    from_arrays, from_rows = make_solver('seed', skeleton), make_solver('seed', skeleton)
+    weights = np.ones(skeleton.num_joints)
+    for frame_pixels, depth in zip(pixels, depths):
+        origins, directions = camera.rays(frame_pixels)
+        rows = ([(0.0, 0.0, 0.0)] * skeleton.num_joints,
+                camera.ray_direction_rows(frame_pixels.tolist()))
+        a = from_arrays.solve(FrameObservation(origins, directions, float(depth), weights))
+        b = from_rows.solve(FrameObservation(None, None, float(depth), weights, rows=rows))
+        assert np.array_equal(a.joints, b.joints)
+        assert np.array_equal(a.lower_bounds, b.lower_bounds)
+    assert from_rows.lower_bounds.max() > 0.1  # the bounds really rose on the way
+
+
+def test_observation_from_rows_builds_read_only_arrays_and_needs_rays():
+    rows = ([(0.0, 0.0, 0.0)] * 2, [[0.1, 0.2, 1.0], [0.3, -0.1, 1.0]])
+    observation = FrameObservation(None, None, 4.0, np.ones(2), rows=rows)
+    np.testing.assert_array_equal(observation.directions, rows[1])
+    np.testing.assert_array_equal(observation.origins, np.zeros((2, 3)))
+    with pytest.raises(ValueError):
+        observation.directions[0, 0] = 1.0  # would part the arrays from the rows
+    with pytest.raises(ValueError, match='origins and directions, or rows'):
+        FrameObservation(None, None, 4.0, np.ones(2))

@@ -1,27 +1,73 @@
 """The interface every solver implements, and the plain data it exchanges."""
 
 from dataclasses import dataclass
-from typing import Optional, Protocol
+from typing import Optional, Protocol, Sequence, Tuple
 
 from jointed_motion_ros.skeleton import Skeleton
 import numpy as np
 
+Rows = Sequence[Sequence[float]]
+"""J rows (lists or tuples) of 3 plain floats: one ray's origin or direction each."""
 
-@dataclass
+
 class FrameObservation:
-    """One frame as the solver sees it: a viewing ray per joint and the reference depth."""
+    """
+    One frame as the solver sees it: a viewing ray per joint and the reference depth.
 
-    origins: np.ndarray
-    """(J, 3) ray origins in the optical frame; NaN rows are missing joints."""
-    directions: np.ndarray
-    """(J, 3) ray directions with z = 1; NaN rows are missing joints."""
-    reference_depth: float
-    """z (metres) of the reference joint; finite and > 0."""
-    weights: np.ndarray
-    """(J,) detection confidences in [0, 1]."""
-    stamp_ns: int = 0
-    reflections: Optional[np.ndarray] = None
-    """Optional oracle, (P,): +1 = end beyond its ray's closest point, -1 = before, 0 = none."""
+    The rays come as arrays (``origins``, ``directions``) or as plain float rows (``rows``),
+    which a solver working in plain floats reads without converting arrays; from rows, the
+    arrays are built on first use, read-only, with the same numbers.
+
+    Attributes: ``reference_depth``, z (metres) of the reference joint, finite and > 0;
+    ``weights``, (J,) detection confidences in [0, 1]; ``stamp_ns``; ``reflections``, an
+    optional oracle, (P,): +1 = end beyond its ray's closest point, -1 = before, 0 = none;
+    ``rows``, optional ``(origins, directions)`` as J rows of 3 floats each, every number
+    finite (so every joint present), the same numbers as the arrays, read only.
+    """
+
+    __slots__ = ('_origins', '_directions', 'reference_depth', 'weights', 'stamp_ns',
+                 'reflections', 'rows')
+
+    def __init__(self, origins: Optional[np.ndarray], directions: Optional[np.ndarray],
+                 reference_depth: float, weights: np.ndarray, stamp_ns: int = 0,
+                 reflections: Optional[np.ndarray] = None, *,
+                 rows: Optional[Tuple[Rows, Rows]] = None) -> None:
+        """Hold one frame; give ``origins`` and ``directions``, or None for both and ``rows``."""
+        if rows is None and (origins is None or directions is None):
+            raise ValueError('FrameObservation needs origins and directions, or rows')
+        self._origins = origins
+        self._directions = directions
+        self.reference_depth = reference_depth
+        self.weights = weights
+        self.stamp_ns = stamp_ns
+        self.reflections = reflections
+        self.rows = rows
+
+    @property
+    def origins(self) -> np.ndarray:
+        """(J, 3) ray origins in the optical frame; NaN rows are missing joints."""
+        if self._origins is None:
+            self._origins = _read_only(self.rows[0])
+        return self._origins
+
+    @property
+    def directions(self) -> np.ndarray:
+        """(J, 3) ray directions with z = 1; NaN rows are missing joints."""
+        if self._directions is None:
+            self._directions = _read_only(self.rows[1])
+        return self._directions
+
+    def __repr__(self) -> str:
+        """Show the rays and the depth."""
+        return (f'FrameObservation(origins={self.origins!r}, directions={self.directions!r}, '
+                f'reference_depth={self.reference_depth!r}, weights={self.weights!r}, '
+                f'stamp_ns={self.stamp_ns!r}, reflections={self.reflections!r})')
+
+
+def _read_only(rows: Rows) -> np.ndarray:
+    array = np.array(rows, dtype=float)
+    array.flags.writeable = False
+    return array
 
 
 @dataclass

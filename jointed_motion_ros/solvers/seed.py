@@ -119,17 +119,21 @@ class SeedSolver:
     def solve(self, obs: FrameObservation) -> FrameSolution:
         """Place the frame's joints top-down and raise the bounds where a ray misses."""
         skeleton = self.skeleton
-        origins_array = np.asarray(obs.origins, dtype=float)
-        directions_array = np.asarray(obs.directions, dtype=float)
-        origins = origins_array.tolist()
-        directions = directions_array.tolist()
-        if origins_array.ndim == 2 and origins_array.shape == directions_array.shape and \
-                math.isfinite(sum(chain.from_iterable(origins))) and \
-                math.isfinite(sum(chain.from_iterable(directions))):
-            usable = [True] * len(origins)  # a finite sum: nothing non-finite in it
+        if obs.rows is not None:  # plain rows, every number finite
+            origins, directions = obs.rows
+            usable = [True] * len(origins)
         else:
-            usable = np.logical_and.reduce(
-                np.isfinite(origins_array) & np.isfinite(directions_array), axis=1).tolist()
+            origins_array = np.asarray(obs.origins, dtype=float)
+            directions_array = np.asarray(obs.directions, dtype=float)
+            origins = origins_array.tolist()
+            directions = directions_array.tolist()
+            if origins_array.ndim == 2 and origins_array.shape == directions_array.shape and \
+                    math.isfinite(sum(chain.from_iterable(origins))) and \
+                    math.isfinite(sum(chain.from_iterable(directions))):
+                usable = [True] * len(origins)  # a finite sum: nothing non-finite in it
+            else:
+                usable = np.logical_and.reduce(
+                    np.isfinite(origins_array) & np.isfinite(directions_array), axis=1).tolist()
         bounds = self._bounds.tolist()
         joints: List[Optional[Vector]] = [None] * skeleton.num_joints
         placed = [False] * skeleton.num_parts
@@ -217,13 +221,14 @@ class SeedSolver:
                 joints[end] = (nx, ny, nz)
                 continue
             px, py, pz = previous[end]
-            if not (isfinite(px) and isfinite(py) and isfinite(pz)):
+            if not isfinite(px + py + pz):  # a NaN or an infinity in it (or an overflow)
                 joints[end] = (nx, ny, nz)
                 continue
             fx, fy, fz = ox + t_far * dx, oy + t_far * dy, oz + t_far * dz
             ax, ay, az = nx - px, ny - py, nz - pz
             bx, by, bz = fx - px, fy - py, fz - pz
-            if sqrt(ax * ax + ay * ay + az * az) <= sqrt(bx * bx + by * by + bz * bz):
+            # squared distances compare as the distances do (sqrt is monotonic)
+            if ax * ax + ay * ay + az * az <= bx * bx + by * by + bz * bz:
                 joints[end] = (nx, ny, nz)
             else:
                 joints[end] = (fx, fy, fz)
