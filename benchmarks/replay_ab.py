@@ -27,7 +27,8 @@ with tempfile.TemporaryDirectory() as directory:
     summary = replay(str(bag), directory + '/out', {{'method': 'seed', 'state_file': ''}})
     elapsed, cpu = time.perf_counter() - started, time.process_time() - cpu
 assert summary.frames_solved == {frames}, summary.text()
-print({frames} / elapsed, {frames} / cpu)
+import jointed_motion_ros
+print(jointed_motion_ros.__file__, {frames} / elapsed, {frames} / cpu)
 """
 
 
@@ -35,8 +36,13 @@ def run(tree: str, frames: int) -> tuple:
     """Return the frames per wall and per CPU second of one replay with ``tree`` on the path."""
     env = dict(os.environ, PYTHONPATH=str(Path(tree).resolve()))
     code = CHILD.format(bench=str(HERE), frames=frames)
-    out = subprocess.run([sys.executable, '-c', code], env=env, check=True,
+    # -P: no current directory first on sys.path, where this repository's own package
+    # would shadow the tree's
+    out = subprocess.run([sys.executable, '-P', '-c', code], env=env, check=True,
                          capture_output=True, text=True).stdout
+    tree_file = out.split()[-3]
+    if not tree_file.startswith(str(Path(tree).resolve())):
+        raise SystemExit(f'the child imported {tree_file}, not the tree {tree}')
     wall, cpu = out.split()[-2:]
     return float(wall), float(cpu)
 
