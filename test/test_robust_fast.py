@@ -232,6 +232,28 @@ def test_length_update_equals_the_log_space_form(outlier_rate):
     np.testing.assert_allclose(fast.estimate()[0], slow.estimate()[0], rtol=1e-12)
 
 
+@pytest.mark.parametrize('outlier_rate', [0.02, 0.2])
+def test_the_log_density_floor_changes_no_bit(outlier_rate):
+    """Clamping log densities before exp (which is slow where it underflows) keeps the sums."""
+    rng = np.random.default_rng(9)
+    clamped = LengthEstimator(16, outlier_rate=outlier_rate)
+    plain = LengthEstimator(16, outlier_rate=outlier_rate)
+    plain._log_density_floor = -math.inf
+    underflowing = 0
+    for _ in range(100):
+        parts = np.flatnonzero(rng.random(16) < 0.9)
+        true = np.linspace(0.1, 0.45, 16)[parts]
+        sines = np.where(parts % 2 == 0, 0.995, rng.uniform(0.2, 1.0, len(parts)))
+        sigmas = np.exp(rng.uniform(math.log(1e-5), math.log(0.05), len(parts)))
+        distances = np.abs(true * sines + rng.normal(0.0, 1.0, len(parts)) * sigmas)
+        underflowing += np.count_nonzero(
+            clamped._rows.log_q(distances, np.log(sigmas)) < -745.0) if clamped._rows else 0
+        clamped.update(parts, distances, sigmas)
+        plain.update(parts, distances, sigmas)
+    assert underflowing > 1000  # the floor really clamped densities whose exp is 0
+    assert np.array_equal(clamped.loglik, plain.loglik)
+
+
 def test_an_unplaced_arm_joint_adds_nothing_to_the_joint_limits():
     """A missing wrist leaves the other rules' costs finite (it used to turn them all NaN)."""
     skeleton = load_skeleton('h36m17')

@@ -287,6 +287,14 @@ class LengthEstimator:
         self._log_grid_list = self.log_grid.tolist()
         self._pooling: Optional[tuple] = None
         self._row_index = np.arange(num_parts)[:, None]
+        # Log densities below this add nothing to the outlier floor: their exp, times the
+        # largest 1 / L of the grid, is e^-80 of the floor, far under half its last bit, so
+        # clamping them here leaves every sum the same, while exp of a number that underflows
+        # to 0 or a subnormal costs ~20-30 x a normal one on this machine.
+        scale = float(np.max(1.0 / self.grid)) * (1.0 - self.outlier_rate)
+        floor = self.outlier_rate / self.outlier_range
+        self._log_density_floor = (math.log(floor / scale) - 80.0
+                                   if floor > 0.0 and scale > 0.0 else -math.inf)
 
     def reset(self, parts: Optional[np.ndarray] = None) -> None:
         """Forget the evidence of ``parts`` (all when None)."""
@@ -349,11 +357,13 @@ class LengthEstimator:
             # The mixtures in probability space: with the outlier floor r / range added
             # nothing underflows to a log of zero, and exp + log are 4 passes where two
             # log-space mixtures take 16 (the same values to rounding).
-            prob = np.exp(log_p)
+            low = self._log_density_floor
+            prob = np.exp(np.maximum(log_p, low, out=log_p), out=log_p)
             if mixed.size:
                 # Mixture with a part seen side-on (sine 1): a Rice density around the length.
                 w = share[mixed][:, None]
-                side_on = np.exp(rows.log_side_on(distances[mixed], sigmas[mixed]))
+                side_on = rows.log_side_on(distances[mixed], sigmas[mixed])
+                side_on = np.exp(np.maximum(side_on, low, out=side_on), out=side_on)
                 side_on *= 1.0 - np.minimum(w, 0.999999)
                 side_on += w * prob[mixed]
                 prob[mixed] = side_on
