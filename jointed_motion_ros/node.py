@@ -35,7 +35,7 @@ from jointed_motion_ros.errors import JointedMotionError, ParameterError
 from jointed_motion_ros.parameters import (check_values, config_from_values, NODE_NAME,
                                            PARAMETERS, ParameterSpec, specs_by_name,
                                            validate_value)
-from jointed_motion_ros.pipeline import FrameResult, Pipeline
+from jointed_motion_ros.pipeline import FrameResult, Pipeline, silence_numeric_warnings
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
 import rclpy
@@ -500,6 +500,7 @@ class JointedMotionNode(Node):
 def main(args: Optional[List[str]] = None) -> int:
     """Run the node until SIGINT / SIGTERM; save the state; return the exit code."""
     rclpy.init(args=args)  # rclpy's handlers turn SIGINT and SIGTERM into a clean shutdown
+    silence_numeric_warnings()
     node: Optional[JointedMotionNode] = None
     code = 0
     try:

@@ -22,6 +22,7 @@ from itertools import chain
 import math
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Tuple
+import warnings
 
 from jointed_motion_ros.camera import CameraInfoData, CameraModel
 from jointed_motion_ros.depth_source import DepthImage, map_pixels
@@ -541,6 +542,18 @@ class Pipeline:
         if math.isnan(directions[self.skeleton.reference, 0]):
             return None
         return FrameObservation(origins, directions, depth, weights, stamp_ns)
+
+
+def silence_numeric_warnings() -> None:
+    """
+    Keep numpy's overflow and invalid-value RuntimeWarnings of this package off the console.
+
+    Hostile input (pixels near 1e308, say) overflows intermediate values in the camera
+    model and the solvers; the Pipeline drops and counts every frame whose result is not
+    finite, so the warnings only repeat what the drop counters say. For the node's and the
+    replay's ``main``; library users keep Python's defaults.
+    """
+    warnings.filterwarnings('ignore', category=RuntimeWarning, module=r'jointed_motion_ros\.')
 
 
 def part_orientations(skeleton: Skeleton, solution: FrameSolution) -> np.ndarray:

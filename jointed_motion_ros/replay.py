@@ -745,6 +745,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run the replay command line; return the exit code."""
     args = build_parser().parse_args(argv)
     stderr = sys.stderr
+    from jointed_motion_ros.pipeline import silence_numeric_warnings
+    silence_numeric_warnings()
     previous = None
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, _interrupt)  # clean up as on Ctrl-C

@@ -277,3 +277,24 @@ def test_a_solver_producing_nan_cannot_poison_the_state():
     assert pipeline.counters['dropped_solver_error'] == 1
     np.testing.assert_allclose(pipeline.solver.lengths, lengths, rtol=1e-9)
     assert 'state restored' in log.text()
+
+
+@pytest.mark.parametrize('silenced', [False, True])
+def test_entry_points_keep_numeric_warnings_of_hostile_input_off_the_console(silenced):
+    """The node's and the replay's main silence the overflow warnings the drops count."""
+    import subprocess
+    import sys
+    code = '\n'.join((
+        'import numpy as np',
+        'from jointed_motion_ros.pipeline import silence_numeric_warnings',
+        f'if {silenced}: silence_numeric_warnings()',
+        'from jointed_motion_ros.camera import CameraInfoData, CameraModel',
+        'camera = CameraModel.from_camera_info(CameraInfoData(',
+        "    width=1280, height=720, distortion_model='plumb_bob', d=(0.1, 0, 0, 0, 0),",
+        '    k=(1100, 0, 640, 0, 1100, 360, 0, 0, 1), r=(1, 0, 0, 0, 1, 0, 0, 0, 1),',
+        '    p=(1100, 0, 640, 0, 0, 1100, 360, 0, 0, 0, 1, 0)))',
+        'print(camera.rays(np.array([[1e300, 1e300]]))[1])'))
+    done = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          check=True)
+    assert 'nan' in done.stdout  # the ray is refused either way
+    assert ('RuntimeWarning' in done.stderr) is not silenced

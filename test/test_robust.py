@@ -273,3 +273,15 @@ def test_open_exit_tests_persist_and_older_states_still_load(human):
     older.from_state(state)
     assert np.all(older._pending == 0.0)
     np.testing.assert_allclose(older._delta, solver._delta)
+
+
+def test_a_hostile_distance_leaves_the_side_on_episode_sums_finite():
+    solver = RobustSolver(load_skeleton('h36m17'))
+    solver._episode_time[3] = 0.5
+    solver._add_sample(3, 0.31)
+    before = solver._fit.copy()
+    solver._add_sample(3, math.inf)  # inf x 0 would turn every sum of the episode NaN
+    solver._add_sample(3, 1e200)  # squared: inf
+    assert np.array_equal(solver._fit, before)
+    solver._add_sample(3, 0.32)
+    assert solver._fit[3, 0] == 2.0 and np.all(np.isfinite(solver._fit))

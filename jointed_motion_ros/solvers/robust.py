@@ -699,8 +699,10 @@ class RobustSolver:
         # the motion of its depth offset (or the exit test's price).
         miss = np.maximum(dist_all - length_o, 0.0) * np.array(scale)
         child_cost = 0.5 * np.sum(np.minimum(miss * miss, 9.0), axis=1)
-        motion_cost = np.sum(self._flipped_order * (np.array(const) + np.array(coef) * h_all),
-                             axis=1)
+        with np.errstate(invalid='ignore'):  # hostile input (inf x 0) makes a row NaN,
+            # which _choose never adopts (a NaN compares false), so no warning is printed
+            motion_cost = np.sum(
+                self._flipped_order * (np.array(const) + np.array(coef) * h_all), axis=1)
         hyp = ray_o + t[:, :, None] * ray_d
         # Raw distances (lengths learn from the raw keypoints), from the placed start joints.
         measured = [p for p in range(num_parts) if active[p] and valid_l[self._end_l[p]]
@@ -780,8 +782,10 @@ class RobustSolver:
     def _add_sample(self, part: int, distance: float) -> None:
         """Add a (time, distance) sample to the part's side-on episode least-squares sums."""
         t = self._episode_time[part]
-        self._fit[part] += (1.0, t, t * t, t ** 3, t ** 4, distance, t * distance,
-                            t * t * distance, distance * distance)
+        terms = (1.0, t, t * t, t ** 3, t ** 4, distance, t * distance, t * t * distance,
+                 distance * distance)
+        if math.isfinite(sum(terms)):  # a hostile distance would make the episode's sums NaN
+            self._fit[part] += terms
 
     def _episode_peak(self, part: int) -> tuple[float, float]:
         """
@@ -926,15 +930,13 @@ class RobustSolver:
         first = int(np.argmin(self._evidence))
         if self._evidence[first] >= -self.branch_threshold:
             return 0
-        if True:
-            move = self._moves[first]
-            self._delta[move] *= -1.0
-            self._evidence[:] = 0.0
-            below = sorted(set().union(*(self.skeleton.below[p] for p in move)) - set(move))
-            if below:
-                self._estimator.discount(np.array(below, dtype=np.intp), 0.5)
-            return first + 1
-        return 0
+        move = self._moves[first]
+        self._delta[move] *= -1.0
+        self._evidence[:] = 0.0
+        below = sorted(set().union(*(self.skeleton.below[p] for p in move)) - set(move))
+        if below:
+            self._estimator.discount(np.array(below, dtype=np.intp), 0.5)
+        return first + 1
 
     def _unsettled(self) -> np.ndarray:
         """Return (P,) in [0, 1]: 1 where a length still moves fast against its uncertainty."""
