@@ -20,6 +20,9 @@ import tempfile
 HERE = Path(__file__).resolve().parent
 CHILD = """
 import sys
+import jointed_motion_ros
+if not jointed_motion_ros.__file__.startswith(sys.argv[4]):
+    sys.exit(f'imported {jointed_motion_ros.__file__}, not the tree {sys.argv[4]}')
 from jointed_motion_ros.replay import replay
 replay(sys.argv[1], sys.argv[2], {'method': 'seed', 'state_file': ''},
        output_storage=sys.argv[3])
@@ -29,8 +32,10 @@ replay(sys.argv[1], sys.argv[2], {'method': 'seed', 'state_file': ''},
 def _replay(tree: str, bag: Path, out: Path, storage: str) -> None:
     out.parent.mkdir(parents=True)
     env = dict(os.environ, PYTHONPATH=str(Path(tree).resolve()))
-    subprocess.run([sys.executable, '-c', CHILD, str(bag), str(out), storage], env=env,
-                   check=True)
+    # -P: no current directory first on sys.path, where this repository's own package
+    # would shadow the tree's (the child checks which one it imported)
+    subprocess.run([sys.executable, '-P', '-c', CHILD, str(bag), str(out), storage,
+                    str(Path(tree).resolve())], env=env, check=True)
 
 
 def _tables(out: Path) -> dict:
