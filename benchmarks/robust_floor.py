@@ -58,9 +58,9 @@ import timeit
 
 from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import ray_sphere
-from jointed_motion_ros.solvers.robust_lengths import _I0E_LARGE, _table, ISOTROPIC_CV
+from jointed_motion_ros.solvers.robust_lengths import _I0E_LARGE, _Rows, ISOTROPIC_CV
 from jointed_motion_ros.solvers.robust_lengths import LengthEstimator, MIN_SPREAD
-from jointed_motion_ros.solvers.robust_lengths import TABLE_X_MAX, TABLE_X_STEP
+from jointed_motion_ros.solvers.robust_lengths import TABLE_X_MAX
 from jointed_motion_ros.synthetic import HUMAN_LENGTHS_H36M
 import numpy as np
 
@@ -203,26 +203,15 @@ def ray_distances(skeleton, obs, joints):
 
 
 class RiceConstants:
-    """The per-column factors of robust's likelihood on its length grid (as ``_Rows``)."""
+    """The per-column factors of robust's likelihood on its length grid: ``_Rows`` and more."""
 
     def __init__(self, grid: np.ndarray) -> None:
-        """Lay out the table cells and the grid's factors."""
-        table, self.log_tau0, log_tau_step = _table()
-        self.n_tau, self.n_x = table.shape
-        slope = np.zeros_like(table)
-        slope[:, :-1] = table[:, 1:] - table[:, :-1]
-        below = np.zeros_like(table)
-        below[:-1] = table[1:]
-        below_slope = np.zeros_like(table)
-        below_slope[:-1] = slope[1:]
-        self.cells = np.stack([table, slope, below, below_slope], axis=-1).reshape(-1, 4)
-        self.inv_tau_step = 1.0 / log_tau_step
-        self.tau_column = np.log(grid) / log_tau_step
-        self.tau_top = self.n_tau - 1.000001
-        self.x_top = self.n_x - 1.000001
-        self.x_scale = 1.0 / grid / TABLE_X_STEP
-        self.beyond = TABLE_X_MAX / TABLE_X_STEP
-        self.tau_floor = math.exp(self.log_tau0)
+        """Take the table cells and factors of ``_Rows``; add the grid's own."""
+        self.rows = _Rows(grid)
+        for name in ('cells', 'n_tau', 'n_x', 'log_tau0', 'tau_column', 'tau_top', 'x_top',
+                     'x_scale', 'beyond', 'tau_floor'):
+            setattr(self, name, getattr(self.rows, name))
+        self.inv_tau_step = 1.0 / self.rows.log_tau_step
         self.grid = grid
         self.inverse = 1.0 / grid
         self.sqrt_grid = np.sqrt(grid)
