@@ -332,7 +332,8 @@ def sustained(rows: List[Dict[str, float]]) -> Optional[Dict[str, float]]:
     return best
 
 
-def bench_node(quick: bool, log_dir: Path, depth: int) -> Dict[str, object]:
+def bench_node(quick: bool, log_dir: Path, depth: int,
+               step_seconds: float = 3.0) -> Dict[str, object]:
     """Relay and node over DDS, input queues ``depth`` deep, through the rate steps."""
     domain = reserve_domain_id()
     os.environ['ROS_DOMAIN_ID'] = str(domain)
@@ -342,7 +343,7 @@ def bench_node(quick: bool, log_dir: Path, depth: int) -> Dict[str, object]:
     frames_file = log_dir / 'frames.npz'
     np.savez(frames_file, pixels=pixels, depths=depths)
     rates = RATES[:6] if quick else RATES
-    seconds = 1.5 if quick else 3.0
+    seconds = 1.5 if quick else step_seconds
     receiver = Receiver()
     try:
         relay = bench_target('relay', [sys.executable, str(HERE / 'relay.py'), '--depth',
@@ -356,7 +357,8 @@ def bench_node(quick: bool, log_dir: Path, depth: int) -> Dict[str, object]:
                             frames_file, rates, seconds, env, log_dir)
     finally:
         receiver.close()
-    return {'domain': domain, 'depth': depth, 'relay': relay, 'node': node}
+    return {'domain': domain, 'depth': depth, 'relay': relay, 'node': node,
+            'step_seconds': seconds}
 
 
 def profile_node_path(frames: int = 5000) -> str:
@@ -447,8 +449,9 @@ def table(results: Dict[str, object]) -> str:
                      f'{node["relay"][0]["shutdown_s"]:.2f} s | exit codes '
                      f'{node["node"][0]["exit_code"]} / {node["relay"][0]["exit_code"]} |')
         lines.append('')
-        lines.append('Latency, keypoints stamp to joints_3d receipt (ms), per offered rate; '
-                     'loss = share of frames never received:')
+        lines.append('Latency, keypoints stamp to joints_3d receipt (ms), per offered rate '
+                     f'({node.get("step_seconds", 3.0):g} s per step); loss = share of frames '
+                     'never received:')
         lines.append('')
         header = ('| offered /s | relay p50 | relay p99 | relay loss | relay CPU us | node p50 | '
                   'node p99 | node loss | node CPU us | added p50 | added p99 |')
@@ -485,6 +488,9 @@ def main() -> int:
     parser.add_argument('--depth', type=int, default=100,
                         help='input queue depth of node and relay (node default: 10)')
     parser.add_argument('--json', type=Path, default=None, help='write the raw results')
+    parser.add_argument('--step-seconds', type=float, default=3.0,
+                        help='seconds per offered rate step (the p99 of a step is its worst '
+                             '1 %%: in short steps one scheduling stall sets it)')
     args = parser.parse_args()
     only = set(args.only.split(','))
     results: Dict[str, object] = {}
@@ -504,7 +510,8 @@ def main() -> int:
         print(profile_node_path())
     if 'node' in only:
         with tempfile.TemporaryDirectory(prefix='jointed_motion_ros-throughput-') as directory:
-            results['node'] = bench_node(args.quick, Path(directory), args.depth)
+            results['node'] = bench_node(args.quick, Path(directory), args.depth,
+                                         args.step_seconds)
         print(json.dumps(results['node']), file=sys.stderr)
     text = table(results)
     print(text)
