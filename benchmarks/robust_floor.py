@@ -60,7 +60,6 @@ from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import ray_sphere
 from jointed_motion_ros.solvers.robust_lengths import _I0E_LARGE, _Rows, ISOTROPIC_CV
 from jointed_motion_ros.solvers.robust_lengths import LengthEstimator, MIN_SPREAD
-from jointed_motion_ros.solvers.robust_lengths import TABLE_X_MAX
 from jointed_motion_ros.synthetic import HUMAN_LENGTHS_H36M
 import numpy as np
 
@@ -203,15 +202,11 @@ def ray_distances(skeleton, obs, joints):
 
 
 class RiceConstants:
-    """The per-column factors of robust's likelihood on its length grid: ``_Rows`` and more."""
+    """Robust's likelihood rows (``_Rows``) on a length grid, with the grid's own factors."""
 
     def __init__(self, grid: np.ndarray) -> None:
-        """Take the table cells and factors of ``_Rows``; add the grid's own."""
+        """Build the rows and the factors the mixture uses."""
         self.rows = _Rows(grid)
-        for name in ('cells', 'n_tau', 'n_x', 'log_tau0', 'tau_column', 'tau_top', 'x_top',
-                     'x_scale', 'beyond', 'tau_floor'):
-            setattr(self, name, getattr(self.rows, name))
-        self.inv_tau_step = 1.0 / self.rows.log_tau_step
         self.grid = grid
         self.inverse = 1.0 / grid
         self.sqrt_grid = np.sqrt(grid)
@@ -241,33 +236,7 @@ def lengths_rice(distances, sigmas, rice: RiceConstants):
         spread = np.maximum(s2 / count - mean * mean - ss / count, 0.0)
         share = np.minimum(np.maximum(sqrt(spread) / (mean * ISOTROPIC_CV), MIN_SPREAD), 1.0)
         share[count < 10.0] = 1.0
-        # log q(D / L, sigma / L): bilinear in the table (value and x slope per gather).
-        ft = ((log(s) - rice.log_tau0) * rice.inv_tau_step)[:, None] - rice.tau_column
-        np.maximum(ft, 0.0, out=ft)
-        np.minimum(ft, rice.tau_top, out=ft)
-        it = ft.astype(np.intp)
-        wt = ft - it
-        fx = d[:, None] * rice.x_scale
-        beyond = fx > rice.beyond
-        np.minimum(fx, rice.x_top, out=fx)
-        ix = fx.astype(np.intp)
-        wx = fx - ix
-        it *= rice.n_x
-        it += ix
-        cell = rice.cells.take(it, axis=0)
-        low = cell[..., 0] + wx * cell[..., 1]
-        value = cell[..., 2] + wx * cell[..., 3]
-        value -= low
-        value *= wt
-        value += low
-        width = int(grid.searchsorted(d.max() / TABLE_X_MAX))
-        if width:
-            # Beyond the table (a prefix of the columns): the Gaussian tail of the edge.
-            a = d[:, None] * inverse[:width] - 1.0
-            np.maximum(a, 1e-12, out=a)
-            tau = np.maximum(s[:, None] * inverse[:width], rice.tau_floor)
-            tail = -0.5 * log(a) - math.log(2.0) - 0.5 * (a / tau) ** 2
-            np.copyto(value[:, :width], tail, where=beyond[:, :width])
+        value = rice.rows.log_q(d, log(s))  # log q(D / L, sigma / L), robust's own
         # Below exp(-300) the products that follow reach subnormal numbers, and an operation
         # on those costs ~50 x a normal one here; against the outlier floor added below
         # (ulp ~1e-18) values under ~1e-100 change nothing, so clamping is exact.
