@@ -4,8 +4,8 @@ The one code path of the node and the replay: stamped inputs in, solved frames o
 ``Pipeline`` owns the skeleton, the camera model, the stamp pairing, the solver and the state
 file. The node and the replay only translate messages into the plain numbers of ``on_*`` and the
 returned ``FrameResult`` back into messages, so the same inputs in the same order give the same
-outputs. Bad input never raises out of ``on_*``: it is logged (the 1st, 10th, 100th, ... time)
-and counted in ``counters``.
+outputs. Bad input never raises out of ``on_*``: it is logged (the 1st, 10th, 100th, ... time;
+a time anomaly, ``LOGGED_ONCE``, the first time only) and counted in ``counters``.
 
 The frame's known point comes from ``reference_depth_source`` (``reference_depth.py`` holds
 the choices, ``depth_source.py`` the numbers): ``topic`` pairs ``on_depth`` values with the
@@ -116,6 +116,10 @@ DEPTH_IMAGE_MAX_PENDING = 10
 """Depth images (and keypoint frames) waiting for their partner at most, to bound memory."""
 
 _ZERO_ROW = (0.0, 0.0, 0.0)  # a ray origin of the perspective camera
+
+LOGGED_ONCE = frozenset({'repeated_stamp', 'out_of_order', 'future_stamp', 'bad_keypoints_stamp',
+                         'bad_depth_stamp'})
+"""Drops of time anomalies, logged at the first only; other drops at the 1st, 10th, 100th..."""
 
 
 class Pipeline:
@@ -430,7 +434,11 @@ class Pipeline:
         key = 'dropped_' + reason
         count = self._counters.get(key, 0) + 1
         self._counters[key] = count
-        if _is_power_of_ten(count):
+        if reason in LOGGED_ONCE:
+            if count == 1:
+                self._log('warn', f'{message} [{reason}: logged once; later ones are only '
+                                  f'counted, as {key}]')
+        elif _is_power_of_ten(count):
             self._log('warn', f'{message} [{reason}: {count} so far]')
 
     def _solve_pairs(self, pairs: List[Pair]) -> List[FrameResult]:

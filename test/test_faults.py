@@ -439,7 +439,7 @@ def test_node_exits_0_promptly_on_a_signal_and_saves(tmp_path, signum):
 
 # ----------------------------------------------------------------------------- time
 
-def test_repeated_stamps_are_dropped_counted_and_logged_rarely(context):
+def test_repeated_stamps_are_dropped_counted_and_logged_once(context):
     node = Node(context, state_file='')
     try:
         assert node.solve(10 * SECOND)
@@ -447,7 +447,8 @@ def test_repeated_stamps_are_dropped_counted_and_logged_rarely(context):
             assert not node.solve(10 * SECOND)
         counters = node.pipeline.counters
         assert counters['dropped_repeated_stamp'] == 100
-        assert len(node.warnings('not after the last solved frame')) == 3  # 1st, 10th, 100th
+        warned = node.warnings('not after the last solved frame')
+        assert len(warned) == 1 and 'logged once' in warned[0], warned
         assert counters['time_jumps_back'] == 0
         assert node.solve(10 * SECOND + 33 * MS)
     finally:
@@ -481,6 +482,7 @@ def test_a_frame_stamped_far_in_the_future_is_dropped_and_counted(context):
         assert node.solve(now)
         assert not node.solve(now + 24 * 3600 * SECOND)  # a day ahead: a broken clock
         assert node.pipeline.counters.get('dropped_future_stamp') == 2  # keypoints and depth
+        assert len(node.warnings('ahead of the clock dropped')) == 1  # logged once
         assert node.solve(now + 33 * MS)  # the stream goes on as if nothing happened
         assert node.pipeline.counters['time_jumps_back'] == 0
     finally:
