@@ -19,6 +19,7 @@ by bilinear interpolation. A small uniform outlier share keeps a gross
 detector error from dragging a length.
 """
 
+import bisect
 import math
 from typing import Optional
 
@@ -38,6 +39,7 @@ RICE_FROM = 0.02
 RICE_NODES = 240
 
 _TABLE: Optional[tuple[np.ndarray, float, float]] = None
+_CELLS: Optional[tuple] = None
 
 
 def _build_table() -> tuple[np.ndarray, float, float]:
@@ -124,6 +126,24 @@ def _table() -> tuple[np.ndarray, float, float]:
     return _TABLE
 
 
+def _cells() -> np.ndarray:
+    """Return the table as (cells, 4): value, x slope, and both in the next tau row (cached)."""
+    global _CELLS
+    if _CELLS is None or _CELLS[0] is not _table():
+        table = _table()[0]
+        slope = np.zeros_like(table)
+        slope[:, :-1] = table[:, 1:] - table[:, :-1]
+        below = np.zeros_like(table)
+        below[:-1] = table[1:]
+        below_slope = np.zeros_like(table)
+        below_slope[:-1] = slope[1:]
+        # One gather fetches a cell's value and x slope in its tau row and the next one.
+        cells = np.stack([table, slope, below, below_slope], axis=-1).reshape(-1, 4)
+        cells.flags.writeable = False
+        _CELLS = (_table(), cells)
+    return _CELLS[1]
+
+
 class _Rows:
     """
     ``log q`` and the side-on Rice density on a fixed length grid, for one distance per row.
@@ -138,14 +158,7 @@ class _Rows:
         """Precompute the per-column factors of ``grid`` (lengths, m)."""
         table, log_tau0, log_tau_step = _table()
         self.n_tau, self.n_x = table.shape
-        slope = np.zeros_like(table)
-        slope[:, :-1] = table[:, 1:] - table[:, :-1]
-        below = np.zeros_like(table)
-        below[:-1] = table[1:]
-        below_slope = np.zeros_like(table)
-        below_slope[:-1] = slope[1:]
-        # One gather fetches a cell's value and x slope in its tau row and the next one.
-        self.cells = np.stack([table, slope, below, below_slope], axis=-1).reshape(-1, 4)
+        self.cells = _cells()
         self.log_tau0 = log_tau0
         self.log_tau_step = log_tau_step
         self.inverse = 1.0 / grid
@@ -157,23 +170,75 @@ class _Rows:
         self.x_top = self.n_x - 1.000001
         self.tau_floor = math.exp(log_tau0)
         self.beyond = TABLE_X_MAX / TABLE_X_STEP
+        self.side_grid = 1.0 / self.inverse
+        self.half_log_top = float(np.max(self.half_log_grid))
+        self._work: Optional[tuple] = None
+        # Outer sums and products as matrix products of two terms: ``a * 1 + 1 * (-b)`` and
+        # ``a * b + 0 * 0`` have exact products, so any order (and FMA) rounds once, to
+        # ``a - b`` and ``a * b`` (several times faster than broadcasting a column).
+        self._pairs: Optional[np.ndarray] = None
+        self.minus_tau_column = np.stack([np.ones_like(self.tau_column), -self.tau_column])
+        self.x_scale_pair = np.stack([self.x_scale, np.zeros_like(self.x_scale)])
+        self.side_grid_list = self.side_grid.tolist()
+        self.grid_top = float(self.side_grid[-1])
+        self.grid_bottom = float(self.side_grid[0])
+        self.steps = np.arange(self.side_grid.size)
+        self.row_starts = np.arange(0, 64 * self.side_grid.size, self.side_grid.size)[:, None]
+
+    def _pair(self, n: int) -> np.ndarray:
+        """Return a reusable (n, 2) array for the outer sums and products done by ``matmul``."""
+        if self._pairs is None or self._pairs.shape[0] < n:
+            self._pairs = np.empty((max(n, 16), 2))
+        return self._pairs[:n]
+
+    def _scratch(self, n: int) -> tuple:
+        """Return this many rows of the reusable (n, G) work arrays (no allocation per frame)."""
+        if self._work is None or self._work[0].shape[0] < n:
+            size = (max(n, 16), self.inverse.size)
+            self._work = (np.empty(size), np.empty(size), np.empty(size), np.empty(size),
+                          np.empty(size, dtype=bool))
+        return tuple(array[:n] for array in self._work)
 
     def log_q(self, distances: np.ndarray, log_sigma: np.ndarray) -> np.ndarray:
         """Return (n, G) ``log q(D / L, sigma / L)`` (as ``log_q``, up to rounding)."""
-        ft = ((log_sigma - self.log_tau0) / self.log_tau_step)[:, None] - self.tau_column
-        np.clip(ft, 0.0, self.tau_top, out=ft)
-        it = ft.astype(np.intp)
-        wt = ft - it
-        fx = distances[:, None] * self.x_scale
-        beyond = fx > self.beyond
-        np.minimum(fx, self.x_top, out=fx)
-        ix = fx.astype(np.intp)
-        wx = fx - ix
-        index = it * self.n_x + ix
-        cell = np.take(self.cells, index, axis=0)
-        low = cell[..., 0] + wx * cell[..., 1]
-        high = cell[..., 2] + wx * cell[..., 3]
-        value = low + wt * (high - low)
+        value = np.empty((distances.size, self.inverse.size))
+        return self.log_q_into(distances, log_sigma, value)
+
+    def log_q_into(self, distances: np.ndarray, log_sigma: np.ndarray,
+                   value: np.ndarray) -> np.ndarray:
+        """
+        Write ``log_q(distances, log_sigma)`` into ``value`` (n, G) and return it.
+
+        The operations of each element are those of the plain form (the fractions ``x -
+        trunc(x)`` and the integer cell index are exact however they are formed); only the
+        temporaries are reused buffers, so the values are the same to the bit.
+        """
+        wt, it, wx, ix, beyond = self._scratch(distances.size)
+        n = distances.size
+        pair = self._pair(n)
+        pair[:, 0] = (log_sigma - self.log_tau0) / self.log_tau_step
+        pair[:, 1] = 1.0
+        np.matmul(pair, self.minus_tau_column, out=wt)
+        np.clip(wt, 0.0, self.tau_top, out=wt)
+        np.trunc(wt, out=it)
+        wt -= it
+        pair[:, 0] = distances
+        pair[:, 1] = 0.0
+        np.matmul(pair, self.x_scale_pair, out=wx)
+        np.greater(wx, self.beyond, out=beyond)
+        np.minimum(wx, self.x_top, out=wx)
+        np.trunc(wx, out=ix)
+        wx -= ix
+        it *= self.n_x
+        it += ix
+        cell = np.take(self.cells, it.astype(np.intp), axis=0)
+        low = np.multiply(wx, cell[..., 1], out=ix)
+        low += cell[..., 0]
+        np.multiply(wx, cell[..., 3], out=value)
+        value += cell[..., 2]
+        value -= low
+        value *= wt
+        value += low
         if beyond[:, 0].any():
             # Beyond the table (a prefix of the columns: x falls along a row): the tail,
             # ``_log_tail`` with its log tau terms cancelled.
@@ -221,6 +286,70 @@ class _Rows:
         value = np.log(poly)
         value -= 0.5 * ratio * ratio
         value += (0.5 * np.log(distances) - np.log(sigmas))[:, None] + self.half_log_grid
+        return value
+
+    def side_on_floored(self, distances: np.ndarray, sigmas: np.ndarray,
+                        floor: float) -> np.ndarray:
+        """
+        Return (n, G) ``np.maximum(log_side_on(distances, sigmas), floor)``, the same bits.
+
+        Only within a window around ``L = D`` is the side-on density above ``floor``: there
+        ``log poly`` is below 0 (``poly`` < 0.42 for ``3.75 / z`` <= 1), so where the Gaussian
+        term exceeds the log terms by ``floor`` plus a margin of 10 the value lies below
+        ``floor`` and the maximum is ``floor`` exactly. Per row the window is bounded from
+        that (with a relative margin of 1e-6 and one column either side, far over the
+        rounding), the cells of one common window width from each row's start are computed
+        with the same operations as ``log_side_on``, and the rest are ``floor``.
+        """
+        grid = self.side_grid
+        size = grid.size
+        distance_list = distances.tolist()
+        sigma_list = sigmas.tolist()
+        ratios = [d / (s * s) for d, s in zip(distance_list, sigma_list)]
+        if (not math.isfinite(floor) or not all(math.isfinite(v) for v in ratios)
+                or min(distance_list) <= 1e-12 * self.grid_top
+                or min(sigma_list) <= 1e-6 * self.grid_top
+                or min(ratios) * self.grid_bottom < 3.75
+                or not all(math.isfinite(v) for v in distance_list)):
+            value = self.log_side_on(distances, sigmas)
+            return np.maximum(value, floor, out=value)
+        grid_list = self.side_grid_list
+        margin = self.half_log_top + 11.0 - floor
+        firsts = []
+        width = 0
+        for d, s in zip(distance_list, sigma_list):
+            reach = math.sqrt(2.0 * max(0.5 * math.log(d) - math.log(s) + margin, 0.0))
+            reach *= s * (1.0 + 1e-6)
+            first = max(bisect.bisect_left(grid_list, d - reach) - 1, 0)
+            last = min(bisect.bisect_right(grid_list, d + reach) + 1, size)
+            firsts.append(first)
+            width = max(width, last - first)
+        if 2 * width > size:
+            value = self.log_side_on(distances, sigmas)
+            return np.maximum(value, floor, out=value)
+        start = np.array(firsts)
+        np.minimum(start, size - width, out=start)
+        column = np.add(start[:, None], self.steps[:width])
+        inverse_sigma = 1.0 / sigmas
+        ratio = distances[:, None] - np.take(grid, column)
+        ratio *= inverse_sigma[:, None]
+        u = (3.75 * sigmas * sigmas / distances)[:, None] * np.take(self.inverse, column)
+        poly = np.multiply(u, 0.00392377)
+        for coefficient in _I0E_LARGE:
+            poly += coefficient
+            poly *= u
+        poly += 0.39894228
+        inside = np.log(poly, out=poly)
+        gauss = np.multiply(ratio, 0.5, out=u)
+        gauss *= ratio
+        inside -= gauss
+        shift = (0.5 * np.log(distances) - np.log(sigmas))[:, None] + np.take(
+            self.half_log_grid, column)
+        inside += shift
+        np.maximum(inside, floor, out=inside)
+        value = np.full((distances.size, size), floor)
+        column += self.row_starts[:distances.size]
+        np.put(value, column, inside)
         return value
 
 
@@ -287,6 +416,8 @@ class LengthEstimator:
         self._log_grid_list = self.log_grid.tolist()
         self._pooling: Optional[tuple] = None
         self._row_index = np.arange(num_parts)[:, None]
+        self._part_list = list(range(num_parts))
+        self._frame: Optional[np.ndarray] = None
         # Log densities below this add nothing to the outlier floor: their exp, times the
         # largest 1 / L of the grid, is e^-80 of the floor, far under half its last bit, so
         # clamping them here leaves every sum the same, while exp of a number that underflows
@@ -295,6 +426,12 @@ class LengthEstimator:
         floor = self.outlier_rate / self.outlier_range
         self._log_density_floor = (math.log(floor / scale) - 80.0
                                    if floor > 0.0 and scale > 0.0 else -math.inf)
+
+    def _frame_buffer(self, n: int) -> np.ndarray:
+        """Return a reusable (n, G) array for one frame's log-likelihood rows."""
+        if self._frame is None or self._frame.shape[0] < n:
+            self._frame = np.empty((max(n, self.num_parts), self.grid.size))
+        return self._frame[:n]
 
     def reset(self, parts: Optional[np.ndarray] = None) -> None:
         """Forget the evidence of ``parts`` (all when None)."""
@@ -342,15 +479,24 @@ class LengthEstimator:
         """Add one frame's distance measurements of ``parts`` (arrays of equal length)."""
         if len(parts) == 0:
             return
+        part_list = parts.tolist()
+        every = part_list == self._part_list
         moments = self.moments
-        moments[parts, 0] += 1.0
-        moments[parts, 1] += distances
-        moments[parts, 2] += distances * distances
-        moments[parts, 3] += sigmas * sigmas
+        if every:
+            # Every part once, in order: the same sums without the gathers and scatters.
+            moments[:, 0] += 1.0
+            moments[:, 1] += distances
+            moments[:, 2] += distances * distances
+            moments[:, 3] += sigmas * sigmas
+        else:
+            moments[parts, 0] += 1.0
+            moments[parts, 1] += distances
+            moments[parts, 2] += distances * distances
+            moments[parts, 3] += sigmas * sigmas
         if self._rows is None:
             self._rows = _Rows(self.grid)
         rows = self._rows
-        log_p = rows.log_q(distances, np.log(sigmas))
+        log_p = rows.log_q_into(distances, np.log(sigmas), self._frame_buffer(len(parts)))
         share = self.spread_share()[parts]
         mixed = np.flatnonzero(share < 1.0)
         if self.outlier_rate > 0.0:
@@ -362,8 +508,8 @@ class LengthEstimator:
             if mixed.size:
                 # Mixture with a part seen side-on (sine 1): a Rice density around the length.
                 w = share[mixed][:, None]
-                side_on = rows.log_side_on(distances[mixed], sigmas[mixed])
-                side_on = np.exp(np.maximum(side_on, low, out=side_on), out=side_on)
+                side_on = rows.side_on_floored(distances[mixed], sigmas[mixed], low)
+                side_on = np.exp(side_on, out=side_on)
                 side_on *= 1.0 - np.minimum(w, 0.999999)
                 side_on += w * prob[mixed]
                 prob[mixed] = side_on
@@ -380,9 +526,13 @@ class LengthEstimator:
         if weights is not None:
             log_p = log_p * weights[:, None]
             self.count[parts] += weights
+        elif every:
+            self.count += 1.0
         else:
             self.count[parts] += 1.0
-        if len(set(parts.tolist())) == len(parts):
+        if every:
+            self.loglik += log_p
+        elif len(set(part_list)) == len(parts):
             self.loglik[parts] += log_p
         else:
             np.add.at(self.loglik, parts, log_p)
