@@ -239,10 +239,12 @@ class _Rows:
         value -= low
         value *= wt
         value += low
-        if beyond[:, 0].any():
+        widest = int(np.argmax(distances))
+        if beyond[widest, 0]:
             # Beyond the table (a prefix of the columns: x falls along a row): the tail,
-            # ``_log_tail`` with its log tau terms cancelled.
-            width = int(np.count_nonzero(beyond.any(axis=0)))
+            # ``_log_tail`` with its log tau terms cancelled. Rounding is monotone, so the
+            # row of the largest distance has the longest prefix.
+            width = int(np.count_nonzero(beyond[widest]))
             inverse = self.inverse[:width]
             a = distances[:, None] * inverse
             a -= 1.0
@@ -417,6 +419,8 @@ class LengthEstimator:
         self._pooling: Optional[tuple] = None
         self._row_index = np.arange(num_parts)[:, None]
         self._part_list = list(range(num_parts))
+        self._ones_log_grid = np.stack([np.ones_like(self.log_grid), self.log_grid])
+        self._around_flat = (np.arange(num_parts) * grid_size)[:, None] + _AROUND
         self._frame: Optional[np.ndarray] = None
         # Log densities below this add nothing to the outlier floor: their exp, times the
         # largest 1 / L of the grid, is e^-80 of the floor, far under half its last bit, so
@@ -553,7 +557,7 @@ class LengthEstimator:
         if prior is not None:
             known = np.isfinite(prior) & (self.count > 0)
             if np.count_nonzero(known) >= 2:
-                first, _ = self._peak(total, count)
+                first = self._peak(total, count, lengths_only=True)
                 ratio = np.log(first[known]) - np.log(prior[known])
                 weight = self.count[known]
                 order = np.argsort(ratio)
@@ -561,10 +565,16 @@ class LengthEstimator:
                 scale = ratio[order][np.searchsorted(cumulative, 0.5 * cumulative[-1])]
                 centre = np.log(prior[known]) + scale
                 strength = 1.0 + prior_weight * weight
-                offset = self.log_grid[None, :] - centre[:, None]
+                # ``log_grid - centre`` as the exact two-term product ``-centre * 1 + 1 *
+                # log_grid`` (one rounding, as the broadcast), the row factor as a tile.
+                pair = np.empty((centre.size, 2))
+                pair[:, 0] = centre
+                np.negative(pair[:, 0], out=pair[:, 0])
+                pair[:, 1] = 1.0
+                offset = np.matmul(pair, self._ones_log_grid)
                 offset /= prior_sigma
                 np.square(offset, out=offset)
-                offset *= (0.5 * strength)[:, None]
+                offset *= np.repeat(0.5 * strength, self.grid.size).reshape(offset.shape)
                 if np.all(known):
                     total -= offset
                 else:
@@ -587,16 +597,24 @@ class LengthEstimator:
         matrix = self._pooling[1]
         return matrix @ self.loglik, matrix @ self.count
 
-    def _peak(self, total: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Return (lengths, one-sigma uncertainty) at the maxima of the rows of ``total``."""
+    def _peak(self, total: np.ndarray, count: np.ndarray, lengths_only: bool = False):
+        """
+        Return (lengths, one-sigma uncertainty) at the maxima of the rows of ``total``.
+
+        With ``lengths_only`` just the lengths (the same values).
+        """
         size = self.grid.size
-        inner = np.clip(np.argmax(total, axis=1), 1, size - 2)
-        around = total[self._row_index, inner[:, None] + _AROUND].tolist()
+        top = size - 2
+        peaks = [min(max(k, 1), top) for k in np.argmax(total, axis=1).tolist()]
+        if total.shape[0] == self.num_parts:
+            around = np.take(total, np.add(self._around_flat, np.array(peaks)[:, None]))
+        else:
+            around = total[np.arange(total.shape[0])[:, None], np.array(peaks)[:, None] + _AROUND]
         log_grid = self._log_grid_list
         step = self.log_step
         lengths = []
         uncertainty = []
-        for k, (left, mid, right), n in zip(inner.tolist(), around, count.tolist()):
+        for k, (left, mid, right), n in zip(peaks, around.tolist(), count.tolist()):
             if n <= 0.0:
                 lengths.append(0.0)
                 uncertainty.append(math.nan)
@@ -604,6 +622,9 @@ class LengthEstimator:
             curvature = left - 2.0 * mid + right
             if curvature < -1e-12:
                 shift = min(max(0.5 * (left - right) / curvature, -0.5), 0.5)
+                if lengths_only:
+                    lengths.append(math.exp(log_grid[k] + shift * step))
+                    continue
                 sigma_log = step / math.sqrt(-curvature)
             else:
                 shift = 0.0
@@ -612,4 +633,6 @@ class LengthEstimator:
             lengths.append(length)
             # One sigma in log length from the curvature (per grid step squared).
             uncertainty.append(length * min(sigma_log, 10.0))
+        if lengths_only:
+            return np.array(lengths)
         return np.array(lengths), np.array(uncertainty)
