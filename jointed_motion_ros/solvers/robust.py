@@ -182,6 +182,24 @@ class RobustSolver:
         self._order_end = self._end[self._order]
         self._flip_order = self._flip_signs[:, self._order]
         self._flipped_order = self._flip_neg[:, self._order]
+        # The levels as pass 1 walks them when every joint is usable (then every part whose
+        # start is placed is placed; see _place): columns, index arrays and per-part rows.
+        self._fast_levels = []
+        placed = [False] * num_joints
+        placed[skeleton.reference] = True
+        for first, last, parts, starts, ends in self._levels:
+            if not all(placed[start] for start in starts):
+                self._fast_levels = None  # a root part off the reference: the general walk
+                break
+            for end in ends:
+                placed[end] = True
+            self._fast_levels.append((
+                slice(first, last), np.array(starts, dtype=np.intp),
+                np.array(ends, dtype=np.intp), parts,
+                list(zip(parts, starts, ends, range(first, last)))))
+        self._part_joints = list(zip(range(num_parts), self._start_l, self._end_l))
+        self._topdown_joints = [(part, self._start_l[part], self._end_l[part])
+                                for part in self._topdown]
         self._estimator = LengthEstimator(num_parts, outlier_rate=outlier_rate)
         self._bounds = np.zeros(num_parts)
         self._exact_lengths = np.zeros(num_parts)
@@ -499,9 +517,9 @@ class RobustSolver:
         skeleton = self.skeleton
         num_parts = skeleton.num_parts
         ref = skeleton.reference
-        distances = np.full(num_parts, np.nan)
-        raw_distances = np.full(num_parts, np.nan)
-        start_depth = np.full(num_parts, np.nan)
+        nan = math.nan
+        distances = [nan] * num_parts
+        start_depth = [nan] * num_parts
         reference = None
         for ray_o, ray_d, ok in ((raw_origins, raw_directions, valid),
                                  (origins, directions, usable)):
@@ -511,8 +529,8 @@ class RobustSolver:
                 break
         if reference is None:
             self._delta_live[:] = False
-            return (np.full((skeleton.num_joints, 3), np.nan), distances, raw_distances,
-                    start_depth)
+            return (np.full((skeleton.num_joints, 3), np.nan), np.array(distances),
+                    np.array(distances), np.array(start_depth))
         lengths = self._lengths
         length_l = lengths.tolist()
         sigma_unc = _nan_to_num(self._uncertainty, 0.0).tolist()
@@ -521,7 +539,7 @@ class RobustSolver:
         # Predict every live depth filter (plain floats; written back before _choose).
         q = self.offset_accel ** 2 * 0.1
         q00, q01, q11 = q * (dt ** 3 / 3.0), q * (dt ** 2 / 2.0), q * dt
-        x0, x1 = self._delta[:, 0].tolist(), self._delta[:, 1].tolist()
+        x0, x1 = self._delta.T.tolist()
         c00, c01, c10, c11 = self._delta_cov.reshape(-1, 4).T.tolist()
         live = self._delta_live.tolist()
         for part in range(num_parts):
@@ -585,24 +603,20 @@ class RobustSolver:
         origin_z = ray_o[:, 2].tolist()
         direction_z = ray_d[:, 2].tolist()
         dd_l = dd_all.tolist()
-        placed = [False] * skeleton.num_joints
-        placed[ref] = True
         sigma_d = [0.0] * num_parts
         active = [False] * num_parts
         opened = [None] * num_parts
-        root2 = math.sqrt(2.0)
-        for first, last, level_parts, level_starts, level_ends in self._levels:
-            pick = [i for i in range(last - first)
-                    if usable_l[level_ends[i]] and placed[level_starts[i]]]
-            if not pick:
-                continue
-            if len(pick) == last - first:
-                cols = slice(first, last)
-            else:
-                cols = np.array([first + i for i in pick], dtype=np.intp)
-                level_parts = [level_parts[i] for i in pick]
-                level_starts = [level_starts[i] for i in pick]
-                level_ends = [level_ends[i] for i in pick]
+        noise_root2 = noise * math.sqrt(2.0)
+        peak_rule_limit = self._peak_rule_limit
+        first_prior = self._first_prior
+        # The side-on episodes (peak, entry side, least-squares sums, time) as lists, taken
+        # from the arrays when a part first needs them and written back after the pass.
+        episodes = None
+        if self._fast_levels is not None and all(usable_l):
+            levels = self._fast_levels
+        else:
+            levels = self._picked_levels(usable_l)
+        for cols, level_starts, level_ends, level_parts, level_items in levels:
             t_s = t[:, level_starts]
             t_c = alpha[cols] + beta[cols] * t_s
             dist_sq = coef_a[cols] + t_s * (coef_b[cols] + coef_c[cols] * t_s)
@@ -611,31 +625,24 @@ class RobustSolver:
             h = np.sqrt(np.maximum(length_sq[cols] - dist_sq, 0.0) / dd_all[cols])
             dist_all[:, cols] = dist
             h_all[:, cols] = h
-            dist0 = dist[0].tolist()
-            h0 = h[0].tolist()
-            t0 = t_s[0].tolist()
-            for i, part in enumerate(level_parts):
-                start = level_starts[i]
-                end = level_ends[i]
-                column = first + pick[i]
-                placed[end] = True
+            for (part, start, end, column), dist_0, h_0, t_0 in zip(
+                    level_items, dist[0].tolist(), h[0].tolist(), t_s[0].tolist()):
                 length_p = length_l[part]
-                depth = origin_z[start] + t0[i] * direction_z[start]
-                distances[part] = dist0[i]
+                depth = origin_z[start] + t_0 * direction_z[start]
+                distances[part] = dist_0
                 start_depth[part] = depth
-                sd = noise * root2 * max(depth, 0.1) / math.sqrt(
+                sd = noise_root2 * max(depth, 0.1) / math.sqrt(
                     min(weight_l[start], weight_l[end]))
                 sigma_d[part] = sd
                 active[part] = True
                 if length_p > 0.0:
                     scale[column] = 1.0 / (sd + 0.01 * length_p)
-                h_0 = h0[i]
-                dist_0 = dist0[i]
                 dd_p = dd_l[column]
                 exit_cost = None
-                if not live[part] and length_p > 0.0:
-                    opened[part] = self._first_prior
-                if live[part] and length_p > 0.0 and not hinted[part]:
+                live_p = live[part]
+                if not live_p and length_p > 0.0:
+                    opened[part] = first_prior
+                if live_p and length_p > 0.0 and not hinted[part]:
                     # Near side-on the two reflections meet and the offset says nothing about
                     # the side. Through such an episode the sign is held; on leaving it, the
                     # part crossed if the distance reached the length (D = L only when
@@ -643,7 +650,7 @@ class RobustSolver:
                     band = 2.0 * math.sqrt(length_p * (sd + sigma_track[part]) / dd_p)
                     band_l[part] = band
                     near = h_0 < band
-                    if self._peak_rule_limit < band / length_p:
+                    if peak_rule_limit < band / length_p:
                         # Noisy: the peak says little; the motion decides (old rule).
                         x_pred, rate = predicted[part], x1[part]
                         near_l[part] = False
@@ -655,22 +662,35 @@ class RobustSolver:
                             crossed[part] = True
                             armed[part] = False
                             opened[part] = self._exit_prior
-                    elif near and not near_l[part]:
-                        near_l[part] = True
-                        self._peak[part] = dist_0
-                        self._entry_sign[part] = pred_sign[part]
-                        self._fit[part] = 0.0
-                        self._episode_time[part] = 0.0
-                        self._add_sample(part, dist_0)
                     elif near:
-                        self._peak[part] = max(self._peak[part], dist_0)
-                        self._episode_time[part] += dt
-                        self._add_sample(part, dist_0)
+                        if episodes is None:
+                            episodes = (self._peak.tolist(), self._entry_sign.tolist(),
+                                        self._fit.tolist(), self._episode_time.tolist())
+                        peaks, entry, fits, times = episodes
+                        if not near_l[part]:
+                            near_l[part] = True
+                            peaks[part] = dist_0
+                            entry[part] = pred_sign[part]
+                            fits[part] = [0.0] * 9
+                            times[part] = 0.0
+                        else:
+                            peaks[part] = max(peaks[part], dist_0)
+                            times[part] += dt
+                        # The episode's least-squares sums (as _add_sample).
+                        e_t = times[part]
+                        terms = (1.0, e_t, e_t * e_t, e_t ** 3, e_t ** 4, dist_0,
+                                 e_t * dist_0, e_t * e_t * dist_0, dist_0 * dist_0)
+                        if math.isfinite(sum(terms)):
+                            fits[part] = [a + b for a, b in zip(fits[part], terms)]
                     if near_l[part]:
-                        pred_sign[part] = float(self._entry_sign[part])
+                        if episodes is None:
+                            episodes = (self._peak.tolist(), self._entry_sign.tolist(),
+                                        self._fit.tolist(), self._episode_time.tolist())
+                        pred_sign[part] = float(episodes[1][part])
                     if near_l[part] and not near:
                         near_l[part] = False
-                        peak, spread = self._episode_peak(part)
+                        peaks, entry, fits, times = episodes
+                        peak, spread = self._peak_of(fits[part], peaks[part], times[part])
                         reach = length_p - peak
                         # The start joint's depth error scales the distance (perspective).
                         depth_var = sum(max(c00[a], 0.0) for a in self._ancestors[part])
@@ -678,7 +698,7 @@ class RobustSolver:
                         sigma_reach = math.sqrt(spread ** 2 + sigma_track[part] ** 2
                                                 + start_error ** 2)
                         if reach < 2.0 * sigma_reach:
-                            pred_sign[part] = -float(self._entry_sign[part])
+                            pred_sign[part] = -float(entry[part])
                         crossed[part] = True
                         # How sure the peak test is: the price of the other choice this
                         # frame, so the body can still overrule a close call.
@@ -688,13 +708,23 @@ class RobustSolver:
                         exit_cost = min(exit_cost, self._exit_cap)
                 if exit_cost is not None:
                     const[column] = exit_cost
-                elif live[part] and not hinted[part]:
-                    var = self._measurement_var(dist_0, length_p, sd, sigma_unc[part], h_0,
-                                                dd_p)
+                elif live_p and not hinted[part]:
+                    # The variance of the measured offset sqrt(L^2 - D^2) (t units).
+                    sigma_length = sigma_unc[part]
+                    inverse = 1.0 / dd_p
+                    spread = (dist_0 * sd + length_p * sigma_length) * inverse
+                    var = (((dist_0 * sd) ** 2 + (length_p * sigma_length) ** 2)
+                           * inverse * inverse / (h_0 * h_0 + spread + 1e-12))
                     s_var = c00[part] + var
                     coef[column] = 2.0 * abs(predicted[part]) / s_var
             sign = self._flip_order[:, cols] * np.array([pred_sign[p] for p in level_parts])
             t[:, level_ends] = t_c + sign * h
+        if episodes is not None:
+            peaks, entry, fits, times = episodes
+            self._peak = np.array(peaks)
+            self._entry_sign = np.array(entry)
+            self._fit = np.array(fits)
+            self._episode_time = np.array(times)
         # The body's costs of all hypotheses: a child missing its sphere, a part against
         # the motion of its depth offset (or the exit test's price).
         miss = np.maximum(dist_all - length_o, 0.0) * np.array(scale)
@@ -705,8 +735,9 @@ class RobustSolver:
                 self._flipped_order * (np.array(const) + np.array(coef) * h_all), axis=1)
         hyp = ray_o + t[:, :, None] * ray_d
         # Raw distances (lengths learn from the raw keypoints), from the placed start joints.
-        measured = [p for p in range(num_parts) if active[p] and valid_l[self._end_l[p]]
-                    and valid_l[self._start_l[p]]]
+        measured = [p for p, s, e in self._part_joints if active[p] and valid_l[e]
+                    and valid_l[s]]
+        raw_distances = np.full(num_parts, np.nan)
         if measured:
             ends = self._end[measured]
             ro, rd = raw_origins[ends], raw_directions[ends]
@@ -717,8 +748,7 @@ class RobustSolver:
         self._crossed = np.array(crossed, dtype=bool)
         self._band = np.array(band_l)
         self._armed = np.array(armed, dtype=bool)
-        self._delta = np.array([x0, x1]).T
-        self._delta_cov = np.array([c00, c01, c10, c11]).T.reshape(-1, 2, 2)
+        self._delta = np.array([x0, x1]).T  # _choose may mirror a part's filter
         near = np.array(near_l, dtype=bool)
         self._near = near
         pred_sign = np.array(pred_sign)
@@ -740,16 +770,18 @@ class RobustSolver:
         if hints is not None:
             self._near[hints != 0] = False
         # Pass 2: update the depth filters with the chosen signs, place with their estimates.
+        # (One part's filter update: restart on a first sighting or a crossing, the distance
+        # itself near side-on, the offset's magnitude elsewhere; plain floats.)
         signs = signs.tolist()
-        state = (self._delta[:, 0].tolist(), self._delta[:, 1].tolist(),
-                 *self._delta_cov.reshape(-1, 4).T.tolist())
+        x0, x1 = self._delta.T.tolist()
         origin_l = origins.tolist()
         direction_l = directions.tolist()
         joints = [None] * skeleton.num_joints
         joints[ref] = reference.tolist()
-        for part in self._topdown:
-            start = self._start_l[part]
-            end = self._end_l[part]
+        exact = self._exact
+        near_rule = self._near_rule
+        step = max(self._dt, 1e-6)
+        for part, start, end in self._topdown_joints:
             s = joints[start]
             if not active[part] or s is None:
                 if not usable_l[end]:
@@ -762,22 +794,116 @@ class RobustSolver:
             g0 = o0 + t_c * d0 - s[0]
             g1 = o1 + t_c * d1 - s[1]
             g2 = o2 + t_c * d2 - s[2]
-            dist = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+            distance = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
             length = length_l[part]
+            magnitude = math.sqrt(max(length * length - distance * distance, 0.0) / dd)
+            last_h[part] = magnitude
+            if length <= 0.0:
+                live[part] = False
+                x0[part] = 0.0
+                x1[part] = 0.0
+                t_e = t_c + 0.0
+                joints[end] = [o0 + t_e * d0, o1 + t_e * d1, o2 + t_e * d2]
+                continue
+            sign = signs[part]
             measured = valid_l[end] and valid_l[start]
-            delta = self._track(part, dist, length, sigma_track[part], sigma_d[part], dd,
-                                signs[part], measured, state, live, crossed, band_l)
-            last_h[part] = math.sqrt(max(length * length - dist * dist, 0.0) / dd)
-            t = t_c + delta
-            joints[end] = [o0 + t * d0, o1 + t * d1, o2 + t * d2]
-        x0, x1, c00, c01, c10, c11 = state
+            sigma_length = sigma_track[part]
+            sigma = sigma_d[part]
+            limit = length / math.sqrt(dd)
+            inverse = 1.0 / dd
+            spread = (distance * sigma + length * sigma_length) * inverse
+            var = (((distance * sigma) ** 2 + (length * sigma_length) ** 2) * inverse * inverse
+                   / (magnitude * magnitude + spread + 1e-12))
+            if not live[part]:
+                a = x0[part] = sign * magnitude
+                x1[part] = 0.0
+                c00[part] = var + (0.1 * length) ** 2
+                c01[part] = 0.0
+                c10[part] = 0.0
+                c11[part] = (2.0 * length) ** 2
+                live[part] = True
+            else:
+                a, b = x0[part], x1[part]
+                if measured and crossed[part]:
+                    # Leaving a side-on episode: restart on the decided side, moving away
+                    # from it.
+                    a = sign * magnitude
+                    if near_rule:
+                        b = sign * abs(b)
+                    c00[part] = max(c00[part], var)
+                elif measured and not exact and magnitude < 0.5 * band_l[part]:
+                    # At the tangency the offset says nothing about the side, and
+                    # sqrt(L^2 - D^2) is biased: use the distance itself (extended Kalman,
+                    # D = sqrt(L^2 - x^2 |d|^2)).
+                    predicted_d = math.sqrt(max(length * length - a * a * dd, 1e-12))
+                    slope = -a * dd / predicted_d
+                    noise_d = sigma * sigma + (sigma_length * length / predicted_d) ** 2
+                    p00, p01, p10, p11 = c00[part], c01[part], c10[part], c11[part]
+                    s_var = slope * slope * p00 + noise_d
+                    k0 = p00 * slope / s_var
+                    k1 = p10 * slope / s_var
+                    innovation = distance - predicted_d
+                    a = a + k0 * innovation
+                    b = b + k1 * innovation
+                    v0, v1 = slope * p00, slope * p01
+                    c00[part] = p00 - k0 * v0
+                    c01[part] = p01 - k0 * v1
+                    c10[part] = p10 - k1 * v0
+                    c11[part] = p11 - k1 * v1
+                    if a * sign < 0.0 and abs(a) > 0.0:
+                        a = sign * 1e-6
+                elif measured and exact:
+                    b = (sign * magnitude - a) / step
+                    a = sign * magnitude
+                elif measured:
+                    innovation = sign * magnitude - a
+                    p00, p01, p10, p11 = c00[part], c01[part], c10[part], c11[part]
+                    s_var = p00 + var
+                    k0 = p00 / s_var
+                    k1 = p10 / s_var
+                    a = a + k0 * innovation
+                    b = b + k1 * innovation
+                    c00[part] = p00 - k0 * p00
+                    c01[part] = p01 - k0 * p01
+                    c10[part] = p10 - k1 * p00
+                    c11[part] = p11 - k1 * p01
+                a = max(-limit, min(limit, a))
+                x0[part] = a
+                x1[part] = b
+            t_e = t_c + a
+            joints[end] = [o0 + t_e * d0, o1 + t_e * d1, o2 + t_e * d2]
         self._delta = np.array([x0, x1]).T
         self._delta_cov = np.array([c00, c01, c10, c11]).T.reshape(-1, 2, 2)
         self._delta_live = np.array(live, dtype=bool)
         self._last_h = np.array(last_h)
-        nan3 = [math.nan] * 3
+        nan3 = [nan] * 3
         joints = np.array([nan3 if j is None else j for j in joints])
-        return joints, distances, raw_distances, start_depth
+        return joints, np.array(distances), raw_distances, np.array(start_depth)
+
+    def _picked_levels(self, usable: list) -> list:
+        """Return pass 1's levels restricted to the parts it can place (``_fast_levels``)."""
+        placed = [False] * self.skeleton.num_joints
+        placed[self.skeleton.reference] = True
+        out = []
+        for first, last, level_parts, level_starts, level_ends in self._levels:
+            pick = [i for i in range(last - first)
+                    if usable[level_ends[i]] and placed[level_starts[i]]]
+            if not pick:
+                continue
+            if len(pick) == last - first:
+                cols = slice(first, last)
+            else:
+                cols = np.array([first + i for i in pick], dtype=np.intp)
+                level_parts = [level_parts[i] for i in pick]
+                level_starts = [level_starts[i] for i in pick]
+                level_ends = [level_ends[i] for i in pick]
+            for end in level_ends:
+                placed[end] = True
+            out.append((cols, np.array(level_starts, dtype=np.intp),
+                        np.array(level_ends, dtype=np.intp), level_parts,
+                        list(zip(level_parts, level_starts, level_ends,
+                                 [first + i for i in pick]))))
+        return out
 
     def _add_sample(self, part: int, distance: float) -> None:
         """Add a (time, distance) sample to the part's side-on episode least-squares sums."""
@@ -788,113 +914,35 @@ class RobustSolver:
             self._fit[part] += terms
 
     def _episode_peak(self, part: int) -> tuple[float, float]:
+        """Return the peak distance of a part's side-on episode and its uncertainty."""
+        return self._peak_of(self._fit[part].tolist(), float(self._peak[part]),
+                             float(self._episode_time[part]))
+
+    @staticmethod
+    def _peak_of(fit: list, largest: float, end: float) -> tuple[float, float]:
         """
         Return the peak distance of a side-on episode and its one-sigma uncertainty.
 
-        A parabola fitted to the episode's distances (constant memory: nine running sums)
-        locates the peak without the upward bias of a noisy maximum; short episodes use the
-        maximum itself.
+        A parabola fitted to the episode's distances (constant memory: nine running sums
+        ``fit``, over ``end`` seconds) locates the peak without the upward bias of a noisy
+        maximum; short episodes use the maximum ``largest`` itself.
         """
-        n, s1, s2, s3, s4, sd, s1d, s2d, sdd = self._fit[part]
+        n, s1, s2, s3, s4, sd, s1d, s2d, sdd = fit
         if n < 5.0:
-            return float(self._peak[part]), 0.0
+            return float(largest), 0.0
         normal = np.array([[n, s1, s2], [s1, s2, s3], [s2, s3, s4]])
         rhs = np.array([sd, s1d, s2d])
         try:
             a, b, c = np.linalg.solve(normal, rhs)
         except np.linalg.LinAlgError:
-            return float(self._peak[part]), 0.0
-        end = self._episode_time[part]
+            return float(largest), 0.0
         if c < 0.0:
             vertex = min(max(-b / (2.0 * c), 0.0), end)
         else:
             vertex = end if b * end + c * end * end > 0.0 else 0.0
         peak = a + b * vertex + c * vertex * vertex
         residual = max(sdd - (a * sd + b * s1d + c * s2d), 0.0) / (n - 3.0)
-        return float(min(peak, self._peak[part])), math.sqrt(residual * 3.0 / n)
-
-    @staticmethod
-    def _measurement_var(distance: float, length: float, sigma_d: float, sigma_length: float,
-                         magnitude: float, dd: float) -> float:
-        """Return the variance of a measured depth offset ``sqrt(L^2 - D^2)`` (t units)."""
-        scale = 1.0 / dd
-        spread = (distance * sigma_d + length * sigma_length) * scale
-        return (((distance * sigma_d) ** 2 + (length * sigma_length) ** 2) * scale * scale
-                / (magnitude * magnitude + spread + 1e-12))
-
-    def _track(self, part: int, distance: float, length: float, sigma_length: float,
-               sigma_d: float, dd: float, sign: float, measured: bool, state: tuple,
-               live: list, crossed: list, band: list) -> float:
-        """
-        Update the part's (already predicted) depth-offset filter; return the offset.
-
-        ``state`` holds the filters as lists of floats (offset, rate, covariance entries
-        00, 01, 10, 11), ``live``, ``crossed`` and ``band`` the per-part flags and bands.
-        """
-        x0, x1, c00, c01, c10, c11 = state
-        if length <= 0.0:
-            live[part] = False
-            x0[part] = 0.0
-            x1[part] = 0.0
-            return 0.0
-        limit = length / math.sqrt(dd)
-        magnitude = math.sqrt(max(length * length - distance * distance, 0.0) / dd)
-        var = self._measurement_var(distance, length, sigma_d, sigma_length, magnitude, dd)
-        if not live[part]:
-            x0[part] = sign * magnitude
-            x1[part] = 0.0
-            c00[part] = var + (0.1 * length) ** 2
-            c01[part] = 0.0
-            c10[part] = 0.0
-            c11[part] = (2.0 * length) ** 2
-            live[part] = True
-            return x0[part]
-        a, b = x0[part], x1[part]
-        if measured and crossed[part]:
-            # Leaving a side-on episode: restart on the decided side, moving away from it.
-            a = sign * magnitude
-            if self._near_rule:
-                b = sign * abs(b)
-            c00[part] = max(c00[part], var)
-        elif measured and not self._exact and magnitude < 0.5 * band[part]:
-            # At the tangency the offset says nothing about the side, and sqrt(L^2 - D^2) is
-            # biased: use the distance itself (extended Kalman, D = sqrt(L^2 - x^2 |d|^2)).
-            predicted_d = math.sqrt(max(length * length - a * a * dd, 1e-12))
-            slope = -a * dd / predicted_d
-            noise_d = sigma_d * sigma_d + (sigma_length * length / predicted_d) ** 2
-            p00, p01, p10, p11 = c00[part], c01[part], c10[part], c11[part]
-            s_var = slope * slope * p00 + noise_d
-            g0 = p00 * slope / s_var
-            g1 = p10 * slope / s_var
-            innovation = distance - predicted_d
-            a = a + g0 * innovation
-            b = b + g1 * innovation
-            v0, v1 = slope * p00, slope * p01
-            c00[part] = p00 - g0 * v0
-            c01[part] = p01 - g0 * v1
-            c10[part] = p10 - g1 * v0
-            c11[part] = p11 - g1 * v1
-            if a * sign < 0.0 and abs(a) > 0.0:
-                a = sign * 1e-6
-        elif measured and self._exact:
-            b = (sign * magnitude - a) / max(self._dt, 1e-6)
-            a = sign * magnitude
-        elif measured:
-            innovation = sign * magnitude - a
-            p00, p01, p10, p11 = c00[part], c01[part], c10[part], c11[part]
-            s_var = p00 + var
-            g0 = p00 / s_var
-            g1 = p10 / s_var
-            a = a + g0 * innovation
-            b = b + g1 * innovation
-            c00[part] = p00 - g0 * p00
-            c01[part] = p01 - g0 * p01
-            c10[part] = p10 - g1 * p00
-            c11[part] = p11 - g1 * p01
-        a = max(-limit, min(limit, a))
-        x0[part] = a
-        x1[part] = b
-        return a
+        return float(min(peak, largest)), math.sqrt(residual * 3.0 / n)
 
     def _choose(self, hyp: np.ndarray, motion_cost: np.ndarray, child_cost: np.ndarray,
                 dt: float, hints: Optional[np.ndarray]) -> int:
