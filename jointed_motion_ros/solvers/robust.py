@@ -728,12 +728,13 @@ class RobustSolver:
         # The body's costs of all hypotheses: a child missing its sphere, a part against
         # the motion of its depth offset (or the exit test's price).
         miss = np.maximum(dist_all - length_o, 0.0) * np.array(scale)
-        child_cost = 0.5 * np.sum(np.minimum(miss * miss, 9.0), axis=1)
+        child_cost = 0.5 * np.add.reduce(np.minimum(miss * miss, 9.0), axis=1)
         with np.errstate(invalid='ignore'):  # hostile input (inf x 0) makes a row NaN,
             # which _choose never adopts (a NaN compares false), so no warning is printed
-            motion_cost = np.sum(
+            motion_cost = np.add.reduce(
                 self._flipped_order * (np.array(const) + np.array(coef) * h_all), axis=1)
-        hyp = ray_o + t[:, :, None] * ray_d
+        # Laid out joint-major in memory (J, H, 3): HumanLimits.cost gathers along joints.
+        hyp = (ray_o[:, None, :] + t.T[:, :, None] * ray_d[:, None, :]).transpose(1, 0, 2)
         # Raw distances (lengths learn from the raw keypoints), from the placed start joints.
         measured = [p for p, s, e in self._part_joints if active[p] and valid_l[e]
                     and valid_l[s]]

@@ -303,39 +303,66 @@ class _Plan:
         self.scale = np.array(scale + forward_scale + [1.0] * n_knee)
         self.offset = np.array(offset + forward_offset + [-0.1] * n_knee)
         self.width = np.array(width + forward_width + [0.15] * n_knee)
+        # The cross products' operands as rows of the (3 V, H) axis-major units: row
+        # axis * V + vector of component axis (rolled once, twice) of each product's vector.
+        num_vectors = len(vectors)
+        self.cross_rows = [(_ROLL_1[:, None] * num_vectors + index[None, :],
+                            _ROLL_2[:, None] * num_vectors + index[None, :])
+                           for index in (self.cross_a, self.cross_b)]
 
     def cost(self, joints: np.ndarray, weight: float) -> np.ndarray:
         """Return the (H,) weighted penalty of (H, J, 3) hypotheses."""
+        # Every array below has the values and the memory layout (strides) of the rule by
+        # rule form's: the sums in einsum and np.sum depend on the layout. Gathers along the
+        # joint or vector axis are np.take on the (J, H, 3) or (V, H, 3) views, which is what
+        # fancy indexing ``array[:, index]`` lays out, at less than half its cost.
         if self.mids:
             extra = np.stack([0.5 * (joints[:, a] + joints[:, b]) for a, b in self.mids], 1)
             joints = np.concatenate([joints, extra], axis=1)
-        vectors = joints[:, self.va] - joints[:, self.vb]
+        by_joint = joints.transpose(1, 0, 2)
+        if not by_joint.flags.c_contiguous:
+            by_joint = np.ascontiguousarray(by_joint)
+        vectors = (np.take(by_joint, self.va, axis=0)
+                   - np.take(by_joint, self.vb, axis=0)).transpose(1, 0, 2)
         units = _unit_rows(vectors)
-        first = np.einsum('hki,hki->hk', units[:, self.pa], units[:, self.pb])
+        by_vector = units.transpose(1, 0, 2)
+        if not by_vector.flags.c_contiguous:
+            by_vector = np.ascontiguousarray(by_vector)
+        first = np.einsum('hki,hki->hk', _gather(by_vector, self.pa), _gather(by_vector, self.pb))
         if not self.enabled:
             violation = first * self.scale + self.offset
-            return weight * np.sum(_hinge_rows(violation, self.width), axis=1)
+            return weight * np.add.reduce(_hinge_rows(violation, self.width), axis=1)
         first[:, self.abs_cols] = np.abs(first[:, self.abs_cols])
-        crosses = _cross_rows(units[:, self.cross_a], units[:, self.cross_b])
+        # The cross products, component-axis major (3, C, H) as _cross_rows lays them out.
+        by_axis = np.ascontiguousarray(units.transpose(2, 1, 0)).reshape(-1, units.shape[0])
+        (a_1, a_2), (b_1, b_2) = self.cross_rows
+        crosses = (np.take(by_axis, a_1, axis=0) * np.take(by_axis, b_2, axis=0)
+                   - np.take(by_axis, a_2, axis=0) * np.take(by_axis, b_1, axis=0)
+                   ).transpose(2, 1, 0)
         forward = _unit_rows(crosses[:, 0:1])
         right = units[:, self.right]
-        along = np.einsum('hki,hi->hk', units[:, self.forward_rules], forward[:, 0])
+        along = np.einsum('hki,hi->hk', _gather(by_vector, self.forward_rules), forward[:, 0])
         knee = np.einsum('hki,hi->hk', crosses[:, self.knees], right)
         violation = np.concatenate([first, along, knee], axis=1) * self.scale + self.offset
-        total = np.sum(_hinge_rows(violation, self.width), axis=1)
+        total = np.add.reduce(_hinge_rows(violation, self.width), axis=1)
         if self.elbows.size:
             bend = crosses[:, self.elbows]
             amount = np.sqrt(np.einsum('hki,hki->hk', bend, bend))
             axis = bend / np.where(amount > 0.0, amount, np.nan)[..., None]
-            upper = units[:, self.uppers]
+            upper = _gather(by_vector, self.uppers)
             shoulder_right = units[:, self.shoulder_right]
             along_upper = np.einsum('hi,hki->hk', shoulder_right, upper)
             lateral = _unit_rows(shoulder_right[:, None] - along_upper[..., None] * upper)
             elbow = -0.1 - np.einsum('hki,hki->hk', axis, lateral)
             bent = np.minimum(amount / 0.3, 1.0)
             bent[np.isnan(bent)] = 0.0  # an unplaced arm joint adds nothing, not NaN
-            total += np.sum(bent * _hinge_rows(elbow, 0.2), axis=1)
+            total += np.add.reduce(bent * _hinge_rows(elbow, 0.2), axis=1)
         return weight * total
+
+
+def _gather(by_row: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """Return ``by_row.transpose(1, 0, 2)[:, index]``, laid out as that fancy indexing does."""
+    return np.take(by_row, index, axis=0).transpose(1, 0, 2)
 
 
 _ROLL_1 = np.array([1, 2, 0])
@@ -356,8 +383,8 @@ def _cross_rows(first: np.ndarray, second: np.ndarray) -> np.ndarray:
 
 def _hinge_rows(violation: np.ndarray, width, cap: float = 9.0) -> np.ndarray:
     """Return ``_hinge`` of an array of violations with a width per column."""
-    value = np.minimum(np.square(np.maximum(violation, 0.0) / width), cap)
-    return np.where(np.isnan(value), 0.0, value)
+    # fmax takes a NaN violation to 0 (penalty 0), as a NaN check after the square did.
+    return np.minimum(np.square(np.fmax(violation, 0.0) / width), cap)
 
 
 def _unit(vectors: np.ndarray) -> np.ndarray:
