@@ -222,14 +222,14 @@ class RobustSolver:
         self._last_stamp: Optional[int] = None
         self._dt = NOMINAL_DT
         self._last_h = np.zeros(num_parts)
-        self._crossed = np.zeros(num_parts, dtype=bool)
+        self._crossed = [False] * num_parts  # plain lists: per-part flags only _place reads
         self._near = np.zeros(num_parts, dtype=bool)
-        self._armed = np.ones(num_parts, dtype=bool)
+        self._armed = [True] * num_parts
         self._peak = np.zeros(num_parts)
         self._entry_sign = -np.ones(num_parts)
         self._fit = np.zeros((num_parts, 9))
         self._episode_time = np.zeros(num_parts)
-        self._band = np.zeros(num_parts)
+        self._band = [0.0] * num_parts
         self._uncertainty_stat = np.full(num_parts, np.nan)
         self._pending = np.zeros(num_parts)
         self._pending_ev = np.zeros(num_parts)
@@ -287,7 +287,7 @@ class RobustSolver:
         z_ref = float(obs.reference_depth)
         origins = np.asarray(obs.origins, dtype=float)
         directions = np.asarray(obs.directions, dtype=float)
-        valid = np.all(np.isfinite(origins), axis=1) & np.all(np.isfinite(directions), axis=1)
+        valid = np.isfinite(origins).all(axis=1) & np.isfinite(directions).all(axis=1)
         # Confidences weigh joints against each other: the noise level itself is measured,
         # so a detector that is never sure of anything is not penalised twice.
         weights = np.asarray(obs.weights, dtype=float)
@@ -458,7 +458,7 @@ class RobustSolver:
         self._gated = np.array(gated, dtype=bool)
         self.last_gated = self._gated.copy()
         usable = np.isfinite(self._m[:, 0])
-        return self._m.copy(), usable
+        return self._m, usable  # a new array each frame, only read by the caller
 
     @staticmethod
     def _shift_rays(origins: np.ndarray, directions: np.ndarray, raw_m: np.ndarray,
@@ -560,8 +560,8 @@ class RobustSolver:
                     pred_sign[part] = value
                     hinted[part] = True
         near_l = self._near.tolist()
-        armed = self._armed.tolist()
-        band_l = self._band.tolist()
+        armed = list(self._armed)
+        band_l = list(self._band)
         last_h = self._last_h.tolist()
         weight_l = weights.tolist()
         valid_l = valid.tolist()
@@ -598,7 +598,8 @@ class RobustSolver:
         coef = [0.0] * order_len
         const = [0.0] * order_len
         scale = [0.0] * order_len
-        t = np.full((rows, skeleton.num_joints), np.nan)
+        t = np.empty((rows, skeleton.num_joints))
+        t.fill(np.nan)
         t[:, ref] = 0.0
         origin_z = ray_o[:, 2].tolist()
         direction_z = ray_d[:, 2].tolist()
@@ -631,8 +632,10 @@ class RobustSolver:
                 depth = origin_z[start] + t_0 * direction_z[start]
                 distances[part] = dist_0
                 start_depth[part] = depth
-                sd = noise_root2 * max(depth, 0.1) / math.sqrt(
-                    min(weight_l[start], weight_l[end]))
+                w_s, w_e = weight_l[start], weight_l[end]
+                # noise * sqrt(2) * max(depth, 0.1) / sqrt(min(w_s, w_e)), without the calls
+                sd = noise_root2 * (0.1 if 0.1 > depth else depth) / math.sqrt(
+                    w_e if w_e < w_s else w_s)
                 sigma_d[part] = sd
                 active[part] = True
                 if length_p > 0.0:
@@ -738,7 +741,8 @@ class RobustSolver:
         # Raw distances (lengths learn from the raw keypoints), from the placed start joints.
         measured = [p for p, s, e in self._part_joints if active[p] and valid_l[e]
                     and valid_l[s]]
-        raw_distances = np.full(num_parts, np.nan)
+        raw_distances = np.empty(num_parts)
+        raw_distances.fill(np.nan)
         if measured:
             ends = self._end[measured]
             ro, rd = raw_origins[ends], raw_directions[ends]
@@ -746,14 +750,13 @@ class RobustSolver:
             rt = np.einsum('nk,nk->n', s0 - ro, rd) / np.einsum('nk,nk->n', rd, rd)
             gap0 = ro + rt[:, None] * rd - s0
             raw_distances[measured] = np.sqrt(np.einsum('nk,nk->n', gap0, gap0))
-        self._crossed = np.array(crossed, dtype=bool)
-        self._band = np.array(band_l)
-        self._armed = np.array(armed, dtype=bool)
-        self._delta = np.array([x0, x1]).T  # _choose may mirror a part's filter
+        self._crossed = crossed
+        self._band = band_l
+        self._armed = armed
         near = np.array(near_l, dtype=bool)
         self._near = near
         pred_sign = np.array(pred_sign)
-        chosen = self._choose(hyp, motion_cost, child_cost, dt, hints)
+        chosen = self._choose(hyp, motion_cost, child_cost, dt, hints, x0, x1)
         if self._pending_time > 0.0:
             # An exit from a side-on episode (or a first sighting) opens a test between the
             # two continuations: the body decides over the next frames (see _choose).
@@ -774,7 +777,6 @@ class RobustSolver:
         # (One part's filter update: restart on a first sighting or a crossing, the distance
         # itself near side-on, the offset's magnitude elsewhere; plain floats.)
         signs = signs.tolist()
-        x0, x1 = self._delta.T.tolist()
         origin_l = origins.tolist()
         direction_l = directions.tolist()
         joints = [None] * skeleton.num_joints
@@ -797,7 +799,8 @@ class RobustSolver:
             g2 = o2 + t_c * d2 - s[2]
             distance = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
             length = length_l[part]
-            magnitude = math.sqrt(max(length * length - distance * distance, 0.0) / dd)
+            magnitude = length * length - distance * distance
+            magnitude = math.sqrt((0.0 if 0.0 > magnitude else magnitude) / dd)
             last_h[part] = magnitude
             if length <= 0.0:
                 live[part] = False
@@ -868,7 +871,8 @@ class RobustSolver:
                     c01[part] = p01 - k0 * p01
                     c10[part] = p10 - k1 * p00
                     c11[part] = p11 - k1 * p01
-                a = max(-limit, min(limit, a))
+                a = a if a < limit else limit  # max(-limit, min(limit, a)), NaN included
+                a = a if a > -limit else -limit
                 x0[part] = a
                 x1[part] = b
             t_e = t_c + a
@@ -946,41 +950,49 @@ class RobustSolver:
         return float(min(peak, largest)), math.sqrt(residual * 3.0 / n)
 
     def _choose(self, hyp: np.ndarray, motion_cost: np.ndarray, child_cost: np.ndarray,
-                dt: float, hints: Optional[np.ndarray]) -> int:
-        """Return the hypothesis row to use this frame, adopting mirrored tracks when due."""
-        body = child_cost.copy()
+                dt: float, hints: Optional[np.ndarray], offset: list, rate: list) -> int:
+        """
+        Return the hypothesis row to use this frame, adopting mirrored tracks when due.
+
+        ``offset`` and ``rate`` are the depth filters' (predicted) states as lists of floats;
+        adopting a mirrored track mirrors them (times -1, as the arrays were).
+        """
+        body = child_cost  # (the caller's own array, not used after)
         if self._limits is not None:
-            body += self._limits.cost(hyp)
+            body = child_cost + self._limits.cost(hyp)
         decay = math.exp(-dt / max(self.branch_memory, 1e-3))
         self._evidence *= decay
-        if hints is not None and np.all(hints != 0):
+        if hints is not None and (hints != 0).all():
             return 0
         if self._pending_time > 0.0:
-            open_parts = np.flatnonzero(self._pending > 0.0)
+            open_parts = (self._pending > 0.0).nonzero()[0]
             if hints is not None:
                 open_parts = open_parts[hints[open_parts] == 0]
             if open_parts.size:
                 rows = self._single_row[open_parts]
                 self._pending_ev[open_parts] += body[rows] - body[0]
-                worst = int(np.argmin(self._pending_ev[open_parts]))
+                worst = int(self._pending_ev[open_parts].argmin())
                 part = int(open_parts[worst])
                 if self._pending_ev[part] < -self._pending_margin:
-                    self._delta[part] *= -1.0
+                    offset[part] *= -1.0
+                    rate[part] *= -1.0
                     self._pending_ev[part] = -self._pending_ev[part]
                     self._evidence[self._moves_of_part[part]] = 0.0
                     return int(self._single_row[part])
         total = body + motion_cost
-        best = int(np.argmin(total))
+        best = int(total.argmin())
         if best != 0 and total[best] < total[0] - 1.0:
             # Decided within the frame: the motion allows it and the body prefers it.
             return best
         maturity = self._maturity_of_moves()
         self._evidence += maturity * (body[1:] - body[0])
-        first = int(np.argmin(self._evidence))
+        first = int(self._evidence.argmin())
         if self._evidence[first] >= -self.branch_threshold:
             return 0
         move = self._moves[first]
-        self._delta[move] *= -1.0
+        for part in move.tolist():
+            offset[part] *= -1.0
+            rate[part] *= -1.0
         self._evidence[:] = 0.0
         below = sorted(set().union(*(self.skeleton.below[p] for p in move)) - set(move))
         if below:
@@ -992,7 +1004,7 @@ class RobustSolver:
         if self._unsettled_now is not None:
             return self._unsettled_now  # this frame's, the lengths have not changed since
         lengths = self._lengths
-        if np.all(lengths > 0.0):
+        if (lengths > 0.0).all():
             relative = _nan_to_num(self._uncertainty / lengths, 1.0)
         else:
             with np.errstate(invalid='ignore', divide='ignore'):
@@ -1006,7 +1018,7 @@ class RobustSolver:
     def _maturity_of_moves(self) -> np.ndarray:
         """Return (M,) weights in [0, 1]: how settled the lengths of each move's parts are."""
         part_maturity = np.maximum(1.0 - self._unsettled(), 0.3)
-        return np.min(np.where(self._move_matrix, part_maturity, np.inf), axis=1)
+        return np.minimum.reduce(np.where(self._move_matrix, part_maturity, np.inf), axis=1)
 
     def _update_lengths(self, seen: np.ndarray, raw_distances: np.ndarray,
                         start_depth: np.ndarray, weights: np.ndarray, noise: float,
@@ -1014,7 +1026,7 @@ class RobustSolver:
         """Feed this frame's distances to the estimator; return the parts whose bound rose."""
         num_parts = self.skeleton.num_parts
         raised = np.zeros(num_parts, dtype=bool)
-        parts = np.flatnonzero(seen)
+        parts = seen.nonzero()[0]
         if parts.size == 0:
             return raised
         distance = raw_distances[parts]
@@ -1036,8 +1048,8 @@ class RobustSolver:
         # Parts whose ancestors are still settling forget old evidence (measured from a start
         # joint that has since moved): a bounded, exponentially weighted history.
         unsettled = self._unsettled()
-        forget = np.max(np.where(self._ancestor_matrix, unsettled, 0.0), axis=1)
-        if np.any(forget > 0.0):
+        forget = np.maximum.reduce(np.where(self._ancestor_matrix, unsettled, 0.0), axis=1)
+        if (forget > 0.0).any():
             self._estimator.discount(np.arange(num_parts), 1.0 - 0.05 * forget)
         self._estimator.update(parts, distance, np.maximum(sigma, 1e-6))
         bound = np.maximum(distance - 3.0 * sigma, 0.0)
@@ -1090,12 +1102,12 @@ class RobustSolver:
         self._last_stamp = None
         self._last_h[:] = 0.0
         self._near[:] = False
-        self._armed[:] = True
+        self._armed = [True] * self.skeleton.num_parts
         self._peak[:] = 0.0
         self._entry_sign[:] = -1.0
         self._fit[:] = 0.0
         self._episode_time[:] = 0.0
-        self._crossed[:] = False
+        self._crossed = [False] * self.skeleton.num_parts
         self._pending[:] = 0.0
         self._pending_ev[:] = 0.0
 
