@@ -353,7 +353,7 @@ class RobustSolver:
         history = self._raw_history
         if self.ray_noise < 0.0:
             third = raw_m - 3.0 * history[0] + 3.0 * history[1] - history[2]
-            values = third[np.all(np.isfinite(third), axis=1)].ravel()
+            values = third[np.isfinite(third).all(axis=1)].ravel()
             if values.size >= 4:
                 # Var of a third difference of white noise is 20 sigma^2; median of chi2_1.
                 estimate = _median((values * values).tolist()) / (20.0 * 0.4549)

@@ -290,6 +290,7 @@ class _Plan:
         self.pa = np.array([a for a, _ in pairs], dtype=np.intp)
         self.pb = np.array([b for _, b in pairs], dtype=np.intp)
         self.abs_cols = np.flatnonzero(absolute)
+        self.abs_list = [int(col) for col in self.abs_cols]
         self.forward_rules = np.array(forward_rules, dtype=np.intp)
         self.knees = np.array(self.knees, dtype=np.intp)
         self.uppers = np.array(uppers, dtype=np.intp)
@@ -332,7 +333,8 @@ class _Plan:
         if not self.enabled:
             violation = first * self.scale + self.offset
             return weight * np.add.reduce(_hinge_rows(violation, self.width), axis=1)
-        first[:, self.abs_cols] = np.abs(first[:, self.abs_cols])
+        for col in self.abs_list:
+            np.abs(first[:, col], out=first[:, col])
         # The cross products, component-axis major (3, C, H) as _cross_rows lays them out.
         by_axis = np.ascontiguousarray(units.transpose(2, 1, 0)).reshape(-1, units.shape[0])
         (a_1, a_2), (b_1, b_2) = self.cross_rows
