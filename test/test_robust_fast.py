@@ -263,3 +263,17 @@ def test_an_unplaced_arm_joint_adds_nothing_to_the_joint_limits():
     joints[:, wrist] = np.nan
     assert np.all(np.isfinite(limits.cost(joints)))
     np.testing.assert_allclose(limits.cost(joints), limits.cost_reference(joints))
+
+
+@pytest.mark.parametrize('rows', [1, 5, 80])
+def test_the_windowed_side_on_density_equals_the_clamped_full_one(rows):
+    """``side_on_floored`` is ``max(log_side_on, floor)`` to the bit, for any number of rows."""
+    estimator = LengthEstimator(rows)
+    grid_rows = _Rows(estimator.grid)
+    rng = np.random.default_rng(rows)
+    floor = estimator._log_density_floor
+    for sigma in (0.002, 0.01, 1e-7):  # narrow, wide, and the plain formula's branch
+        distances = rng.uniform(0.1, 0.6, rows)
+        sigmas = np.full(rows, sigma)
+        want = np.maximum(grid_rows.log_side_on(distances, sigmas), floor)
+        assert np.array_equal(grid_rows.side_on_floored(distances, sigmas, floor), want)

@@ -183,13 +183,20 @@ class _Rows:
         self.grid_top = float(self.side_grid[-1])
         self.grid_bottom = float(self.side_grid[0])
         self.steps = np.arange(self.side_grid.size)
-        self.row_starts = np.arange(0, 64 * self.side_grid.size, self.side_grid.size)[:, None]
+        self._row_starts = np.zeros((0, 1), dtype=np.intp)  # grown by _row_start
 
     def _pair(self, n: int) -> np.ndarray:
         """Return a reusable (n, 2) array for the outer sums and products done by ``matmul``."""
         if self._pairs is None or self._pairs.shape[0] < n:
             self._pairs = np.empty((max(n, 16), 2))
         return self._pairs[:n]
+
+    def _row_start(self, n: int) -> np.ndarray:
+        """Return (n, 1) flat offsets of the first n rows of an (n, G) array (reused)."""
+        if self._row_starts.shape[0] < n:
+            size = self.side_grid.size
+            self._row_starts = np.arange(0, max(n, 16) * size, size)[:, None]
+        return self._row_starts[:n]
 
     def _scratch(self, n: int) -> tuple:
         """Return this many rows of the reusable (n, G) work arrays (no allocation per frame)."""
@@ -350,7 +357,7 @@ class _Rows:
         inside += shift
         np.maximum(inside, floor, out=inside)
         value = np.full((distances.size, size), floor)
-        column += self.row_starts[:distances.size]
+        column += self._row_start(distances.size)
         np.put(value, column, inside)
         return value
 
