@@ -18,7 +18,7 @@ The fixed-layout messages also have byte-level fast paths (measured in
 
 from dataclasses import dataclass
 import struct
-from typing import Any, Dict, Sequence, TYPE_CHECKING
+from typing import Any, Callable, Dict, Sequence, TYPE_CHECKING
 
 import numpy as np
 
@@ -379,6 +379,22 @@ def keypoints_from_cdr(raw: bytes) -> tuple[int, str, np.ndarray, np.ndarray]:
     values = np.frombuffer(raw, dtype='<f8', count=7 * count, offset=offset).reshape(count, 7)
     return (stamp_ns, frame_id,
             values[:, :2].astype(np.float64), values[:, 2].astype(np.float64))
+
+
+def read_cdr_or_message(raw: bytes, read_cdr: Callable[[bytes], Any],
+                        deserialize: Callable[[bytes, Any], Any], msg_type: Any,
+                        read_message: Callable[[Any], Any]) -> Any:
+    """
+    Read CDR bytes with a fast reader (:func:`keypoints_from_cdr`, :func:`depth_from_cdr`).
+
+    Bytes it refuses (ValueError) are deserialised, ``deserialize(raw, msg_type)`` (rclpy's
+    ``deserialize_message`` or rosbags' ``deserialize_cdr``), and read by ``read_message``;
+    what those raise for bytes that are no such message goes to the caller.
+    """
+    try:
+        return read_cdr(raw)
+    except ValueError:
+        return read_message(deserialize(raw, msg_type))
 
 
 _POINT = struct.Struct('<ddd')

@@ -328,11 +328,8 @@ class JointedMotionNode(Node):
         type at all are dropped as ``undecodable_messages``.
         """
         try:
-            return read_cdr(raw)
-        except ValueError:
-            pass
-        try:
-            return read_message(deserialize_message(raw, msg_type))
+            return conversions.read_cdr_or_message(raw, read_cdr, deserialize_message, msg_type,
+                                                   read_message)
         except RuntimeError as error:  # rclpy's RMWError: no such message in these bytes
             self._undecodable += 1
             self.get_logger().warning(

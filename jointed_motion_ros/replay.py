@@ -82,7 +82,8 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, TextIO
 from jointed_motion_ros.conversions import (camera_info_to_data, depth_from_cdr,
                                             image_to_depth_fields, joints_to_pose_array_cdr,
                                             keypoints_from_cdr, lengths_to_multiarray_cdr,
-                                            point_stamped_to_depth, pose_array_to_keypoints)
+                                            point_stamped_to_depth, pose_array_to_keypoints,
+                                            read_cdr_or_message)
 from jointed_motion_ros.errors import BagError, JointedMotionError, ParameterError
 from jointed_motion_ros.parameters import NODE_NAME
 import numpy as np
@@ -588,17 +589,14 @@ def _run(reader: Any, roles: Dict[int, str], typestore: Any, pipeline: Any,
                 break
             cid, bag_time, raw = item
             role, conn = lookup[cid]
+            # keypoints and depths: the CDR bytes as rclpy and rosbags write them read without
+            # a message; anything else deserialised (read or refused) as before
             if role == 'keypoints':
-                try:  # the CDR bytes as rclpy and rosbags write them, read without a message
-                    stamp, frame_id, pixels, confidences = keypoints_from_cdr(raw)
-                except ValueError:  # anything else: deserialised (read or refused) as before
-                    stamp, frame_id, pixels, confidences = pose_array_to_keypoints(
-                        deserialize(raw, conn.msgtype))
+                stamp, frame_id, pixels, confidences = read_cdr_or_message(
+                    raw, keypoints_from_cdr, deserialize, conn.msgtype, pose_array_to_keypoints)
             elif role == 'depth':
-                try:  # as for keypoints
-                    stamp, depth = depth_from_cdr(raw)
-                except ValueError:
-                    stamp, depth = point_stamped_to_depth(deserialize(raw, conn.msgtype))
+                stamp, depth = read_cdr_or_message(raw, depth_from_cdr, deserialize,
+                                                   conn.msgtype, point_stamped_to_depth)
             elif role == 'depth_image':
                 stamp, frame_id, fields = image_to_depth_fields(deserialize(raw, conn.msgtype))
             else:

@@ -8,6 +8,7 @@ from jointed_motion_ros.camera import CameraInfoData
 import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
+from rosbags.serde import SerdeError
 from rosbags.typesys import get_typestore, Stores
 from sensor_msgs.msg import CameraInfo
 
@@ -275,3 +276,25 @@ def test_depth_from_cdr_refuses_what_it_cannot_read_exactly():
                 b'\x00\x01\x00\x00' + b'\xff' * 40):
         with pytest.raises(ValueError):
             conversions.depth_from_cdr(bad)
+
+
+def test_read_cdr_or_message_falls_back_only_where_the_fast_reader_refuses():
+    raw = serialize_message(conversions.depth_to_point_stamped(
+        conversions.rclpy_message_types(), 5, 'cam', 2.0))
+    big_endian = bytes(TYPESTORE.serialize_cdr(
+        TYPESTORE.deserialize_cdr(raw, 'geometry_msgs/msg/PointStamped'),
+        'geometry_msgs/msg/PointStamped', little_endian=False))
+    deserialised = []
+
+    def deserialize(data, msg_type):
+        deserialised.append(data)
+        return TYPESTORE.deserialize_cdr(data, msg_type)
+
+    def read(data):
+        return conversions.read_cdr_or_message(data, conversions.depth_from_cdr, deserialize,
+                                               'geometry_msgs/msg/PointStamped',
+                                               conversions.point_stamped_to_depth)
+    assert read(raw) == (5, 2.0) and deserialised == []
+    assert read(big_endian) == (5, 2.0) and deserialised == [big_endian]
+    with pytest.raises(SerdeError):  # no such message: the deserialiser's error, as before
+        read(b'\x00\x01\x00\x00' + b'\xff' * 3)
