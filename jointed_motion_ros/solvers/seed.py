@@ -19,7 +19,7 @@ from typing import List, Optional, Sequence, Tuple
 
 from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.skeleton import Skeleton
-from jointed_motion_ros.solvers.base import FrameObservation, FrameSolution
+from jointed_motion_ros.solvers.base import FrameObservation, FrameSolution, Rows
 import numpy as np
 
 TANGENT_TOLERANCE = 1e-12
@@ -161,10 +161,9 @@ class SeedSolver:
                              placed=np.fromiter(placed, bool, parts),
                              raised=np.fromiter(raised, bool, parts))
 
-    def _place(self, joints: List[Optional[Vector]], origins: List[List[float]],
-               directions: List[List[float]], usable: List[bool], bounds: List[float],
-               placed: List[bool], raised: List[bool], hints: List[int],
-               previous: List[List[float]]) -> None:
+    def _place(self, joints: List[Optional[Vector]], origins: Rows, directions: Rows,
+               usable: List[bool], bounds: List[float], placed: List[bool],
+               raised: List[bool], hints: List[int], previous: List[Vector]) -> None:
         """
         Place every part's end joint on its ray, top-down (the paper's steps 1 and 2).
 
