@@ -6,7 +6,7 @@ from jointed_motion_ros import synthetic
 from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.skeleton import load_skeleton, skeleton_from_dict
 from jointed_motion_ros.solvers.base import FrameObservation
-from jointed_motion_ros.solvers.robust import RobustSolver
+from jointed_motion_ros.solvers.robust import _with_episode_sample, RobustSolver
 from jointed_motion_ros.solvers.robust_lengths import LengthEstimator
 from jointed_motion_ros.solvers.seed import SeedSolver
 import numpy as np
@@ -276,12 +276,10 @@ def test_open_exit_tests_persist_and_older_states_still_load(human):
 
 
 def test_a_hostile_distance_leaves_the_side_on_episode_sums_finite():
-    solver = RobustSolver(load_skeleton('h36m17'))
-    solver._episode_time[3] = 0.5
-    solver._add_sample(3, 0.31)
-    before = solver._fit.copy()
-    solver._add_sample(3, math.inf)  # inf x 0 would turn every sum of the episode NaN
-    solver._add_sample(3, 1e200)  # squared: inf
-    assert np.array_equal(solver._fit, before)
-    solver._add_sample(3, 0.32)
-    assert solver._fit[3, 0] == 2.0 and np.all(np.isfinite(solver._fit))
+    fit = _with_episode_sample([0.0] * 9, 0.5, 0.31)
+    # inf x 0 would turn every sum of the episode NaN; 1e200 squared is inf
+    for hostile in (math.inf, 1e200, math.nan):
+        assert _with_episode_sample(fit, 0.5, hostile) == fit
+    fit = _with_episode_sample(fit, 0.5, 0.32)
+    assert fit[0] == 2.0 and all(math.isfinite(value) for value in fit)
+    assert fit[5] == 0.31 + 0.32 and fit[8] == 0.31 * 0.31 + 0.32 * 0.32

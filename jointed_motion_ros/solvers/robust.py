@@ -44,7 +44,7 @@ results equal the per-part implementation's up to rounding (``test/test_robust_f
 """
 
 import math
-from typing import Optional
+from typing import List, Optional
 
 from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.skeleton import Skeleton
@@ -667,8 +667,7 @@ class RobustSolver:
                             opened[part] = self._exit_prior
                     elif near:
                         if episodes is None:
-                            episodes = (self._peak.tolist(), self._entry_sign.tolist(),
-                                        self._fit.tolist(), self._episode_time.tolist())
+                            episodes = self._episode_lists()
                         peaks, entry, fits, times = episodes
                         if not near_l[part]:
                             near_l[part] = True
@@ -679,16 +678,10 @@ class RobustSolver:
                         else:
                             peaks[part] = max(peaks[part], dist_0)
                             times[part] += dt
-                        # The episode's least-squares sums (as _add_sample).
-                        e_t = times[part]
-                        terms = (1.0, e_t, e_t * e_t, e_t ** 3, e_t ** 4, dist_0,
-                                 e_t * dist_0, e_t * e_t * dist_0, dist_0 * dist_0)
-                        if math.isfinite(sum(terms)):
-                            fits[part] = [a + b for a, b in zip(fits[part], terms)]
+                        fits[part] = _with_episode_sample(fits[part], times[part], dist_0)
                     if near_l[part]:
                         if episodes is None:
-                            episodes = (self._peak.tolist(), self._entry_sign.tolist(),
-                                        self._fit.tolist(), self._episode_time.tolist())
+                            episodes = self._episode_lists()
                         pred_sign[part] = float(episodes[1][part])
                     if near_l[part] and not near:
                         near_l[part] = False
@@ -910,18 +903,10 @@ class RobustSolver:
                                  [first + i for i in pick]))))
         return out
 
-    def _add_sample(self, part: int, distance: float) -> None:
-        """Add a (time, distance) sample to the part's side-on episode least-squares sums."""
-        t = self._episode_time[part]
-        terms = (1.0, t, t * t, t ** 3, t ** 4, distance, t * distance, t * t * distance,
-                 distance * distance)
-        if math.isfinite(sum(terms)):  # a hostile distance would make the episode's sums NaN
-            self._fit[part] += terms
-
-    def _episode_peak(self, part: int) -> tuple[float, float]:
-        """Return the peak distance of a part's side-on episode and its uncertainty."""
-        return self._peak_of(self._fit[part].tolist(), float(self._peak[part]),
-                             float(self._episode_time[part]))
+    def _episode_lists(self) -> tuple:
+        """Return the side-on episodes (peaks, entry signs, sums, times) as float lists."""
+        return (self._peak.tolist(), self._entry_sign.tolist(), self._fit.tolist(),
+                self._episode_time.tolist())
 
     @staticmethod
     def _peak_of(fit: list, largest: float, end: float) -> tuple[float, float]:
@@ -1271,6 +1256,20 @@ def _nan_to_num(values: np.ndarray, nan: float) -> np.ndarray:
     if np.isfinite(values).all():
         return values
     return np.nan_to_num(values, nan=nan)
+
+
+def _with_episode_sample(fit: List[float], t: float, distance: float) -> List[float]:
+    """
+    Return a side-on episode's nine least-squares sums with the sample (t, distance) added.
+
+    Unchanged if a term is not finite: one hostile distance would make the sums NaN for the
+    rest of the episode (and the tracks of the state file unloadable).
+    """
+    terms = (1.0, t, t * t, t ** 3, t ** 4, distance, t * distance, t * t * distance,
+             distance * distance)
+    if not math.isfinite(sum(terms)):
+        return fit
+    return [a + b for a, b in zip(fit, terms)]
 
 
 def _median(values: list) -> float:
