@@ -182,21 +182,8 @@ class RobustSolver:
         self._order_end = self._end[self._order]
         self._flip_order = self._flip_signs[:, self._order]
         self._flipped_order = self._flip_neg[:, self._order]
-        # The levels as pass 1 walks them when every joint is usable (then every part whose
-        # start is placed is placed; see _place): columns, index arrays and per-part rows.
-        self._fast_levels = []
-        placed = [False] * num_joints
-        placed[skeleton.reference] = True
-        for first, last, parts, starts, ends in self._levels:
-            if not all(placed[start] for start in starts):
-                self._fast_levels = None  # a root part off the reference: the general walk
-                break
-            for end in ends:
-                placed[end] = True
-            self._fast_levels.append((
-                slice(first, last), np.array(starts, dtype=np.intp),
-                np.array(ends, dtype=np.intp), parts,
-                list(zip(parts, starts, ends, range(first, last)))))
+        # Pass 1's levels when every joint is usable, worked out once (see _picked_levels).
+        self._fast_levels: Optional[list] = self._picked_levels([True] * num_joints)
         self._part_joints = list(zip(range(num_parts), self._start_l, self._end_l))
         self._topdown_joints = [(part, self._start_l[part], self._end_l[part])
                                 for part in self._topdown]
@@ -705,12 +692,7 @@ class RobustSolver:
                 if exit_cost is not None:
                     const[column] = exit_cost
                 elif live_p and not hinted[part]:
-                    # The variance of the measured offset sqrt(L^2 - D^2) (t units).
-                    sigma_length = sigma_unc[part]
-                    inverse = 1.0 / dd_p
-                    spread = (dist_0 * sd + length_p * sigma_length) * inverse
-                    var = (((dist_0 * sd) ** 2 + (length_p * sigma_length) ** 2)
-                           * inverse * inverse / (h_0 * h_0 + spread + 1e-12))
+                    var = _measurement_var(dist_0, length_p, sd, sigma_unc[part], h_0, dd_p)
                     s_var = c00[part] + var
                     coef[column] = 2.0 * abs(predicted[part]) / s_var
             sign = self._flip_order[:, cols] * np.array([pred_sign[p] for p in level_parts])
@@ -807,10 +789,7 @@ class RobustSolver:
             sigma_length = sigma_track[part]
             sigma = sigma_d[part]
             limit = length / math.sqrt(dd)
-            inverse = 1.0 / dd
-            spread = (distance * sigma + length * sigma_length) * inverse
-            var = (((distance * sigma) ** 2 + (length * sigma_length) ** 2) * inverse * inverse
-                   / (magnitude * magnitude + spread + 1e-12))
+            var = _measurement_var(distance, length, sigma, sigma_length, magnitude, dd)
             if not live[part]:
                 a = x0[part] = sign * magnitude
                 x1[part] = 0.0
@@ -1256,6 +1235,15 @@ def _nan_to_num(values: np.ndarray, nan: float) -> np.ndarray:
     if np.isfinite(values).all():
         return values
     return np.nan_to_num(values, nan=nan)
+
+
+def _measurement_var(distance: float, length: float, sigma_d: float, sigma_length: float,
+                     magnitude: float, dd: float) -> float:
+    """Return the variance of a measured depth offset ``sqrt(L^2 - D^2)`` (t units)."""
+    scale = 1.0 / dd
+    spread = (distance * sigma_d + length * sigma_length) * scale
+    return (((distance * sigma_d) ** 2 + (length * sigma_length) ** 2) * scale * scale
+            / (magnitude * magnitude + spread + 1e-12))
 
 
 def _with_episode_sample(fit: List[float], t: float, distance: float) -> List[float]:
