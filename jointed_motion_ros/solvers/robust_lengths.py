@@ -278,7 +278,7 @@ class _Rows:
         density in a third of the operations. Where a clamp of ``_log_rice`` or the small
         argument branch of ``_log_i0e`` would apply, the plain formula is used.
         """
-        grid = 1.0 / self.inverse
+        grid = self.side_grid
         if (np.min(distances) <= 1e-12 * grid[-1] or np.min(sigmas) <= 1e-6 * grid[-1]
                 or np.min(distances / (sigmas * sigmas)) * grid[0] < 3.75):
             x = np.maximum(distances[:, None] * self.inverse, 1e-12)
@@ -424,7 +424,6 @@ class LengthEstimator:
         self._rows: Optional[_Rows] = None
         self._log_grid_list = self.log_grid.tolist()
         self._pooling: Optional[tuple] = None
-        self._row_index = np.arange(num_parts)[:, None]
         self._part_list = list(range(num_parts))
         self._ones_log_grid = np.stack([np.ones_like(self.log_grid), self.log_grid])
         self._around_flat = (np.arange(num_parts) * grid_size)[:, None] + _AROUND
