@@ -233,12 +233,16 @@ def test_keypoints_from_cdr_reads_as_pose_array_to_keypoints(count, frame_id, st
             np.testing.assert_array_equal(a, b)
 
 
+def _big_endian(raw: bytes, msg_type: str) -> bytes:
+    """Return the same message as big-endian CDR bytes (which the fast readers refuse)."""
+    return bytes(TYPESTORE.serialize_cdr(TYPESTORE.deserialize_cdr(raw, msg_type), msg_type,
+                                         little_endian=False))
+
+
 def test_keypoints_from_cdr_refuses_what_it_cannot_read_exactly():
     raw = serialize_message(conversions.keypoints_to_pose_array(
         conversions.rclpy_message_types(), 5, 'cam', JOINTS[:, :2], JOINTS[:, 2]))
-    big_endian = bytes(TYPESTORE.serialize_cdr(
-        TYPESTORE.deserialize_cdr(raw, 'geometry_msgs/msg/PoseArray'),
-        'geometry_msgs/msg/PoseArray', little_endian=False))
+    big_endian = _big_endian(raw, 'geometry_msgs/msg/PoseArray')
     no_nul = bytearray(raw)
     no_nul[16 + 3] = ord('x')  # 'cam\0' -> 'camx'
     not_utf8 = bytearray(raw)
@@ -267,9 +271,7 @@ def test_depth_from_cdr_reads_as_point_stamped_to_depth(frame_id, stamp_ns):
 def test_depth_from_cdr_refuses_what_it_cannot_read_exactly():
     raw = serialize_message(conversions.depth_to_point_stamped(
         conversions.rclpy_message_types(), 5, 'cam', 2.0))
-    big_endian = bytes(TYPESTORE.serialize_cdr(
-        TYPESTORE.deserialize_cdr(raw, 'geometry_msgs/msg/PointStamped'),
-        'geometry_msgs/msg/PointStamped', little_endian=False))
+    big_endian = _big_endian(raw, 'geometry_msgs/msg/PointStamped')
     no_nul = bytearray(raw)
     no_nul[16 + 3] = ord('x')
     for bad in (b'', raw[:19], raw[:-1], raw[:-8], raw + b'\0', big_endian, bytes(no_nul),
@@ -281,9 +283,7 @@ def test_depth_from_cdr_refuses_what_it_cannot_read_exactly():
 def test_read_cdr_or_message_falls_back_only_where_the_fast_reader_refuses():
     raw = serialize_message(conversions.depth_to_point_stamped(
         conversions.rclpy_message_types(), 5, 'cam', 2.0))
-    big_endian = bytes(TYPESTORE.serialize_cdr(
-        TYPESTORE.deserialize_cdr(raw, 'geometry_msgs/msg/PointStamped'),
-        'geometry_msgs/msg/PointStamped', little_endian=False))
+    big_endian = _big_endian(raw, 'geometry_msgs/msg/PointStamped')
     deserialised = []
 
     def deserialize(data, msg_type):
