@@ -20,6 +20,7 @@ Rebuild: ``python -m jointed_motion_ros.tools.mocap build --amc-root DIR --bvh-r
 """
 
 import argparse
+import csv
 from dataclasses import dataclass
 from pathlib import Path
 import re
@@ -100,7 +101,7 @@ def axis_rotation(axis: str, degrees: np.ndarray) -> np.ndarray:
 
 
 def euler_rotation(order: str, degrees: np.ndarray) -> np.ndarray:
-    """Compose ``R = R_order[0] @ R_order[1] @ R_order[2]``; ``degrees[..., k]`` is about order[k]."""
+    """Compose ``R = R_order[0] @ R_order[1] @ R_order[2]``, ``degrees[..., k]`` about order[k]."""
     degrees = np.asarray(degrees, dtype=float)
     rot = np.broadcast_to(np.eye(3), degrees.shape[:-1] + (3, 3)).copy()
     for k, axis in enumerate(order):
@@ -182,7 +183,7 @@ def parse_asf(text: str) -> Asf:
         if line not in ('begin', 'end'):
             parent, *kids = line.split()
             children.setdefault(parent, []).extend(kids)
-    root = dict((line.split()[0].lower(), line.split()[1:]) for line in sections['root'])
+    root = {line.split()[0].lower(): line.split()[1:] for line in sections['root']}
     orientation = [float(v) for v in root.get('orientation', ['0', '0', '0'])]
     order = root.get('axis', ['XYZ'])[0].lower()
     root_rotation = euler_rotation(order[::-1], orientation[::-1])
@@ -235,7 +236,7 @@ def amc_positions(asf: Asf, motion: dict[str, np.ndarray]) -> dict[str, np.ndarr
 
 
 def asf_amc_joints(asf_text: str, amc_text: str) -> tuple[np.ndarray, float]:
-    """Stored joints (T, 19, 3) in metres, z-up world, from ASF + AMC text; and the AMC fps."""
+    """Compute stored joints (T, 19, 3), metres, z-up world, from ASF + AMC text; and the fps."""
     positions = amc_positions(parse_asf(asf_text), parse_amc(amc_text))
     joints = np.stack([positions[ASF_JOINT_BONES[name]] for name in STORED_JOINTS], axis=1)
     return joints @ Y_UP_TO_Z_UP.T, 120.0
@@ -353,7 +354,7 @@ def _up_axis_to_z(joints: np.ndarray) -> np.ndarray:
 
 
 def bvh_joints(text: str, joint_map: Optional[dict] = None) -> tuple[np.ndarray, float]:
-    """Stored joints (T, 19, 3) in metres, z-up world, from an iClone-rig BVH; and its fps."""
+    """Compute stored joints (T, 19, 3), metres, z-up world, from an iClone-rig BVH; and fps."""
     joint_map = ICLONE_JOINTS if joint_map is None else joint_map
     bvh = parse_bvh(text)
     transforms = bvh_transforms(bvh, [joint for joint, _ in joint_map.values()])
@@ -440,7 +441,7 @@ def to_optical(joints: np.ndarray, azimuth: float, distance: float = 4.0,
                height: float = 1.2, pitch: Optional[float] = None,
                target: Optional[np.ndarray] = None) -> np.ndarray:
     """
-    A clip (T, J, 3), z-up world metres, seen from a camera: optical-frame positions.
+    Map a clip (T, J, 3), z-up world metres, into a camera's optical frame.
 
     The camera stands ``distance`` metres (horizontally) from ``target`` (default: the
     clip's mean pelvis) in the direction opposite ``azimuth`` (so it looks along
@@ -463,14 +464,14 @@ def to_optical(joints: np.ndarray, azimuth: float, distance: float = 4.0,
 
 
 def mirror_y_only(joints: np.ndarray) -> np.ndarray:
-    """The WRONG y-up to optical mapping (flip y alone, det -1): a mirror, kept for tests."""
+    """Apply the WRONG y-up to optical mapping (flip y alone, det -1): a mirror, for tests."""
     return joints * np.array([1.0, -1.0, 1.0])
 
 
 # ----------------------------------------------------------------------------- presets
 
 def preset_indices(skeleton) -> np.ndarray:
-    """Indices into ``ALL_JOINTS`` giving a ``Skeleton``'s joint order (h36m17/coco17/body25)."""
+    """Return indices into ``ALL_JOINTS`` giving a ``Skeleton``'s joint order."""
     index = {name: k for k, name in enumerate(ALL_JOINTS)}
     try:
         return np.array([index[PRESET_NAMES.get(name, name)] for name in skeleton.joint_names])
@@ -491,8 +492,10 @@ def to_preset(joints: np.ndarray, skeleton) -> np.ndarray:
 TRAIN_SUBJECTS = (1, 6, 7)
 BENCHMARK_SUBJECTS = (2, 3)
 MAX_FRAMES = 600
-WORLD_FRAME = ('z-up world, metres: z is height above the floor, x and y horizontal; stored as '
-               'int16 millimetres, x and y relative to the clip\'s first-frame pelvis')
+OFFSET_UNIT = 1e-4  # metres: joint offsets from the pelvis are stored as int16 0.1 mm
+WORLD_FRAME = ('z-up world, metres: z is height above the floor, x and y horizontal, relative '
+               "to the clip's first-frame pelvis; pelvis_m float32 metres, offsets_dmm int16 "
+               '0.1 mm joint minus pelvis')
 
 
 @dataclass
@@ -510,7 +513,7 @@ class MocapClip:
 
 
 def _git_show(git_dir: Path, path: str) -> str:
-    """A file's text at HEAD of a bare git mirror."""
+    """Return a file's text at HEAD of a bare git mirror."""
     return subprocess.run(['git', '--git-dir', str(git_dir), 'show', f'HEAD:{path}'],
                           capture_output=True, text=True, check=True).stdout
 
@@ -558,13 +561,12 @@ def _resample(joints: np.ndarray, fps: float, max_frames: int) -> np.ndarray:
     return joints[::step][:max_frames]
 
 
-def _cmu_descriptions(bvh_git: Optional[Path]) -> dict[str, str]:
-    """Clip name ('02_01') -> CMU description, from the iClone repository's CMU data.csv."""
+def _cmu_table(bvh_git: Optional[Path], column: str) -> dict[str, str]:
+    """Clip name ('02_01') -> a column of the iClone repository's CMU data.csv."""
     if bvh_git is None:
         return {}
-    import csv
     rows = csv.DictReader(_git_show(bvh_git, 'CMU data.csv').splitlines())
-    return {f"{int(r['Subject']):02d}_{int(r['Trial #']):02d}": r['Motion Description']
+    return {f"{int(r['Subject']):02d}_{int(r['Trial #']):02d}": r[column] or ''
             for r in rows if r.get('Subject', '').isdigit() and r.get('Trial #', '').isdigit()}
 
 
@@ -595,8 +597,11 @@ def _read_sources(amc_git: Optional[Path], bvh_git: Optional[Path], max_frames: 
     if bvh_git is not None:
         repo = repo_name(bvh_git)
         pattern = r'subjects/(\d+)/\d+_(\d+)\.bvh$'
+        status = _cmu_table(bvh_git, 'Status')
         for name, subject, path in _mirror_clips(bvh_git, pattern, amc_subjects):
             check_allowed(repo, subject)
+            if status.get(name) != 'Centered':
+                continue  # 'Imported' clips have a mis-scaled root path (1.1 m walking steps)
             try:
                 text = _git_show(bvh_git, path)
             except subprocess.CalledProcessError:
@@ -605,32 +610,42 @@ def _read_sources(amc_git: Optional[Path], bvh_git: Optional[Path], max_frames: 
             yield name, subject, f'{repo}:{path}', _resample(joints, fps, max_frames)
 
 
+def save_clips(out: Path, clips: Sequence[MocapClip]) -> int:
+    """Write clips (stored joints, z-up metres) to the compact npz; return its size in bytes."""
+    pelvis_chunks, offset_chunks = [], []
+    k_pelvis = STORED_JOINTS.index('pelvis')
+    for clip in clips:
+        joints = clip.positions[:, :len(STORED_JOINTS)]
+        pelvis = joints[:, k_pelvis] - joints[0, k_pelvis] * np.array([1.0, 1.0, 0.0])
+        offsets = np.round((joints - joints[:, k_pelvis:k_pelvis + 1]) / OFFSET_UNIT)
+        if np.abs(offsets).max() >= 32767:
+            raise ValueError(f'{clip.name}: a joint is more than 3.27 m from the pelvis')
+        pelvis_chunks.append(pelvis.astype(np.float32))
+        offset_chunks.append(offsets.astype(np.int16))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(
+        out, pelvis_m=np.concatenate(pelvis_chunks),
+        offsets_dmm=np.concatenate(offset_chunks),
+        clip_start=np.cumsum([0] + [len(c) for c in pelvis_chunks]).astype(np.int64),
+        clip_names=np.array([c.name for c in clips]),
+        subjects=np.array([c.subject for c in clips], dtype=np.int16),
+        splits=np.array([c.split for c in clips]), sources=np.array([c.source for c in clips]),
+        descriptions=np.array([c.description for c in clips]),
+        joint_names=np.array(STORED_JOINTS), fps=np.array(FPS), frame=np.array(WORLD_FRAME))
+    return out.stat().st_size
+
+
 def build(amc_git: Optional[Path], bvh_git: Optional[Path], out: Path,
           max_frames: int = MAX_FRAMES) -> dict:
     """Write the compact data file from the fetched mirrors; return a summary."""
-    descriptions = _cmu_descriptions(bvh_git)
-    names, subjects, sources, chunks = [], [], [], []
-    for name, subject, source, joints in _read_sources(amc_git, bvh_git, max_frames):
-        relative = joints - joints[0, STORED_JOINTS.index('pelvis')] * np.array([1, 1, 0])
-        millimetres = np.round(relative * 1000.0)
-        if np.abs(millimetres).max() >= 32767:
-            raise ValueError(f'{name}: positions exceed the int16 millimetre range')
-        names.append(name)
-        subjects.append(subject)
-        sources.append(source)
-        chunks.append(millimetres.astype(np.int16))
-    splits = [_split_of(s) for s in subjects]
-    out.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(
-        out, positions_mm=np.concatenate(chunks),
-        clip_start=np.cumsum([0] + [len(c) for c in chunks]).astype(np.int64),
-        clip_names=np.array(names), subjects=np.array(subjects, dtype=np.int16),
-        splits=np.array(splits), sources=np.array(sources),
-        descriptions=np.array([descriptions.get(n, '') for n in names]),
-        joint_names=np.array(STORED_JOINTS), fps=np.array(FPS), frame=np.array(WORLD_FRAME))
-    return {'clips': len(names), 'frames': int(sum(len(c) for c in chunks)),
-            'subjects': sorted(set(subjects)), 'bytes': out.stat().st_size,
-            'splits': {s: sorted({n for n, sp in zip(subjects, splits) if sp == s})
+    descriptions = _cmu_table(bvh_git, 'Motion Description')
+    clips = [MocapClip(name, subject, _split_of(subject) or '', FPS, STORED_JOINTS, joints,
+                       source, descriptions.get(name, ''))
+             for name, subject, source, joints in _read_sources(amc_git, bvh_git, max_frames)]
+    size = save_clips(out, clips)
+    return {'clips': len(clips), 'frames': int(sum(len(c.positions) for c in clips)),
+            'subjects': sorted({c.subject for c in clips}), 'bytes': size,
+            'splits': {s: sorted({c.subject for c in clips if c.split == s})
                        for s in ('train', 'benchmark')}}
 
 
@@ -645,7 +660,8 @@ def load_clips(split: str = 'all', path: Optional[Path] = None,
     if split not in ('train', 'benchmark', 'all'):
         raise ValueError(f'unknown split {split!r}')
     with np.load(DEFAULT_DATA if path is None else path) as data:
-        positions = data['positions_mm'].astype(np.float64) / 1000.0
+        positions = (data['pelvis_m'].astype(np.float64)[:, None, :]
+                     + data['offsets_dmm'].astype(np.float64) * OFFSET_UNIT)
         start = data['clip_start']
         fps = float(data['fps'])
         clips = []
