@@ -24,7 +24,7 @@ Metrics (written to ``benchmarks/output/accuracy.md`` with PNG plots):
 ``seed (oracle)`` is the paper's method told the true reflections (solver called directly, as the
 pipeline has no oracle input): the paper's best case.
 
-Run: ``PYTHONPATH=. .venv/bin/python benchmarks/accuracy.py [--quick] [--jobs 2]``.
+Run: ``.venv/bin/python -m benchmarks.accuracy [--quick] [--real-only] [--jobs 2]``.
 """
 
 import argparse
@@ -34,6 +34,7 @@ from pathlib import Path
 import sys
 import time
 
+from benchmarks.proto_motion import H36M_LENGTHS, make_human_motion
 from jointed_motion_ros import synthetic
 from jointed_motion_ros.pipeline import Pipeline, PipelineConfig
 from jointed_motion_ros.skeleton import load_skeleton
@@ -41,15 +42,38 @@ from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.seed import SeedSolver
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from proto_motion import H36M_LENGTHS, make_human_motion  # noqa: E402, I100
 
 OUTPUT = Path(__file__).resolve().parent / 'output'
 SIGMAS = (0.0, 2.0, 5.0, 10.0)
-CLEAR_SINE = math.sin(math.radians(20.0))
 FPS = 30.0
-METHODS = ('seed (oracle)', 'seed', 'robust')
+METHODS = ('seed (oracle)', 'seed', 'robust', 'robust (prior off)', 'robust offline')
+CLEAR_DEPTH = 0.05
+"""A part is clearly out of the image plane when its ends differ in depth by more (m)."""
+
+
+def real_suite(quick: bool) -> list[dict]:
+    """Return real motion capture cases: the mocap benchmark split (never trained on)."""
+    from jointed_motion_ros.tools import mocap
+    clips = mocap.load_clips(split='benchmark')
+    if quick:
+        clips = clips[::3]
+    return [{'source': 'real', 'motion': clip.name, 'seed': index,
+             'distance': 3.5 + 2.5 * ((index * 0.618) % 1.0),
+             'azimuth': 2.0 * math.pi * ((index * 0.381) % 1.0),
+             'camera': 'wide' if index % 3 == 2 else 'standard', 'occlusion': 0.0}
+            for index, clip in enumerate(clips)]
+
+
+def real_truth(case: dict, skeleton, frames: int) -> tuple:
+    """Return (truth (T, J, 3) in the optical frame, per-part mean lengths) of a real case."""
+    from jointed_motion_ros.tools import mocap
+    clip = next(c for c in mocap.load_clips(split='benchmark') if c.name == case['motion'])
+    optical = mocap.to_optical(clip.positions[:frames], case['azimuth'],
+                               distance=case['distance'])
+    truth = optical[:, mocap.preset_indices(skeleton)]
+    lengths = np.linalg.norm(truth[:, skeleton.part_end] - truth[:, skeleton.part_start],
+                             axis=2).mean(axis=0)
+    return truth, lengths
 
 
 def suite(quick: bool) -> list[dict]:
@@ -73,7 +97,9 @@ def suite(quick: bool) -> list[dict]:
 def make_case(case: dict, sigma: float, frames: int):
     """Return (skeleton, truth (T,J,3), camera info, pixels, confidences, depths, lengths)."""
     skeleton = load_skeleton('h36m17')
-    if case['source'] == 'synthetic':
+    if case['source'] == 'real':
+        truth, lengths = real_truth(case, skeleton, frames)
+    elif case['source'] == 'synthetic':
         lengths = np.array(synthetic.HUMAN_LENGTHS_H36M)
         truth = synthetic.make_motion(skeleton, lengths, frames, fps=FPS,
                                       motion=case['motion'], distance=case['distance'],
@@ -93,11 +119,18 @@ def make_case(case: dict, sigma: float, frames: int):
     return skeleton, truth, info, camera, pixels, conf, depths, lengths
 
 
-def run_pipeline(method: str, skeleton, info, pixels, conf, depths, options=None):
-    """Feed one sequence through the Pipeline; return joints (T,J,3), lengths (T,P), seconds."""
+def run_pipeline(method: str, skeleton, info, pixels, conf, depths, options=None,
+                 whole: bool = False):
+    """
+    Feed one sequence through the Pipeline; return joints (T,J,3), lengths (T,P), seconds.
+
+    ``whole``: the replay's default mode, every frame re-solved with the whole sequence.
+    """
     config = PipelineConfig(skeleton='h36m17', method=method, state_file=None,
                             solver_options=dict(options or {}))
     pipeline = Pipeline(config)
+    if whole:
+        pipeline.record_sequence()
     pipeline.on_camera_info(info)
     frames = pixels.shape[0]
     joints = np.full((frames, skeleton.num_joints, 3), np.nan)
@@ -107,6 +140,12 @@ def run_pipeline(method: str, skeleton, info, pixels, conf, depths, options=None
         stamp = int(round(t * 1e9 / FPS))
         pipeline.on_keypoints(stamp, 'camera', pixels[t], conf[t])
         for result in pipeline.on_depth(stamp, float(depths[t])):
+            joints[t] = result.joints
+            lengths[t] = result.lengths
+    if whole:
+        stamps = [int(round(t * 1e9 / FPS)) for t in range(frames)]
+        for result in pipeline.sequence_results():
+            t = stamps.index(result.stamp_ns)
             joints[t] = result.joints
             lengths[t] = result.lengths
     return joints, lengths, time.perf_counter() - started
@@ -133,16 +172,6 @@ def run_oracle_seed(skeleton, camera, truth, pixels, conf, depths):
     return joints, lengths, time.perf_counter() - started
 
 
-def out_of_plane(skeleton, joints3d: np.ndarray) -> np.ndarray:
-    """Return (T, P) |cos| of the angle between each part and its end joint's viewing ray."""
-    start = joints3d[:, skeleton.part_start]
-    end = joints3d[:, skeleton.part_end]
-    part = end - start
-    part /= np.linalg.norm(part, axis=2, keepdims=True)
-    ray = end / np.linalg.norm(end, axis=2, keepdims=True)
-    return np.abs(np.sum(part * ray, axis=2))
-
-
 def metrics(skeleton, truth, joints, lengths, true_lengths) -> dict:
     """Return the benchmark's numbers for one run."""
     final = np.abs(lengths[-1] - true_lengths) / true_lengths
@@ -151,13 +180,16 @@ def metrics(skeleton, truth, joints, lengths, true_lengths) -> dict:
     relative = np.linalg.norm((joints - joints[:, :1]) - (truth - truth[:, :1]), axis=2)[:, 1:]
     placed = (np.isfinite(joints[:, skeleton.part_end, 0])
               & np.isfinite(joints[:, skeleton.part_start, 0]))
-    clear = out_of_plane(skeleton, truth) >= CLEAR_SINE
+    clear = np.abs(truth[:, skeleton.part_end, 2] - truth[:, skeleton.part_start, 2]) \
+        > CLEAR_DEPTH
     mask = clear & placed
     safe = np.where(np.isfinite(joints), joints, truth)
     estimated = synthetic.true_reflections(skeleton, safe)
     true = synthetic.true_reflections(skeleton, truth)
     wrong = float(np.mean(estimated[mask] != true[mask])) if mask.any() else float('nan')
+    wrong_parts = np.sum((estimated != true) & mask, axis=0)
     return {'length': float(np.mean(final)), 'mpjpe': float(np.nanmean(error)) * 1000.0,
+            'wrong_parts': wrong_parts, 'clear_parts': np.sum(mask, axis=0),
             'rel_mpjpe': float(np.nanmean(relative)) * 1000.0, 'wrong': wrong,
             'over_time': over_time, 'placed': float(np.mean(np.isfinite(joints[:, 1:, 0])))}
 
@@ -173,8 +205,10 @@ def run_case(args) -> list[dict]:
             joints, lengths, seconds = run_oracle_seed(skeleton, camera, truth, pixels, conf,
                                                        depths)
         else:
-            joints, lengths, seconds = run_pipeline(method, skeleton, info, pixels, conf,
-                                                    depths)
+            options = {'pose_prior': False} if method == 'robust (prior off)' else {}
+            joints, lengths, seconds = run_pipeline(method.split()[0], skeleton, info, pixels,
+                                                    conf, depths, options,
+                                                    whole=method == 'robust offline')
         row = metrics(skeleton, truth, joints, lengths, true_lengths)
         row.update({'method': method, 'sigma': sigma, 'case': case,
                     'us_per_frame': 1e6 * seconds / frames})
@@ -183,7 +217,7 @@ def run_case(args) -> list[dict]:
 
 
 def table(rows: list[dict]) -> str:
-    """Return the Markdown table: per sigma and method, means over the suite."""
+    """Return the Markdown table: per sigma and method, means over the given rows."""
     lines = ['| sigma (px) | method | length error | MPJPE (mm) | root-rel. MPJPE (mm) '
              '| wrong reflections | pipeline us/frame |',
              '| ---: | --- | ---: | ---: | ---: | ---: | ---: |']
@@ -207,7 +241,7 @@ def per_source_table(rows: list[dict]) -> str:
     lines = ['| sigma (px) | motions | length error | MPJPE (mm) | wrong reflections |',
              '| ---: | --- | ---: | ---: | ---: |']
     for sigma in SIGMAS:
-        for source in ('synthetic', 'proto'):
+        for source in ('synthetic', 'proto', 'real'):
             chosen = [r for r in rows if r['sigma'] == sigma and r['method'] == 'robust'
                       and r['case']['source'] == source]
             if chosen:
@@ -215,6 +249,42 @@ def per_source_table(rows: list[dict]) -> str:
                     f"| {sigma:g} | {source} | {100 * np.mean([r['length'] for r in chosen]):.2f}"
                     f" % | {np.mean([r['mpjpe'] for r in chosen]):.0f} "
                     f'| {100 * np.nanmean([r["wrong"] for r in chosen]):.1f} % |')
+    return '\n'.join(lines)
+
+
+def per_clip_table(rows: list[dict]) -> str:
+    """Return robust's per-clip numbers on real motion (causal and offline) at each sigma."""
+    lines = ['| clip | sigma (px) | causal MPJPE (mm) | causal wrong | offline MPJPE (mm) '
+             '| offline wrong | offline length error |', '| --- | ---: | ---: | ---: | ---: '
+             '| ---: | ---: |']
+    real = [r for r in rows if r['case']['source'] == 'real']
+    for clip in sorted({r['case']['motion'] for r in real}):
+        for sigma in SIGMAS:
+            pick = {r['method']: r for r in real
+                    if r['case']['motion'] == clip and r['sigma'] == sigma}
+            if 'robust' in pick and 'robust offline' in pick:
+                causal, offline = pick['robust'], pick['robust offline']
+                lines.append(f"| {clip} | {sigma:g} | {causal['mpjpe']:.0f} "
+                             f"| {100 * causal['wrong']:.1f} % | {offline['mpjpe']:.0f} "
+                             f"| {100 * offline['wrong']:.1f} % "
+                             f"| {100 * offline['length']:.2f} % |")
+    return '\n'.join(lines)
+
+
+def per_part_table(rows: list[dict], part_names) -> str:
+    """Return the wrong-side share per part on real motion, per method, all sigmas pooled."""
+    methods = [m for m in METHODS if m != 'seed (oracle)']
+    lines = ['| part | ' + ' | '.join(methods) + ' |',
+             '| --- |' + ' ---: |' * len(methods)]
+    real = [r for r in rows if r['case']['source'] == 'real']
+    for part, name in enumerate(part_names):
+        cells = []
+        for method in methods:
+            chosen = [r for r in real if r['method'] == method]
+            wrong = sum(r['wrong_parts'][part] for r in chosen)
+            clear = sum(r['clear_parts'][part] for r in chosen)
+            cells.append(f'{100 * wrong / clear:.0f} %' if clear else '-')
+        lines.append(f'| {name} | ' + ' | '.join(cells) + ' |')
     return '\n'.join(lines)
 
 
@@ -262,10 +332,13 @@ def main(argv=None) -> int:
     parser.add_argument('--quick', action='store_true', help='one seed, 150 frames')
     parser.add_argument('--jobs', type=int, default=2, help='worker processes')
     parser.add_argument('--frames', type=int, default=0, help='frames per sequence')
+    parser.add_argument('--real-only', action='store_true',
+                        help='only the real motion capture clips')
     args = parser.parse_args(argv)
     frames = args.frames or (150 if args.quick else 300)
     OUTPUT.mkdir(parents=True, exist_ok=True)
-    tasks = [(case, sigma, frames) for sigma in SIGMAS for case in suite(args.quick)]
+    cases = real_suite(args.quick) + ([] if args.real_only else suite(args.quick))
+    tasks = [(case, sigma, frames) for sigma in SIGMAS for case in cases]
     started = time.perf_counter()
     if args.jobs > 1:
         with ProcessPoolExecutor(args.jobs) as pool:
@@ -273,11 +346,18 @@ def main(argv=None) -> int:
     else:
         results = [run_case(task) for task in tasks]
     rows = [row for result in results for row in result]
+    real = [r for r in rows if r['case']['source'] == 'real']
+    generated = [r for r in rows if r['case']['source'] != 'real']
     text = ['# Accuracy benchmark', '',
-            f'{len(tasks) // len(SIGMAS)} sequences of {frames} frames ({frames / FPS:g} s) '
-            f'per noise level, h36m17 humans at 3-6 m; means over the suite. '
-            f'Ran in {time.perf_counter() - started:.0f} s.', '', table(rows), '',
+            f'{len(tasks) // len(SIGMAS)} sequences of up to {frames} frames '
+            f'({frames / FPS:g} s) per noise level, h36m17 humans at 3-6 m; means over the '
+            f'sequences. Ran in {time.perf_counter() - started:.0f} s.', '',
+            '## Real motion capture (CMU, benchmark split: subjects never trained on)', '',
+            table(real), '', '## Generators', '', table(generated), '',
             '## robust by motion source', '', per_source_table(rows), '',
+            '## Real motion, per clip', '', per_clip_table(rows), '',
+            '## Real motion, wrong side per part', '',
+            per_part_table(rows, load_skeleton('h36m17').part_names), '',
             '![length error over time](length_error_over_time.png)', '',
             '![error vs sigma](error_vs_sigma.png)', '']
     (OUTPUT / 'accuracy.md').write_text('\n'.join(text))

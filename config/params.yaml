@@ -89,5 +89,7 @@ jointed_motion_node:
       max_gap: 0.5
       # Share of frames assumed to be gross detector errors in the length likelihood.
       outlier_rate: 0.02
+      # Use the learned human pose prior (motion capture) to choose reflections; human models.
+      pose_prior: true
       # Smoothing lag (frames): 0 = causal, solved on arrival (the only lag implemented).
       lag: 0

@@ -250,6 +250,10 @@ PARAMETERS: list = [
         'Share of frames assumed to be gross detector errors in the length likelihood.',
         range=(0.0, 0.5), read_only=True, solver_option=True, for_method='robust'),
     ParameterSpec(
+        'robust.pose_prior', True, bool,
+        'Use the learned human pose prior (motion capture) to choose reflections; human models.',
+        read_only=True, solver_option=True, for_method='robust'),
+    ParameterSpec(
         'robust.lag', 0, int,
         'Smoothing lag (frames): 0 = causal, solved on arrival (the only lag implemented).',
         range=(0, 0), read_only=True, solver_option=True, for_method='robust'),

@@ -28,6 +28,7 @@ from jointed_motion_ros.camera import CameraInfoData, CameraModel
 from jointed_motion_ros.depth_source import DepthImage, map_pixels
 from jointed_motion_ros.errors import CameraError, FrameError, JointedMotionError
 from jointed_motion_ros.errors import StateFileError
+from jointed_motion_ros.offline import noise_of, SequenceRecorder
 from jointed_motion_ros.pairing import Pair, StampPairer
 from jointed_motion_ros.reference_depth import DepthContext, k_of, ReferenceDepth
 from jointed_motion_ros.skeleton import load_skeleton, Skeleton
@@ -166,6 +167,7 @@ class Pipeline:
         self._jump_ns = int(round(config.time_jump_threshold * 1e9))
         self._future_ns = int(round(config.max_future_stamp * 1e9))
         self._held: Optional[Tuple[str, int, Callable[[], List[FrameResult]]]] = None
+        self._recorder: Optional[SequenceRecorder] = None
         self.state_path: Optional[Path] = Path(config.state_file) if config.state_file else None
         self._state_error = ''
         self._good_state: Optional[dict] = None
@@ -284,10 +286,38 @@ class Pipeline:
 
     # ----------------------------------------------------------------------------- control
 
+    @property
+    def whole_sequence(self) -> bool:
+        """Tell whether this pipeline records its frames for ``sequence_results``."""
+        return self._recorder is not None
+
+    def record_sequence(self) -> bool:
+        """
+        Record every solved frame for ``sequence_results`` (the replay's whole-bag mode).
+
+        Returns False (and records nothing) for ``method: seed``, which stays as published.
+        """
+        if self.config.method != 'robust':
+            return False
+        options = self.config.solver_options
+        self._recorder = SequenceRecorder(self.skeleton,
+                                          bool(options.get('pose_prior', True)),
+                                          float(options.get('motion_accel', 10.0)))
+        return True
+
+    def sequence_results(self) -> List[FrameResult]:
+        """Return every recorded frame re-solved with all frames known (see ``offline``)."""
+        if self._recorder is None:
+            return []
+        return self._recorder.results(self.solver.lengths, noise_of(self.solver),
+                                      self._orientations)
+
     def reset(self) -> None:
         """Forget all learned lengths and bounds (the ~/reset service) and save that."""
         self.solver.reset()
         self._last_joints = None
+        if self._recorder is not None:
+            self._recorder.cut()
         self._log('info', 'reset: all part lengths and lower bounds forgotten')
         self.save_state()
 
@@ -298,6 +328,8 @@ class Pipeline:
                           'learned lengths kept')
         self._pairer.reset()
         self.solver.reset_tracking()
+        if self._recorder is not None:
+            self._recorder.cut()
         self._newest_ns = {'keypoints': None, 'depth': None}
         self._last_solved_ns = None
         self._last_joints = None
@@ -497,9 +529,12 @@ class Pipeline:
         joints = solution.joints
         self._last_joints = joints.copy()
         self._counters['frames_solved'] += 1
-        return FrameResult(stamp_ns, keypoints.frame_id, joints,
-                           self._orientations(joints), solution.lengths,
-                           solution.lower_bounds, solution.uncertainty, solution.placed, depth)
+        result = FrameResult(stamp_ns, keypoints.frame_id, joints,
+                             self._orientations(joints), solution.lengths,
+                             solution.lower_bounds, solution.uncertainty, solution.placed, depth)
+        if self._recorder is not None:
+            self._recorder.add(observation, result)
+        return result
 
     def _drop_reference_missing(self) -> None:
         self._drop('reference_missing',

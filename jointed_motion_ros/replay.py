@@ -447,9 +447,14 @@ def _warning_printer(stream: Optional[TextIO], verbose: bool) -> Callable[[str, 
 def replay(input_bag: str, output_bag: str, values: Dict[str, Any],
            topics: Optional[Topics] = None, output_storage: Optional[str] = None,
            progress: Optional[TextIO] = None, warnings: Optional[TextIO] = None,
-           verbose: bool = False, ignored: Sequence[str] = ()) -> ReplaySummary:
+           verbose: bool = False, ignored: Sequence[str] = (),
+           causal: bool = False) -> ReplaySummary:
     """
     Replay ``input_bag`` through the Pipeline into a new ``output_bag``.
+
+    By default (``causal`` False) ``method: robust`` uses the whole bag: every frame is
+    solved again at the end with the final lengths and sides smoothed over time
+    (``offline.py``); ``causal`` writes exactly what the live node publishes.
 
     ``values`` are parameter values (as from :func:`parameter_values`), validated by
     ``parameters.config_from_values``. Progress lines go to ``progress``, pipeline warnings to
@@ -483,6 +488,8 @@ def replay(input_bag: str, output_bag: str, values: Dict[str, Any],
         storage = output_storage or input_storage(source)
         typestore = get_typestore(Stores.ROS2_JAZZY)
         pipeline = Pipeline(config, log=_warning_printer(warnings, verbose))
+        if not causal:
+            pipeline.record_sequence()
         summary = ReplaySummary(
             input_bag=str(source), output_bag=str(target), output_storage=storage,
             method=config.method, part_names=tuple(pipeline.skeleton.part_names),
@@ -577,6 +584,7 @@ def _run(reader: Any, roles: Dict[int, str], typestore: Any, pipeline: Any,
     lookup = {cid: (roles[conn.id], conn) for cid, conn in conn_by_id.items()}
     on_keypoints, on_depth = pipeline.on_keypoints, pipeline.on_depth
     write = writer.add
+    whole = pipeline.whole_sequence
     tick = progress.tick
     # the last camera_info read per role, as (its bytes but the stamp, its CameraInfoData): a
     # camera_info equal to the previous one but for the stamp reads as the same data
@@ -621,24 +629,36 @@ def _run(reader: Any, roles: Dict[int, str], typestore: Any, pipeline: Any,
         else:
             pipeline.on_depth_camera_info(info)
             continue
-        for result in results:
-            # CDR bytes straight from numpy: the bytes serialize_cdr makes of the conversions
-            # builders' messages (test_conversions checks it)
-            joints = joints_to_pose_array_cdr(result.stamp_ns, result.frame_id,
-                                              result.joints, result.orientations)
-            part_lengths = lengths_to_multiarray_cdr(result.lengths)
-            try:
-                write(out_joints, result.stamp_ns, joints)
-                write(out_lengths, result.stamp_ns, part_lengths)
-            except Exception as error:  # noqa: B902 (rosbags/sqlite3/OS errors)
-                raise ReplayError(EXIT_OUTPUT, f'cannot write output bag {writer.output}: '
-                                               f'{_first_line(error)}') from None
-            summary.frames_written += 1
-            lengths = result.lengths
+        if results and not whole:
+            lengths = _write_results(results, write, out_joints, out_lengths, writer, summary)
         if role == 'keypoints':
             tick(done, read['keypoints'], summary.frames_written)
+    if whole:
+        lengths = _write_results(pipeline.sequence_results(), write, out_joints, out_lengths,
+                                 writer, summary)
     summary.lengths = np.array(lengths if lengths is not None else pipeline.solver.lengths,
                                dtype=float)
+
+
+def _write_results(results: list, write: Callable, out_joints: Any, out_lengths: Any,
+                   writer: _AtomicBagWriter, summary: ReplaySummary) -> Any:
+    """Write solved frames as CDR; return the last frame's lengths (None if none)."""
+    lengths = None
+    for result in results:
+        # CDR bytes straight from numpy: the bytes serialize_cdr makes of the conversions
+        # builders' messages (test_conversions checks it)
+        joints = joints_to_pose_array_cdr(result.stamp_ns, result.frame_id,
+                                          result.joints, result.orientations)
+        part_lengths = lengths_to_multiarray_cdr(result.lengths)
+        try:
+            write(out_joints, result.stamp_ns, joints)
+            write(out_lengths, result.stamp_ns, part_lengths)
+        except Exception as error:  # noqa: B902 (rosbags/sqlite3/OS errors)
+            raise ReplayError(EXIT_OUTPUT, f'cannot write output bag {writer.output}: '
+                                           f'{_first_line(error)}') from None
+        summary.frames_written += 1
+        lengths = result.lengths
+    return lengths
 
 
 def _camera_info(raw: bytes, role: str, last: Dict[str, tuple],
@@ -727,6 +747,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--node-name', default=NODE_NAME,
                         help='node name whose params file section applies (default: '
                              '%(default)s)')
+    parser.add_argument('--causal', action='store_true',
+                        help='write exactly what the live node publishes, frame by frame '
+                             '(default for method robust: use the whole bag, lengths from '
+                             'every frame and reflections smoothed over time)')
     verbosity = parser.add_mutually_exclusive_group()
     verbosity.add_argument('-q', '--quiet', action='store_true',
                            help='no progress lines and no pipeline warnings')
@@ -757,7 +781,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                          output_storage=args.output_storage,
                          progress=None if args.quiet else stderr,
                          warnings=None if args.quiet else stderr, verbose=args.verbose,
-                         ignored=ignored)
+                         ignored=ignored, causal=args.causal)
     except ReplayError as error:
         return _fail(error.exit_code, str(error))
     except ParameterError as error:

@@ -21,7 +21,7 @@ FPS = 30.0
 T0 = 1_000_000_000_000
 MS = 1_000_000
 FRAME_ID = 'camera_optical_frame'
-OFF = ['-p', "state_file:=''"]
+OFF = ['-p', "state_file:=''", '--causal']  # the node's frames exactly
 PROG = 'jointed_motion_replay'
 
 

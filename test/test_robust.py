@@ -246,7 +246,8 @@ def test_exit_test_lets_the_body_choose_the_continuation(human):
                                    seed=4)
     shares = []
     for window in (RobustSolver._pending_time, 0.0):
-        solver = RobustSolver(skeleton)
+        # the exit test alone: the pose prior would decide most of these frames itself
+        solver = RobustSolver(skeleton, pose_prior=False)
         solver._pending_time = window
         solved = np.array([solver.solve(obs).joints for obs in observations(camera, joints)])
         shares.append(_wrong_share(skeleton, joints, solved))

@@ -49,6 +49,7 @@ from typing import List, Optional
 from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.base import FrameObservation, FrameSolution
+from jointed_motion_ros.solvers.pose_prior import load_prior
 from jointed_motion_ros.solvers.robust_anatomy import HumanLimits, typical_lengths
 from jointed_motion_ros.solvers.robust_lengths import LengthEstimator
 import numpy as np
@@ -80,7 +81,8 @@ class RobustSolver:
                  branch_memory: float = 1.0, branch_threshold: float = 2.0,
                  joint_limits: bool = True, symmetry: bool = True, max_coast: int = 15,
                  max_gap: float = 0.5, outlier_rate: float = 0.02, smoothing: bool = True,
-                 lag: int = 0, length_prior: bool = True, offset_accel: float = 40.0) -> None:
+                 lag: int = 0, length_prior: bool = True, offset_accel: float = 40.0,
+                 pose_prior: bool = True) -> None:
         """
         Build the solver; every option has a default fit for people seen at a few metres.
 
@@ -100,6 +102,7 @@ class RobustSolver:
         lag: frames of smoothing delay; only 0 (causal) is implemented.
         length_prior: weak prior on human proportions (free overall scale), human models only.
         offset_accel: typical acceleration (m/s^2) of a part's depth offset (its filter).
+        pose_prior: weigh the hypotheses by the learned pose prior (human models only).
         """
         if lag != 0:
             raise ValueError('robust solver: only lag 0 (causal) is implemented')
@@ -134,6 +137,7 @@ class RobustSolver:
         self._limits = HumanLimits(tuple(skeleton.joint_names)) if joint_limits else None
         if self._limits is not None and not self._limits.enabled:
             self._limits = None
+        self._pose_prior = load_prior(skeleton) if pose_prior else None
         self._moves = self._build_moves()
         self._single_row = np.zeros(num_parts, dtype=np.intp)
         for index, move in enumerate(self._moves):
@@ -237,6 +241,11 @@ class RobustSolver:
     def uncertainty(self) -> np.ndarray:
         """Return the one-sigma length uncertainties (P,) in metres; NaN where none seen."""
         return self._uncertainty.copy()
+
+    @property
+    def ray_noise_estimate(self) -> float:
+        """Return the keypoint noise (radians: pixels / focal length) the solver uses now."""
+        return self._noise()
 
     # ----------------------------------------------------------------------------- moves
     def _build_moves(self) -> list[np.ndarray]:
@@ -924,6 +933,8 @@ class RobustSolver:
         body = child_cost  # (the caller's own array, not used after)
         if self._limits is not None:
             body = child_cost + self._limits.cost(hyp)
+        if self._pose_prior is not None:
+            body = body + self._pose_prior.cost(hyp)
         decay = math.exp(-dt / max(self.branch_memory, 1e-3))
         self._evidence *= decay
         if hints is not None and (hints != 0).all():

@@ -1,0 +1,1 @@
+"""Benchmarks of jointed_motion_ros: run each as ``python -m benchmarks.NAME``."""

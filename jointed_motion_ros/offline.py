@@ -1,0 +1,198 @@
+"""
+Whole-sequence mode (the replay's default): every recorded frame re-solved at the end.
+
+The live pipeline solves frame by frame. Offline the whole bag is known, so once it has been
+read the recorded frames are solved again with what only the end knows:
+
+* the lengths learned from every frame (the solver's final estimates) for every frame;
+* each joint's keypoint track smoothed forwards and backwards (a constant-velocity
+  Rauch-Tung-Striebel smoother at the measured noise level), a gap of a few frames bridged so
+  the parts below a briefly missing joint stay placed;
+* each part's side chosen over the whole stretch (``solvers.sides``: pose prior, misses and a
+  second-order motion cost in one Viterbi pass).
+
+Stretches are split where time jumps back or the solver was reset. Only ``method: robust``
+has this mode; the paper's method stays as published.
+"""
+
+from dataclasses import dataclass, replace
+import math
+from typing import Callable, List
+
+from jointed_motion_ros.skeleton import Skeleton
+from jointed_motion_ros.solvers.base import FrameObservation
+from jointed_motion_ros.solvers.pose_prior import load_prior
+from jointed_motion_ros.solvers.sides import Sequence3D, SideSmoother
+import numpy as np
+
+MAX_BRIDGE = 15
+"""Frames a missing joint's ray is interpolated across (the solver's max_coast default)."""
+
+
+@dataclass
+class _Frame:
+    origins: np.ndarray       # (J, 3)
+    directions: np.ndarray    # (J, 3)
+    reference_depth: float
+    stamp_ns: int
+    result: object            # the pipeline's FrameResult of the causal pass
+
+
+class SequenceRecorder:
+    """Keeps the frames of a run; ``results`` re-solves them as one sequence at the end."""
+
+    def __init__(self, skeleton: Skeleton, pose_prior: bool = True,
+                 motion_accel: float = 10.0) -> None:
+        """Record for ``skeleton``; ``pose_prior`` uses the learned prior (human models)."""
+        self.skeleton = skeleton
+        self.prior = load_prior(skeleton) if pose_prior else None
+        self.motion_accel = float(motion_accel)
+        self._stretches: List[List[_Frame]] = [[]]
+
+    def add(self, observation: FrameObservation, result: object) -> None:
+        """Record one solved frame: its rays (as the solver got them) and causal result."""
+        origins = np.array(observation.origins, dtype=float)
+        directions = np.array(observation.directions, dtype=float)
+        self._stretches[-1].append(_Frame(origins, directions,
+                                          float(observation.reference_depth),
+                                          int(observation.stamp_ns), result))
+
+    def cut(self) -> None:
+        """Start a new stretch (time jumped back, or the solver was reset)."""
+        if self._stretches[-1]:
+            self._stretches.append([])
+
+    @property
+    def frames(self) -> int:
+        """Return how many frames are recorded."""
+        return sum(len(stretch) for stretch in self._stretches)
+
+    def results(self, lengths: np.ndarray, noise: float,
+                orientations: Callable[[np.ndarray], np.ndarray]) -> list:
+        """
+        Return the recorded frames' results re-solved as sequences, in recorded order.
+
+        ``lengths`` (P,) are the final estimates, ``noise`` the keypoint noise (radians),
+        ``orientations`` the pipeline's joints -> quaternions. Lengths, lower bounds and
+        uncertainties of every result become the final ones.
+        """
+        smoother = SideSmoother(self.skeleton, self.prior)
+        out = []
+        last = None
+        for stretch in self._stretches:
+            if not stretch:
+                continue
+            joints = self._solve_stretch(smoother, stretch, lengths, noise)
+            for frame, placed in zip(stretch, joints):
+                last = frame.result
+                out.append(replace(frame.result, joints=placed,
+                                   orientations=orientations(placed), lengths=lengths.copy(),
+                                   placed=np.isfinite(placed[self.skeleton.part_end, 0])))
+        if last is not None:
+            for index, result in enumerate(out):
+                out[index] = replace(result, lower_bounds=last.lower_bounds,
+                                     uncertainty=last.uncertainty)
+        return out
+
+    def _solve_stretch(self, smoother: SideSmoother, stretch: List[_Frame],
+                       lengths: np.ndarray, noise: float) -> np.ndarray:
+        """Return (T, J, 3) joints of one stretch (NaN where a joint was not seen)."""
+        stamps = np.array([frame.stamp_ns for frame in stretch], dtype=float) * 1e-9
+        origins = np.stack([frame.origins for frame in stretch])
+        directions = np.stack([frame.directions for frame in stretch])
+        seen = np.isfinite(directions).all(axis=2) & np.isfinite(origins).all(axis=2)
+        depth = np.array([frame.reference_depth for frame in stretch])
+        directions = smooth_directions(directions, seen, stamps, noise,
+                                       self.motion_accel / max(float(np.median(depth)), 0.1))
+        ref = self.skeleton.reference
+        o, d = origins[:, ref], directions[:, ref]
+        reference = o + ((depth - o[:, 2]) / d[:, 2])[:, None] * d
+        origins = np.where(np.isfinite(directions), np.nan_to_num(origins), np.nan)
+        joints = smoother.solve(Sequence3D(origins, directions, reference, stamps),
+                                np.asarray(lengths, dtype=float), noise)
+        joints[~seen] = np.nan
+        joints[:, ref] = reference
+        return joints
+
+
+def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarray,
+                      noise: float, accel: float) -> np.ndarray:
+    """
+    Return (T, J, 3) ray directions (z = 1) smoothed forwards and backwards per joint.
+
+    A constant-velocity Kalman filter and its Rauch-Tung-Striebel pass over each joint's
+    (x, y) with measurement noise ``noise`` and acceleration ``accel`` (both angular); a
+    joint missing for at most MAX_BRIDGE frames is predicted across (its parts stay placed),
+    longer gaps stay NaN. ``noise`` 0 returns the directions as they are (exact keypoints).
+    """
+    if noise <= 0.0:
+        return directions.copy()
+    num_frames, num_joints = seen.shape
+    xy = np.where(seen[..., None], directions[..., :2], 0.0).reshape(num_frames, -1)
+    mask = np.repeat(seen, 2, axis=1)
+    dims = xy.shape[1]
+    mean = np.zeros((num_frames, dims, 2))
+    cov = np.zeros((num_frames, dims, 2, 2))
+    pred_mean = np.zeros_like(mean)
+    pred_cov = np.zeros_like(cov)
+    m = np.stack([xy[0], np.zeros(dims)], axis=1)
+    c = np.zeros((dims, 2, 2))
+    c[:, 0, 0] = noise * noise
+    c[:, 1, 1] = 1.0
+    r = noise * noise
+    for t in range(num_frames):
+        dt = stamps[t] - stamps[t - 1] if t else 0.0
+        dt = dt if 0.0 < dt < 1.0 else 1.0 / 30.0
+        f = np.array([[1.0, dt], [0.0, 1.0]])
+        q = accel * accel * np.array([[dt ** 4 / 4, dt ** 3 / 2], [dt ** 3 / 2, dt * dt]])
+        if t:
+            m = m @ f.T
+            c = f @ c @ f.T + q
+        pred_mean[t], pred_cov[t] = m, c
+        gain = c[:, :, 0] / (c[:, 0, 0] + r)[:, None]
+        innovation = np.where(mask[t], xy[t] - m[:, 0], 0.0)
+        gain = np.where(mask[t][:, None], gain, 0.0)
+        m = m + gain * innovation[:, None]
+        c = c - gain[:, :, None] * c[:, None, 0, :]
+        mean[t], cov[t] = m, c
+    smoothed = _rts(mean, cov, pred_mean, pred_cov, stamps)
+    out = directions.copy()
+    out[..., :2] = smoothed[..., 0].reshape(num_frames, num_joints, 2)
+    out[..., 2] = 1.0
+    out[~_bridged(seen, MAX_BRIDGE)] = np.nan
+    return out
+
+
+def _rts(mean: np.ndarray, cov: np.ndarray, pred_mean: np.ndarray, pred_cov: np.ndarray,
+         stamps: np.ndarray) -> np.ndarray:
+    """Return the Rauch-Tung-Striebel smoothed means (T, D, 2) of a filtered sequence."""
+    out = mean.copy()
+    smooth_m, smooth_c = mean[-1], cov[-1]
+    for t in range(len(mean) - 2, -1, -1):
+        dt = stamps[t + 1] - stamps[t]
+        dt = dt if 0.0 < dt < 1.0 else 1.0 / 30.0
+        f = np.array([[1.0, dt], [0.0, 1.0]])
+        gain = cov[t] @ f.T @ np.linalg.inv(pred_cov[t + 1])
+        smooth_m = mean[t] + np.einsum('dij,dj->di', gain, smooth_m - pred_mean[t + 1])
+        smooth_c = cov[t] + gain @ (smooth_c - pred_cov[t + 1]) @ gain.transpose(0, 2, 1)
+        out[t] = smooth_m
+    return out
+
+
+def _bridged(seen: np.ndarray, limit: int) -> np.ndarray:
+    """Return (T, J): seen, or inside a gap of at most ``limit`` frames between sightings."""
+    out = seen.copy()
+    for joint in range(seen.shape[1]):
+        frames = np.nonzero(seen[:, joint])[0]
+        if frames.size == 0:
+            continue
+        for first, second in zip(frames[:-1], frames[1:]):
+            if 1 < second - first <= limit + 1:
+                out[first:second, joint] = True
+    return out
+
+
+def noise_of(solver: object) -> float:
+    """Return a solver's keypoint noise estimate (radians), or 0 if it keeps none."""
+    value = getattr(solver, 'ray_noise_estimate', None)
+    return float(value) if value is not None and math.isfinite(value) else 0.0

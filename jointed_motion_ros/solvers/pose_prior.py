@@ -1,0 +1,263 @@
+"""
+A learned human pose prior: each part's direction in the body frame, given its parent's.
+
+The depth mirror of a part is invisible in one image; what tells the two apart is how people
+hold themselves. The prior is learned from motion capture (``tools/train_pose_prior.py``):
+for each part of a human skeleton, a Gaussian mixture over the 6-vector of its parent part's
+unit direction and its own, both in the body frame (left, forward, up from the hips and the
+shoulders), so ``log p(u_k | u_parent) = log p(u_parent, u_k) - log p(u_parent)``. Parts whose
+parent is unknown to the prior get the 3-vector mixture of their own direction. Left and right
+are learned together (a mirror in the body frame), which doubles the data and keeps the two
+sides one model.
+
+Parts and parents are keyed by their joints' canonical names (``robust_anatomy.canonical``), so
+any skeleton naming its joints like the built-in presets gets the prior of the parts it shares
+with them. The data file is plain numpy (``config/pose_prior.npz``); nothing but numpy reads it.
+"""
+
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence, Tuple
+
+from jointed_motion_ros.skeleton import Skeleton
+from jointed_motion_ros.solvers.robust_anatomy import canonical
+import numpy as np
+
+BODY_JOINTS = ('lhip', 'rhip', 'lshoulder', 'rshoulder')
+"""Canonical names of the four joints that span the body frame."""
+FLOOR = -6.0
+"""Log density (per part) below which a direction counts as merely unusual, not impossible."""
+Key = Tuple[str, str, str, str]  # parent start, parent end, start, end ('' = no parent)
+
+
+def default_prior_path() -> Path:
+    """Return the shipped prior: the package's share dir when installed, else the source tree."""
+    here = Path(__file__).resolve()
+    candidates = [here.parents[2] / 'config' / 'pose_prior.npz']
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        share = Path(get_package_share_directory('jointed_motion_ros'))
+        candidates.insert(0, share / 'config' / 'pose_prior.npz')
+    except Exception:  # noqa: BLE001 - no ament index (plain checkout, tests): the source tree
+        pass
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    return candidates[-1]
+
+
+def mirror_name(name: str) -> str:
+    """Return the canonical name of the other side's joint ('lknee' <-> 'rknee')."""
+    if name[:1] == 'l' and name not in ('lower',):
+        return 'r' + name[1:]
+    if name[:1] == 'r':
+        return 'l' + name[1:]
+    return name
+
+
+def part_key(names: Sequence[str], parent: Optional[Tuple[int, int]],
+             part: Tuple[int, int]) -> Key:
+    """Return the prior's key of a part (start, end joint indices) below its parent part."""
+    parent_names = ('', '') if parent is None else (canonical(names[parent[0]]),
+                                                    canonical(names[parent[1]]))
+    return parent_names + (canonical(names[part[0]]), canonical(names[part[1]]))
+
+
+def body_frames(joints: np.ndarray, body: Sequence[int]) -> np.ndarray:
+    """
+    Return (..., 3, 3) body frames, rows left, forward, up, of (..., J, 3) joints.
+
+    ``body`` holds the indices of the left hip, right hip, left shoulder and right shoulder.
+    Left is the mean of the hip and shoulder lines, up the hips' midpoint to the shoulders'
+    made perpendicular to it, forward = left x up (right-handed). NaN where a joint is NaN.
+    """
+    l_hip, r_hip, l_sh, r_sh = (joints[..., index, :] for index in body)
+    left = (l_hip - r_hip) + (l_sh - r_sh)
+    left = left / np.linalg.norm(left, axis=-1, keepdims=True)
+    up = 0.5 * (l_sh + r_sh) - 0.5 * (l_hip + r_hip)
+    up = up - np.sum(up * left, axis=-1, keepdims=True) * left
+    up = up / np.linalg.norm(up, axis=-1, keepdims=True)
+    forward = np.cross(left, up)
+    return np.stack([left, forward, up], axis=-2)
+
+
+class _Mixture:
+    """
+    One Gaussian mixture, evaluated as a matrix product of quadratic features.
+
+    ``log(w_k N(x; m_k, C_k)) = phi(x) @ table[:, k]`` with ``phi(x)`` = the products
+    ``x_i x_j`` (i <= j), then ``x_i``, then 1: one BLAS product for many inputs at once.
+    """
+
+    def __init__(self, weights: np.ndarray, means: np.ndarray, covs: np.ndarray) -> None:
+        """Precompute the feature table of (K,) weights, (K, D) means, (K, D, D) covs."""
+        dim = means.shape[-1]
+        precision = np.linalg.inv(covs)
+        _, logdet = np.linalg.slogdet(covs)
+        with np.errstate(divide='ignore'):
+            log_norm = np.log(weights) - 0.5 * (logdet + dim * np.log(2.0 * np.pi))
+        self.rows, self.cols = np.triu_indices(dim)
+        quadratic = precision[:, self.rows, self.cols] * np.where(self.rows == self.cols,
+                                                                  1.0, 2.0)
+        linear = np.einsum('kij,kj->ki', precision, means)
+        constant = np.einsum('ki,ki->k', linear, means)
+        self.table = np.concatenate([-0.5 * quadratic, linear,
+                                     (log_norm - 0.5 * constant)[:, None]], axis=1).T
+
+
+class PosePrior:
+    """The learned prior, bound to one skeleton: ``cost`` of many pose hypotheses at once."""
+
+    def __init__(self, skeleton: Skeleton, models: Dict[Key, dict], weight: float = 1.0) -> None:
+        """Bind the mixtures ``models`` (by key) to the parts of ``skeleton`` that have one."""
+        names = skeleton.joint_names
+        index = {canonical(name): i for i, name in enumerate(names)}
+        self.weight = float(weight)
+        self.body = [index.get(name) for name in BODY_JOINTS]
+        self.enabled = all(joint is not None for joint in self.body)
+        self.parts: List[int] = []
+        self.parents: List[int] = []
+        self.conditional: List[bool] = []
+        chosen = []
+        for part in range(skeleton.num_parts):
+            start, end = int(skeleton.part_start[part]), int(skeleton.part_end[part])
+            parent = int(skeleton.parent_part[part])
+            joints = None if parent < 0 else (int(skeleton.part_start[parent]),
+                                              int(skeleton.part_end[parent]))
+            key = part_key(names, joints, (start, end))
+            model = models.get(key)
+            if model is None:
+                key = part_key(names, None, (start, end))
+                model = models.get(key)
+                parent = -1
+            if model is not None:
+                self.parts.append(part)
+                self.parents.append(parent)
+                self.conditional.append(parent >= 0)
+                chosen.append(model)
+        self.enabled = self.enabled and bool(self.parts)
+        self._start = np.asarray(skeleton.part_start, dtype=np.intp)
+        self._end = np.asarray(skeleton.part_end, dtype=np.intp)
+        self._build(chosen)
+
+    def _build(self, chosen: List[dict]) -> None:
+        """Stack every part's feature tables: 6-vector joint and 3-vector marginal or own."""
+        components = max(len(model['weights']) for model in chosen) if chosen else 1
+        self._row = {part: row for row, part in enumerate(self.parts)}
+        six, three = [], []
+        for parent, model in zip(self.parents, chosen):
+            w, m, c = (model[name] for name in ('weights', 'means', 'covs'))
+            if parent >= 0:
+                six.append(_padded(_Mixture(w, m, c).table, components))
+                three.append(_padded(_Mixture(w, m[:, :3], c[:, :3, :3]).table, components))
+            else:
+                six.append(_padded(np.zeros((28, 0)), components))
+                three.append(_padded(_Mixture(w, m, c).table, components))
+        self._six = np.stack(six) if six else np.zeros((0, 28, components))
+        self._three = np.stack(three) if three else np.zeros((0, 10, components))
+        self._parent_of = np.array(self.parents, dtype=np.intp)
+        self._with_parent = np.array(self.conditional, dtype=bool)
+
+    def directions(self, joints: np.ndarray, parts: Sequence[int]) -> np.ndarray:
+        """Return (..., len(parts), 3) unit directions in the body frame of (..., J, 3)."""
+        frames = body_frames(joints, self.body)
+        index = np.asarray(parts, dtype=np.intp)
+        vectors = joints[..., self._end[index], :] - joints[..., self._start[index], :]
+        vectors = vectors / np.linalg.norm(vectors, axis=-1, keepdims=True)
+        return np.einsum('...ij,...pj->...pi', frames, vectors)
+
+    def part_log_density(self, joints: np.ndarray,
+                         parts: Optional[Sequence[int]] = None) -> np.ndarray:
+        """
+        Return (..., len(parts)) log p(part direction | parent's) of (..., J, 3) joints.
+
+        ``parts`` default to all the skeleton's; a part without a model gives 0, and a value
+        below FLOOR (an unusual pose, or NaN joints) gives FLOOR or 0.
+        """
+        wanted = list(range(len(self._start))) if parts is None else [int(p) for p in parts]
+        out = np.zeros(joints.shape[:-2] + (len(wanted),))
+        columns = [c for c, part in enumerate(wanted) if part in self._row]
+        if not self.enabled or not columns:
+            return out
+        rows = np.array([self._row[wanted[c]] for c in columns], dtype=np.intp)
+        own_parts = np.array([wanted[c] for c in columns], dtype=np.intp)
+        parent_parts = np.where(self._with_parent[rows], self._parent_of[rows], own_parts)
+        with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
+            u = self.directions(joints, np.concatenate([own_parts, parent_parts]))
+            own, above = u[..., :len(rows), :], u[..., len(rows):, :]
+            x = np.concatenate([above, own], axis=-1)
+            joint = _log_sum(_features(x), self._six[rows])
+            marginal = _log_sum(_features(above), self._three[rows])
+            alone = _log_sum(_features(own), self._three[rows])
+            value = np.where(self._with_parent[rows], joint - marginal, alone)
+        value = np.where(np.isfinite(value), value, 0.0)
+        out[..., columns] = np.maximum(value, FLOOR)
+        return out
+
+    def cost(self, joints: np.ndarray) -> np.ndarray:
+        """Return the (...,) negative log prior of (..., J, 3) joint hypotheses, weighted."""
+        if not self.enabled or self.weight <= 0.0:
+            return np.zeros(joints.shape[:-2])
+        return -self.weight * np.sum(self.part_log_density(joints), axis=-1)
+
+
+def _features(x: np.ndarray) -> np.ndarray:
+    """Return the quadratic features (x_i x_j for i <= j, x_i, 1) of (..., D) inputs."""
+    rows, cols = np.triu_indices(x.shape[-1])
+    return np.concatenate([x[..., rows] * x[..., cols], x, np.ones(x.shape[:-1] + (1,))],
+                          axis=-1)
+
+
+def _log_sum(features: np.ndarray, tables: np.ndarray) -> np.ndarray:
+    """Return (..., M) log-sum-exp over components of (..., M, F) features x (M, F, K)."""
+    lead = features.shape[:-2]
+    num_models, num_features = features.shape[-2:]
+    flat = features.reshape(-1, num_models, num_features).transpose(1, 0, 2)
+    terms = np.matmul(flat, tables).transpose(1, 0, 2).reshape(lead + (num_models, -1))
+    top = np.max(terms, axis=-1, keepdims=True)
+    top = np.where(np.isfinite(top), top, 0.0)
+    return np.log(np.sum(np.exp(terms - top), axis=-1)) + top[..., 0]
+
+
+def _padded(table: np.ndarray, components: int) -> np.ndarray:
+    """Return a (F, K) feature table padded with impossible components to ``components``."""
+    extra = components - table.shape[1]
+    if extra <= 0:
+        return table
+    pad = np.zeros((table.shape[0], extra))
+    pad[-1] = -1e30  # the constant feature: a component of (almost) no weight
+    return np.concatenate([table, pad], axis=1)
+
+
+def save_models(path: Path, models: Dict[Key, dict], meta: Dict[str, str]) -> None:
+    """Write mixtures (by key) to one compressed npz that ``load_models`` reads."""
+    arrays: Dict[str, np.ndarray] = {}
+    keys = sorted(models)
+    arrays['keys'] = np.array(['|'.join(key) for key in keys])
+    for i, key in enumerate(keys):
+        for field in ('weights', 'means', 'covs'):
+            arrays[f'{i}_{field}'] = np.asarray(models[key][field], dtype=np.float32)
+    for name, value in meta.items():
+        arrays[f'meta_{name}'] = np.array(value)
+    np.savez_compressed(path, **arrays)
+
+
+def load_models(path: Optional[Path] = None) -> Dict[Key, dict]:
+    """Read the mixtures of a prior file (default: the shipped one) as float64 arrays."""
+    with np.load(path or default_prior_path()) as data:
+        keys = [tuple(str(text).split('|')) for text in data['keys']]
+        return {key: {field: data[f'{i}_{field}'].astype(float)
+                      for field in ('weights', 'means', 'covs')}
+                for i, key in enumerate(keys)}
+
+
+_CACHE: Dict[str, Dict[Key, dict]] = {}
+
+
+def load_prior(skeleton: Skeleton, weight: float = 1.0,
+               path: Optional[Path] = None) -> Optional[PosePrior]:
+    """Return the prior bound to ``skeleton``, or None if it has no human body frame."""
+    source = str(path or default_prior_path())
+    if source not in _CACHE:
+        _CACHE[source] = load_models(Path(source))
+    prior = PosePrior(skeleton, _CACHE[source], weight)
+    return prior if prior.enabled else None
