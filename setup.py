@@ -13,7 +13,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml', 'README.md']),
-        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/config', glob('config/*.yaml') + ['config/pose_prior.npz']),
         ('share/' + package_name + '/config/skeletons', glob('config/skeletons/*.yaml')),
     ],
     # rclpy and the ROS message packages come from the ROS distribution (or the

@@ -673,3 +673,38 @@ def test_constant_and_ground_sources_read_no_depth_topic(scene, tmp_path, capsys
     _, joints, _ = read_output_bag(floor)
     error = joints[:, scene['skeleton'].reference, 2] - scene['depths']
     assert len(error) == FRAMES and np.sqrt(np.mean(error ** 2)) < 0.3
+
+
+def test_whole_bag_default_uses_every_frame(tmp_path, capsys):
+    """
+    Without --causal, robust re-solves the bag as one sequence (real motion capture, 3 px).
+
+    Every frame carries the final lengths, and the 3D beats what the node published live.
+    """
+    from jointed_motion_ros.synthetic import default_camera
+    from jointed_motion_ros.tools import mocap
+    skeleton = load_skeleton('h36m17')
+    clip = mocap.load_clips(split='benchmark')[2]
+    joints = mocap.to_optical(clip.positions[:120], 2.4, distance=4.5)
+    joints = joints[:, mocap.preset_indices(skeleton)]
+    info, camera = default_camera(f=1145.0)
+    pixels = camera.project(joints.reshape(-1, 3)).reshape(len(joints), -1, 2)
+    pixels += np.random.default_rng(5).normal(0.0, 3.0, pixels.shape)
+    stamps = [T0 + int(round(t * 1e9 / FPS)) for t in range(len(joints))]
+    bag = tmp_path / 'in'
+    write_input_bag(bag, camera_info=info, stamps_ns=stamps,
+                    pixels=pixels, confidences=np.ones(pixels.shape[:2]),
+                    depths=joints[:, skeleton.reference, 2], frame_id=FRAME_ID)
+    outputs = {}
+    for mode, extra in (('causal', ['--causal']), ('whole', [])):
+        out = tmp_path / mode
+        assert main([str(bag), str(out), '-q', '-p', "state_file:=''"] + extra) == 0
+        outputs[mode] = read_output_bag(out)
+    capsys.readouterr()
+    _, live, live_lengths = outputs['causal']
+    _, whole, whole_lengths = outputs['whole']
+    assert np.array_equal(whole_lengths, np.repeat(live_lengths[-1:], len(stamps), axis=0))
+    error = {mode: float(np.nanmean(np.linalg.norm(values[1] - joints, axis=2)[:, 1:]))
+             for mode, values in outputs.items()}
+    assert np.isfinite(whole[:, 1:]).all()
+    assert error['whole'] < 0.9 * error['causal']

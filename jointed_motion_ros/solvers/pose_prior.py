@@ -18,6 +18,7 @@ with them. The data file is plain numpy (``config/pose_prior.npz``); nothing but
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
+from jointed_motion_ros.errors import JointedMotionError
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.robust_anatomy import canonical
 import numpy as np
@@ -258,6 +259,11 @@ def load_prior(skeleton: Skeleton, weight: float = 1.0,
     """Return the prior bound to ``skeleton``, or None if it has no human body frame."""
     source = str(path or default_prior_path())
     if source not in _CACHE:
-        _CACHE[source] = load_models(Path(source))
+        try:
+            _CACHE[source] = load_models(Path(source))
+        except (OSError, KeyError, ValueError) as error:
+            raise JointedMotionError(
+                f'robust.pose_prior: cannot read the pose prior data file {source} ({error}); '
+                'reinstall the package, or set robust.pose_prior to false') from None
     prior = PosePrior(skeleton, _CACHE[source], weight)
     return prior if prior.enabled else None
