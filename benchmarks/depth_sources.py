@@ -35,7 +35,7 @@ from pathlib import Path
 import sys
 import time
 
-from jointed_motion_ros import synthetic, synthetic_depth
+from jointed_motion_ros.tools import synthetic, synthetic_depth
 from jointed_motion_ros.camera import CameraInfoData, CameraModel
 from jointed_motion_ros.depth_source import GroundPlane
 from jointed_motion_ros.pipeline import Pipeline, PipelineConfig

@@ -87,7 +87,7 @@ def fast_replay(input_bag: str, output_bag: str, method: str = 'seed') -> dict:
 
 def main() -> int:
     """Compare with jointed_motion_replay on a generated bag: same output, frames/s."""
-    from jointed_motion_ros.bagfile import read_output_bag
+    from jointed_motion_ros.tools.bagfile import read_output_bag
     from jointed_motion_ros.replay import replay
     from throughput import cached_bag
     count = int(sys.argv[1]) if len(sys.argv) > 1 else 10_000

@@ -5,7 +5,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 import sys
 
-from jointed_motion_ros import synthetic
+from jointed_motion_ros.tools import synthetic
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

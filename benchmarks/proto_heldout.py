@@ -11,7 +11,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 import sys
 
-from jointed_motion_ros import synthetic
+from jointed_motion_ros.tools import synthetic
 from jointed_motion_ros.skeleton import load_skeleton
 import numpy as np
 

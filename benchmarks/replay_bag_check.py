@@ -76,7 +76,7 @@ def main() -> None:
                       'metadata.yaml parsed': yaml.safe_load(texts[0]) == yaml.safe_load(
                           texts[1]),
                       'AnyReader messages': _read_back(outs['old']) == _read_back(outs['new'])}
-            from jointed_motion_ros.bagfile import read_joints_headers, read_output_bag
+            from jointed_motion_ros.tools.bagfile import read_joints_headers, read_output_bag
             import numpy as np
             old_read, new_read = (read_output_bag(outs[n]) for n in ('old', 'new'))
             checks['bagfile.read_output_bag'] = all(

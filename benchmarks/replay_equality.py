@@ -34,8 +34,8 @@ PERIOD = 33_333_333
 
 def _scene(frames: int, seed: int, distorted: bool = False, projection: str = 'perspective'):
     from jointed_motion_ros.skeleton import load_skeleton
-    from jointed_motion_ros.synthetic import default_camera, HUMAN_LENGTHS_H36M, make_motion
-    from jointed_motion_ros.synthetic import observe
+    from jointed_motion_ros.tools.synthetic import default_camera, HUMAN_LENGTHS_H36M, make_motion
+    from jointed_motion_ros.tools.synthetic import observe
     skeleton = load_skeleton('h36m17')
     joints = make_motion(skeleton, HUMAN_LENGTHS_H36M, frames, motion='mixed', seed=seed)
     info, camera = default_camera(WIDTH, HEIGHT, F, distorted=distorted, projection=projection)
@@ -83,7 +83,7 @@ def _plain(frames: int, seed: int, distorted: bool = False, hostile: bool = Fals
            jitter: bool = False, projection: str = 'perspective', camera: bool = True,
            **options):
     def make(path: Path) -> None:
-        from jointed_motion_ros.bagfile import write_input_bag
+        from jointed_motion_ros.tools.bagfile import write_input_bag
         _, info, _, pixels, confidences, depths = _scene(frames, seed, distorted, projection)
         rng = np.random.default_rng(seed)
         stamps = [START + t * PERIOD for t in range(frames)]
@@ -110,7 +110,7 @@ def _plain(frames: int, seed: int, distorted: bool = False, hostile: bool = Fals
 
 def _rectified(frames: int, seed: int):
     def make(path: Path) -> None:
-        from jointed_motion_ros.bagfile import write_input_bag
+        from jointed_motion_ros.tools.bagfile import write_input_bag
         from jointed_motion_ros.camera import CameraInfoData, CameraModel
         skeleton, _, joints, _, _, _ = _scene(frames, seed)
         a = 0.05
@@ -132,8 +132,8 @@ def _rectified(frames: int, seed: int):
 
 def _depth_images(frames: int, seed: int):
     def make(path: Path) -> None:
-        from jointed_motion_ros import synthetic_depth
-        from jointed_motion_ros.bagfile import write_input_bag
+        from jointed_motion_ros.tools import synthetic_depth
+        from jointed_motion_ros.tools.bagfile import write_input_bag
         from jointed_motion_ros.camera import CameraInfoData, CameraModel
         _, info, joints, pixels, confidences, _ = _scene(frames, seed)
         scale = 0.5

@@ -22,8 +22,8 @@ def main() -> int:
     from jointed_motion_ros.parameters import config_from_values
     from jointed_motion_ros.pipeline import Pipeline
     from jointed_motion_ros.skeleton import load_skeleton
-    from jointed_motion_ros.synthetic import default_camera, HUMAN_LENGTHS_H36M, make_motion
-    from jointed_motion_ros.synthetic import observe
+    from jointed_motion_ros.tools.synthetic import default_camera, HUMAN_LENGTHS_H36M, make_motion
+    from jointed_motion_ros.tools.synthetic import observe
     parser = argparse.ArgumentParser()
     parser.add_argument('frames', nargs='?', type=int, default=20000)
     parser.add_argument('--method', default='seed')

@@ -60,7 +60,7 @@ from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import ray_sphere
 from jointed_motion_ros.solvers.robust_lengths import _I0E_LARGE, _Rows, ISOTROPIC_CV
 from jointed_motion_ros.solvers.robust_lengths import LengthEstimator, MIN_SPREAD
-from jointed_motion_ros.synthetic import HUMAN_LENGTHS_H36M
+from jointed_motion_ros.tools.synthetic import HUMAN_LENGTHS_H36M
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

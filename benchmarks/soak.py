@@ -31,8 +31,8 @@ from typing import Callable, Dict, List
 
 from jointed_motion_ros.pipeline import Pipeline, PipelineConfig
 from jointed_motion_ros.skeleton import load_skeleton
-from jointed_motion_ros.synthetic import default_camera, HUMAN_LENGTHS_H36M, make_motion
-from jointed_motion_ros.synthetic import observe
+from jointed_motion_ros.tools.synthetic import default_camera, HUMAN_LENGTHS_H36M, make_motion
+from jointed_motion_ros.tools.synthetic import observe
 import numpy as np
 from report import write_between_markers
 

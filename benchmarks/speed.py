@@ -10,7 +10,7 @@ import argparse
 import sys
 import time
 
-from jointed_motion_ros import synthetic
+from jointed_motion_ros.tools import synthetic
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.robust import RobustSolver

@@ -47,8 +47,8 @@ from typing import Dict, List, Optional
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import FrameObservation
-from jointed_motion_ros.synthetic import default_camera, HUMAN_LENGTHS_H36M, make_motion
-from jointed_motion_ros.synthetic import observe
+from jointed_motion_ros.tools.synthetic import default_camera, HUMAN_LENGTHS_H36M, make_motion
+from jointed_motion_ros.tools.synthetic import observe
 import numpy as np
 from report import write_between_markers
 
@@ -131,7 +131,7 @@ def top(profiler: cProfile.Profile, count: int, key: str = 'tottime') -> str:
 
 def cached_bag(frames: int) -> Path:
     """Return an input bag of ``frames`` frames, generated once into the temp directory."""
-    from jointed_motion_ros.bagfile import write_input_bag
+    from jointed_motion_ros.tools.bagfile import write_input_bag
     path = Path(tempfile.gettempdir()) / f'jointed_motion_ros-bench-{frames}'
     if (path / 'metadata.yaml').exists():
         return path

@@ -33,8 +33,8 @@ Message order
     publishes them, so a node subscribed to the three topics in one process receives exactly this
     sequence. Header stamps are not used for ordering: the pipeline pairs keypoints and depths by
     header stamp itself (within ``sync_tolerance``), exactly as in the node. For bags whose
-    record time equals the header stamp (as :mod:`jointed_motion_ros.bagfile` writes them, with
-    camera_info, then depth, then keypoints at one instant) the two orders coincide.
+    record time equals the header stamp (as :mod:`jointed_motion_ros.tools.bagfile` writes them,
+    with camera_info, then depth, then keypoints at one instant) the two orders coincide.
 
 Output
     Each solved frame gives one ``/joints_3d`` (geometry_msgs/msg/PoseArray, the keypoints'

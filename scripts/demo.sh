@@ -7,4 +7,4 @@ mkdir -p "$repo/.colcon"
 # shellcheck source=bootstrap.sh
 source "$repo/scripts/bootstrap.sh"
 cd "$repo"
-exec python -m jointed_motion_ros.demo --output "${1:-demo_output}"
+exec python -m jointed_motion_ros.tools.demo --output "${1:-demo_output}"

@@ -1,7 +1,7 @@
 """The demo: a short synthetic motion through the replay, a table beside the truth, PNGs."""
 
-from jointed_motion_ros import demo
 from jointed_motion_ros.skeleton import load_skeleton
+from jointed_motion_ros.tools import demo
 import numpy as np
 import pytest
 
@@ -11,7 +11,7 @@ PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
 @pytest.fixture(scope='module')
 def demo_run(tmp_path_factory):
     """Run the demo once on a short motion; return (output dir, printed text)."""
-    pytest.importorskip('jointed_motion_ros.synthetic')
+    pytest.importorskip('jointed_motion_ros.tools.synthetic')
     pytest.importorskip('matplotlib')
     import contextlib
     import io

@@ -3,13 +3,14 @@
 from array import array
 import math
 
-from jointed_motion_ros import depth_source, synthetic, synthetic_depth
+from jointed_motion_ros import depth_source
 from jointed_motion_ros.camera import CameraInfoData, CameraModel
 from jointed_motion_ros.depth_source import DepthImage, GroundPlane
 from jointed_motion_ros.errors import FrameError, ParameterError
 from jointed_motion_ros.parameters import check_values, config_from_values
 from jointed_motion_ros.pipeline import Pipeline, PipelineConfig
 from jointed_motion_ros.skeleton import load_skeleton
+from jointed_motion_ros.tools import synthetic, synthetic_depth
 import numpy as np
 import pytest
 
@@ -379,7 +380,7 @@ def test_ground_plane_lowest_ankle_tracks_the_reference_depth():
 
 
 def test_image_messages_round_trip_through_a_rosbags_typestore():
-    from jointed_motion_ros.bagfile import jazzy_typestore
+    from jointed_motion_ros.tools.bagfile import jazzy_typestore
     from jointed_motion_ros.conversions import depth_image_message, image_to_depth_fields
     from jointed_motion_ros.conversions import rosbags_message_types
     typestore = jazzy_typestore()

@@ -23,11 +23,11 @@ import time
 
 from jointed_motion_ros import replay as replay_module
 from jointed_motion_ros import state as state_module
-from jointed_motion_ros.bagfile import write_input_bag
 from jointed_motion_ros.node import JointedMotionNode
 from jointed_motion_ros.pipeline import Pipeline, PipelineConfig
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.state import load_state, save_state
+from jointed_motion_ros.tools.bagfile import write_input_bag
 import numpy as np
 from poses import random_pose
 import pytest
@@ -525,8 +525,8 @@ def test_a_far_future_frame_does_not_stop_the_stream_for_long(context):
 @pytest.fixture(scope='module')
 def frames():
     """Return a short scene: camera info, stamps, pixels, confidences, depths."""
-    from jointed_motion_ros.synthetic import default_camera, HUMAN_LENGTHS_H36M, make_motion
-    from jointed_motion_ros.synthetic import observe
+    from jointed_motion_ros.tools.synthetic import default_camera, HUMAN_LENGTHS_H36M, make_motion
+    from jointed_motion_ros.tools.synthetic import observe
     joints = make_motion(SKELETON, HUMAN_LENGTHS_H36M, 30, motion='walk', seed=2)
     info, camera = default_camera()
     pixels, confidences, depths = observe(camera, joints, reference=SKELETON)

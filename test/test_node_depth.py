@@ -2,12 +2,13 @@
 
 import math
 
-from jointed_motion_ros import conversions, synthetic, synthetic_depth
+from jointed_motion_ros import conversions
 from jointed_motion_ros.camera import CameraModel
 from jointed_motion_ros.depth_source import GroundPlane
 from jointed_motion_ros.errors import ParameterError
 from jointed_motion_ros.node import JointedMotionNode
 from jointed_motion_ros.skeleton import load_skeleton
+from jointed_motion_ros.tools import synthetic, synthetic_depth
 import numpy as np
 from poses import random_pose
 import pytest

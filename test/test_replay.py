@@ -6,13 +6,13 @@ import subprocess
 import sys
 
 from jointed_motion_ros import replay as replay_module
-from jointed_motion_ros.bagfile import (camera_info_message, depth_message, jazzy_typestore,
-                                        keypoints_message, read_joints_headers,
-                                        read_output_bag, write_input_bag)
 from jointed_motion_ros.parameters import config_from_values
 from jointed_motion_ros.pipeline import Pipeline
 from jointed_motion_ros.replay import main, parameter_values
 from jointed_motion_ros.skeleton import load_skeleton
+from jointed_motion_ros.tools.bagfile import (camera_info_message, depth_message, jazzy_typestore,
+                                              keypoints_message, read_joints_headers,
+                                              read_output_bag, write_input_bag)
 import numpy as np
 import pytest
 
@@ -28,9 +28,9 @@ PROG = 'jointed_motion_replay'
 @pytest.fixture(scope='module')
 def scene():
     """Return a moving h36m17 humanoid of known lengths, seen with exact keypoints."""
-    pytest.importorskip('jointed_motion_ros.synthetic')
-    from jointed_motion_ros.synthetic import default_camera, HUMAN_LENGTHS_H36M, make_motion
-    from jointed_motion_ros.synthetic import observe
+    pytest.importorskip('jointed_motion_ros.tools.synthetic')
+    from jointed_motion_ros.tools.synthetic import default_camera, HUMAN_LENGTHS_H36M, make_motion
+    from jointed_motion_ros.tools.synthetic import observe
     skeleton = load_skeleton('h36m17')
     truth = HUMAN_LENGTHS_H36M
     if isinstance(truth, dict):
@@ -146,7 +146,7 @@ def test_occluded_joints_stay_nan_exactly_as_in_the_pipeline(scene, tmp_path, ca
     """Missing keypoints (NaN pixels, confidence 0) give NaN joints, identical to the Pipeline."""
     if method == 'robust':
         pytest.importorskip('jointed_motion_ros.solvers.robust')
-    from jointed_motion_ros.synthetic import default_camera, observe
+    from jointed_motion_ros.tools.synthetic import default_camera, observe
     _, camera = default_camera()
     pixels, confidences, depths = observe(camera, scene['joints'], noise_px=1.0,
                                           occlusion=0.15, seed=5, reference=scene['skeleton'])
@@ -597,7 +597,7 @@ def test_terminated_run_leaves_nothing(scene, tmp_path):
 
 def depth_image_scene(scene, encoding, scale=0.5):
     """Per frame a depth image (a patch at each joint's depth, holes) and its CameraInfo."""
-    from jointed_motion_ros import synthetic_depth
+    from jointed_motion_ros.tools import synthetic_depth
     from jointed_motion_ros.camera import CameraInfoData, CameraModel
     info = scene['info']
     width, height = int(info.width * scale), int(info.height * scale)
@@ -664,7 +664,7 @@ def test_constant_and_ground_sources_read_no_depth_topic(scene, tmp_path, capsys
     assert f'read      {FRAMES} keypoints, {FRAMES} camera_info' in summary
     _, joints, _ = read_output_bag(out)
     assert np.all(joints[:, scene['skeleton'].reference, 2] == 4.0)
-    from jointed_motion_ros.synthetic import ANKLE_HEIGHT, CAMERA_HEIGHT
+    from jointed_motion_ros.tools.synthetic import ANKLE_HEIGHT, CAMERA_HEIGHT
     floor = tmp_path / 'floor'
     assert main([str(bag), str(floor), '-q', '-p', 'method:=seed',
                  '-p', 'reference_depth_source:=ground_plane',

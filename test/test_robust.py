@@ -2,13 +2,13 @@
 
 import math
 
-from jointed_motion_ros import synthetic
 from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.skeleton import load_skeleton, skeleton_from_dict
 from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.robust import _with_episode_sample, RobustSolver
 from jointed_motion_ros.solvers.robust_lengths import LengthEstimator
 from jointed_motion_ros.solvers.seed import SeedSolver
+from jointed_motion_ros.tools import synthetic
 import numpy as np
 import pytest
 import yaml

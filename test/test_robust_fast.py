@@ -11,13 +11,13 @@ rays grows to centimetres within ~50 frames), so exact-keypoint runs are not fro
 
 import math
 
-from jointed_motion_ros import synthetic
 from jointed_motion_ros.skeleton import builtin_skeleton_names, load_skeleton
 from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.robust import _median, RobustSolver
 from jointed_motion_ros.solvers.robust_anatomy import HumanLimits
 from jointed_motion_ros.solvers.robust_lengths import _log_rice, _logaddexp, _Rows
 from jointed_motion_ros.solvers.robust_lengths import LengthEstimator, log_q
+from jointed_motion_ros.tools import synthetic
 import numpy as np
 import pytest
 

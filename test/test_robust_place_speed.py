@@ -7,11 +7,11 @@ fancy-indexing form it replaced. Pass 1's precomputed walk (every joint usable) 
 with the general walk it skips.
 """
 
-from jointed_motion_ros import synthetic
 from jointed_motion_ros.skeleton import builtin_skeleton_names, load_skeleton
 from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.robust import RobustSolver
 from jointed_motion_ros.solvers.robust_anatomy import HumanLimits
+from jointed_motion_ros.tools import synthetic
 import numpy as np
 import pytest
 

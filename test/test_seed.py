@@ -1,11 +1,11 @@
 """The seed solver: the paper's algorithm, checked against known truth."""
 
-from jointed_motion_ros import synthetic
 from jointed_motion_ros.skeleton import load_skeleton, skeleton_from_dict
 from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.state import load_state, save_state
-from jointed_motion_ros.synthetic import true_reflections
+from jointed_motion_ros.tools import synthetic
+from jointed_motion_ros.tools.synthetic import true_reflections
 import numpy as np
 from poses import perpendicular_end, random_pose
 import pytest

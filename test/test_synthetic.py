@@ -1,7 +1,7 @@
 """Tests of the known-truth generator: exact lengths, humanlike motion, views, observation."""
 
 from jointed_motion_ros.skeleton import load_skeleton, skeleton_from_dict
-from jointed_motion_ros.synthetic import (
+from jointed_motion_ros.tools.synthetic import (
     ANKLE_HEIGHT, CAMERA_HEIGHT, default_camera, human_lengths, HUMAN_LENGTHS_H36M,
     is_human, joint_angles, LIMITS, make_motion, MOTIONS, observe, part_length_error,
     perpendicular_views, perpendicularity, true_reflections)

@@ -1,12 +1,12 @@
 """
 Demo: a moving humanoid, seen by a camera, replayed through ``jointed_motion_replay``.
 
-``python -m jointed_motion_ros.demo --output DIR [--frames N]`` generates a synthetic bag (exact
-and ~2 px noisy keypoints of a known skeleton), replays it with the replay tool's own function
-(:func:`jointed_motion_ros.replay.replay`, the code path of the command line) for the ``seed``
-and ``robust`` methods, prints the recovered part lengths beside the truth and writes PNG plots:
-``length_convergence.png`` (relative length error against frame) and ``skeleton_3d.png`` (one
-frame's 3D skeleton next to the truth). Everything it writes is under DIR.
+``python -m jointed_motion_ros.tools.demo --output DIR [--frames N]`` generates a synthetic
+bag (exact and ~2 px noisy keypoints of a known skeleton), replays it with the replay tool's own
+function (:func:`jointed_motion_ros.replay.replay`, the code path of the command line) for the
+``seed`` and ``robust`` methods, prints the recovered part lengths beside the truth and writes
+PNG plots: ``length_convergence.png`` (relative length error against frame) and
+``skeleton_3d.png`` (one frame's 3D skeleton next to the truth). Everything it writes is under DIR.
 """
 
 import argparse
@@ -17,10 +17,10 @@ import sys
 import time
 from typing import Dict, List, Optional, Sequence, TextIO
 
-from jointed_motion_ros.bagfile import read_output_bag, write_input_bag
 from jointed_motion_ros.errors import JointedMotionError
 from jointed_motion_ros.replay import replay, ReplaySummary
 from jointed_motion_ros.skeleton import load_skeleton, Skeleton
+from jointed_motion_ros.tools.bagfile import read_output_bag, write_input_bag
 import numpy as np
 
 SKELETON = 'h36m17'
@@ -61,7 +61,7 @@ def robust_available() -> bool:
 
 def truth_lengths(skeleton: Skeleton) -> np.ndarray:
     """Return the synthetic adult's part lengths in the skeleton's part order."""
-    from jointed_motion_ros.synthetic import HUMAN_LENGTHS_H36M
+    from jointed_motion_ros.tools.synthetic import HUMAN_LENGTHS_H36M
     if isinstance(HUMAN_LENGTHS_H36M, dict):
         return np.array([HUMAN_LENGTHS_H36M[name] for name in skeleton.part_names], dtype=float)
     return np.asarray(HUMAN_LENGTHS_H36M, dtype=float).reshape(skeleton.num_parts)
@@ -181,7 +181,7 @@ def _equal_axes(ax, joints: np.ndarray) -> None:
 def make_bags(bag_dir: Path, skeleton: Skeleton, truth: np.ndarray, frames: int,
               motion: str, seed: int) -> tuple[np.ndarray, Dict[str, Path], List[int]]:
     """Write the exact and noisy input bags; return truth joints, bag paths, stamps."""
-    from jointed_motion_ros.synthetic import default_camera, make_motion, observe
+    from jointed_motion_ros.tools.synthetic import default_camera, make_motion, observe
     info, camera = default_camera()
     joints = make_motion(skeleton, truth, frames, fps=FPS, motion=motion, seed=seed)
     stamps = [1_700_000_000_000_000_000 + int(round(t * 1e9 / FPS)) for t in range(frames)]
@@ -209,7 +209,7 @@ def run_demo(output: Path, frames: int = 600, motion: str = 'mixed', seed: int =
                                      'not replacing it')
         shutil.rmtree(bag_dir)  # the demo's own bags of an earlier run
     bag_dir.mkdir()
-    (bag_dir / MARKER).write_text('bags written by python -m jointed_motion_ros.demo\n')
+    (bag_dir / MARKER).write_text('bags written by python -m jointed_motion_ros.tools.demo\n')
     truth_joints, bags, stamps = make_bags(bag_dir, skeleton, truth, frames, motion, seed)
     methods = ['seed'] + (['robust'] if robust_available() else [])
     print(f'demo: {frames} frames ({frames / FPS:.1f} s at {FPS:.0f} fps) of a {motion} '
@@ -255,7 +255,7 @@ def run_demo(output: Path, frames: int = 600, motion: str = 'mixed', seed: int =
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run the demo command line."""
     parser = argparse.ArgumentParser(
-        prog='python -m jointed_motion_ros.demo',
+        prog='python -m jointed_motion_ros.tools.demo',
         description='Synthetic humanoid bag -> jointed_motion_replay -> lengths table + plots.')
     parser.add_argument('--output', required=True, type=Path, help='directory to write into')
     parser.add_argument('--frames', type=int, default=600, help='frames (default 600 = 20 s)')
