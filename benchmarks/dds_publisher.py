@@ -1,5 +1,5 @@
 """
-A paced keypoints + reference-depth publisher for ``throughput.py`` (run in its own process).
+A paced keypoints + reference-depth publisher for ``timing table`` (run in its own process).
 
 Publishes pre-serialised messages (the stamp patched into the CDR bytes, ``time.time_ns()``
 at the moment of publishing, so a receiver on this machine measures latency from the stamp)
@@ -8,7 +8,7 @@ the same stamp. Steps through the offered rates given on the command line, each 
 ``--seconds``, with a pause between steps, and prints one JSON line per step:
 ``{"rate": R, "sent": N, "start_ns": ..., "end_ns": ..., "achieved": R'}``.
 
-Run: ``python benchmarks/dds_publisher.py FRAMES.npz --rates 500 1000 --seconds 3``.
+Run: ``python -m benchmarks.dds_publisher FRAMES.npz --rates 500 1000 --seconds 3``.
 """
 
 import argparse

@@ -24,7 +24,7 @@ Columns: reference depth error over all solved frames (RMS and mean, mm); mean r
 length error at the last frame (%); frames solved / frames. Each figure is the mean over the
 four motions and ``--seeds`` sequences of each.
 
-Run: ``PYTHONPATH=. .venv/bin/python benchmarks/depth_sources.py [--frames 300] [--jobs 4]``;
+Run: ``python -m benchmarks.depth_sources [--frames 300] [--jobs 4]`` from the repository root;
 writes ``benchmarks/output/depth_sources.md``.
 """
 
@@ -35,11 +35,11 @@ from pathlib import Path
 import sys
 import time
 
-from jointed_motion_ros.tools import synthetic, synthetic_depth
 from jointed_motion_ros.camera import CameraInfoData, CameraModel
 from jointed_motion_ros.depth_source import GroundPlane
 from jointed_motion_ros.pipeline import Pipeline, PipelineConfig
 from jointed_motion_ros.skeleton import load_skeleton
+from jointed_motion_ros.tools import synthetic, synthetic_depth
 import numpy as np
 
 OUTPUT = Path(__file__).resolve().parent / 'output'

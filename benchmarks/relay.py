@@ -1,12 +1,12 @@
 """
 A bare rclpy relay: subscribe ``keypoints`` (PoseArray), publish the same message on ``joints_3d``.
 
-The yardstick of ``throughput.py``: the least any Python perception node in this pipeline does
+The yardstick of ``timing table``: the least any Python perception node in this pipeline does
 (deserialise a PoseArray, serialise it again), with the node's own QoS (input best effort,
 keep last 10; output reliable, keep last 10). ``--depth N`` sets the input queue depth, as
 ``qos_overrides./keypoints.subscription.depth`` does for the node. Runs until SIGINT / SIGTERM.
 
-Run: ``python benchmarks/relay.py [--depth 10]`` (with ROS_DOMAIN_ID and
+Run: ``python -m benchmarks.relay [--depth 10]`` (with ROS_DOMAIN_ID and
 ROS_AUTOMATIC_DISCOVERY_RANGE set).
 """
 

@@ -9,19 +9,35 @@ camera_info too). Every output message's bytes, the summary (without the wall ti
 warnings, the counters and every FrameResult field go into the pickle ``OUT``. ``compare A B``
 says whether two records are identical, else the largest float difference.
 
-Run with the code to record on ``PYTHONPATH``, e.g. an old copy from ``git archive``::
+``bags OLD NEW [--frames N]`` compares the output bags two source trees write for one input
+(``throughput.cached_bag(N)``), for each output storage: ``metadata.yaml`` (parsed and as
+text), every sqlite3 row, the messages read back with rosbags ``AnyReader`` and with
+``tools.bagfile``; exit 1 if anything differs.
 
-    PYTHONPATH=/tmp/old .venv/bin/python benchmarks/replay_equality.py dump /tmp/a.pkl
-    PYTHONPATH=. .venv/bin/python benchmarks/replay_equality.py dump /tmp/b.pkl
-    PYTHONPATH=. .venv/bin/python benchmarks/replay_equality.py compare /tmp/a.pkl /tmp/b.pkl
+Run from the repository root, with the code to record first on ``PYTHONPATH`` and ``-P`` (so
+the current directory does not come first), e.g. an old copy from ``git archive``::
+
+    PYTHONPATH=/tmp/old:. python -P -m benchmarks.replay_equality dump /tmp/a.pkl
+    python -m benchmarks.replay_equality dump /tmp/b.pkl
+    python -m benchmarks.replay_equality compare /tmp/a.pkl /tmp/b.pkl
+    python -m benchmarks.replay_equality bags /tmp/old .
+
+A tree from before ``jointed_motion_ros.tools`` existed is recorded too (its ``synthetic``,
+``synthetic_depth`` and ``bagfile`` are found where they were).
 """
 
+import argparse
+import importlib
 import io
 import math
+import os
 from pathlib import Path
 import pickle
+import sqlite3
+import subprocess
 import sys
 import tempfile
+from types import ModuleType
 from typing import Any, Dict, List
 
 import numpy as np
@@ -32,15 +48,35 @@ START = 1_000_000_000_000
 PERIOD = 33_333_333
 
 
+BAG_CHILD = """
+import sys
+import jointed_motion_ros
+if not jointed_motion_ros.__file__.startswith(sys.argv[4]):
+    sys.exit(f'imported {jointed_motion_ros.__file__}, not the tree {sys.argv[4]}')
+from jointed_motion_ros.replay import replay
+replay(sys.argv[1], sys.argv[2], {'method': 'seed', 'state_file': ''},
+       output_storage=sys.argv[3])
+"""
+
+
+def _tool(name: str) -> ModuleType:
+    """Return ``jointed_motion_ros.tools.<name>``, or the same module of an older tree."""
+    try:
+        return importlib.import_module(f'jointed_motion_ros.tools.{name}')
+    except ImportError:
+        return importlib.import_module(f'jointed_motion_ros.{name}')
+
+
 def _scene(frames: int, seed: int, distorted: bool = False, projection: str = 'perspective'):
     from jointed_motion_ros.skeleton import load_skeleton
-    from jointed_motion_ros.tools.synthetic import default_camera, HUMAN_LENGTHS_H36M, make_motion
-    from jointed_motion_ros.tools.synthetic import observe
+    synthetic = _tool('synthetic')
     skeleton = load_skeleton('h36m17')
-    joints = make_motion(skeleton, HUMAN_LENGTHS_H36M, frames, motion='mixed', seed=seed)
-    info, camera = default_camera(WIDTH, HEIGHT, F, distorted=distorted, projection=projection)
-    pixels, confidences, depths = observe(camera, joints, noise_px=1.0, seed=seed,
-                                          reference=skeleton, occlusion=0.05)
+    joints = synthetic.make_motion(skeleton, synthetic.HUMAN_LENGTHS_H36M, frames,
+                                   motion='mixed', seed=seed)
+    info, camera = synthetic.default_camera(WIDTH, HEIGHT, F, distorted=distorted,
+                                            projection=projection)
+    pixels, confidences, depths = synthetic.observe(camera, joints, noise_px=1.0, seed=seed,
+                                                    reference=skeleton, occlusion=0.05)
     return skeleton, info, joints, pixels, confidences, depths
 
 
@@ -83,7 +119,7 @@ def _plain(frames: int, seed: int, distorted: bool = False, hostile: bool = Fals
            jitter: bool = False, projection: str = 'perspective', camera: bool = True,
            **options):
     def make(path: Path) -> None:
-        from jointed_motion_ros.tools.bagfile import write_input_bag
+        write_input_bag = _tool('bagfile').write_input_bag
         _, info, _, pixels, confidences, depths = _scene(frames, seed, distorted, projection)
         rng = np.random.default_rng(seed)
         stamps = [START + t * PERIOD for t in range(frames)]
@@ -110,7 +146,7 @@ def _plain(frames: int, seed: int, distorted: bool = False, hostile: bool = Fals
 
 def _rectified(frames: int, seed: int):
     def make(path: Path) -> None:
-        from jointed_motion_ros.tools.bagfile import write_input_bag
+        write_input_bag = _tool('bagfile').write_input_bag
         from jointed_motion_ros.camera import CameraInfoData, CameraModel
         skeleton, _, joints, _, _, _ = _scene(frames, seed)
         a = 0.05
@@ -132,8 +168,8 @@ def _rectified(frames: int, seed: int):
 
 def _depth_images(frames: int, seed: int):
     def make(path: Path) -> None:
-        from jointed_motion_ros.tools import synthetic_depth
-        from jointed_motion_ros.tools.bagfile import write_input_bag
+        synthetic_depth = _tool('synthetic_depth')
+        write_input_bag = _tool('bagfile').write_input_bag
         from jointed_motion_ros.camera import CameraInfoData, CameraModel
         _, info, joints, pixels, confidences, _ = _scene(frames, seed)
         scale = 0.5
@@ -383,15 +419,89 @@ def compare(path_a: str, path_b: str) -> int:
     return status
 
 
+def _replay_in(tree: str, bag: Path, out: Path, storage: str) -> None:
+    """Replay ``bag`` into ``out`` in a fresh process importing ``tree``'s package."""
+    out.parent.mkdir(parents=True)
+    env = dict(os.environ, PYTHONPATH=str(Path(tree).resolve()))
+    # -P: no current directory first on sys.path, where this repository's own package
+    # would shadow the tree's (the child checks which one it imported)
+    subprocess.run([sys.executable, '-P', '-c', BAG_CHILD, str(bag), str(out), storage,
+                    str(Path(tree).resolve())], env=env, check=True)
+
+
+def _tables(out: Path) -> dict:
+    (db,) = out.glob('*.db3')
+    with sqlite3.connect(db) as conn:
+        return {table: conn.execute(f'SELECT * FROM {table} ORDER BY rowid').fetchall()
+                for table in ('schema', 'metadata', 'topics', 'message_definitions',
+                              'messages')}
+
+
+def _read_back(out: Path) -> list:
+    from rosbags.highlevel import AnyReader
+    with AnyReader([out]) as reader:
+        return [(c.topic, c.msgtype, c.msgcount, t, bytes(raw))
+                for c, t, raw in reader.messages()]
+
+
+def _bag_checks(outs: Dict[str, Path], storage: str) -> Dict[str, bool]:
+    """Return each comparison of the two trees' output bags and whether it held."""
+    import yaml
+    from jointed_motion_ros.tools.bagfile import read_joints_headers, read_output_bag
+    texts = [(outs[n] / 'metadata.yaml').read_text() for n in ('old', 'new')]
+    checks = {'metadata.yaml text': texts[0] == texts[1],
+              'metadata.yaml parsed': yaml.safe_load(texts[0]) == yaml.safe_load(texts[1]),
+              'AnyReader messages': _read_back(outs['old']) == _read_back(outs['new'])}
+    old_read, new_read = (read_output_bag(outs[n]) for n in ('old', 'new'))
+    checks['bagfile.read_output_bag'] = all(
+        np.array_equal(a, b, equal_nan=True) for a, b in zip(old_read, new_read))
+    checks['bagfile.read_joints_headers'] = (read_joints_headers(outs['old'])
+                                             == read_joints_headers(outs['new']))
+    if storage == 'sqlite3':
+        checks['sqlite3 rows'] = _tables(outs['old']) == _tables(outs['new'])
+    return checks
+
+
+def bags(old: str, new: str, frames: int) -> int:
+    """Replay one bag with both trees, per storage; print what differs; 1 if anything does."""
+    from benchmarks.throughput import cached_bag
+    bag = cached_bag(frames)
+    same = True
+    with tempfile.TemporaryDirectory() as directory:
+        for storage in ('sqlite3', 'mcap'):
+            outs = {}
+            for name, tree in (('old', old), ('new', new)):
+                outs[name] = Path(directory) / f'{name}-{storage}' / 'out'  # one name
+                _replay_in(tree, bag, outs[name], storage)
+            for check, ok in _bag_checks(outs, storage).items():
+                print(f'{storage:8s} {check:28s} {"identical" if ok else "DIFFERENT"}')
+                same = same and ok
+    return 0 if same else 1
+
+
 def main(argv: List[str]) -> int:
-    """Dump or compare (see the module docstring)."""
-    if len(argv) >= 2 and argv[0] == 'dump':
-        dump(argv[1], argv[2] if len(argv) > 2 else '')
+    """Dump, compare or bags (see the module docstring)."""
+    parser = argparse.ArgumentParser(prog='python -m benchmarks.replay_equality',
+                                     description=__doc__.split('\n\n')[0].strip())
+    commands = parser.add_subparsers(dest='command', required=True)
+    dump_parser = commands.add_parser('dump', help='record every scenario into a pickle')
+    dump_parser.add_argument('out')
+    dump_parser.add_argument('only', nargs='?', default='',
+                             help='only the scenarios whose name contains this')
+    compare_parser = commands.add_parser('compare', help='compare two records')
+    compare_parser.add_argument('a')
+    compare_parser.add_argument('b')
+    bags_parser = commands.add_parser('bags', help="compare two trees' output bags")
+    bags_parser.add_argument('old')
+    bags_parser.add_argument('new')
+    bags_parser.add_argument('--frames', type=int, default=1000)
+    args = parser.parse_args(argv)
+    if args.command == 'dump':
+        dump(args.out, args.only)
         return 0
-    if len(argv) == 3 and argv[0] == 'compare':
-        return compare(argv[1], argv[2])
-    print(__doc__, file=sys.stderr)
-    return 2
+    if args.command == 'compare':
+        return compare(args.a, args.b)
+    return bags(args.old, args.new, args.frames)
 
 
 if __name__ == '__main__':

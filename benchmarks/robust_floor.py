@@ -6,7 +6,7 @@ runs at ~560 frames/s (~1.8 ms). The core solver stays plain Python + numpy (no 
 extensions, no numba), so the question is whether 50 us is reachable at all under that rule.
 This script times, each piece alone and written as cheaply as I could, the work a solver
 doing what robust does needs every frame, on the frames of the throughput scene
-(``throughput.scene``, the FrameObservations of ``robust_speed.py``):
+(``throughput.scene``, the FrameObservations of ``throughput.observations``):
 
 1. Placement: ``make_solver('seed', skeleton).solve`` (the paper: one ray-sphere per part,
    already a plain-float loop).
@@ -43,7 +43,7 @@ Printed: a markdown table of us/frame per piece (best of ``--runs``), the floor
 placement, as robust's first pass is besides its second), and numpy's bare cost per call,
 which is what bounds every piece: a frame of small arrays is a count of calls.
 
-Run: ``PYTHONPATH=. .venv/bin/python benchmarks/robust_floor.py [--frames 1000] [--runs 5]``.
+Run: ``python -m benchmarks.timing floor [--frames 1000] [--runs 5]``.
 The process is pinned to one core; the best run of each piece is reported because other
 load on the machine only ever slows a run down.
 """
@@ -51,22 +51,17 @@ load on the machine only ever slows a run down.
 import argparse
 import math
 import os
-from pathlib import Path
 import sys
 import time
 import timeit
 
+from benchmarks.throughput import F, observations, scene
 from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import ray_sphere
 from jointed_motion_ros.solvers.robust_lengths import _I0E_LARGE, _Rows, ISOTROPIC_CV
 from jointed_motion_ros.solvers.robust_lengths import LengthEstimator, MIN_SPREAD
 from jointed_motion_ros.tools.synthetic import HUMAN_LENGTHS_H36M
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from robust_speed import observations  # noqa: E402, I100
-from throughput import F, scene  # noqa: E402
 
 BUDGET_US = 50.0
 NOISE_PX = 1.0
@@ -441,12 +436,14 @@ def per_call_costs() -> dict[str, float]:
     return costs
 
 
-def main(argv=None) -> int:
-    """Time every piece, check its result, print the table."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the options of ``timing floor`` to ``parser``."""
     parser.add_argument('--frames', type=int, default=1000)
     parser.add_argument('--runs', type=int, default=5)
-    args = parser.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Time every piece, check its result, print the table."""
     frames = args.frames
     skeleton, obs = observations(frames)
     _, _, camera, pixels, _, depths = scene(frames)
@@ -570,7 +567,3 @@ def main(argv=None) -> int:
           f'{total / BUDGET_US:.2f} x; with the real likelihood (4a for 4b) '
           f'{(total - stand_in + us[6]) / BUDGET_US:.2f} x')
     return 0
-
-
-if __name__ == '__main__':
-    sys.exit(main())

@@ -16,8 +16,8 @@ first-use allocations (imports, caches, numpy pools) do not count as growth. The
 (exit 1) if RSS grew by more than ``--allowed-mib`` (default 2 MiB) from the warm-up sample
 to the end, or if a pairing buffer grew past its bound.
 
-Run: ``PYTHONPATH=. .venv/bin/python benchmarks/soak.py [pipeline|node] [--frames N]
-[--method seed|robust] [--write docs/performance.md]``.
+Run: ``python -m benchmarks.soak [pipeline|node] [--frames N] [--method seed|robust]
+[--write docs/performance.md]`` from the repository root.
 """
 
 import argparse
@@ -29,12 +29,12 @@ import sys
 import time
 from typing import Callable, Dict, List
 
+from benchmarks.report import write_between_markers
 from jointed_motion_ros.pipeline import Pipeline, PipelineConfig
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.tools.synthetic import default_camera, HUMAN_LENGTHS_H36M, make_motion
 from jointed_motion_ros.tools.synthetic import observe
 import numpy as np
-from report import write_between_markers
 
 PERIOD_NS = 33_333_333
 F, WIDTH, HEIGHT = 1100.0, 1280, 720

@@ -1,5 +1,5 @@
 """
-Throughput benchmark: the solvers alone, the replay end to end, the live node over DDS.
+Throughput: the solvers alone, the replay end to end, the live node over DDS (``timing table``).
 
 Three measurements, all in one run so that their ratios mean something on a shared machine
 (absolute numbers on a noisy 2-core box move by +-30 % between runs; the ratios much less):
@@ -14,18 +14,19 @@ Three measurements, all in one run so that their ratios mean something on a shar
     The bag is generated once and cached under the system temp directory.
 ``node``
     The live node (``python -m jointed_motion_ros.node``, method seed, no state file) in its
-    own process, fed by ``dds_publisher.py`` in another process, received here (raw, only the
-    stamp is read); the same for ``relay.py``, a bare rclpy relay (subscribe PoseArray,
-    publish it again). A KEEP_LAST queue is no flow control, so the offered rate steps up and
-    the sustained rate is the highest step delivered with at most 0.1 % loss (every lower
-    step passing too). Latency = receipt time here - keypoints header stamp (the publisher
+    own process, fed by ``benchmarks.dds_publisher`` in another process, received here (raw,
+    only the stamp is read); the same for ``benchmarks.relay``, a bare rclpy relay (subscribe
+    PoseArray, publish it again). A KEEP_LAST queue is no flow control, so the offered rate
+    steps up and the sustained rate is the highest step delivered with at most 0.1 % loss
+    (every lower step passing too). Latency = receipt time here - keypoints header stamp (the publisher
     stamps with ``time.time_ns()`` as it publishes). Own ROS_DOMAIN_ID (locked against the
     tests' domains), ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST.
 
-Run: ``PYTHONPATH=. .venv/bin/python benchmarks/throughput.py [--quick] [--only node]
-[--write docs/performance.md]``. ``--write`` replaces the table between the
+Run: ``python -m benchmarks.timing table [--quick] [--only node] [--write docs/performance.md]``
+from the repository root (the venv active). ``--write`` replaces the table between the
 ``<!-- throughput:begin -->`` and ``<!-- throughput:end -->`` markers of that file.
-``--profile`` prints cProfile listings (replay and node code path, robust solver).
+``--profile`` prints cProfile listings (replay and node code path, robust solver). The scenes
+here (:func:`scene`, :func:`observations`, :func:`cached_bag`) are the other timings' too.
 """
 
 import argparse
@@ -42,18 +43,18 @@ import sys
 import tempfile
 import threading
 import time
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Tuple
 
-from jointed_motion_ros.skeleton import load_skeleton
+from benchmarks.report import write_between_markers
+from jointed_motion_ros.skeleton import load_skeleton, Skeleton
 from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import FrameObservation
+from jointed_motion_ros.tools.ros_domain import reserve_domain_id
 from jointed_motion_ros.tools.synthetic import default_camera, HUMAN_LENGTHS_H36M, make_motion
 from jointed_motion_ros.tools.synthetic import observe
 import numpy as np
-from report import write_between_markers
 
 REPO = Path(__file__).resolve().parent.parent
-HERE = Path(__file__).resolve().parent
 RATES = (200, 400, 600, 800, 1000, 1200, 1400, 1700, 2000, 3000, 5000)
 LOSS_ALLOWED = 0.001
 F, WIDTH, HEIGHT = 1100.0, 1280, 720
@@ -84,28 +85,34 @@ def long_scene(frames: int, period: int = 3000):
             np.tile(confidences, (reps, 1))[:frames], np.tile(depths, reps)[:frames])
 
 
+def observations(frames: int) -> Tuple[Skeleton, List[FrameObservation]]:
+    """Return the skeleton and the FrameObservations of :func:`scene`, as the solvers get them."""
+    skeleton, _, camera, pixels, confidences, depths = scene(frames)
+    out = []
+    for t in range(frames):
+        origins, directions = camera.rays(pixels[t], depths[t])
+        out.append(FrameObservation(origins, directions, float(depths[t]), confidences[t],
+                                    t * 33_333_333))
+    return skeleton, out
+
+
 # ----------------------------------------------------------------------------- solver
 
 def bench_solver(method: str, frames: int, profile: bool = False) -> Dict[str, float]:
     """Frames/s of ``Solver.solve`` alone, pinned to one core."""
-    skeleton, _, camera, pixels, confidences, depths = scene(frames)
-    observations = []
-    for t in range(frames):
-        origins, directions = camera.rays(pixels[t], depths[t])
-        observations.append(FrameObservation(origins, directions, float(depths[t]),
-                                             confidences[t], t * 33_333_333))
+    skeleton, observations_ = observations(frames)
     solver = make_solver(method, skeleton)
     affinity = os.sched_getaffinity(0)
     os.sched_setaffinity(0, {min(affinity)})
     try:
-        for obs in observations[:min(50, frames // 10)]:  # warm-up, then start afresh
+        for obs in observations_[:min(50, frames // 10)]:  # warm-up, then start afresh
             solver.solve(obs)
         solver = make_solver(method, skeleton)
         profiler = cProfile.Profile() if profile else None
         if profiler:
             profiler.enable()
         started = time.perf_counter()
-        for obs in observations:
+        for obs in observations_:
             solver.solve(obs)
         elapsed = time.perf_counter() - started
         if profiler:
@@ -168,13 +175,6 @@ def bench_replay(method: str, frames: int, profile: bool = False) -> Dict[str, f
 
 
 # ----------------------------------------------------------------------------- node
-
-def reserve_domain_id() -> int:
-    """Return a DDS domain no test process holds, and hold it (the tests' own reservation)."""
-    sys.path.insert(0, str(REPO / 'test'))
-    from rclpy_fixtures import reserve_domain_id as reserve  # the tests' lock files
-    return reserve()
-
 
 class Receiver:
     """A raw joints_3d subscription in this process: (stamp, receipt) pairs, nothing else."""
@@ -248,7 +248,7 @@ def bench_target(name: str, command: List[str], receiver: Receiver, frames_file:
                 raise RuntimeError(f'{name} never published joints_3d; see {log.name}')
             time.sleep(0.1)
         publisher = subprocess.run(
-            [sys.executable, str(HERE / 'dds_publisher.py'), str(frames_file), '--rates',
+            [sys.executable, '-m', 'benchmarks.dds_publisher', str(frames_file), '--rates',
              *[str(r) for r in rates], '--seconds', str(seconds)],
             capture_output=True, text=True, env=env, timeout=60 + len(rates) * (seconds + 3))
         time.sleep(0.5)
@@ -346,7 +346,7 @@ def bench_node(quick: bool, log_dir: Path, depth: int,
     seconds = 1.5 if quick else step_seconds
     receiver = Receiver()
     try:
-        relay = bench_target('relay', [sys.executable, str(HERE / 'relay.py'), '--depth',
+        relay = bench_target('relay', [sys.executable, '-m', 'benchmarks.relay', '--depth',
                                        str(depth)], receiver, frames_file, rates, seconds, env,
                              log_dir)
         overrides = []
@@ -468,7 +468,7 @@ def table(results: Dict[str, object]) -> str:
     lines.append('')
     lines.append(f'Measured {time.strftime("%Y-%m-%d %H:%M", time.gmtime())} UTC on '
                  f'{os.cpu_count()} cores, Python {sys.version.split()[0]}, one run of '
-                 '`benchmarks/throughput.py`.')
+                 '`python -m benchmarks.timing table`.')
     return '\n'.join(lines)
 
 
@@ -477,9 +477,8 @@ def write_table(path: Path, text: str) -> None:
     write_between_markers(path, text, MARK_BEGIN, MARK_END)
 
 
-def main() -> int:
-    """Run the chosen measurements; print the table (and write it with --write)."""
-    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the options of ``timing table`` to ``parser``."""
     parser.add_argument('--quick', action='store_true', help='fewer frames and rate steps')
     parser.add_argument('--only', default='solver,replay,node',
                         help='comma-separated subset of solver, replay, node')
@@ -491,7 +490,10 @@ def main() -> int:
     parser.add_argument('--step-seconds', type=float, default=3.0,
                         help='seconds per offered rate step (the p99 of a step is its worst '
                              '1 %%: in short steps one scheduling stall sets it)')
-    args = parser.parse_args()
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the chosen measurements; print the table (and write it with --write)."""
     only = set(args.only.split(','))
     results: Dict[str, object] = {}
     if 'solver' in only:
@@ -520,7 +522,3 @@ def main() -> int:
     if args.write:
         write_table(args.write, text)
     return 0
-
-
-if __name__ == '__main__':
-    sys.exit(main())

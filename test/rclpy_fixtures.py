@@ -7,10 +7,8 @@ exists. Every wait is bounded.
 """
 
 from contextlib import contextmanager
-import fcntl
 import os
 import subprocess
-import tempfile
 import time
 from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence
 
@@ -20,6 +18,7 @@ from geometry_msgs.msg import PointStamped, PoseArray
 from jointed_motion_ros.camera import CameraInfoData
 from jointed_motion_ros.conversions import camera_info_from_data, depth_to_point_stamped
 from jointed_motion_ros.conversions import keypoints_to_pose_array, rclpy_message_types
+from jointed_motion_ros.tools.ros_domain import reserve_domain_id
 import numpy as np
 from rcl_interfaces.msg import Log
 import rclpy
@@ -30,30 +29,6 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import MarkerArray
-
-_DOMAIN_LOCKS: List[Any] = []
-
-
-def reserve_domain_id() -> int:
-    """
-    Return a DDS domain no other test process on this machine holds, and hold it.
-
-    Starts from the pid (so parallel runs spread out) and takes the first domain in 1..100
-    whose lock file it can lock; the lock lasts as long as this process.
-    """
-    start = os.getpid() % 100
-    for offset in range(100):
-        domain = 1 + (start + offset) % 100
-        path = os.path.join(tempfile.gettempdir(), f'jointed_motion_ros-domain-{domain}.lock')
-        handle = open(path, 'a')
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            continue
-        _DOMAIN_LOCKS.append(handle)
-        return domain
-    return 1 + start
 
 
 @contextmanager
