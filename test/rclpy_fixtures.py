@@ -1,6 +1,8 @@
 """
 Shared rclpy test helpers: an isolated DDS domain, a peer node that talks to the node.
 
+The fixtures built from them (``context``, ``peer``, ``ros``) are in ``conftest.py``.
+
 Importing this module picks a ROS_DOMAIN_ID of this test process's own (from its pid, locked
 against other test processes) and keeps discovery on this machine, before any rclpy context
 exists. Every wait is bounded.
@@ -175,13 +177,19 @@ class Peer:
             self.executor.spin_once(timeout_sec=0.02)
         return True
 
-    def wait_connected(self, timeout: float = 15.0) -> None:
+    def needed_publishers(self, source: str) -> List[Any]:
+        """Return the peer's publishers a node with ``reference_depth_source`` subscribes to."""
+        needed = [self.keypoints_pub, self.camera_info_pub]
+        if source == 'topic':
+            needed.append(self.depth_pub)
+        return needed
+
+    def wait_connected(self, timeout: float = 15.0, source: str = 'topic') -> None:
         """Wait until the node under test and the peer see each other on every topic."""
         def connected() -> bool:
-            return (self.keypoints_pub.get_subscription_count() > 0 and
-                    self.depth_pub.get_subscription_count() > 0 and
-                    self.camera_info_pub.get_subscription_count() > 0 and
-                    all(sub.get_publisher_count() > 0 for sub in self._subs[:2]))
+            return all(pub.get_subscription_count() > 0
+                       for pub in self.needed_publishers(source)) and \
+                all(sub.get_publisher_count() > 0 for sub in self._subs[:2])
         assert self.spin_until(connected, timeout), 'node under test never connected'
 
     def log_text(self) -> str:
@@ -232,6 +240,52 @@ class Peer:
         """Destroy the peer node and its executor."""
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
+
+
+class NodeHarness:
+    """In-process nodes under test in one context, spun (and talked to) by a peer."""
+
+    def __init__(self, context: Any, peer: Peer) -> None:
+        """Start nodes in ``context``; ``peer`` (of that context) spins and feeds them."""
+        self.context = context
+        self.peer = peer
+        self.nodes: List[Any] = []
+
+    def start(self, connect: bool = True, camera_info: bool = True, **params: Any) -> Any:
+        """
+        Start a node under test with these parameters and return it.
+
+        Defaults: method seed, no state file, diagnostics every 0.2 s. ``connect`` waits
+        until it and the peer see each other (on the topics its depth source needs),
+        ``camera_info`` sends the test CameraInfo and waits until the node uses it.
+        """
+        from jointed_motion_ros.node import JointedMotionNode
+        from rclpy.parameter import Parameter
+        params.setdefault('method', 'seed')
+        params.setdefault('state_file', '')
+        params.setdefault('diagnostics_period', 0.2)
+        overrides = [Parameter(name, value=value) for name, value in params.items()]
+        node = JointedMotionNode(context=self.context, parameter_overrides=overrides)
+        self.nodes.append(node)
+        self.peer.add(node)
+        if connect:
+            self.peer.wait_connected(source=params.get('reference_depth_source', 'topic'))
+        if camera_info:
+            self.peer.send_camera_info()
+            assert self.peer.spin_until(lambda: node.pipeline.camera_source == 'camera_info')
+        return node
+
+    def stop(self, node: Any) -> None:
+        """Close (save) and destroy a node under test."""
+        node.close()
+        self.peer.executor.remove_node(node)
+        node.destroy_node()
+        self.nodes.remove(node)
+
+    def close(self) -> None:
+        """Stop every node still running."""
+        for node in list(self.nodes):
+            self.stop(node)
 
 
 class RecordingPublisher:

@@ -14,7 +14,6 @@ from jointed_motion_ros.skeleton import load_skeleton
 import numpy as np
 from poses import random_pose
 import pytest
-import rclpy
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
 from rclpy_fixtures import (CX, CY, depth_raw, diagnostic_values, F, keypoints_msg,
@@ -135,10 +134,8 @@ def test_the_bound_is_the_parameter(bound):
 
 
 @pytest.fixture
-def node():
+def node(context):
     """Yield a seed node, ``max_pending_frames`` = BOUND, its outputs captured."""
-    context = rclpy.Context()
-    rclpy.init(context=context)
     overrides = [Parameter('method', value='seed'), Parameter('state_file', value=''),
                  Parameter('fx', value=F), Parameter('fy', value=F), Parameter('cx', value=CX),
                  Parameter('cy', value=CY), Parameter('max_pending_frames', value=BOUND),
@@ -150,7 +147,6 @@ def node():
         yield instance
     finally:
         instance.destroy_node()
-        rclpy.try_shutdown(context=context)
 
 
 def test_node_burst_drops_show_in_diagnostics(node):

@@ -12,7 +12,6 @@ from jointed_motion_ros.skeleton import load_skeleton
 import numpy as np
 from poses import random_pose
 import pytest
-import rclpy
 from rclpy_fixtures import joints_of, NodeProcess, Peer
 import yaml
 
@@ -57,17 +56,14 @@ class Running(NodeProcess):
 
 
 @pytest.fixture
-def peer():
-    """Yield a peer node in its own context, speaking to the remapped topics."""
-    context = rclpy.Context()
-    rclpy.init(context=context)
+def peer(context):
+    """Yield a peer node speaking to the remapped topics."""
     helper = Peer(context, keypoints='/test/keypoints', reference_depth='/test/depth',
                   joints_3d='/test/joints_3d')
     try:
         yield helper
     finally:
         helper.destroy()
-        rclpy.try_shutdown(context=context)
 
 
 def test_both_executables_are_installed_where_ros2_run_finds_them():

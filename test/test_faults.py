@@ -32,8 +32,8 @@ import numpy as np
 from poses import random_pose
 import pytest
 from rclpy.parameter import Parameter
-from rclpy_fixtures import (CX, CY, depth_raw, F, keypoints_raw, NodeProcess, Peer, project,
-                            rclpy_context, RecordingPublisher)
+from rclpy_fixtures import (CX, CY, depth_raw, F, keypoints_raw, NodeProcess, project,
+                            RecordingPublisher)
 import yaml
 
 REPO = Path(__file__).resolve().parent.parent
@@ -57,7 +57,6 @@ def bounds_state(value: float) -> dict:
 SAVER = textwrap.dedent("""
     import pathlib
     import sys
-    sys.path.insert(0, {repo!r})
     from jointed_motion_ros.skeleton import load_skeleton
     from jointed_motion_ros.state import save_state
     skeleton = load_skeleton('h36m17')
@@ -65,8 +64,8 @@ SAVER = textwrap.dedent("""
     while True:
         value = float(i)
         save_state(sys.argv[1], skeleton, 'seed',
-                   {{'lower_bounds': [value] * skeleton.num_parts,
-                     'lengths': [value] * skeleton.num_parts}})
+                   {'lower_bounds': [value] * skeleton.num_parts,
+                    'lengths': [value] * skeleton.num_parts})
         if i == 1:
             pathlib.Path(sys.argv[2]).touch()  # saving from now on
         i += 1
@@ -77,13 +76,16 @@ def test_save_killed_at_random_moments_always_leaves_a_loadable_file(tmp_path):
     """SIGKILL a process that saves in a loop; the file must always load, whole."""
     path = tmp_path / 'state.yaml'
     script = tmp_path / 'saver.py'
-    script.write_text(SAVER.format(repo=str(REPO)))
+    script.write_text(SAVER)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(REPO), os.environ.get('PYTHONPATH', '')]))
     rng = random.Random(4)
     seen = set()
     started = tmp_path / 'started'
     for _ in range(6):
         started.unlink(missing_ok=True)
-        child = subprocess.Popen([sys.executable, str(script), str(path), str(started)])
+        child = subprocess.Popen([sys.executable, str(script), str(path), str(started)],
+                                 env=env)
         try:
             deadline = time.monotonic() + 30.0
             while not started.exists() and time.monotonic() < deadline:
@@ -254,13 +256,6 @@ class Node:
         return saved
 
 
-@pytest.fixture
-def context():
-    """Yield an rclpy context."""
-    with rclpy_context() as ctx:
-        yield ctx
-
-
 def unwritable_state_path(tmp_path: Path) -> Path:
     """Return a state file path whose directory cannot be created or written."""
     if IS_ROOT:  # root ignores permission bits; /proc refuses new entries to everyone
@@ -377,17 +372,6 @@ class SourceNode(NodeProcess):
             [str(REPO), os.environ.get('PYTHONPATH', '')]), PYTHONUNBUFFERED='1')
         super().__init__([sys.executable, '-m', 'jointed_motion_ros.node', '--ros-args', *args],
                          tmp_path, env)
-
-
-@pytest.fixture
-def peer():
-    """Yield a peer node (publishes keypoints, depth; records joints_3d) in its own context."""
-    with rclpy_context() as ctx:
-        helper = Peer(ctx)
-        try:
-            yield helper
-        finally:
-            helper.destroy()
 
 
 def test_node_killed_while_saving_every_10_ms_leaves_a_loadable_state(tmp_path, peer):

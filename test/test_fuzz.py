@@ -20,11 +20,10 @@ from jointed_motion_ros.solvers.base import FrameObservation, ray_sphere
 from jointed_motion_ros.solvers.seed import TANGENT_TOLERANCE
 import numpy as np
 from poses import random_pose
-import pytest
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
 from rclpy_fixtures import (camera_info_msg, CX, CY, depth_raw, F, keypoints_raw, project,
-                            rclpy_context, RecordingPublisher)
+                            RecordingPublisher)
 from sensor_msgs.msg import CameraInfo
 
 SECOND = 1_000_000_000
@@ -183,13 +182,6 @@ def good_frame_stamp(stamps) -> int:
 
 
 # ----------------------------------------------------------------------------- the node
-
-@pytest.fixture(scope='module')
-def context():
-    """Yield an rclpy context for the module's nodes."""
-    with rclpy_context() as ctx:
-        yield ctx
-
 
 def make_node(context, method):
     """Return a node (no state file, fallback intrinsics) whose outputs are captured."""

@@ -5,7 +5,6 @@ import math
 import time
 
 from jointed_motion_ros.errors import ParameterError, SkeletonError
-from jointed_motion_ros.node import JointedMotionNode
 from jointed_motion_ros.skeleton import load_skeleton
 import numpy as np
 from poses import random_pose
@@ -14,7 +13,7 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
-from rclpy_fixtures import diagnostic_values, joints_of, Peer, project
+from rclpy_fixtures import diagnostic_values, joints_of, project
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
@@ -32,60 +31,6 @@ def side_on_pose(seed: int = 1) -> np.ndarray:
 def tilted_pose(seed: int = 2) -> np.ndarray:
     """Return an h36m17 pose with random part directions (foreshortened)."""
     return random_pose(SKELETON, LENGTHS, np.random.default_rng(seed))
-
-
-class Ros:
-    """An rclpy context with a peer node and the nodes under test started in it."""
-
-    def __init__(self, tmp_path):
-        """Create the context and the peer."""
-        self.tmp_path = tmp_path
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.peer = Peer(self.context)
-        self.nodes = []
-
-    def start(self, connect: bool = True, camera_info: bool = True,
-              **params) -> JointedMotionNode:
-        """Start a node under test with these parameters (seed method, no state by default)."""
-        params.setdefault('method', 'seed')
-        params.setdefault('state_file', '')
-        params.setdefault('diagnostics_period', 0.2)
-        overrides = [Parameter(name, value=value) for name, value in params.items()]
-        node = JointedMotionNode(context=self.context, parameter_overrides=overrides)
-        self.nodes.append(node)
-        self.peer.add(node)
-        if connect:
-            self.peer.wait_connected()
-        if camera_info:
-            self.peer.send_camera_info()
-            assert self.peer.spin_until(lambda: node.pipeline.camera_source == 'camera_info')
-        return node
-
-    def stop(self, node: JointedMotionNode) -> None:
-        """Close (save) and destroy a node under test."""
-        node.close()
-        self.peer.executor.remove_node(node)
-        node.destroy_node()
-        self.nodes.remove(node)
-
-    def close(self) -> None:
-        """Stop everything."""
-        for node in list(self.nodes):
-            self.stop(node)
-        self.peer.destroy()
-        rclpy.try_shutdown(context=self.context)
-
-
-@pytest.fixture
-def ros(tmp_path, monkeypatch):
-    """Yield a fresh rclpy context with a peer; ROS_HOME in tmp_path."""
-    monkeypatch.setenv('ROS_HOME', str(tmp_path / 'ros_home'))
-    harness = Ros(tmp_path)
-    try:
-        yield harness
-    finally:
-        harness.close()
 
 
 def lengths_of(msg) -> np.ndarray:

@@ -12,7 +12,6 @@ from jointed_motion_ros.tools import synthetic, synthetic_depth
 import numpy as np
 from poses import random_pose
 import pytest
-import rclpy
 from rclpy.parameter import Parameter
 from rclpy_fixtures import camera_info_msg, CX, CY, F, HEIGHT, joints_of, Peer, project
 from rclpy_fixtures import RELIABLE, WIDTH
@@ -51,17 +50,12 @@ class DepthPeer(Peer):
         self.depth_info_pub = self.node.create_publisher(CameraInfo, '/depth_camera_info',
                                                          RELIABLE)
 
-    def connect(self, source: str) -> None:
-        """Wait until the node under test subscribes to what its source needs."""
-        def connected() -> bool:
-            needed = [self.keypoints_pub, self.camera_info_pub]
-            if source == 'depth_image':
-                needed += [self.image_pub, self.depth_info_pub]
-            if source == 'topic':
-                needed.append(self.depth_pub)
-            return all(pub.get_subscription_count() > 0 for pub in needed) and \
-                all(sub.get_publisher_count() > 0 for sub in self._subs[:2])
-        assert self.spin_until(connected, 15.0), 'node under test never connected'
+    def needed_publishers(self, source: str) -> list:
+        """Return the peer's publishers a node with ``reference_depth_source`` subscribes to."""
+        needed = super().needed_publishers(source)
+        if source == 'depth_image':
+            needed += [self.image_pub, self.depth_info_pub]
+        return needed
 
     def send_image(self, stamp_ns: int, depth: np.ndarray, encoding: str = '16UC1',
                    **kwargs) -> None:
@@ -87,34 +81,9 @@ class DepthPeer(Peer):
 
 
 @pytest.fixture
-def ros(tmp_path, monkeypatch):
-    """Yield (context, peer, start) for in-process nodes; everything torn down after."""
-    monkeypatch.setenv('ROS_HOME', str(tmp_path / 'ros_home'))
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    peer = DepthPeer(context)
-    nodes = []
-
-    def start(**params) -> JointedMotionNode:
-        params.setdefault('method', 'seed')
-        params.setdefault('state_file', '')
-        params.setdefault('diagnostics_period', 0.0)
-        node = JointedMotionNode(context=context, parameter_overrides=[
-            Parameter(name, value=value) for name, value in params.items()])
-        nodes.append(node)
-        peer.add(node)
-        peer.connect(params.get('reference_depth_source', 'topic'))
-        peer.send_camera_info()
-        assert peer.spin_until(lambda: node.pipeline.camera_source == 'camera_info')
-        return node
-    try:
-        yield peer, start
-    finally:
-        for node in nodes:
-            peer.executor.remove_node(node)
-            node.destroy_node()
-        peer.destroy()
-        rclpy.try_shutdown(context=context)
+def peer_class():
+    """Use the peer with depth image publishers for ``peer`` and ``ros``."""
+    return DepthPeer
 
 
 def renderer(width: int = WIDTH, height: int = HEIGHT, scale: float = 1.0):
@@ -136,7 +105,7 @@ def spoiled(depth: np.ndarray, pixels: np.ndarray, seed: int) -> np.ndarray:
 @pytest.mark.parametrize('encoding, bigendian', [('16UC1', False), ('32FC1', False),
                                                  ('16UC1', True), ('32FC1', True)])
 def test_depth_images_give_the_lengths_of_the_point_stamped_path(ros, encoding, bigendian):
-    peer, start = ros
+    peer, start = ros.peer, ros.start
     truth = [side_on_pose(seed) for seed in (1, 2, 3)]
     depths = [frame[SKELETON.reference, 2] for frame in truth]
     if encoding == '16UC1':   # what the image can carry: millimetres, or float32 metres
@@ -169,7 +138,7 @@ def test_depth_images_give_the_lengths_of_the_point_stamped_path(ros, encoding, 
 
 
 def test_a_capsule_body_over_a_floor_gives_the_pelvis_depth_within_centimetres(ros):
-    peer, start = ros
+    peer, start = ros.peer, ros.start
     truth = synthetic.make_motion(SKELETON, synthetic.HUMAN_LENGTHS_H36M, 5, motion='walk',
                                   distance=3.5, seed=4)
     start(reference_depth_source='depth_image', depth_image_offset=0.11)
@@ -188,7 +157,7 @@ def test_a_capsule_body_over_a_floor_gives_the_pelvis_depth_within_centimetres(r
 
 
 def test_half_resolution_depth_is_scaled_through_depth_camera_info(ros):
-    peer, start = ros
+    peer, start = ros.peer, ros.start
     node = start(reference_depth_source='depth_image', depth_image_offset=0.0,
                  depth_image_joints='')
     truth = side_on_pose()
@@ -216,7 +185,7 @@ def test_half_resolution_depth_is_scaled_through_depth_camera_info(ros):
      'depth pixels valid around'),
 ], ids=['rgb8', 'mono16', 'short_step', 'short_data', 'all_invalid'])
 def test_bad_depth_images_are_logged_counted_and_the_node_runs_on(ros, spoil, reason, log):
-    peer, start = ros
+    peer, start = ros.peer, ros.start
     node = start(reference_depth_source='depth_image')
     truth = side_on_pose()
     fields = spoil(synthetic_depth.image_fields(renderer().render_patches(truth), '16UC1'))
@@ -234,7 +203,7 @@ def test_bad_depth_images_are_logged_counted_and_the_node_runs_on(ros, spoil, re
 # ----------------------------------------------------------------------------- constant
 
 def test_constant_depth_needs_no_depth_topic(ros):
-    peer, start = ros
+    peer, start = ros.peer, ros.start
     truth = side_on_pose()
     node = start(reference_depth_source='constant',
                  reference_depth=float(truth[SKELETON.reference, 2]))
@@ -257,22 +226,17 @@ def test_constant_depth_needs_no_depth_topic(ros):
      "no joint 'belly'"),
     ({'reference_depth_source': 'laser'}, 'reference_depth_source'),
 ])
-def test_bad_depth_parameters_are_refused_at_start(params, message):
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    try:
-        with pytest.raises(ParameterError, match=message):
-            JointedMotionNode(context=context, parameter_overrides=[
-                Parameter(name, value=value) for name, value in
-                {'state_file': '', **params}.items()])
-    finally:
-        rclpy.try_shutdown(context=context)
+def test_bad_depth_parameters_are_refused_at_start(context, params, message):
+    with pytest.raises(ParameterError, match=message):
+        JointedMotionNode(context=context, parameter_overrides=[
+            Parameter(name, value=value) for name, value in
+            {'state_file': '', **params}.items()])
 
 
 # ----------------------------------------------------------------------------- the floor
 
 def test_ground_plane_at_the_contact_joint_gives_the_point_stamped_lengths(ros):
-    peer, start = ros
+    peer, start = ros.peer, ros.start
     truth = side_on_pose(4)
     ankle = SKELETON.joint_index('r_ankle')
     height = float(truth[ankle, 1]) + 0.08          # the floor 8 cm under the ankle centre
@@ -295,7 +259,7 @@ def test_ground_plane_at_the_contact_joint_gives_the_point_stamped_lengths(ros):
 
 
 def test_ground_plane_with_the_lowest_ankle_follows_a_walk(ros):
-    peer, start = ros
+    peer, start = ros.peer, ros.start
     truth = synthetic.make_motion(SKELETON, synthetic.HUMAN_LENGTHS_H36M, 8, motion='walk',
                                   distance=3.5, seed=2)
     node = start(reference_depth_source='ground_plane',

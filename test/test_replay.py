@@ -490,19 +490,14 @@ def test_summary(scene, tmp_path, capsys):
 
 # ----------------------------------------------------------------------------- the node
 
-def test_replay_equals_the_node_fed_in_bag_order(scene, tmp_path, capsys, monkeypatch):
+def test_replay_equals_the_node_fed_in_bag_order(scene, tmp_path, capsys, ros):
     """Publish the bag's messages in bag order to an in-process node: the same answers."""
-    pytest.importorskip('rclpy')
-    import rclpy
-    from rclpy.parameter import Parameter
     from rclpy.serialization import deserialize_message
-    from rclpy_fixtures import joints_of, Peer
+    from rclpy_fixtures import joints_of
     from rosbags.rosbag2 import Reader
-    from jointed_motion_ros.node import JointedMotionNode
     from geometry_msgs.msg import PointStamped, PoseArray
     from sensor_msgs.msg import CameraInfo
 
-    monkeypatch.setenv('ROS_HOME', str(tmp_path / 'ros_home'))
     count = 30
     offsets = [(-2 if t % 3 else 3) * MS for t in range(count)]
     bag = write(scene, tmp_path / 'in', stamps_ns=scene['stamps'][:count],
@@ -512,38 +507,21 @@ def test_replay_equals_the_node_fed_in_bag_order(scene, tmp_path, capsys, monkey
     assert main([str(bag), str(out), '-q', '-p', 'method:=seed'] + OFF) == 0
     stamps, joints, lengths = read_output_bag(out)
 
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    peer = Peer(context)
-    node = None
-    try:
-        node = JointedMotionNode(context=context, parameter_overrides=[
-            Parameter('method', value='seed'), Parameter('state_file', value=''),
-            Parameter('publish_markers', value=False)])
-        peer.add(node)
-        peer.wait_connected()
-        kinds = {'/keypoints': (PoseArray, peer.keypoints_pub, 'keypoints_received'),
-                 '/reference_depth': (PointStamped, peer.depth_pub, 'depths_received'),
-                 '/camera_info': (CameraInfo, peer.camera_info_pub, 'camera_infos_received')}
-        with Reader(bag) as reader:
-            for conn, _, raw in reader.messages():
-                msgclass, publisher, counter = kinds[conn.topic]
-                before = node.pipeline.counters[counter]
-                publisher.publish(deserialize_message(bytes(raw), msgclass))
-                assert peer.spin_until(lambda: node.pipeline.counters[counter] > before)
-        assert peer.spin_until(lambda: len(peer.joints) >= count and
-                               len(peer.lengths) >= count)
-        node_stamps = np.array([m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
-                                for m in peer.joints], dtype=np.int64)
-        node_joints = np.array([joints_of(m) for m in peer.joints])
-        node_lengths = np.array([np.array(m.data) for m in peer.lengths])
-    finally:
-        if node is not None:
-            node.close()
-            peer.executor.remove_node(node)
-            node.destroy_node()
-        peer.destroy()
-        rclpy.try_shutdown(context=context)
+    node, peer = ros.start(publish_markers=False, camera_info=False), ros.peer
+    kinds = {'/keypoints': (PoseArray, peer.keypoints_pub, 'keypoints_received'),
+             '/reference_depth': (PointStamped, peer.depth_pub, 'depths_received'),
+             '/camera_info': (CameraInfo, peer.camera_info_pub, 'camera_infos_received')}
+    with Reader(bag) as reader:
+        for conn, _, raw in reader.messages():
+            msgclass, publisher, counter = kinds[conn.topic]
+            before = node.pipeline.counters[counter]
+            publisher.publish(deserialize_message(bytes(raw), msgclass))
+            assert peer.spin_until(lambda: node.pipeline.counters[counter] > before)
+    assert peer.spin_until(lambda: len(peer.joints) >= count and len(peer.lengths) >= count)
+    node_stamps = np.array([m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+                            for m in peer.joints], dtype=np.int64)
+    node_joints = np.array([joints_of(m) for m in peer.joints])
+    node_lengths = np.array([np.array(m.data) for m in peer.lengths])
     assert len(stamps) == count
     assert np.array_equal(stamps, node_stamps)
     assert np.array_equal(joints, node_joints, equal_nan=True)
