@@ -18,9 +18,9 @@ Three measurements, all in one run so that their ratios mean something on a shar
     only the stamp is read); the same for ``benchmarks.relay``, a bare rclpy relay (subscribe
     PoseArray, publish it again). A KEEP_LAST queue is no flow control, so the offered rate
     steps up and the sustained rate is the highest step delivered with at most 0.1 % loss
-    (every lower step passing too). Latency = receipt time here - keypoints header stamp (the publisher
-    stamps with ``time.time_ns()`` as it publishes). Own ROS_DOMAIN_ID (locked against the
-    tests' domains), ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST.
+    (every lower step passing too). Latency = receipt time here - keypoints header stamp (the
+    publisher stamps with ``time.time_ns()`` as it publishes). Own ROS_DOMAIN_ID (locked
+    against the tests' domains), ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST.
 
 Run: ``python -m benchmarks.timing table [--quick] [--only node] [--write docs/performance.md]``
 from the repository root (the venv active). ``--write`` replaces the table between the

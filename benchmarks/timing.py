@@ -28,7 +28,6 @@ import argparse
 import cProfile
 import os
 from pathlib import Path
-import pstats
 import statistics
 import subprocess
 import sys
