@@ -12,6 +12,8 @@
   <maintainer email="maintainers@jointed-motion.org">jointed_motion_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every import of jointed_motion_ros/ and launch/ is declared here (test_dependencies.py
+       checks it): ROS packages by name, third-party modules by their rosdep key. -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
@@ -22,11 +24,21 @@
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- jointed_motion_replay and tools/bagfile.py; rosdep's pip key (no distribution package) -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- the demo's plots (tools/demo.py) -->
+  <exec_depend>python3-matplotlib</exec_depend>
 
+  <test_depend>ament_copyright</test_depend>
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
+  <test_depend>rosgraph_msgs</test_depend>
+  <test_depend>python3-catkin-pkg-modules</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -15,10 +15,12 @@ setup(
         ('share/' + package_name, ['package.xml', 'README.md']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
         ('share/' + package_name + '/config/skeletons', glob('config/skeletons/*.yaml')),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
     ],
-    # rclpy and the ROS message packages come from the ROS distribution (or the
+    # Where pip is the installer: every third-party import (test_dependencies.py checks it).
+    # rclpy, launch and the ROS message packages come from the ROS distribution (or the
     # ros-jazzy-* wheels), never from pip requirements of this package.
-    install_requires=['setuptools', 'numpy', 'PyYAML'],
+    install_requires=['setuptools', 'numpy', 'PyYAML', 'rosbags', 'matplotlib'],
     zip_safe=True,
     maintainer='jointed_motion_ros maintainers',
     maintainer_email='maintainers@jointed-motion.org',

@@ -9,6 +9,7 @@ exists. Every wait is bounded.
 """
 
 from contextlib import contextmanager
+import glob
 import os
 import subprocess
 import time
@@ -319,6 +320,18 @@ class RecordingPublisher:
     def get_subscription_count(self) -> int:
         """Return the configured subscription count."""
         return self._subscribers
+
+
+def installed_environment() -> Dict[str, str]:
+    """Return the environment a sourced install gives: its site-packages first on PYTHONPATH."""
+    from ament_index_python.packages import get_package_prefix
+    env = dict(os.environ)
+    prefix = get_package_prefix('jointed_motion_ros')
+    site = glob.glob(os.path.join(prefix, 'lib', 'python3*', 'site-packages'))
+    env['PYTHONPATH'] = os.pathsep.join(site + [env.get('PYTHONPATH', '')]).rstrip(os.pathsep)
+    env['PYTHONUNBUFFERED'] = '1'
+    env['RCUTILS_COLORIZED_OUTPUT'] = '0'
+    return env
 
 
 class NodeProcess:

@@ -1,6 +1,5 @@
 """The installed executables, found and started the way ``ros2 run`` does, talked to over DDS."""
 
-import glob
 import os
 from pathlib import Path
 import signal
@@ -12,7 +11,7 @@ from jointed_motion_ros.skeleton import load_skeleton
 import numpy as np
 from poses import random_pose
 import pytest
-from rclpy_fixtures import joints_of, NodeProcess, Peer
+from rclpy_fixtures import installed_environment, joints_of, NodeProcess, Peer
 import yaml
 
 PACKAGE = 'jointed_motion_ros'
@@ -35,24 +34,13 @@ def installed(executable: str) -> Path:
     return path
 
 
-def environment() -> dict:
-    """Return the environment a sourced install gives: its site-packages first on PYTHONPATH."""
-    env = dict(os.environ)
-    prefix = get_package_prefix(PACKAGE)
-    site = glob.glob(os.path.join(prefix, 'lib', 'python3*', 'site-packages'))
-    env['PYTHONPATH'] = os.pathsep.join(site + [env.get('PYTHONPATH', '')]).rstrip(os.pathsep)
-    env['PYTHONUNBUFFERED'] = '1'
-    env['RCUTILS_COLORIZED_OUTPUT'] = '0'
-    return env
-
-
 class Running(NodeProcess):
     """The installed node as a subprocess, its output in a file; always stopped at the end."""
 
     def __init__(self, tmp_path: Path, *ros_args: str, **env: str) -> None:
         """Start ``jointed_motion_node --ros-args <ros_args>`` (``env`` added to the env)."""
         super().__init__([str(installed('jointed_motion_node')), '--ros-args', *ros_args],
-                         tmp_path, {**environment(), **env})
+                         tmp_path, {**installed_environment(), **env})
 
 
 @pytest.fixture
@@ -74,7 +62,8 @@ def test_both_executables_are_installed_where_ros2_run_finds_them():
 
 def test_replay_executable_runs():
     result = subprocess.run([str(installed('jointed_motion_replay')), '--help'],
-                            capture_output=True, text=True, env=environment(), timeout=60)
+                            capture_output=True, text=True, env=installed_environment(),
+                            timeout=60)
     assert result.returncode == 0, result.stderr
     assert '--params-file' in result.stdout
 
