@@ -1,1 +1,1 @@
-"""Benchmarks of jointed_motion_ros: run each as ``python -m benchmarks.NAME``."""
+"""Benchmarks of jointed_motion_ros, each run from the repository root: python -m benchmarks.X."""

@@ -35,11 +35,11 @@ import sys
 import time
 
 from benchmarks.proto_motion import H36M_LENGTHS, make_human_motion
-from jointed_motion_ros import synthetic
 from jointed_motion_ros.pipeline import Pipeline, PipelineConfig
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.seed import SeedSolver
+from jointed_motion_ros.tools import synthetic
 import numpy as np
 
 

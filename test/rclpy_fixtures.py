@@ -1,16 +1,17 @@
 """
 Shared rclpy test helpers: an isolated DDS domain, a peer node that talks to the node.
 
+The fixtures built from them (``context``, ``peer``, ``ros``) are in ``conftest.py``.
+
 Importing this module picks a ROS_DOMAIN_ID of this test process's own (from its pid, locked
 against other test processes) and keeps discovery on this machine, before any rclpy context
 exists. Every wait is bounded.
 """
 
 from contextlib import contextmanager
-import fcntl
+import glob
 import os
 import subprocess
-import tempfile
 import time
 from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence
 
@@ -20,6 +21,7 @@ from geometry_msgs.msg import PointStamped, PoseArray
 from jointed_motion_ros.camera import CameraInfoData
 from jointed_motion_ros.conversions import camera_info_from_data, depth_to_point_stamped
 from jointed_motion_ros.conversions import keypoints_to_pose_array, rclpy_message_types
+from jointed_motion_ros.tools.ros_domain import reserve_domain_id
 import numpy as np
 from rcl_interfaces.msg import Log
 import rclpy
@@ -30,30 +32,6 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import MarkerArray
-
-_DOMAIN_LOCKS: List[Any] = []
-
-
-def reserve_domain_id() -> int:
-    """
-    Return a DDS domain no other test process on this machine holds, and hold it.
-
-    Starts from the pid (so parallel runs spread out) and takes the first domain in 1..100
-    whose lock file it can lock; the lock lasts as long as this process.
-    """
-    start = os.getpid() % 100
-    for offset in range(100):
-        domain = 1 + (start + offset) % 100
-        path = os.path.join(tempfile.gettempdir(), f'jointed_motion_ros-domain-{domain}.lock')
-        handle = open(path, 'a')
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            continue
-        _DOMAIN_LOCKS.append(handle)
-        return domain
-    return 1 + start
 
 
 @contextmanager
@@ -200,13 +178,19 @@ class Peer:
             self.executor.spin_once(timeout_sec=0.02)
         return True
 
-    def wait_connected(self, timeout: float = 15.0) -> None:
+    def needed_publishers(self, source: str) -> List[Any]:
+        """Return the peer's publishers a node with ``reference_depth_source`` subscribes to."""
+        needed = [self.keypoints_pub, self.camera_info_pub]
+        if source == 'topic':
+            needed.append(self.depth_pub)
+        return needed
+
+    def wait_connected(self, timeout: float = 15.0, source: str = 'topic') -> None:
         """Wait until the node under test and the peer see each other on every topic."""
         def connected() -> bool:
-            return (self.keypoints_pub.get_subscription_count() > 0 and
-                    self.depth_pub.get_subscription_count() > 0 and
-                    self.camera_info_pub.get_subscription_count() > 0 and
-                    all(sub.get_publisher_count() > 0 for sub in self._subs[:2]))
+            return all(pub.get_subscription_count() > 0
+                       for pub in self.needed_publishers(source)) and \
+                all(sub.get_publisher_count() > 0 for sub in self._subs[:2])
         assert self.spin_until(connected, timeout), 'node under test never connected'
 
     def log_text(self) -> str:
@@ -259,6 +243,52 @@ class Peer:
         self.node.destroy_node()
 
 
+class NodeHarness:
+    """In-process nodes under test in one context, spun (and talked to) by a peer."""
+
+    def __init__(self, context: Any, peer: Peer) -> None:
+        """Start nodes in ``context``; ``peer`` (of that context) spins and feeds them."""
+        self.context = context
+        self.peer = peer
+        self.nodes: List[Any] = []
+
+    def start(self, connect: bool = True, camera_info: bool = True, **params: Any) -> Any:
+        """
+        Start a node under test with these parameters and return it.
+
+        Defaults: method seed, no state file, diagnostics every 0.2 s. ``connect`` waits
+        until it and the peer see each other (on the topics its depth source needs),
+        ``camera_info`` sends the test CameraInfo and waits until the node uses it.
+        """
+        from jointed_motion_ros.node import JointedMotionNode
+        from rclpy.parameter import Parameter
+        params.setdefault('method', 'seed')
+        params.setdefault('state_file', '')
+        params.setdefault('diagnostics_period', 0.2)
+        overrides = [Parameter(name, value=value) for name, value in params.items()]
+        node = JointedMotionNode(context=self.context, parameter_overrides=overrides)
+        self.nodes.append(node)
+        self.peer.add(node)
+        if connect:
+            self.peer.wait_connected(source=params.get('reference_depth_source', 'topic'))
+        if camera_info:
+            self.peer.send_camera_info()
+            assert self.peer.spin_until(lambda: node.pipeline.camera_source == 'camera_info')
+        return node
+
+    def stop(self, node: Any) -> None:
+        """Close (save) and destroy a node under test."""
+        node.close()
+        self.peer.executor.remove_node(node)
+        node.destroy_node()
+        self.nodes.remove(node)
+
+    def close(self) -> None:
+        """Stop every node still running."""
+        for node in list(self.nodes):
+            self.stop(node)
+
+
 class RecordingPublisher:
     """Stands in for a publisher: keeps what the node publishes, as message objects."""
 
@@ -290,6 +320,18 @@ class RecordingPublisher:
     def get_subscription_count(self) -> int:
         """Return the configured subscription count."""
         return self._subscribers
+
+
+def installed_environment() -> Dict[str, str]:
+    """Return the environment a sourced install gives: its site-packages first on PYTHONPATH."""
+    from ament_index_python.packages import get_package_prefix
+    env = dict(os.environ)
+    prefix = get_package_prefix('jointed_motion_ros')
+    site = glob.glob(os.path.join(prefix, 'lib', 'python3*', 'site-packages'))
+    env['PYTHONPATH'] = os.pathsep.join(site + [env.get('PYTHONPATH', '')]).rstrip(os.pathsep)
+    env['PYTHONUNBUFFERED'] = '1'
+    env['RCUTILS_COLORIZED_OUTPUT'] = '0'
+    return env
 
 
 class NodeProcess:

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from jointed_motion_ros import synthetic
+from jointed_motion_ros.tools import synthetic
 from jointed_motion_ros.camera import CameraModel
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.solvers.pose_prior import load_prior

@@ -6,13 +6,13 @@ import subprocess
 import sys
 
 from jointed_motion_ros import replay as replay_module
-from jointed_motion_ros.bagfile import (camera_info_message, depth_message, jazzy_typestore,
-                                        keypoints_message, read_joints_headers,
-                                        read_output_bag, write_input_bag)
 from jointed_motion_ros.parameters import config_from_values
 from jointed_motion_ros.pipeline import Pipeline
 from jointed_motion_ros.replay import main, parameter_values
 from jointed_motion_ros.skeleton import load_skeleton
+from jointed_motion_ros.tools.bagfile import (camera_info_message, depth_message, jazzy_typestore,
+                                              keypoints_message, read_joints_headers,
+                                              read_output_bag, write_input_bag)
 import numpy as np
 import pytest
 
@@ -28,9 +28,9 @@ PROG = 'jointed_motion_replay'
 @pytest.fixture(scope='module')
 def scene():
     """Return a moving h36m17 humanoid of known lengths, seen with exact keypoints."""
-    pytest.importorskip('jointed_motion_ros.synthetic')
-    from jointed_motion_ros.synthetic import default_camera, HUMAN_LENGTHS_H36M, make_motion
-    from jointed_motion_ros.synthetic import observe
+    pytest.importorskip('jointed_motion_ros.tools.synthetic')
+    from jointed_motion_ros.tools.synthetic import default_camera, HUMAN_LENGTHS_H36M, make_motion
+    from jointed_motion_ros.tools.synthetic import observe
     skeleton = load_skeleton('h36m17')
     truth = HUMAN_LENGTHS_H36M
     if isinstance(truth, dict):
@@ -146,7 +146,7 @@ def test_occluded_joints_stay_nan_exactly_as_in_the_pipeline(scene, tmp_path, ca
     """Missing keypoints (NaN pixels, confidence 0) give NaN joints, identical to the Pipeline."""
     if method == 'robust':
         pytest.importorskip('jointed_motion_ros.solvers.robust')
-    from jointed_motion_ros.synthetic import default_camera, observe
+    from jointed_motion_ros.tools.synthetic import default_camera, observe
     _, camera = default_camera()
     pixels, confidences, depths = observe(camera, scene['joints'], noise_px=1.0,
                                           occlusion=0.15, seed=5, reference=scene['skeleton'])
@@ -490,19 +490,14 @@ def test_summary(scene, tmp_path, capsys):
 
 # ----------------------------------------------------------------------------- the node
 
-def test_replay_equals_the_node_fed_in_bag_order(scene, tmp_path, capsys, monkeypatch):
+def test_replay_equals_the_node_fed_in_bag_order(scene, tmp_path, capsys, ros):
     """Publish the bag's messages in bag order to an in-process node: the same answers."""
-    pytest.importorskip('rclpy')
-    import rclpy
-    from rclpy.parameter import Parameter
     from rclpy.serialization import deserialize_message
-    from rclpy_fixtures import joints_of, Peer
+    from rclpy_fixtures import joints_of
     from rosbags.rosbag2 import Reader
-    from jointed_motion_ros.node import JointedMotionNode
     from geometry_msgs.msg import PointStamped, PoseArray
     from sensor_msgs.msg import CameraInfo
 
-    monkeypatch.setenv('ROS_HOME', str(tmp_path / 'ros_home'))
     count = 30
     offsets = [(-2 if t % 3 else 3) * MS for t in range(count)]
     bag = write(scene, tmp_path / 'in', stamps_ns=scene['stamps'][:count],
@@ -512,38 +507,21 @@ def test_replay_equals_the_node_fed_in_bag_order(scene, tmp_path, capsys, monkey
     assert main([str(bag), str(out), '-q', '-p', 'method:=seed'] + OFF) == 0
     stamps, joints, lengths = read_output_bag(out)
 
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    peer = Peer(context)
-    node = None
-    try:
-        node = JointedMotionNode(context=context, parameter_overrides=[
-            Parameter('method', value='seed'), Parameter('state_file', value=''),
-            Parameter('publish_markers', value=False)])
-        peer.add(node)
-        peer.wait_connected()
-        kinds = {'/keypoints': (PoseArray, peer.keypoints_pub, 'keypoints_received'),
-                 '/reference_depth': (PointStamped, peer.depth_pub, 'depths_received'),
-                 '/camera_info': (CameraInfo, peer.camera_info_pub, 'camera_infos_received')}
-        with Reader(bag) as reader:
-            for conn, _, raw in reader.messages():
-                msgclass, publisher, counter = kinds[conn.topic]
-                before = node.pipeline.counters[counter]
-                publisher.publish(deserialize_message(bytes(raw), msgclass))
-                assert peer.spin_until(lambda: node.pipeline.counters[counter] > before)
-        assert peer.spin_until(lambda: len(peer.joints) >= count and
-                               len(peer.lengths) >= count)
-        node_stamps = np.array([m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
-                                for m in peer.joints], dtype=np.int64)
-        node_joints = np.array([joints_of(m) for m in peer.joints])
-        node_lengths = np.array([np.array(m.data) for m in peer.lengths])
-    finally:
-        if node is not None:
-            node.close()
-            peer.executor.remove_node(node)
-            node.destroy_node()
-        peer.destroy()
-        rclpy.try_shutdown(context=context)
+    node, peer = ros.start(publish_markers=False, camera_info=False), ros.peer
+    kinds = {'/keypoints': (PoseArray, peer.keypoints_pub, 'keypoints_received'),
+             '/reference_depth': (PointStamped, peer.depth_pub, 'depths_received'),
+             '/camera_info': (CameraInfo, peer.camera_info_pub, 'camera_infos_received')}
+    with Reader(bag) as reader:
+        for conn, _, raw in reader.messages():
+            msgclass, publisher, counter = kinds[conn.topic]
+            before = node.pipeline.counters[counter]
+            publisher.publish(deserialize_message(bytes(raw), msgclass))
+            assert peer.spin_until(lambda: node.pipeline.counters[counter] > before)
+    assert peer.spin_until(lambda: len(peer.joints) >= count and len(peer.lengths) >= count)
+    node_stamps = np.array([m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+                            for m in peer.joints], dtype=np.int64)
+    node_joints = np.array([joints_of(m) for m in peer.joints])
+    node_lengths = np.array([np.array(m.data) for m in peer.lengths])
     assert len(stamps) == count
     assert np.array_equal(stamps, node_stamps)
     assert np.array_equal(joints, node_joints, equal_nan=True)
@@ -597,7 +575,7 @@ def test_terminated_run_leaves_nothing(scene, tmp_path):
 
 def depth_image_scene(scene, encoding, scale=0.5):
     """Per frame a depth image (a patch at each joint's depth, holes) and its CameraInfo."""
-    from jointed_motion_ros import synthetic_depth
+    from jointed_motion_ros.tools import synthetic_depth
     from jointed_motion_ros.camera import CameraInfoData, CameraModel
     info = scene['info']
     width, height = int(info.width * scale), int(info.height * scale)
@@ -664,7 +642,7 @@ def test_constant_and_ground_sources_read_no_depth_topic(scene, tmp_path, capsys
     assert f'read      {FRAMES} keypoints, {FRAMES} camera_info' in summary
     _, joints, _ = read_output_bag(out)
     assert np.all(joints[:, scene['skeleton'].reference, 2] == 4.0)
-    from jointed_motion_ros.synthetic import ANKLE_HEIGHT, CAMERA_HEIGHT
+    from jointed_motion_ros.tools.synthetic import ANKLE_HEIGHT, CAMERA_HEIGHT
     floor = tmp_path / 'floor'
     assert main([str(bag), str(floor), '-q', '-p', 'method:=seed',
                  '-p', 'reference_depth_source:=ground_plane',
@@ -681,7 +659,7 @@ def test_whole_bag_default_uses_every_frame(tmp_path, capsys):
 
     Every frame carries the final lengths, and the 3D beats what the node published live.
     """
-    from jointed_motion_ros.synthetic import default_camera
+    from jointed_motion_ros.tools.synthetic import default_camera
     from jointed_motion_ros.tools import mocap
     skeleton = load_skeleton('h36m17')
     clip = mocap.load_clips(split='benchmark')[2]
