@@ -71,6 +71,8 @@ class PipelineConfig:
     depth_image_min_valid: float = 0.3
     depth_image_offset: float = 0.1
     depth_image_joints: str = 'auto'
+    depth_image_joint_evidence: bool = True
+    """Every present joint's depth sample goes to the solver (FrameObservation.joint_depths)."""
     ground_camera_height: float = 0.0
     ground_camera_pitch: float = 0.0
     ground_contact_joint: str = ''
@@ -464,15 +466,21 @@ class Pipeline:
             self._drop_reference_missing()
             return None
         try:
+            samples = None
             if self.depth_source in ('topic', 'constant'):  # the depth needs no context
                 depth = self.reference_depth.depth(keypoints.pixels, keypoints.frame_id,
                                                    present, depth_input, None)
             else:
-                depth = self.reference_depth.depth(
-                    keypoints.pixels, keypoints.frame_id, present, depth_input,
-                    DepthContext(self.camera, self._camera_info, self._depth_camera_info,
-                                 self.solver.lower_bounds, self._last_joints))
-            observation = self._observe(keypoints, depth, stamp_ns, present, all_present)
+                context = DepthContext(self.camera, self._camera_info, self._depth_camera_info,
+                                       self.solver.lower_bounds, self._last_joints)
+                depth = self.reference_depth.depth(keypoints.pixels, keypoints.frame_id,
+                                                   present, depth_input, context)
+                if self.depth_source == 'depth_image' and \
+                        self.config.depth_image_joint_evidence:
+                    samples = self.reference_depth.joint_depths(keypoints.pixels, present,
+                                                                depth_input, context)
+            observation = self._observe(keypoints, depth, stamp_ns, present, all_present,
+                                        samples)
         except FrameError as error:
             self._drop(error.reason, f'frame dropped: {error}')
             return None
@@ -527,7 +535,8 @@ class Pipeline:
             self._log('warn', message)
 
     def _observe(self, keypoints: _Keypoints, depth: float, stamp_ns: int,
-                 present: np.ndarray, all_present: bool) -> Optional[FrameObservation]:
+                 present: np.ndarray, all_present: bool,
+                 joint_depths: Optional[np.ndarray] = None) -> Optional[FrameObservation]:
         """Turn pixels into rays; None if the reference joint's ray is unusable."""
         pixels = keypoints.pixels
         confidences = keypoints.confidences
@@ -544,12 +553,13 @@ class Pipeline:
             if directions is not None:
                 origins = [_ZERO_ROW] * len(directions)
                 return FrameObservation(None, None, depth, weights, stamp_ns,
-                                        rows=(origins, directions))
+                                        rows=(origins, directions), joint_depths=joint_depths)
         # rows with any non-finite number come back all NaN
         origins, directions = self.camera.rays(pixels, depth)
         if math.isnan(directions[self.skeleton.reference, 0]):
             return None
-        return FrameObservation(origins, directions, depth, weights, stamp_ns)
+        return FrameObservation(origins, directions, depth, weights, stamp_ns,
+                                joint_depths=joint_depths)
 
 
 def silence_numeric_warnings() -> None:

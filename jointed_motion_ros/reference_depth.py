@@ -20,6 +20,8 @@ from jointed_motion_ros.skeleton import Skeleton
 import numpy as np
 
 DEPTH_SOURCES = ('topic', 'depth_image', 'constant', 'ground_plane')
+JOINT_WINDOW = 3
+"""Side (pixels) of the window of every joint's depth sample (at most depth_image_window)."""
 
 
 @dataclass
@@ -147,6 +149,31 @@ class ReferenceDepth:
         if not depths:
             raise first_error or FrameError('depth_window_invalid', 'no valid depth')
         return combine_depths(depths)
+
+    def joint_depths(self, pixels_all: np.ndarray, present: np.ndarray, image: DepthImage,
+                     frame: 'DepthContext') -> np.ndarray:
+        """
+        Return (J,) the depth of the first surface at every present joint, NaN where unknown.
+
+        Each is the median of the valid pixels of a JOINT_WINDOW-wide window (smaller than
+        the reference's, so a thin limb's window sees less of what lies around it), at least
+        one valid pixel; a joint off the image or its window all holes gets NaN.
+        """
+        out = np.full(len(present), np.nan)
+        joints = np.flatnonzero(present)
+        if joints.size == 0:
+            return out
+        try:
+            pixels = self._depth_pixels(pixels_all[joints], image, frame)
+        except FrameError:
+            return out
+        window = min(JOINT_WINDOW, int(self.config.depth_image_window))
+        for joint, (u, v) in zip(joints.tolist(), pixels.tolist()):
+            try:
+                out[joint] = window_depth(image, u, v, window, 0.0)[0]
+            except FrameError:
+                continue
+        return out
 
     def _depth_pixels(self, pixels: np.ndarray, image: DepthImage,
                       frame: 'DepthContext') -> np.ndarray:

@@ -215,3 +215,14 @@ def image_fields(depth: np.ndarray, encoding: str = '16UC1', is_bigendian: bool 
     return {'encoding': encoding, 'is_bigendian': bool(is_bigendian),
             'step': int(rows.shape[1]), 'width': int(width), 'height': int(height),
             'data': rows.tobytes()}
+
+
+def add_depth_noise(depth: np.ndarray, coefficient: float,
+                    rng: np.random.Generator) -> np.ndarray:
+    """
+    Return ``depth`` with Gaussian noise of sigma ``coefficient`` x depth^2 on every pixel.
+
+    Structured-light and stereo sensors' depth error grows with the square of the distance
+    (0.003 z^2 m is about 2 % of the depth at 4 m).
+    """
+    return depth + coefficient * depth * depth * rng.standard_normal(depth.shape)

@@ -22,16 +22,20 @@ class FrameObservation:
     ``weights``, (J,) detection confidences in [0, 1]; ``stamp_ns``; ``reflections``, an
     optional oracle, (P,): +1 = end beyond its ray's closest point, -1 = before, 0 = none;
     ``rows``, optional ``(origins, directions)`` as J rows of 3 floats each, every number
-    finite (so every joint present), the same numbers as the arrays, read only.
+    finite (so every joint present), the same numbers as the arrays, read only;
+    ``joint_depths``, optional (J,): the depth (m, along the optical axis) of the first surface
+    seen at each joint's pixel (a depth image's window median), NaN where there is no valid
+    sample; None = no depth image (solvers that do not use it ignore it).
     """
 
     __slots__ = ('_origins', '_directions', 'reference_depth', 'weights', 'stamp_ns',
-                 'reflections', 'rows')
+                 'reflections', 'rows', 'joint_depths')
 
     def __init__(self, origins: Optional[np.ndarray], directions: Optional[np.ndarray],
                  reference_depth: float, weights: np.ndarray, stamp_ns: int = 0,
                  reflections: Optional[np.ndarray] = None, *,
-                 rows: Optional[Tuple[Rows, Rows]] = None) -> None:
+                 rows: Optional[Tuple[Rows, Rows]] = None,
+                 joint_depths: Optional[np.ndarray] = None) -> None:
         """Hold one frame; give ``origins`` and ``directions``, or None for both and ``rows``."""
         if rows is None and (origins is None or directions is None):
             raise ValueError('FrameObservation needs origins and directions, or rows')
@@ -42,6 +46,7 @@ class FrameObservation:
         self.stamp_ns = stamp_ns
         self.reflections = reflections
         self.rows = rows
+        self.joint_depths = joint_depths
 
     @property
     def origins(self) -> np.ndarray:

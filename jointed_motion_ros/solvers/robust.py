@@ -49,6 +49,7 @@ from typing import List, Optional
 from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.base import FrameObservation, FrameSolution
+from jointed_motion_ros.solvers.depth_evidence import chain_variance, depth_cost, refine
 from jointed_motion_ros.solvers.robust_anatomy import HumanLimits, typical_lengths
 from jointed_motion_ros.solvers.robust_lengths import LengthEstimator
 import numpy as np
@@ -299,6 +300,10 @@ class RobustSolver:
         joints, distances, raw_distances, start_depth = self._place(
             obs, f_origins, f_directions, origins, directions, usable, valid, weights, noise,
             dt, hints)
+        if obs.joint_depths is not None:  # seen joints fuse their depth samples
+            joints = refine(joints, f_directions, obs.joint_depths, chain_variance(
+                self._delta_cov[:, 0, 0], self._ancestor_matrix, self._end,
+                skeleton.num_joints), skeleton.reference)
         # Lengths from the raw measurements of parts whose two joints were both seen.
         trusted = valid & ~self._gated
         seen = trusted[self._start] & trusted[self._end] & np.isfinite(raw_distances)
@@ -731,6 +736,8 @@ class RobustSolver:
         near = np.array(near_l, dtype=bool)
         self._near = near
         pred_sign = np.array(pred_sign)
+        if obs.joint_depths is not None:  # each joint's depth sample (depth_evidence)
+            child_cost = child_cost + depth_cost(hyp[:, :, 2], obs.joint_depths, ref)
         chosen = self._choose(hyp, motion_cost, child_cost, dt, hints, x0, x1)
         if self._pending_time > 0.0:
             # An exit from a side-on episode (or a first sighting) opens a test between the

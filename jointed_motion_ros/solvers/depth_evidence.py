@@ -1,0 +1,137 @@
+"""
+Every joint's depth sample as evidence for its side (pure numpy, no ROS).
+
+With ``reference_depth_source: depth_image`` the pipeline reads a robust depth (a window
+median) at every present joint's pixel: ``FrameObservation.joint_depths``, NaN where no valid
+sample. A sample is the first surface on the joint's viewing ray, so it says one of two
+things (occlusion-aware):
+
+* the joint is seen: its own limb is the surface, and the joint centre is about a limb radius
+  behind it (sample ~ z - radius, Gaussian in the sensor noise and the spread of radii);
+* the joint is hidden: something nearer is seen (an arm in front of the chest), which only
+  bounds the joint from the front: it is at or behind that surface (uniform there).
+
+A joint in front of its seen surface is impossible but for a bad sample (a window straddling
+an edge reads the background): a small outlier share keeps that cost bounded.
+:func:`depth_cost` is the negative log-likelihood of the samples for each whole-body
+hypothesis (the robust solver adds it to the body's cost, so a wrong reflection loses at
+once); :func:`refine` fuses a seen joint's sample with its depth from the chain of spheres.
+"""
+
+import math
+from typing import Optional
+
+import numpy as np
+
+JOINT_RADIUS = 0.06
+"""Typical distance (m) from a joint centre to the surface the sensor sees in front of it."""
+RADIUS_SPREAD = 0.03
+"""Its one-sigma spread over the joints of a person (wrist 0.035 m ... pelvis 0.11 m)."""
+SENSOR_NOISE = 0.0015
+"""One-sigma error of a window median at depth z: SENSOR_NOISE * z^2 (m)."""
+SEEN, HIDDEN, OUTLIER = 0.7, 0.28, 0.02
+"""Prior shares of a sample showing the joint, an occluder, or nothing sensible."""
+SPAN = 1.5
+"""Depth range (m) over which an occluder's (and an outlier's) depth is spread uniformly."""
+
+
+def sample_sigma(samples: np.ndarray) -> np.ndarray:
+    """Return the one-sigma spread (m) of ``sample + radius`` about the joint centre's depth."""
+    noise = SENSOR_NOISE * samples * samples
+    return np.sqrt(noise * noise + RADIUS_SPREAD * RADIUS_SPREAD)
+
+
+def joint_nll(depths: np.ndarray, samples: np.ndarray) -> np.ndarray:
+    """
+    Return the negative log-likelihood of each sample given joint depths (same shapes).
+
+    0 where the sample or the depth is not finite (no evidence).
+    """
+    sigma = sample_sigma(samples)
+    gap = (depths - JOINT_RADIUS - samples) / sigma     # > 0: joint behind the surface
+    with np.errstate(invalid='ignore', over='ignore'):
+        seen = SEEN * np.exp(-0.5 * gap * gap) / (math.sqrt(2.0 * math.pi) * sigma)
+        behind = 0.5 * (1.0 + _erf(gap / math.sqrt(2.0)))
+        likelihood = seen + (HIDDEN * behind + OUTLIER) / SPAN
+        nll = -np.log(likelihood)
+    return np.where(np.isfinite(nll), nll, 0.0)
+
+
+def depth_cost(depths: np.ndarray, samples: Optional[np.ndarray],
+               skip: int = -1) -> np.ndarray:
+    """
+    Return (H,) summed negative log-likelihoods of the samples for (H, J) hypothesis depths.
+
+    ``skip``: a joint left out (the reference, whose depth every hypothesis shares).
+    """
+    if samples is None:
+        return np.zeros(depths.shape[0])
+    samples = np.asarray(samples, dtype=float)
+    use = np.isfinite(samples) & (samples > 0.0)
+    if 0 <= skip < use.size:
+        use[skip] = False
+    if not use.any():
+        return np.zeros(depths.shape[0])
+    nll = joint_nll(depths[:, use], np.broadcast_to(samples[use], depths[:, use].shape))
+    cost = np.add.reduce(nll, axis=1)
+    return cost - cost.min() if np.isfinite(cost).all() else np.nan_to_num(cost)
+
+
+def refine(joints: np.ndarray, directions: np.ndarray, samples: Optional[np.ndarray],
+           variance: np.ndarray, skip: int = -1) -> np.ndarray:
+    """
+    Return ``joints`` (J, 3) moved along their rays toward their samples where seen.
+
+    A joint whose sample agrees with it (within three sigmas of ``sample + radius``) takes the
+    inverse-variance mean of its chain depth (``variance``, (J,) m^2) and the sample's; a
+    joint in front of its seen surface is moved back to it (to ``sample + radius``, less
+    one sigma). A hidden joint (an occluder well in front) and one without a sample stay.
+    """
+    if samples is None:
+        return joints
+    samples = np.asarray(samples, dtype=float)
+    out = joints.copy()
+    z = joints[:, 2]
+    with np.errstate(invalid='ignore'):
+        sigma = sample_sigma(samples)
+        target = samples + JOINT_RADIUS
+        use = np.isfinite(samples) & (samples > 0.0) & np.isfinite(z) & \
+            np.isfinite(directions).all(axis=1) & np.isfinite(variance)
+        if 0 <= skip < use.size:
+            use[skip] = False
+        agree = use & (np.abs(z - target) < 3.0 * sigma)
+        weight = variance / (variance + sigma * sigma)
+        new_z = np.where(agree, z + weight * (target - z), z)
+        front = use & ~agree & (z < target - 3.0 * sigma)
+        new_z = np.where(front, target - sigma, new_z)
+    moved = agree | front
+    if not moved.any():
+        return out
+    step = (new_z - z) / directions[:, 2]   # along the ray (its z component is 1)
+    out[moved] = joints[moved] + step[moved, None] * directions[moved]
+    return out
+
+
+def _erf(x: np.ndarray) -> np.ndarray:
+    """Return erf(x) (Abramowitz-Stegun 7.1.26, |error| < 1.5e-7) without scipy."""
+    sign = np.sign(x)
+    a = np.abs(x)
+    t = 1.0 / (1.0 + 0.3275911 * a)
+    poly = t * (0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027
+                                                                         + t * 1.061405429))))
+    return sign * (1.0 - poly * np.exp(-a * a))
+
+
+def chain_variance(offset_var: np.ndarray, ancestors: np.ndarray, part_end: np.ndarray,
+                   num_joints: int, reference_var: float = 0.02 ** 2) -> np.ndarray:
+    """
+    Return (J,) the depth variance (m^2) of every joint placed down the chain of spheres.
+
+    ``offset_var`` (P,): each part's depth offset variance; ``ancestors`` (P, P) bool: the
+    parts above each part. A joint's depth error is the sum of its path's offset errors
+    (independent) and the reference depth's (``reference_var``).
+    """
+    offset_var = np.maximum(np.nan_to_num(offset_var, nan=1.0), 0.0)
+    out = np.full(num_joints, reference_var)
+    out[part_end] += offset_var + ancestors.astype(float) @ offset_var
+    return out
