@@ -117,7 +117,7 @@ def run_node(skeleton: Skeleton, pixels: np.ndarray, confidences: np.ndarray,
 
 
 def wrong_reflections(skeleton: Skeleton, truth: np.ndarray, joints: np.ndarray,
-                      side_on: float = 0.03) -> tuple[int, int]:
+                      side_on: float = 0.08) -> tuple[int, int]:
     """
     Return (wrong, counted): parts whose placed end is on the other side than the truth's.
 

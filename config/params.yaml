@@ -44,6 +44,8 @@ jointed_motion_node:
     depth_image_offset: 0.1
     # Joints whose median depth is the reference's: 'auto', '' (reference) or names a,b,c.
     depth_image_joints: auto
+    # True: every joint's depth sample decides its side and refines its depth (robust).
+    depth_image_joint_evidence: true
     # Height (m) of the optical centre above the floor, for 'ground_plane'.
     ground_camera_height: 0.0
     # Camera pitch (rad, positive = looking down; no roll), for 'ground_plane'.

@@ -163,6 +163,10 @@ PARAMETERS: list = [
         "Joints whose median depth is the reference's: 'auto', '' (reference) or names a,b,c.",
         read_only=True, pipeline_field='depth_image_joints'),
     ParameterSpec(
+        'depth_image_joint_evidence', True, bool,
+        "True: every joint's depth sample decides its side and refines its depth (robust).",
+        read_only=True, pipeline_field='depth_image_joint_evidence'),
+    ParameterSpec(
         'ground_camera_height', 0.0, float,
         "Height (m) of the optical centre above the floor, for 'ground_plane'.",
         range=(0.0, 100.0), read_only=True, pipeline_field='ground_camera_height'),

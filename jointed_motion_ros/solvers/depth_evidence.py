@@ -18,37 +18,63 @@ hypothesis (the robust solver adds it to the body's cost, so a wrong reflection 
 once); :func:`refine` fuses a seen joint's sample with its depth from the chain of spheres.
 """
 
+from functools import lru_cache
 import math
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 
 JOINT_RADIUS = 0.06
-"""Typical distance (m) from a joint centre to the surface the sensor sees in front of it."""
+"""Typical distance (m) from a joint centre to the surface seen in front of it (unknown names)."""
 RADIUS_SPREAD = 0.03
-"""Its one-sigma spread over the joints of a person (wrist 0.035 m ... pelvis 0.11 m)."""
-SENSOR_NOISE = 0.0015
-"""One-sigma error of a window median at depth z: SENSOR_NOISE * z^2 (m)."""
+"""Its one-sigma spread over a person's joints (wrist 0.035 m ... pelvis 0.11 m)."""
+NAMED_RADII = (('midhip', 0.11), ('pelvis', 0.11), ('spine', 0.11), ('thorax', 0.11),
+               ('hip', 0.09), ('knee', 0.07), ('ankle', 0.05), ('heel', 0.03), ('toe', 0.02),
+               ('neck', 0.08), ('head', 0.09), ('nose', 0.01), ('eye', 0.01), ('ear', 0.02),
+               ('shoulder', 0.06), ('elbow', 0.045), ('wrist', 0.035))
+"""An adult's depth (m) from the skin in front of a joint to its centre, by a word of its name
+(the first that appears in the lower-cased name; a nose or an eye is on the surface)."""
+NAMED_SPREAD = 0.015
+"""The one-sigma spread (m) of a named joint's radius over people, poses and clothes."""
+SENSOR_NOISE = 0.003
+"""One-sigma error (m) of a sample at depth z: SENSOR_NOISE * z^2 (a stereo or structured-light
+pixel; a window median is hardly better where it straddles a limb's edge)."""
 SEEN, HIDDEN, OUTLIER = 0.7, 0.28, 0.02
 """Prior shares of a sample showing the joint, an occluder, or nothing sensible."""
 SPAN = 1.5
 """Depth range (m) over which an occluder's (and an outlier's) depth is spread uniformly."""
+MAX_PUSH = 0.5
+"""A joint farther in front of its sample than this (m) is not moved back to it."""
+"""Depth range (m) over which an occluder's (and an outlier's) depth is spread uniformly."""
 
 
-def sample_sigma(samples: np.ndarray) -> np.ndarray:
+@lru_cache(maxsize=16)
+def joint_radii(names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Return (J,) radii and (J,) their one-sigma spreads (m) for a tuple of joint names."""
+    radii, spreads = [], []
+    for name in names:
+        lower = name.lower()
+        found = [radius for word, radius in NAMED_RADII if word in lower]
+        radii.append(found[0] if found else JOINT_RADIUS)
+        spreads.append(NAMED_SPREAD if found else RADIUS_SPREAD)
+    return np.array(radii), np.array(spreads)
+
+
+def sample_sigma(samples: np.ndarray, spread: np.ndarray) -> np.ndarray:
     """Return the one-sigma spread (m) of ``sample + radius`` about the joint centre's depth."""
     noise = SENSOR_NOISE * samples * samples
-    return np.sqrt(noise * noise + RADIUS_SPREAD * RADIUS_SPREAD)
+    return np.sqrt(noise * noise + spread * spread)
 
 
-def joint_nll(depths: np.ndarray, samples: np.ndarray) -> np.ndarray:
+def joint_nll(depths: np.ndarray, samples: np.ndarray, radii: np.ndarray,
+              spread: np.ndarray) -> np.ndarray:
     """
-    Return the negative log-likelihood of each sample given joint depths (same shapes).
+    Return the negative log-likelihood of each sample given joint depths (broadcast).
 
     0 where the sample or the depth is not finite (no evidence).
     """
-    sigma = sample_sigma(samples)
-    gap = (depths - JOINT_RADIUS - samples) / sigma     # > 0: joint behind the surface
+    sigma = sample_sigma(samples, spread)
+    gap = (depths - radii - samples) / sigma     # > 0: joint behind the surface
     with np.errstate(invalid='ignore', over='ignore'):
         seen = SEEN * np.exp(-0.5 * gap * gap) / (math.sqrt(2.0 * math.pi) * sigma)
         behind = 0.5 * (1.0 + _erf(gap / math.sqrt(2.0)))
@@ -57,12 +83,13 @@ def joint_nll(depths: np.ndarray, samples: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(nll), nll, 0.0)
 
 
-def depth_cost(depths: np.ndarray, samples: Optional[np.ndarray],
+def depth_cost(depths: np.ndarray, samples: Optional[np.ndarray], names: Sequence[str],
                skip: int = -1) -> np.ndarray:
     """
     Return (H,) summed negative log-likelihoods of the samples for (H, J) hypothesis depths.
 
-    ``skip``: a joint left out (the reference, whose depth every hypothesis shares).
+    ``names``: the joints' names (a tuple: their radii); ``skip``: a joint left out (the
+    reference, whose depth every hypothesis shares).
     """
     if samples is None:
         return np.zeros(depths.shape[0])
@@ -72,29 +99,33 @@ def depth_cost(depths: np.ndarray, samples: Optional[np.ndarray],
         use[skip] = False
     if not use.any():
         return np.zeros(depths.shape[0])
-    nll = joint_nll(depths[:, use], np.broadcast_to(samples[use], depths[:, use].shape))
+    radii, spread = joint_radii(tuple(names))
+    nll = joint_nll(depths[:, use], samples[use], radii[use], spread[use])
     cost = np.add.reduce(nll, axis=1)
     return cost - cost.min() if np.isfinite(cost).all() else np.nan_to_num(cost)
 
 
 def refine(joints: np.ndarray, directions: np.ndarray, samples: Optional[np.ndarray],
-           variance: np.ndarray, skip: int = -1) -> np.ndarray:
+           variance: np.ndarray, names: Sequence[str], skip: int = -1) -> np.ndarray:
     """
     Return ``joints`` (J, 3) moved along their rays toward their samples where seen.
 
     A joint whose sample agrees with it (within three sigmas of ``sample + radius``) takes the
     inverse-variance mean of its chain depth (``variance``, (J,) m^2) and the sample's; a
-    joint in front of its seen surface is moved back to it (to ``sample + radius``, less
-    one sigma). A hidden joint (an occluder well in front) and one without a sample stay.
+    joint in front of its seen surface, by less than ``MAX_PUSH``, is moved back to it (to
+    ``sample + radius``, less one sigma). The others stay: a hidden joint (an occluder well
+    in front), and one whose sample lies farther behind it, which is not its own surface but
+    what a window at a thin limb's edge sees past it (the floor, a wall).
     """
     if samples is None:
         return joints
     samples = np.asarray(samples, dtype=float)
     out = joints.copy()
     z = joints[:, 2]
+    radii, spread = joint_radii(tuple(names))
     with np.errstate(invalid='ignore'):
-        sigma = sample_sigma(samples)
-        target = samples + JOINT_RADIUS
+        sigma = sample_sigma(samples, spread)
+        target = samples + radii
         use = np.isfinite(samples) & (samples > 0.0) & np.isfinite(z) & \
             np.isfinite(directions).all(axis=1) & np.isfinite(variance)
         if 0 <= skip < use.size:
@@ -102,13 +133,12 @@ def refine(joints: np.ndarray, directions: np.ndarray, samples: Optional[np.ndar
         agree = use & (np.abs(z - target) < 3.0 * sigma)
         weight = variance / (variance + sigma * sigma)
         new_z = np.where(agree, z + weight * (target - z), z)
-        front = use & ~agree & (z < target - 3.0 * sigma)
+        front = use & ~agree & (z < target - 3.0 * sigma) & (z > target - MAX_PUSH)
         new_z = np.where(front, target - sigma, new_z)
     moved = agree | front
-    if not moved.any():
-        return out
-    step = (new_z - z) / directions[:, 2]   # along the ray (its z component is 1)
-    out[moved] = joints[moved] + step[moved, None] * directions[moved]
+    if moved.any():
+        step = (new_z - z) / directions[:, 2]   # along the ray
+        out[moved] = joints[moved] + step[moved, None] * directions[moved]
     return out
 
 
@@ -117,8 +147,10 @@ def _erf(x: np.ndarray) -> np.ndarray:
     sign = np.sign(x)
     a = np.abs(x)
     t = 1.0 / (1.0 + 0.3275911 * a)
-    poly = t * (0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027
-                                                                         + t * 1.061405429))))
+    poly = 1.061405429
+    for coefficient in (-1.453152027, 1.421413741, -0.284496736, 0.254829592):
+        poly = coefficient + t * poly
+    poly = poly * t
     return sign * (1.0 - poly * np.exp(-a * a))
 
 

@@ -303,7 +303,7 @@ class RobustSolver:
         if obs.joint_depths is not None:  # seen joints fuse their depth samples
             joints = refine(joints, f_directions, obs.joint_depths, chain_variance(
                 self._delta_cov[:, 0, 0], self._ancestor_matrix, self._end,
-                skeleton.num_joints), skeleton.reference)
+                skeleton.num_joints), skeleton.joint_names, skeleton.reference)
         # Lengths from the raw measurements of parts whose two joints were both seen.
         trusted = valid & ~self._gated
         seen = trusted[self._start] & trusted[self._end] & np.isfinite(raw_distances)
@@ -737,7 +737,8 @@ class RobustSolver:
         self._near = near
         pred_sign = np.array(pred_sign)
         if obs.joint_depths is not None:  # each joint's depth sample (depth_evidence)
-            child_cost = child_cost + depth_cost(hyp[:, :, 2], obs.joint_depths, ref)
+            child_cost = child_cost + depth_cost(
+                hyp[:, :, 2], obs.joint_depths, skeleton.joint_names, ref)
         chosen = self._choose(hyp, motion_cost, child_cost, dt, hints, x0, x1)
         if self._pending_time > 0.0:
             # An exit from a side-on episode (or a first sighting) opens a test between the
