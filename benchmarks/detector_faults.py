@@ -10,7 +10,8 @@ the heavy-tailed noise of the same median, with gross errors). Metrics as in
 joints, wrong side of clearly out-of-plane parts; plus the frames after each swap burst until
 the MPJPE is back within 1.5 x the clean run's (the worst burst).
 
-Run: ``PYTHONPATH=. .venv/bin/python benchmarks/detector_faults.py [--frames 300] [--seeds 3]``.
+Run: ``PYTHONPATH=. .venv/bin/python benchmarks/detector_faults.py [--frames 300] [--seeds 3]``
+(``--before``: without the solver's detector-fault handling).
 """
 
 import argparse
@@ -30,6 +31,8 @@ from accuracy import metrics  # noqa: E402, I100
 
 FPS = 30.0
 CASES = ('clean', 'swap', 'missing', 'noise', 'all')
+BASE = {'swap': 'clean', 'all': 'missing+noise'}
+"""The run without the swaps that a swap case's recovery is measured against."""
 GAUSS_PX = detector_faults.TYPICAL_PX / 1.17741  # Rayleigh median = 1.1774 sigma
 
 
@@ -41,10 +44,10 @@ def observe(skeleton_name: str, case: str, frames: int, seed: int, motion: str =
                                   distance=4.0 + seed % 3, seed=seed)
     info, camera = synthetic.default_camera()
     focal = camera_focal(info)
-    gauss = 0.0 if case in ('noise', 'all') else GAUSS_PX * focal / detector_faults.TYPICAL_FOCAL
+    gauss = 0.0 if 'noise' in case or case == 'all' else GAUSS_PX * focal / detector_faults.TYPICAL_FOCAL
     pixels, conf, depths = synthetic.observe(camera, truth, noise_px=gauss, seed=seed + 7,
                                              reference=skeleton)
-    faults = {'clean': (), 'all': detector_faults.FAULTS}.get(case, (case,))
+    faults = {'clean': (), 'all': detector_faults.FAULTS}.get(case, tuple(case.split('+')))
     pixels, conf, record = detector_faults.add_faults(pixels, conf, skeleton, faults,
                                                       seed=seed + 13, focal=focal)
     return skeleton, truth, info, pixels, conf, depths, lengths, record
@@ -90,12 +93,10 @@ def recovery(record, clean_error: np.ndarray, error: np.ndarray, factor: float =
     for start, length, _ in record.swaps:
         end = start + length
         limit = np.maximum(factor * clean_error, clean_error + floor)
-        late = [k for k in range(end, len(error)) if not error[k] <= limit[k]]
         settled = next((k for k in range(end, len(error))
                         if all(error[i] <= limit[i] for i in range(k, min(k + 5, len(error))))),
                        len(error))
         worst = max(worst, settled - end)
-        del late
     return worst
 
 
@@ -112,33 +113,37 @@ def main(argv=None) -> int:
     parser.add_argument('--frames', type=int, default=300)
     parser.add_argument('--seeds', type=int, default=3)
     parser.add_argument('--skeletons', default='h36m17,coco17')
+    parser.add_argument('--before', action='store_true',
+                        help='without the detector-fault handling (label_swaps, robust_update off)')
     args = parser.parse_args(argv)
-    lines = ['| skeleton | case | length error | MPJPE (mm) | wrong side | burst MPJPE (clean) | swap recovery '
+    lines = ['| skeleton | case | length error | MPJPE (mm) | wrong side | burst MPJPE (without swaps) | swap recovery '
              '(frames) | swaps undone | noise (px) | us/frame |',
              '| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |']
+    options = {'label_swaps': False, 'robust_update': False} if args.before else {}
     for name in args.skeletons.split(','):
-        clean_errors = {}
-        for case in CASES:
+        errors = {}
+        for case in ('missing+noise',) + CASES:
             rows = []
             for seed in range(args.seeds):
                 skeleton, truth, info, pixels, conf, depths, true_lengths, record = observe(
                     name, case, args.frames, seed)
                 started = time.perf_counter()
-                joints, lengths, counters = run(skeleton, info, pixels, conf, depths)
+                joints, lengths, counters = run(skeleton, info, pixels, conf, depths, options)
                 seconds = time.perf_counter() - started
                 row = metrics(skeleton, truth, joints, lengths, true_lengths)
                 error = frame_error(truth, joints)
-                if case == 'clean':
-                    clean_errors[seed] = error
-                row['recovery'] = (recovery(record, clean_errors[seed], error)
-                                   if record.swaps else 0)
+                errors[case, seed] = error
+                base = errors.get((BASE.get(case), seed), error)
+                row['recovery'] = recovery(record, base, error) if record.swaps else 0
                 row['burst'] = burst_error(record, error) * 1000.0
-                row['burst_clean'] = burst_error(record, clean_errors[seed]) * 1000.0
+                row['burst_clean'] = burst_error(record, base) * 1000.0
                 row['undone'] = counters.get('label_swaps_undone', 0)
                 row['bursts'] = len(record.swaps)
                 row['noise_px'] = counters['noise_px']
                 row['us'] = 1e6 * seconds / args.frames
                 rows.append(row)
+            if case not in CASES:
+                continue
             lines.append(
                 f'| {name} | {case} | {100 * np.mean([r["length"] for r in rows]):.2f} % '
                 f'| {np.mean([r["mpjpe"] for r in rows]):.0f} '

@@ -308,6 +308,7 @@ class Pipeline:
         merged = dict(self._counters)
         for name, count in self._pairer.counters.items():
             merged['dropped_' + name] = count
+        merged.update(getattr(self.solver, 'counters', None) or {})  # robust: label swaps
         return merged
 
     @property

@@ -100,7 +100,9 @@ def _run(noise: float, occlusion: float, seed: int, motion: str, frames: int):
     pixels, conf, depths = synthetic.observe(camera, joints, noise_px=noise,
                                              occlusion=occlusion, seed=seed,
                                              reference=skeleton)
-    solver = RobustSolver(skeleton)
+    # The detector-fault handling (label swaps, Huber updates) came after the freeze; the
+    # values hold for the solver without it (test_detector_faults.py tests it).
+    solver = RobustSolver(skeleton, label_swaps=False, robust_update=False)
     for t in range(frames):
         origins, directions = camera.rays(pixels[t], float(depths[t]))
         solution = solver.solve(FrameObservation(origins, directions, float(depths[t]),

@@ -49,6 +49,8 @@ from typing import List, Optional
 from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.base import FrameObservation, FrameSolution
+from jointed_motion_ros.solvers.keypoint_filter import (HUBER_K, huber_weight, LabelSwaps,
+                                                         predictions)
 from jointed_motion_ros.solvers.robust_anatomy import HumanLimits, typical_lengths
 from jointed_motion_ros.solvers.robust_lengths import LengthEstimator
 import numpy as np
@@ -57,6 +59,7 @@ STATE_VERSION = 1
 NOMINAL_DT = 1.0 / 30.0
 GATE = 6.0
 """Keypoint innovations beyond this many sigmas are taken for detector errors (once)."""
+HUBER_K2 = HUBER_K * HUBER_K
 MIN_WEIGHT = 0.05
 """Confidences below this count as this (the noise grows as 1 / sqrt(confidence))."""
 
@@ -80,7 +83,8 @@ class RobustSolver:
                  branch_memory: float = 1.0, branch_threshold: float = 2.0,
                  joint_limits: bool = True, symmetry: bool = True, max_coast: int = 15,
                  max_gap: float = 0.5, outlier_rate: float = 0.02, smoothing: bool = True,
-                 lag: int = 0, length_prior: bool = True, offset_accel: float = 40.0) -> None:
+                 lag: int = 0, length_prior: bool = True, offset_accel: float = 40.0,
+                 label_swaps: bool = True, robust_update: bool = True) -> None:
         """
         Build the solver; every option has a default fit for people seen at a few metres.
 
@@ -100,6 +104,8 @@ class RobustSolver:
         lag: frames of smoothing delay; only 0 (causal) is implemented.
         length_prior: weak prior on human proportions (free overall scale), human models only.
         offset_accel: typical acceleration (m/s^2) of a part's depth offset (its filter).
+        label_swaps: undo a detector's left/right label swaps (joints paired by name).
+        robust_update: Huber-weighted keypoint updates (heavy-tailed detector errors).
         """
         if lag != 0:
             raise ValueError('robust solver: only lag 0 (causal) is implemented')
@@ -115,6 +121,8 @@ class RobustSolver:
         self.max_gap = float(max_gap)
         self.smoothing = bool(smoothing)
         self.lag = int(lag)
+        self.robust_update = bool(robust_update)
+        self._swaps = LabelSwaps(tuple(skeleton.joint_names)) if label_swaps else None
         self._peak_rule_limit = 1.0
         self._near_rule = True
         self._exact = self.ray_noise == 0.0
@@ -201,6 +209,8 @@ class RobustSolver:
         self._coast = np.zeros(num_joints, dtype=np.intp)
         self._gated = np.zeros(num_joints, dtype=bool)
         self.last_gated = self._gated.copy()
+        self._age = np.zeros(num_joints, dtype=np.intp)   # updates since the filter started
+        self._suspect = np.zeros(num_joints, dtype=bool)  # maybe swapped: no length learns
         self._raw_history = np.full((3, num_joints, 2), np.nan)
         self._delta = np.zeros((num_parts, 2))          # signed depth offset and its rate
         self._delta_cov = np.zeros((num_parts, 2, 2))
@@ -284,6 +294,10 @@ class RobustSolver:
         weights = np.clip(weights / max(typical, MIN_WEIGHT), MIN_WEIGHT, 1.0)
         raw_m = self._angular(origins, directions, z_ref)
         raw_m[~valid] = np.nan
+        order = self._undo_swaps(raw_m, valid, weights, dt, z_ref)
+        if order is not None:  # the detector swapped left and right: the frame as it is
+            origins, directions, raw_m = origins[order], directions[order], raw_m[order]
+            valid, weights = valid[order], weights[order]
         self._update_noise(raw_m, valid)
         noise = self._noise()
         fil_m, usable = self._filter_keypoints(raw_m, valid, weights, noise, dt, z_ref)
@@ -300,7 +314,7 @@ class RobustSolver:
             obs, f_origins, f_directions, origins, directions, usable, valid, weights, noise,
             dt, hints)
         # Lengths from the raw measurements of parts whose two joints were both seen.
-        trusted = valid & ~self._gated
+        trusted = valid & ~self._gated & ~self._suspect
         seen = trusted[self._start] & trusted[self._end] & np.isfinite(raw_distances)
         raised = self._update_lengths(seen, raw_distances, start_depth, weights, noise,
                                       origins, directions)
@@ -326,6 +340,32 @@ class RobustSolver:
                 dt = step
         self._last_stamp = int(stamp_ns)
         return dt
+
+    @property
+    def counters(self) -> dict:
+        """Return the solver's event counts (frames whose label swaps were undone)."""
+        return {'label_swaps_undone': self._swaps.count if self._swaps is not None else 0}
+
+    def _process_noise(self, dt: float, z_ref: float) -> tuple[float, float, float]:
+        """Return the keypoint filters' process noise (q00, q01, q11) for a time step."""
+        accel = self.motion_accel / max(z_ref, 0.1)
+        q = accel * accel * 0.1
+        return q * (dt ** 3 / 3.0), q * (dt ** 2 / 2.0), q * dt
+
+    def _undo_swaps(self, raw_m: np.ndarray, valid: np.ndarray, weights: np.ndarray,
+                    dt: float, z_ref: float) -> Optional[np.ndarray]:
+        """Return the joint order undoing this frame's left/right label swaps, or None."""
+        self._suspect = np.zeros(valid.shape[0], dtype=bool)
+        if self._swaps is None or self._exact or not self._swaps.enabled:
+            return None
+        noise = self._noise()
+        q00 = self._process_noise(dt, z_ref)[0]
+        predicted, variance = predictions(self._m, self._mv, self._mc, dt, q00,
+                                          (noise * noise + 1e-12) / weights)
+        usable = np.isfinite(self._m[:, 0]) & (self._age >= self._swaps.min_age)
+        order, self._suspect = self._swaps.permutation(raw_m, valid, predicted, variance,
+                                                       usable)
+        return order
 
     @staticmethod
     def _angular(origins: np.ndarray, directions: np.ndarray, z_ref: float) -> np.ndarray:
@@ -367,9 +407,7 @@ class RobustSolver:
 
         One filter per joint and axis (x and y share the covariance), in plain floats.
         """
-        accel = self.motion_accel / max(z_ref, 0.1)
-        q = accel * accel * 0.1
-        q00, q01, q11 = q * (dt ** 3 / 3.0), q * (dt ** 2 / 2.0), q * dt
+        q00, q01, q11 = self._process_noise(dt, z_ref)
         rate_var = (0.5 / max(z_ref, 0.1)) ** 2
         base_r = noise * noise + 1e-12
         gate = GATE * GATE
@@ -380,6 +418,8 @@ class RobustSolver:
         mc = self._mc.reshape(-1, 4).tolist()
         coast = self._coast.tolist()
         gated = self._gated.tolist()
+        age = self._age.tolist()
+        robust = self.robust_update and not exact
         raw = raw_m.tolist()
         weight = weights.tolist()
         nan = math.nan
@@ -418,6 +458,10 @@ class RobustSolver:
                         else:
                             gated[j] = True
                     else:
+                        if robust and chi2 > HUBER_K2:
+                            # Heavy tails: a large innovation counts as a noisier measurement.
+                            s_all = cj[0] + r / huber_weight(chi2)
+                        age[j] += 1
                         g0 = cj[0] / s_all
                         g1 = cj[2] / s_all
                         mj[0] = mj[0] + g0 * i0
@@ -430,6 +474,7 @@ class RobustSolver:
                         cj[2] = c10 - g1 * c00
                         cj[3] = c11 - g1 * c01
                 if restart:
+                    age[j] = 0
                     mj[0], mj[1] = x, y
                     vj[0] = vj[1] = 0.0
                     cj[0], cj[1], cj[2], cj[3] = r, 0.0, 0.0, rate_var
@@ -443,6 +488,7 @@ class RobustSolver:
         self._mc = np.array(mc).reshape(-1, 2, 2)
         self._coast = np.array(coast, dtype=np.intp)
         self._gated = np.array(gated, dtype=bool)
+        self._age = np.array(age, dtype=np.intp)
         self.last_gated = self._gated.copy()
         usable = np.isfinite(self._m[:, 0])
         return self._m, usable  # a new array each frame, only read by the caller
@@ -1058,6 +1104,10 @@ class RobustSolver:
         self._mc[:] = 0.0
         self._coast[:] = 0
         self._gated[:] = False
+        self._age[:] = 0
+        self._suspect[:] = False
+        if self._swaps is not None:
+            self._swaps.reset()
         self._raw_history[:] = np.nan
         self._delta[:] = 0.0
         self._delta_cov[:] = 0.0
@@ -1108,6 +1158,8 @@ class RobustSolver:
                     [self._m, self._mv, self._mc.reshape(-1, 4)], axis=1)],
                 'coast': [int(value) for value in self._coast],
                 'gated': [bool(value) for value in self._gated],
+                'age': [int(value) for value in self._age],
+                'label_swaps': None if self._swaps is None else self._swaps.to_state(),
                 'raw_history': [_floats(row) for row in self._raw_history.reshape(3, -1)],
                 'delta': [_floats(row) for row in np.concatenate(
                     [self._delta, self._delta_cov.reshape(-1, 4)], axis=1)],
@@ -1212,6 +1264,7 @@ class RobustSolver:
         self._coast = coast
         if gated.shape == (num_joints,):
             self._gated = gated
+        self._restore_swaps(tracking)
         self._raw_history = history.reshape(3, num_joints, 2)
         self._delta = np.nan_to_num(delta[:, 0:2])
         self._delta_cov = np.nan_to_num(delta[:, 2:6]).reshape(-1, 2, 2)
@@ -1224,6 +1277,19 @@ class RobustSolver:
             pending = np.zeros((num_parts, 2))  # an older state: no exit test open
         self._pending = pending[:, 0].copy()
         self._pending_ev = pending[:, 1].copy()
+
+    def _restore_swaps(self, tracking: dict) -> None:
+        """Restore the filters' ages and the label-swap runs (absent in older states)."""
+        try:
+            age = np.array([int(v) for v in tracking.get('age') or []], dtype=np.intp)
+        except (TypeError, ValueError):
+            age = np.zeros(0, dtype=np.intp)
+        if age.shape == self._age.shape and (age >= 0).all():
+            self._age = age
+        else:  # an older state: the restored filters count as settled
+            self._age = np.where(np.isfinite(self._m[:, 0]), 1 << 20, 0).astype(np.intp)
+        if self._swaps is not None:
+            self._swaps.from_state(tracking.get('label_swaps'))
 
 
 LOGLIK_FLOOR = 60.0

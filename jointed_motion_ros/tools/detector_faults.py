@@ -115,7 +115,8 @@ def add_faults(pixels: np.ndarray, confidences: np.ndarray, skeleton: Skeleton,
     3 dof, per axis, scaled so the median 2D error is ``median_px`` at TYPICAL_FOCAL, i.e.
     ``median_px * focal / TYPICAL_FOCAL`` here, plus ``gross_rate`` of gross errors of
     30-100 px in a random direction). The reference joint is never made missing (its depth
-    arrives anyway). Deterministic for a seed; the inputs are not changed.
+    arrives anyway). Deterministic for a seed, each fault drawn from its own stream (the
+    same swaps with or without noise); the inputs are not changed.
     """
     unknown = set(faults) - set(FAULTS)
     if unknown:
@@ -123,15 +124,17 @@ def add_faults(pixels: np.ndarray, confidences: np.ndarray, skeleton: Skeleton,
     pixels = np.array(pixels, dtype=float)
     confidences = np.array(confidences, dtype=float)
     total, joints, _ = pixels.shape
-    rng = np.random.default_rng(seed)
+    # One random stream per fault, so a fault's draws do not depend on the others chosen.
+    streams = {fault: np.random.default_rng([int(seed), k]) for k, fault in enumerate(FAULTS)}
     record = FaultRecord(swapped=np.zeros((total, joints), dtype=bool),
                          missing=np.zeros((total, joints), dtype=bool),
                          low_confidence=np.zeros((total, joints), dtype=bool),
                          gross=np.zeros((total, joints), dtype=bool))
     if 'swap' in faults:
-        _swap_bursts(pixels, skeleton, rng, swap_rate, swap_frames, record)
+        _swap_bursts(pixels, skeleton, streams['swap'], swap_rate, swap_frames, record)
     scale = np.ones((total, joints))
     if 'missing' in faults:
+        rng = streams['missing']
         starts = rng.random((total, joints)) < missing_rate
         starts[:, skeleton.reference] = False
         for t, j in zip(*starts.nonzero()):
@@ -143,6 +146,7 @@ def add_faults(pixels: np.ndarray, confidences: np.ndarray, skeleton: Skeleton,
         confidences[low] = rng.uniform(0.1, 0.4, size=int(np.count_nonzero(low)))
         scale[low] = 2.0
     if 'noise' in faults:
+        rng = streams['noise']
         sigma = median_px * focal / TYPICAL_FOCAL / T3_MEDIAN_NORM
         pixels += sigma * scale[..., None] * rng.standard_t(3.0, size=pixels.shape)
         gross = rng.random((total, joints)) < gross_rate
@@ -154,7 +158,7 @@ def add_faults(pixels: np.ndarray, confidences: np.ndarray, skeleton: Skeleton,
     elif 'missing' in faults:
         sigma = median_px * focal / TYPICAL_FOCAL / T3_MEDIAN_NORM
         pixels += np.where(record.low_confidence[..., None],
-                           sigma * rng.standard_normal(pixels.shape), 0.0)
+                           sigma * streams['missing'].standard_normal(pixels.shape), 0.0)
     pixels[record.missing] = np.nan
     confidences[record.missing] = 0.0
     return pixels, confidences, record
