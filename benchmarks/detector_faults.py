@@ -44,7 +44,9 @@ def observe(skeleton_name: str, case: str, frames: int, seed: int, motion: str =
                                   distance=4.0 + seed % 3, seed=seed)
     info, camera = synthetic.default_camera()
     focal = camera_focal(info)
-    gauss = 0.0 if 'noise' in case or case == 'all' else GAUSS_PX * focal / detector_faults.TYPICAL_FOCAL
+    gauss = GAUSS_PX * focal / detector_faults.TYPICAL_FOCAL
+    if 'noise' in case or case == 'all':
+        gauss = 0.0
     pixels, conf, depths = synthetic.observe(camera, truth, noise_px=gauss, seed=seed + 7,
                                              reference=skeleton)
     faults = {'clean': (), 'all': detector_faults.FAULTS}.get(case, tuple(case.split('+')))
@@ -114,9 +116,11 @@ def main(argv=None) -> int:
     parser.add_argument('--seeds', type=int, default=3)
     parser.add_argument('--skeletons', default='h36m17,coco17')
     parser.add_argument('--before', action='store_true',
-                        help='without the detector-fault handling (label_swaps, robust_update off)')
+                        help='without the detector-fault handling (label_swaps and '
+                        'robust_update off)')
     args = parser.parse_args(argv)
-    lines = ['| skeleton | case | length error | MPJPE (mm) | wrong side | burst MPJPE (without swaps) | swap recovery '
+    lines = ['| skeleton | case | length error | MPJPE (mm) | wrong side '
+             '| burst MPJPE (without swaps) | swap recovery '
              '(frames) | swaps undone | noise (px) | us/frame |',
              '| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |']
     options = {'label_swaps': False, 'robust_update': False} if args.before else {}

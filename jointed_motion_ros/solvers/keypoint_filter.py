@@ -6,7 +6,7 @@ limb, or the whole body). ``LabelSwaps`` compares, per left/right pair, how well
 given and the labels exchanged fit the filter's predictions (a Student-t cost of the
 innovations, so one gross error does not decide it) and undoes a swap for the frame when the
 exchange fits better by a margin, for a pair alone or for a limb or the body as a whole (the
-summed evidence; a pair that on its own clearly prefers its labels keeps them). A pair's
+summed evidence, for the pairs that lean that way on their own too). A pair's
 swap is undone for at most ``max_frames`` frames in a row: longer, the filter itself is
 taken to be on the wrong track and the labels are believed again (its gate restarts it).
 Pairs whose evidence is close to the margin are reported as suspect so that no length
@@ -26,6 +26,8 @@ import numpy as np
 
 HUBER_K = 3.0
 """Innovations beyond this many sigmas (2D Mahalanobis) are down-weighted (Huber)."""
+LEAN = 1.0
+"""A pair swaps with its limb or body when it prefers the exchange by this much (nats)."""
 LIMB_WORDS = {'arm': ('shoulder', 'elbow', 'wrist'),
               'leg': ('hip', 'knee', 'ankle', 'toe', 'heel'),
               'face': ('eye', 'ear')}
@@ -64,7 +66,7 @@ def huber_weight(chi2: float) -> float:
 class LabelSwaps:
     """Detect and undo left/right label swaps against the keypoint filter's predictions."""
 
-    def __init__(self, joint_names: Sequence[str], margin: float = 4.0, max_frames: int = 10,
+    def __init__(self, joint_names: Sequence[str], margin: float = 8.0, max_frames: int = 10,
                  dof: float = 3.0, min_age: int = 3) -> None:
         """
         Pair the joints by name and group the pairs into limbs and the body.
@@ -123,7 +125,10 @@ class LabelSwaps:
         for group in self.groups:
             g = gain[group]
             if g.sum() > margin:
-                swap[group] |= g > -0.5 * margin
+                # The group's evidence swaps its pairs that lean the same way; a pair with
+                # no evidence (its two joints coincide on the image) keeps its labels, as
+                # exchanging them would pull its filters apart for nothing.
+                swap[group] |= g > LEAN
         swap &= self.run < self.max_frames
         self.run = np.where(swap, self.run + 1, 0)
         suspect = ~swap & (gain > 0.5 * margin)

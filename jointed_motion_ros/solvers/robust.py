@@ -50,7 +50,7 @@ from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.base import FrameObservation, FrameSolution
 from jointed_motion_ros.solvers.keypoint_filter import (HUBER_K, huber_weight, LabelSwaps,
-                                                         predictions)
+                                                        predictions)
 from jointed_motion_ros.solvers.robust_anatomy import HumanLimits, typical_lengths
 from jointed_motion_ros.solvers.robust_lengths import LengthEstimator
 import numpy as np

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Dict, List, Sequence, Tuple
 
 from jointed_motion_ros.skeleton import Skeleton
+from jointed_motion_ros.solvers import keypoint_filter
 import numpy as np
 
 FAULTS = ('swap', 'missing', 'noise')
@@ -43,31 +44,18 @@ class FaultRecord:
 
 
 def mirror_pairs(skeleton: Skeleton) -> List[Tuple[int, int]]:
-    """Return the (left, right) joint index pairs of a model, by name."""
-    index = {name: i for i, name in enumerate(skeleton.joint_names)}
-    pairs = []
-    for name, i in index.items():
-        for left, right in (('l_', 'r_'), ('L', 'R')):
-            rest = name[len(left):]
-            if name.startswith(left) and rest and (left == 'l_' or rest[:1].isupper()):
-                other = index.get(right + rest)
-                if other is not None:
-                    pairs.append((i, other))
-    return sorted(pairs)
+    """Return the (left, right) joint index pairs of a model, by name (as the solver pairs)."""
+    return keypoint_filter.mirror_pairs(skeleton.joint_names)
 
 
 def limb_groups(skeleton: Skeleton) -> Dict[str, List[Tuple[int, int]]]:
-    """Return the mirror pairs grouped into limbs (arm, leg with foot, face) plus 'body' = all."""
-    keys = {'arm': ('shoulder', 'elbow', 'wrist'),
-            'leg': ('hip', 'knee', 'ankle', 'toe', 'heel'), 'face': ('eye', 'ear')}
+    """Return the mirror pairs grouped into limbs (arm, leg with foot, face) plus 'body'."""
     groups: Dict[str, List[Tuple[int, int]]] = {}
     pairs = mirror_pairs(skeleton)
     for left, right in pairs:
-        name = skeleton.joint_names[left].lower()
-        for group, words in keys.items():
-            if any(word in name for word in words):
-                groups.setdefault(group, []).append((left, right))
-                break
+        limb = keypoint_filter.limb_of(skeleton.joint_names[left])
+        if limb is not None:
+            groups.setdefault(limb, []).append((left, right))
     if pairs:
         groups['body'] = pairs
     return groups
@@ -109,8 +97,8 @@ def add_faults(pixels: np.ndarray, confidences: np.ndarray, skeleton: Skeleton,
 
     ``faults``: any of 'swap' (bursts of ``swap_frames`` frames, starting at about
     ``swap_rate`` of the frames, of the left and right labels exchanged: of one joint pair,
-    of a limb or of the whole body, a third of the bursts each), 'missing' (bursts of ``missing_frames`` frames, starting at ``missing_rate``
-    per joint and frame, of NaN pixels with confidence 0; besides, ``low_rate`` of the
+    of a limb or of the whole body, a third of the bursts each), 'missing' (bursts of
+    ``missing_frames`` frames, starting at ``missing_rate`` per joint and frame, of NaN pixels with confidence 0; besides, ``low_rate`` of the
     joint-frames get a confidence of 0.1-0.4 and twice the noise) and 'noise' (Student-t,
     3 dof, per axis, scaled so the median 2D error is ``median_px`` at TYPICAL_FOCAL, i.e.
     ``median_px * focal / TYPICAL_FOCAL`` here, plus ``gross_rate`` of gross errors of
