@@ -99,7 +99,8 @@ def add_faults(pixels: np.ndarray, confidences: np.ndarray, skeleton: Skeleton,
     ``swap_rate`` of the frames, of the left and right labels exchanged: of one joint pair,
     of a limb or of the whole body, a third of the bursts each), 'missing' (bursts of
     ``missing_frames`` frames, starting at ``missing_rate`` per joint and frame, of NaN
-    pixels with confidence 0; besides, ``low_rate`` of the joint-frames get a confidence of 0.1-0.4 and twice the noise) and 'noise' (Student-t,
+    pixels with confidence 0; besides, ``low_rate`` of the joint-frames get a confidence
+    of 0.1-0.4 and twice the noise) and 'noise' (Student-t,
     3 dof, per axis, scaled so the median 2D error is ``median_px`` at TYPICAL_FOCAL, i.e.
     ``median_px * focal / TYPICAL_FOCAL`` here, plus ``gross_rate`` of gross errors of
     30-100 px in a random direction). The reference joint is never made missing (its depth
