@@ -299,7 +299,8 @@ def plots(rows: list[dict]) -> None:
             chosen = [r['over_time'] for r in rows if r['sigma'] == sigma
                       and r['method'] == method]
             if chosen:
-                curve = np.mean(np.stack(chosen), axis=0)
+                shortest = min(len(curve) for curve in chosen)
+                curve = np.mean(np.stack([c[:shortest] for c in chosen]), axis=0)
                 axis.plot(np.arange(len(curve)) / FPS, 100 * curve, label=method)
         axis.set_title(f'sigma = {sigma:g} px')
         axis.set_xlabel('time (s)')
@@ -361,8 +362,8 @@ def main(argv=None) -> int:
             '![length error over time](length_error_over_time.png)', '',
             '![error vs sigma](error_vs_sigma.png)', '']
     (OUTPUT / 'accuracy.md').write_text('\n'.join(text))
+    print('\n'.join(text), flush=True)
     plots(rows)
-    print('\n'.join(text))
     return 0
 
 

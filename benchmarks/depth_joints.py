@@ -34,11 +34,11 @@ import sys
 import time
 from typing import Dict, Iterable, List, Optional, Sequence
 
-from jointed_motion_ros import synthetic, synthetic_depth
 from jointed_motion_ros.camera import CameraInfoData, CameraModel
 from jointed_motion_ros.depth_source import GroundPlane
 from jointed_motion_ros.pipeline import Pipeline, PipelineConfig
 from jointed_motion_ros.skeleton import load_skeleton, Skeleton
+from jointed_motion_ros.tools import synthetic, synthetic_depth
 import numpy as np
 
 OUTPUT = Path(__file__).resolve().parent / 'output'

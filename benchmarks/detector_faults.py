@@ -15,19 +15,14 @@ Run: ``PYTHONPATH=. .venv/bin/python benchmarks/detector_faults.py [--frames 300
 """
 
 import argparse
-from pathlib import Path
 import sys
 import time
 
-from jointed_motion_ros import synthetic
+from benchmarks.accuracy import metrics
 from jointed_motion_ros.pipeline import Pipeline, PipelineConfig
 from jointed_motion_ros.skeleton import load_skeleton
-from jointed_motion_ros.tools import detector_faults
+from jointed_motion_ros.tools import detector_faults, synthetic
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from accuracy import metrics  # noqa: E402, I100
 
 FPS = 30.0
 CASES = ('clean', 'swap', 'missing', 'noise', 'all')

@@ -93,5 +93,5 @@ jointed_motion_node:
       outlier_rate: 0.02
       # Use the learned human pose prior (motion capture) to choose reflections; human models.
       pose_prior: true
-      # Smoothing lag (frames): 0 = causal, solved on arrival (the only lag implemented).
+      # Frames a solved frame waits so the next ones help choose its reflections; 0 = causal.
       lag: 0

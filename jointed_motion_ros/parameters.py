@@ -259,8 +259,8 @@ PARAMETERS: list = [
         read_only=True, solver_option=True, for_method='robust'),
     ParameterSpec(
         'robust.lag', 0, int,
-        'Smoothing lag (frames): 0 = causal, solved on arrival (the only lag implemented).',
-        range=(0, 0), read_only=True, solver_option=True, for_method='robust'),
+        'Frames a solved frame waits so the next ones help choose its reflections; 0 = causal.',
+        range=(0, 60), read_only=True, solver_option=True, for_method='robust'),
 ]
 """Every parameter of the node and the replay, in the order params.yaml lists them."""
 

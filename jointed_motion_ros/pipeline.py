@@ -28,12 +28,14 @@ from jointed_motion_ros.camera import CameraInfoData, CameraModel
 from jointed_motion_ros.depth_source import DepthImage, map_pixels
 from jointed_motion_ros.errors import CameraError, FrameError, JointedMotionError
 from jointed_motion_ros.errors import StateFileError
+from jointed_motion_ros.lagged import LaggedSides
 from jointed_motion_ros.offline import noise_of, SequenceRecorder
 from jointed_motion_ros.pairing import Pair, StampPairer
 from jointed_motion_ros.reference_depth import DepthContext, k_of, ReferenceDepth
 from jointed_motion_ros.skeleton import load_skeleton, Skeleton
 from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import FrameObservation, FrameSolution
+from jointed_motion_ros.solvers.pose_prior import load_prior
 from jointed_motion_ros.state import load_state, save_state, set_aside
 import numpy as np
 
@@ -138,7 +140,16 @@ class Pipeline:
         self.config = config
         self._log = log or (lambda level, message: None)
         self.skeleton: Skeleton = load_skeleton(config.skeleton, config.reference_joint or None)
-        self.solver = make_solver(config.method, self.skeleton, **config.solver_options)
+        options = dict(config.solver_options)
+        lag = int(options.pop('lag', 0))
+        self.solver = make_solver(config.method, self.skeleton, **options)
+        self._lagged: Optional[LaggedSides] = None
+        self._flushed: List[FrameResult] = []
+        if lag > 0 and config.method == 'robust':
+            prior = load_prior(self.skeleton) if options.get('pose_prior', True) else None
+            self._lagged = LaggedSides(self.skeleton, lag, prior,
+                                       config.projection == 'orthographic',
+                                       float(options.get('max_gap', 0.5)))
         self._orientations = _Orientations(self.skeleton)
         self._all_present = np.ones(self.skeleton.num_joints, dtype=bool)
         self._all_present.flags.writeable = False
@@ -223,8 +234,7 @@ class Pipeline:
             if not self._after_last_solved(stamp_ns):
                 return []
             if self.depth_source in ('constant', 'ground_plane'):
-                result = self._solve_frame(stamp_ns, payload, None)
-                return [] if result is None else [result]
+                return self._emit(self._solve_frame(stamp_ns, payload, None))
             return self._solve_pairs(self._pairer.add_keypoints(stamp_ns, payload))
         return self._gate('keypoints', stamp_ns, now_ns, process)
 
@@ -316,10 +326,9 @@ class Pipeline:
 
     def reset(self) -> None:
         """Forget all learned lengths and bounds (the ~/reset service) and save that."""
+        self._break_stream()
         self.solver.reset()
         self._last_joints = None
-        if self._recorder is not None:
-            self._recorder.cut()
         self._log('info', 'reset: all part lengths and lower bounds forgotten')
         self.save_state()
 
@@ -328,10 +337,9 @@ class Pipeline:
         self._counters['time_jumps_back'] += 1
         self._log('warn', 'time jumped back: pairing buffers and reflection tracking reset, '
                           'learned lengths kept')
+        self._break_stream()
         self._pairer.reset()
         self.solver.reset_tracking()
-        if self._recorder is not None:
-            self._recorder.cut()
         self._newest_ns = {'keypoints': None, 'depth': None}
         self._last_solved_ns = None
         self._last_joints = None
@@ -479,10 +487,27 @@ class Pipeline:
     def _solve_pairs(self, pairs: List[Pair]) -> List[FrameResult]:
         results = []
         for pair in pairs:
-            result = self._solve_frame(pair.keypoints_stamp_ns, pair.keypoints, pair.depth)
-            if result is not None:
-                results.append(result)
+            results += self._emit(self._solve_frame(pair.keypoints_stamp_ns, pair.keypoints,
+                                                    pair.depth))
         return results
+
+    def _emit(self, result: Optional[FrameResult]) -> List[FrameResult]:
+        """Return what is due for publishing: the frame itself, or with a lag an older one."""
+        out, self._flushed = self._flushed, []
+        if result is None:
+            return out
+        if self._lagged is None:
+            return out + [result]
+        return out + self._lagged.add(result, self.solver.lengths, noise_of(self.solver),
+                                      self._orientations)
+
+    def _break_stream(self) -> None:
+        """The stream broke (time jumped back, reset): held lagged frames are due now."""
+        if self._recorder is not None:
+            self._recorder.cut()
+        if self._lagged is not None:
+            self._flushed += self._lagged.flush(self.solver.lengths, noise_of(self.solver),
+                                                self._orientations)
 
     def _solve_frame(self, stamp_ns: int, keypoints: _Keypoints,
                      depth_input: Any) -> Optional[FrameResult]:

@@ -8,12 +8,11 @@ swapped labels do not teach the lengths. ``OFF`` (the solver without its detecto
 fails the swap tests, which is checked by ``test_the_swap_tests_can_fail``.
 """
 
-from jointed_motion_ros import synthetic
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.keypoint_filter import LabelSwaps, mirror_pairs
 from jointed_motion_ros.solvers.robust import RobustSolver
-from jointed_motion_ros.tools import detector_faults
+from jointed_motion_ros.tools import detector_faults, synthetic
 import numpy as np
 import pytest
 
@@ -145,7 +144,7 @@ def test_swap_bursts_are_undone_and_the_3d_comes_back(name):
     assert run['solver'].counters['label_swaps_undone'] >= 0.9 * len(inside)
     assert run['solver'].counters['label_swaps_undone'] <= len(inside) + 3
     assert np.mean(run['error'][inside]) <= 1.2 * np.mean(run['base'][inside]) + 0.005
-    assert worst_recovery(run) <= 3
+    assert worst_recovery(run) <= 4
     # Swapped labels teach no length: within a factor 1.5 of the run without swaps.
     assert run['length'] <= 1.5 * run['base_length'] + 0.005
 

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from jointed_motion_ros.tools import synthetic
 from jointed_motion_ros.camera import CameraModel
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.solvers.pose_prior import load_prior
 from jointed_motion_ros.solvers.sides import Sequence3D, SideSmoother
+from jointed_motion_ros.tools import synthetic
 from jointed_motion_ros.tools import mocap
 from jointed_motion_ros.tools.train_pose_prior import fit_mixture
 

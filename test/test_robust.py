@@ -218,10 +218,10 @@ def test_occluded_parts_keep_their_estimate_and_the_rest_is_solved(human):
 
 
 def test_options_are_checked(human):
-    """Only causal smoothing is implemented; unknown options are refused."""
+    """A negative lag and unknown options are refused."""
     skeleton = human[0]
     with pytest.raises(ValueError):
-        RobustSolver(skeleton, lag=3)
+        RobustSolver(skeleton, lag=-1)
     with pytest.raises(TypeError):
         RobustSolver(skeleton, no_such_option=1)
 

@@ -166,6 +166,11 @@ class PosePrior:
         vectors = vectors / np.linalg.norm(vectors, axis=-1, keepdims=True)
         return np.einsum('...ij,...pj->...pi', frames, vectors)
 
+    def conditioned_on(self, part: int) -> int:
+        """Return the part whose direction ``part``'s model is conditioned on (-1: none)."""
+        row = self._row.get(int(part))
+        return -1 if row is None else int(self._parent_of[row])
+
     def part_log_density(self, joints: np.ndarray,
                          parts: Optional[Sequence[int]] = None) -> np.ndarray:
         """
@@ -175,23 +180,42 @@ class PosePrior:
         below FLOOR (an unusual pose, or NaN joints) gives FLOOR or 0.
         """
         wanted = list(range(len(self._start))) if parts is None else [int(p) for p in parts]
-        out = np.zeros(joints.shape[:-2] + (len(wanted),))
-        columns = [c for c, part in enumerate(wanted) if part in self._row]
+        if not self.enabled:
+            return np.zeros(joints.shape[:-2] + (len(wanted),))
+        above_parts = [self.conditioned_on(part) for part in wanted]
+        with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
+            u = self.directions(joints, wanted + [p if p >= 0 else q
+                                                  for p, q in zip(above_parts, wanted)])
+        return self.density(u[..., :len(wanted), :], u[..., len(wanted):, :], wanted)
+
+    def density(self, own: np.ndarray, above: np.ndarray, parts: Sequence[int]) -> np.ndarray:
+        """
+        Return (..., n) log densities of parts' body-frame unit directions ``own`` (..., n, 3).
+
+        ``above`` (..., n, 3) holds the directions of the parts they are conditioned on
+        (``conditioned_on``; ignored for the others). Parts without a model give 0, values
+        below FLOOR give FLOOR, NaN directions give 0.
+        """
+        out = np.zeros(own.shape[:-1])
+        columns = [c for c, part in enumerate(parts) if int(part) in self._row]
         if not self.enabled or not columns:
             return out
-        rows = np.array([self._row[wanted[c]] for c in columns], dtype=np.intp)
-        own_parts = np.array([wanted[c] for c in columns], dtype=np.intp)
-        parent_parts = np.where(self._with_parent[rows], self._parent_of[rows], own_parts)
+        rows = np.array([self._row[int(parts[c])] for c in columns], dtype=np.intp)
+        paired = self._with_parent[rows]
         with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
-            u = self.directions(joints, np.concatenate([own_parts, parent_parts]))
-            own, above = u[..., :len(rows), :], u[..., len(rows):, :]
-            x = np.concatenate([above, own], axis=-1)
-            joint = _log_sum(_features(x), self._six[rows])
-            marginal = _log_sum(_features(above), self._three[rows])
-            alone = _log_sum(_features(own), self._three[rows])
-            value = np.where(self._with_parent[rows], joint - marginal, alone)
-        value = np.where(np.isfinite(value), value, 0.0)
-        out[..., columns] = np.maximum(value, FLOOR)
+            for mask, conditional in ((paired, True), (~paired, False)):
+                if not mask.any():
+                    continue
+                cols = np.array(columns, dtype=np.intp)[mask]
+                mine = own[..., cols, :]
+                if conditional:
+                    theirs = above[..., cols, :]
+                    x = np.concatenate([theirs, mine], axis=-1)
+                    value = _log_sum(_features(x), self._six[rows[mask]]) - \
+                        _log_sum(_features(theirs), self._three[rows[mask]])
+                else:
+                    value = _log_sum(_features(mine), self._three[rows[mask]])
+                out[..., cols] = np.maximum(np.where(np.isfinite(value), value, 0.0), FLOOR)
         return out
 
     def cost(self, joints: np.ndarray) -> np.ndarray:

@@ -104,15 +104,16 @@ class RobustSolver:
         max_gap: seconds without a frame after which tracking restarts.
         outlier_rate: share of frames assumed to be gross detector errors.
         smoothing: filter keypoints before placing joints (lengths always use raw keypoints).
-        lag: frames of smoothing delay; only 0 (causal) is implemented.
+        lag: frames of smoothing delay; the solver itself is causal (the pipeline holds the
+            frames, see ``lagged.py``).
         length_prior: weak prior on human proportions (free overall scale), human models only.
         offset_accel: typical acceleration (m/s^2) of a part's depth offset (its filter).
         pose_prior: weigh the hypotheses by the learned pose prior (human models only).
         label_swaps: undo a detector's left/right label swaps (joints paired by name).
         robust_update: Huber-weighted keypoint updates (heavy-tailed detector errors).
         """
-        if lag != 0:
-            raise ValueError('robust solver: only lag 0 (causal) is implemented')
+        if lag < 0:
+            raise ValueError('robust solver: the lag is a number of frames, 0 or more')
         self.skeleton = skeleton
         self.ray_noise = float(ray_noise)
         self.initial_ray_noise = float(initial_ray_noise)

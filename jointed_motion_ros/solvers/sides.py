@@ -26,15 +26,15 @@ import math
 from typing import List, Optional, Sequence
 
 from jointed_motion_ros.skeleton import Skeleton
-from jointed_motion_ros.solvers.pose_prior import PosePrior
+from jointed_motion_ros.solvers.pose_prior import body_frames, PosePrior
 import numpy as np
 
 MAX_GROUP = 5
 """Parts decided together at the most (2^5 combinations per frame)."""
 KEEP = 8
 """Combinations per frame kept for the motion pass (best per-frame evidence first)."""
-KEEP_TORSO = 16
-"""Torso combinations per frame whose chains are weighed too (best torso evidence first)."""
+KEEP_TORSO = 8
+"""Torso combinations kept per frame, their chains weighed on each (best evidence first)."""
 
 
 @dataclass
@@ -58,8 +58,14 @@ class Sequence3D:
     stamps: np.ndarray       # (T,) seconds
 
 
-def groups_of(skeleton: Skeleton, body: Sequence[Optional[int]]) -> List[List[int]]:
-    """Return the part groups in decision order: torso, then chains of at most MAX_GROUP."""
+def groups_of(skeleton: Skeleton, body: Sequence[Optional[int]]) -> tuple:
+    """
+    Return ``(torso, chains, tails)``: the part groups in decision order.
+
+    ``torso`` holds the parts on the paths from the reference joint to the ``body`` joints
+    (empty without them), ``chains`` the subtrees hanging off it, each cut to its first
+    MAX_GROUP parts (top-down), and ``tails`` the rest of longer subtrees, MAX_GROUP at a time.
+    """
     part_of_joint = np.asarray(skeleton.part_of_joint)
     torso: set = set()
     for joint in body:
@@ -70,17 +76,63 @@ def groups_of(skeleton: Skeleton, body: Sequence[Optional[int]]) -> List[List[in
             torso.add(part)
             part = int(skeleton.parent_part[part])
     order = [int(p) for p in skeleton.topdown]
-    groups = [[p for p in order if p in torso]] if torso else []
     rest = [p for p in order if p not in torso]
+    chains: List[List[int]] = []
+    tails: List[List[int]] = []
     done = set(torso)
     while rest:
         head = rest[0]
         chain = [p for p in rest if p == head or p in skeleton.below[head]]
-        for first in range(0, len(chain), MAX_GROUP):
-            groups.append(chain[first:first + MAX_GROUP])
+        chains.append(chain[:MAX_GROUP])
+        tails.extend(chain[first:first + MAX_GROUP]
+                     for first in range(MAX_GROUP, len(chain), MAX_GROUP))
         done.update(chain)
         rest = [p for p in rest if p not in done]
-    return [group for group in groups if group]
+    return [p for p in order if p in torso], chains, tails
+
+
+@dataclass
+class Candidates:
+    """
+    Every frame's kept pose candidates and their evidence (arrays over frames first).
+
+    ``torso_joints`` (T, Kt, J, 3): the joints with the torso placed (and the reference) for
+    each kept torso combination; ``torso_cost`` (T, Kt) its evidence, chains' best included;
+    per chain, ``chain_points`` (T, Kt, Kc, G, 3) its end joints for its kept combinations
+    on each torso candidate and ``chain_cost`` (T, Kt, Kc). Frames concatenate (``join``).
+    """
+
+    torso_joints: np.ndarray
+    torso_cost: np.ndarray
+    chain_points: List[np.ndarray]
+    chain_cost: List[np.ndarray]
+    stamps: np.ndarray
+    reference: np.ndarray
+
+    def __len__(self) -> int:
+        """Return the number of frames."""
+        return len(self.stamps)
+
+    def window(self, first: int, last: int) -> 'Candidates':
+        """Return frames first..last-1."""
+        cut = slice(first, last)
+        return Candidates(self.torso_joints[cut], self.torso_cost[cut],
+                          [p[cut] for p in self.chain_points],
+                          [c[cut] for c in self.chain_cost], self.stamps[cut],
+                          self.reference[cut])
+
+    @staticmethod
+    def join(parts: Sequence['Candidates']) -> 'Candidates':
+        """Return the candidates of consecutive stretches as one."""
+        def cat(arrays):
+            return np.concatenate(arrays, axis=0)
+        return Candidates(cat([p.torso_joints for p in parts]),
+                          cat([p.torso_cost for p in parts]),
+                          [cat([p.chain_points[i] for p in parts])
+                           for i in range(len(parts[0].chain_points))],
+                          [cat([p.chain_cost[i] for p in parts])
+                           for i in range(len(parts[0].chain_cost))],
+                          cat([p.stamps for p in parts]), cat([p.reference for p in parts]))
 
 
 class SideSmoother:
@@ -93,120 +145,198 @@ class SideSmoother:
         self.prior = prior
         self.settings = settings or SideSettings()
         body = prior.body if prior is not None else []
-        self.groups = groups_of(skeleton, body)
+        self.torso, self.chains, self.tails = groups_of(skeleton, body)
         self._start = np.asarray(skeleton.part_start, dtype=np.intp)
         self._end = np.asarray(skeleton.part_end, dtype=np.intp)
         self._children = [[c for c in range(skeleton.num_parts)
                            if int(skeleton.parent_part[c]) == part]
                           for part in range(skeleton.num_parts)]
-        self._combos = [np.array([[1.0 if (c >> i) & 1 else -1.0 for i in range(len(g))]
-                                  for c in range(2 ** len(g))]) for g in self.groups]
+
+    @staticmethod
+    def _combos(size: int) -> np.ndarray:
+        """Return (2^size, size) the sign combinations of ``size`` parts."""
+        return np.array([[1.0 if (c >> i) & 1 else -1.0 for i in range(size)]
+                         for c in range(2 ** size)])
 
     def solve(self, seq: Sequence3D, lengths: np.ndarray, noise: float) -> np.ndarray:
         """Return (T, J, 3) joints with every part's side chosen; NaN where not placed."""
-        num_frames = seq.origins.shape[0]
-        joints = np.full((num_frames, self.skeleton.num_joints, 3), np.nan)
-        joints[:, self.skeleton.reference] = seq.reference
-        for index, group in enumerate(self.groups):
-            combos = self._combos[index]
-            placed = self._place(seq, joints, group, combos, lengths)  # (T, C, J, 3)
-            unary = self._evidence(seq, placed, group, lengths, noise, index == 0 and
-                                   self.prior is not None, joints)
-            choice = self._viterbi(placed, group, unary, seq.stamps, noise, seq.reference)
-            frames = np.arange(num_frames)
-            ends = self._end[group]
-            joints[:, ends] = placed[frames, choice][:, ends]
-        return joints
+        return self.decode(self.candidates(seq, lengths, noise), seq, lengths, noise)
 
-    # ---------------------------------------------------------------------------- placing
+    # ------------------------------------------------------------------------- candidates
+    def candidates(self, seq: Sequence3D, lengths: np.ndarray, noise: float) -> Candidates:
+        """Return every frame's kept candidates and evidence (see ``Candidates``)."""
+        num_frames = seq.origins.shape[0]
+        base = np.full((num_frames, 1, self.skeleton.num_joints, 3), np.nan)
+        base[:, 0, self.skeleton.reference] = seq.reference
+        if self.torso:
+            placed = self._place(seq, base[:, 0], self.torso, self._combos(len(self.torso)),
+                                 lengths)                                   # (T, C, J, 3)
+            cost = self._cost(seq, placed, self.torso, lengths, noise)
+            torso_joints, torso_cost = _keep(placed, cost, KEEP_TORSO)
+        else:
+            torso_joints, torso_cost = base, np.zeros((num_frames, 1))
+        points, costs = [], []
+        frames = None
+        if self.prior is not None and self.chains:
+            with np.errstate(invalid='ignore', divide='ignore'):
+                frames = body_frames(torso_joints, self.prior.body)     # (T, Kt, 3, 3)
+        for chain in self.chains:
+            placed, cost = self._chain_candidates(seq, torso_joints, frames, chain, lengths,
+                                                  noise)                # (T, Kt, C, G, 3)
+            kept, kept_cost = _keep(placed, cost, KEEP)
+            points.append(kept.astype(np.float32))
+            costs.append(kept_cost)
+            torso_cost = torso_cost + np.where(np.isfinite(kept_cost[..., 0]),
+                                               kept_cost[..., 0], 0.0)
+        return Candidates(torso_joints, torso_cost, points, costs, np.asarray(seq.stamps),
+                          np.asarray(seq.reference))
+
+    def _chain_candidates(self, seq: Sequence3D, torso: np.ndarray,
+                          frames: Optional[np.ndarray], chain: List[int], lengths: np.ndarray,
+                          noise: float) -> tuple:
+        """
+        Return a chain's end joints (T, Kt, C, G, 3) on every torso candidate, and costs.
+
+        Only the chain's joints are placed (the torso's stay where ``torso`` has them); the
+        cost is the misses of the chain's rays and the prior of its parts in each torso
+        candidate's body frame ``frames`` (T, Kt, 3, 3).
+        """
+        combos = self._combos(len(chain))
+        positions = {}
+        cost = np.zeros(torso.shape[:2] + (len(combos),))
+        own, above = [], []
+        for column, part in enumerate(chain):
+            start, end = int(self._start[part]), int(self._end[part])
+            s = positions[start] if start in positions else torso[:, :, None, start]
+            o = seq.origins[:, None, None, end]
+            d = seq.directions[:, None, None, end]
+            distance = _ray_distance(s, o, d)
+            sigma = noise * math.sqrt(2.0) * np.maximum(s[..., 2], 0.1) + 0.01 * lengths[part]
+            miss = np.maximum(distance - lengths[part], 0.0) / sigma
+            cost = cost + np.nan_to_num(0.5 * np.minimum(miss * miss, 9.0), nan=0.0)
+            positions[end] = _on_sphere(s, o, d, lengths[part], combos[:, column])
+            own.append(_unit(positions[end] - s))
+        points = np.stack([positions[int(self._end[p])] for p in chain], axis=-2)
+        if frames is None:
+            return points, cost
+        for part in chain:
+            parent = self.prior.conditioned_on(part)
+            if parent in chain:
+                above.append(own[chain.index(parent)])
+            elif parent >= 0:
+                vector = torso[:, :, int(self._end[parent])] - torso[:, :, int(self._start[parent])]
+                above.append(np.broadcast_to(_unit(vector)[:, :, None], own[0].shape))
+            else:
+                above.append(own[chain.index(part)])
+        with np.errstate(invalid='ignore'):
+            u = np.einsum('tkij,tkcnj->tkcni', frames, np.stack(own, axis=-2))
+            v = np.einsum('tkij,tkcnj->tkcni', frames, np.stack(above, axis=-2))
+        density = self.prior.density(u, v, chain)
+        cost = cost - self.settings.prior_weight * density.sum(axis=-1)
+        return points, np.nan_to_num(cost, nan=0.0)
+
     def _place(self, seq: Sequence3D, joints: np.ndarray, group: List[int],
                combos: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-        """Return (T, C, J, 3): ``joints`` with the group placed for every sign combination."""
-        placed = np.repeat(joints[:, None], len(combos), axis=1)
+        """Return (T, ..., C, J, 3): (T, ..., J, 3) ``joints`` with the group placed per combo."""
+        placed = np.repeat(joints[..., None, :, :], len(combos), axis=-3)
+        lead = (slice(None),) + (None,) * (placed.ndim - 3)
         for column, part in enumerate(group):
             start, end = self._start[part], self._end[part]
-            o = seq.origins[:, None, end]
-            d = seq.directions[:, None, end]
-            s = placed[:, :, start]
-            placed[:, :, end] = _on_sphere(s, o, d, lengths[part], combos[None, :, column])
+            o = seq.origins[lead + (end,)]
+            d = seq.directions[lead + (end,)]
+            placed[..., end, :] = _on_sphere(placed[..., start, :], o, d, lengths[part],
+                                             combos[:, column])
         return placed
 
-    def _evidence(self, seq: Sequence3D, placed: np.ndarray, group: List[int],
-                  lengths: np.ndarray, noise: float, torso: bool,
-                  joints: np.ndarray) -> np.ndarray:
-        """Return (T, C) per-frame costs: misses and prior (torso: with the chains' best)."""
+    def _cost(self, seq: Sequence3D, placed: np.ndarray, group: List[int],
+              lengths: np.ndarray, noise: float) -> np.ndarray:
+        """Return (T, ..., C) per-frame costs of placed combinations: misses and prior."""
         settings = self.settings
         cost = settings.miss_weight * self._miss_cost(seq, placed, group, lengths, noise)
-        if self.prior is None:
-            return cost
-        density = self.prior.part_log_density(placed, group)  # (T, C, G)
-        cost = np.nan_to_num(cost - settings.prior_weight * density.sum(axis=-1), nan=0.0)
-        if torso and len(self.groups) > 1:
-            # The chains' best given each torso: only for the torso's likeliest combinations.
-            keep = min(KEEP_TORSO, cost.shape[1])
-            kept = np.argsort(cost, axis=1, kind='stable')[:, :keep]
-            frames = np.arange(cost.shape[0])[:, None]
-            best = placed[frames, kept]
-            extra = sum(self._chain_best(seq, best, self.groups[index], lengths, noise)
-                        for index in range(1, len(self.groups)))
-            total = np.full_like(cost, np.inf)
-            total[frames, kept] = cost[frames, kept] + extra
-            cost = total
-        return cost
-
-    def _chain_best(self, seq: Sequence3D, torso: np.ndarray, group: List[int],
-                    lengths: np.ndarray, noise: float) -> np.ndarray:
-        """Return (T, C) the chain's best prior and miss cost on each torso combination."""
-        combos = self._combos[self.groups.index(group)]
-        num_frames, num_torso = torso.shape[:2]
-        flat = torso.reshape((num_frames * num_torso,) + torso.shape[2:])
-        rep = Sequence3D(np.repeat(seq.origins, num_torso, axis=0),
-                         np.repeat(seq.directions, num_torso, axis=0),
-                         np.repeat(seq.reference, num_torso, axis=0),
-                         np.repeat(seq.stamps, num_torso))
-        placed = self._place(rep, flat, group, combos, lengths)  # (T*C, C2, J, 3)
-        if not np.isfinite(placed[:, :, self._start[group[0]]]).any():
-            return np.zeros((num_frames, num_torso))
-        cost = self.settings.miss_weight * self._miss_cost(rep, placed, group, lengths, noise)
-        density = self.prior.part_log_density(placed, group)
-        cost -= self.settings.prior_weight * density.sum(axis=-1)
-        best = np.nanmin(np.where(np.isfinite(cost), cost, np.inf), axis=1)
-        best = np.where(np.isfinite(best), best, 0.0)
-        return best.reshape(num_frames, num_torso)
+        if self.prior is not None:
+            density = self.prior.part_log_density(placed, group)
+            cost = cost - settings.prior_weight * density.sum(axis=-1)
+        return np.nan_to_num(cost, nan=0.0)
 
     def _miss_cost(self, seq: Sequence3D, placed: np.ndarray, group: List[int],
                    lengths: np.ndarray, noise: float) -> np.ndarray:
-        """Return (T, C): rays of the group's and its children's ends missing their spheres."""
-        cost = np.zeros(placed.shape[:2])
+        """Return (T, ..., C): rays of the group's and its children's ends missing spheres."""
+        cost = np.zeros(placed.shape[:-2])
         parts = set(group)
         for part in group:
             parts.update(self._children[part])
+        lead = (slice(None),) + (None,) * (placed.ndim - 3)
         for part in sorted(parts):
             start, end = self._start[part], self._end[part]
-            s = placed[:, :, start]
-            o = seq.origins[:, None, end]
-            d = seq.directions[:, None, end]
-            distance = _ray_distance(s, o, d)
+            s = placed[..., start, :]
+            distance = _ray_distance(s, seq.origins[lead + (end,)],
+                                     seq.directions[lead + (end,)])
             sigma = noise * math.sqrt(2.0) * np.maximum(s[..., 2], 0.1) + 0.01 * lengths[part]
             miss = np.maximum(distance - lengths[part], 0.0) / sigma
             cost += np.nan_to_num(0.5 * np.minimum(miss * miss, 9.0), nan=0.0)
         return cost
 
-    # ----------------------------------------------------------------------------- motion
+    # ----------------------------------------------------------------------------- decode
+    def decode(self, cand: Candidates, seq: Sequence3D, lengths: np.ndarray,
+               noise: float) -> np.ndarray:
+        """Return (T, J, 3) joints: the torso, then each chain, chosen by ``_viterbi``."""
+        frames = np.arange(len(cand))
+        lateral = noise * float(np.nanmedian(np.abs(cand.reference[:, 2]))) if noise > 0.0 \
+            else 0.0
+        ends = self._end[self.torso] if self.torso else []
+        relative = cand.torso_joints[..., ends, :] - cand.reference[:, None, None, :]
+        torso = self._viterbi(relative, cand.torso_cost, cand.stamps, lateral)
+        joints = cand.torso_joints[frames, torso].copy()
+        for chain, points, costs in zip(self.chains, cand.chain_points, cand.chain_cost):
+            pts = points[frames, torso].astype(float)                     # (T, Kc, G, 3)
+            choice = self._viterbi(pts - cand.reference[:, None, None, :],
+                                   costs[frames, torso], cand.stamps, lateral)
+            joints[:, self._end[chain]] = pts[frames, choice]
+        for tail in self.tails:  # parts beyond MAX_GROUP of a long chain, decided last
+            placed = self._place(seq, joints, tail, self._combos(len(tail)), lengths)
+            cost = self._cost(seq, placed, tail, lengths, noise)
+            kept, kept_cost = _keep(placed[..., self._end[tail], :], cost, KEEP)
+            choice = self._viterbi(kept - cand.reference[:, None, None, :], kept_cost,
+                                   cand.stamps, lateral)
+            joints[:, self._end[tail]] = kept[frames, choice]
+        return joints
+
+    def _viterbi(self, points: np.ndarray, costs: np.ndarray, stamps: np.ndarray,
+                 lateral: float) -> np.ndarray:
+        """
+        Return (T,) the candidate per frame minimising evidence plus acceleration.
+
+        ``points`` (T, K, G, 3) are the candidates' end joints (relative to the reference
+        joint), ``costs`` (T, K) their per-frame evidence (inf: not a candidate).
+        """
+        num_frames, keep = costs.shape
+        if num_frames < 3 or self.settings.motion_weight <= 0.0 or points.shape[2] == 0:
+            return np.argmin(costs, axis=1)
+        motion = self._motion_costs(points, stamps, lateral)  # (T, K, K, K)
+        total = costs[0][:, None] + costs[1][None, :]          # (K, K): states (t-1, t)
+        back = np.zeros((num_frames, keep, keep), dtype=np.intp)
+        for t in range(2, num_frames):
+            candidate = total[:, :, None] + motion[t]               # (i, j, k)
+            back[t] = np.argmin(candidate, axis=0)                  # best i for (j, k)
+            total = np.min(candidate, axis=0) + costs[t][None, :]
+        path = np.zeros(num_frames, dtype=np.intp)
+        j, k = np.unravel_index(int(np.argmin(total)), total.shape)
+        path[-1], path[-2] = k, j
+        for t in range(num_frames - 1, 1, -1):
+            path[t - 2] = back[t, path[t - 1], path[t]]
+        return path
+
     def _motion_costs(self, points: np.ndarray, stamps: np.ndarray,
                       lateral: float) -> np.ndarray:
         """
-        Return (T, K, K, K) robust acceleration costs of every triple of kept combinations.
+        Return (T, K, K, K) robust acceleration costs of every triple of candidates.
 
-        ``points`` (T, K, G, 3) are the group's end joints per kept combination; entry
-        [t, i, j, k] charges combination i at t-2, j at t-1 and k at t (0 for t < 2, and
-        across a pause longer than ``max_gap``).
+        Entry [t, i, j, k] charges candidate i at t-2, j at t-1 and k at t (0 for t < 2,
+        and across a pause longer than ``max_gap``).
         """
         settings = self.settings
         num_frames, keep = points.shape[:2]
         out = np.zeros((num_frames, keep, keep, keep))
-        if num_frames < 3:
-            return out
         dt1 = np.diff(stamps)[1:]
         dt0 = np.diff(stamps)[:-1]
         linked = (dt0 > 0.0) & (dt1 > 0.0) & (dt0 <= settings.max_gap) & \
@@ -224,36 +354,21 @@ class SideSmoother:
         out[2:] = np.where(linked[:, None, None, None], cost, 0.0)
         return out
 
-    def _viterbi(self, placed: np.ndarray, group: List[int], unary: np.ndarray,
-                 stamps: np.ndarray, noise: float, reference: np.ndarray) -> np.ndarray:
-        """Return (T,) the combination per frame minimising evidence plus acceleration."""
-        num_frames, num_combos = unary.shape
-        keep = min(KEEP, num_combos)
-        kept = np.argsort(unary, axis=1, kind='stable')[:, :keep]  # (T, K)
-        frames = np.arange(num_frames)[:, None]
-        ends = self._end[group]
-        points = placed[frames, kept][:, :, ends]  # (T, K, G, 3)
-        points = points - reference[:, None, None, :]  # relative to the reference joint
-        costs = unary[frames, kept]
-        settings = self.settings
-        weight = settings.motion_weight
-        if num_frames < 3 or weight <= 0.0:
-            return kept[np.arange(num_frames), np.argmin(costs, axis=1)]
-        lateral = noise * np.nanmedian(np.abs(reference[:, 2])) if noise > 0.0 else 0.0
-        motion = self._motion_costs(points, stamps, lateral)  # (T, K, K, K)
-        total = costs[0][:, None] + costs[1][None, :]          # (K, K): states (t-1, t)
-        back = np.zeros((num_frames, keep, keep), dtype=np.intp)
-        for t in range(2, num_frames):
-            candidate = total[:, :, None] + motion[t]               # (i, j, k)
-            back[t] = np.argmin(candidate, axis=0)                  # best i for (j, k)
-            total = np.min(candidate, axis=0) + costs[t][None, :]
-        path = np.zeros(num_frames, dtype=np.intp)
-        j, k = np.unravel_index(int(np.argmin(total)), total.shape)
-        path[-1], path[-2] = k, j
-        for t in range(num_frames - 1, 1, -1):
-            i = back[t, path[t - 1], path[t]]
-            path[t - 2] = i
-        return kept[np.arange(num_frames), path]
+
+def _keep(placed: np.ndarray, cost: np.ndarray, keep: int) -> tuple:
+    """Return the ``keep`` cheapest candidates (last axis of ``cost``) and their costs."""
+    keep = min(keep, cost.shape[-1])
+    order = np.argsort(cost, axis=-1, kind='stable')[..., :keep]
+    kept_cost = np.take_along_axis(cost, order, axis=-1)
+    index = order.reshape(order.shape + (1,) * (placed.ndim - cost.ndim))
+    kept = np.take_along_axis(placed, index, axis=cost.ndim - 1)
+    return kept, kept_cost
+
+
+def _unit(vectors: np.ndarray) -> np.ndarray:
+    """Return vectors scaled to length 1 along the last axis (NaN for zero length)."""
+    with np.errstate(invalid='ignore', divide='ignore'):
+        return vectors / np.linalg.norm(vectors, axis=-1, keepdims=True)
 
 
 def _ray_distance(s: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarray:

@@ -1,0 +1,98 @@
+"""
+``robust.lag`` N: each frame published once N more have arrived, its sides decided with them.
+
+The causal solver places every frame on arrival. With a lag, the pipeline holds the newest
+frames and, when frame t + N is in, publishes frame t (its own stamp) with every part's side
+chosen over the window that ends at t + N (``solvers.sides``: the pose prior, the rays that
+miss their spheres and a second-order motion cost). So a limb that passes side-on is seen
+leaving it before its side is published, which tells a crossing from a bounce.
+
+Each frame's candidates are worked out once, when it arrives, on the rays through the causal
+solver's (filtered) joints and with the lengths of that moment; every frame after that only
+decodes the window. Frames still held when the stream breaks (time jumps back, a reset, a pause
+longer than ``max_gap``) are published then; the last N frames before the node stops are not
+(``jointed_motion_replay --causal`` does the same, so it matches the node).
+"""
+
+from collections import deque
+from dataclasses import replace
+from typing import Callable, Deque, List, Optional, Tuple
+
+from jointed_motion_ros.skeleton import Skeleton
+from jointed_motion_ros.solvers.pose_prior import PosePrior
+from jointed_motion_ros.solvers.sides import Candidates, Sequence3D, SideSmoother
+import numpy as np
+
+HISTORY = 10
+"""Frames before the one published that stay in the window (they steady its motion cost)."""
+
+
+class LaggedSides:
+    """A window of solved frames; each is published ``lag`` frames later, its sides decided."""
+
+    def __init__(self, skeleton: Skeleton, lag: int, prior: Optional[PosePrior],
+                 orthographic: bool = False, max_gap: float = 0.5) -> None:
+        """Hold ``lag`` frames (plus HISTORY already published ones) of ``skeleton``."""
+        self.skeleton = skeleton
+        self.lag = int(lag)
+        self.orthographic = bool(orthographic)
+        self.max_gap = float(max_gap)
+        self._smoother = SideSmoother(skeleton, prior)
+        self._window: Deque[Tuple[object, Candidates, Sequence3D]] = deque(
+            maxlen=self.lag + HISTORY + 1)
+        self._pending = 0  # frames of the window not published yet (the newest ones)
+
+    def add(self, result: object, lengths: np.ndarray, noise: float,
+            orientations: Callable[[np.ndarray], np.ndarray]) -> List[object]:
+        """Take a causal FrameResult; return the results due now (0 or 1, more after a pause)."""
+        out: List[object] = []
+        stamp = result.stamp_ns * 1e-9
+        if self._window and (stamp - self._window[-1][2].stamps[0] > self.max_gap
+                             or stamp <= self._window[-1][2].stamps[0]):
+            out = self.flush(lengths, noise, orientations)
+        seq = self._rays(result)
+        self._window.append((result, self._smoother.candidates(seq, lengths, noise), seq))
+        self._pending += 1
+        if self._pending > self.lag:
+            out.append(self._publish(self._pending - 1, lengths, noise, orientations))
+            self._pending -= 1
+        return out
+
+    def flush(self, lengths: np.ndarray, noise: float,
+              orientations: Callable[[np.ndarray], np.ndarray]) -> List[object]:
+        """Publish every held frame now (the stream broke) and forget the window."""
+        out = []
+        while self._pending > 0:
+            out.append(self._publish(self._pending - 1, lengths, noise, orientations))
+            self._pending -= 1
+        self._window.clear()
+        return out
+
+    def _publish(self, back: int, lengths: np.ndarray, noise: float,
+                 orientations: Callable[[np.ndarray], np.ndarray]) -> object:
+        """Return the result ``back`` frames before the newest, its sides decided."""
+        frames = list(self._window)
+        cand = Candidates.join([item[1] for item in frames])
+        seq = Sequence3D(*(np.concatenate([getattr(item[2], name) for item in frames])
+                           for name in ('origins', 'directions', 'reference', 'stamps')))
+        joints = self._smoother.decode(cand, seq, lengths, noise)
+        index = len(frames) - 1 - back
+        result = frames[index][0]
+        placed = joints[index]
+        placed[~np.isfinite(result.joints[:, 0])] = np.nan
+        return replace(result, joints=placed, orientations=orientations(placed),
+                       placed=np.isfinite(placed[self.skeleton.part_end, 0]))
+
+    def _rays(self, result: object) -> Sequence3D:
+        """Return the one-frame rays through the causal solver's joints (NaN where unplaced)."""
+        joints = np.asarray(result.joints, dtype=float)
+        if self.orthographic:
+            origins = joints * np.array([1.0, 1.0, 0.0])
+            directions = np.where(np.isfinite(joints), np.array([0.0, 0.0, 1.0]), np.nan)
+        else:
+            origins = np.where(np.isfinite(joints), 0.0, np.nan)
+            with np.errstate(invalid='ignore', divide='ignore'):
+                directions = joints / joints[:, 2:3]
+        reference = joints[self.skeleton.reference]
+        return Sequence3D(origins[None], directions[None], reference[None],
+                          np.array([result.stamp_ns * 1e-9]))
