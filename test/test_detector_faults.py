@@ -137,7 +137,7 @@ def test_mirror_pairs_cover_the_three_models():
 # ---------------------------------------------------------------------------- label swaps
 @pytest.mark.parametrize('name', ['h36m17', 'coco17'])
 def test_swap_bursts_are_undone_and_the_3d_comes_back(name):
-    """Inside a burst the 3D is as good as without swaps; after it, back within 3 frames."""
+    """Inside a burst the 3D is as good as without swaps; after it, back within 4 frames."""
     run = swap_run(name)
     inside = burst_frames(run['record'])
     assert len(run['record'].swaps) >= 5
