@@ -22,7 +22,12 @@ QoS (each overridable with ``qos_overrides.<topic>.<publisher|subscription>.<pol
 ``keypoints``, ``reference_depth`` and ``depth_image`` best effort, keep last 10 (sensor data;
 matches reliable and best-effort publishers, and 10 deep so pairing partners are not lost);
 ``camera_info`` reliable, keep last 1; ``depth_camera_info`` best effort, keep last 1 (depth
-drivers publish it either way); every output reliable, keep last 10.
+drivers publish it either way); every output reliable, keep last 10. When the depth input
+arrives at a lower rate than the keypoints (large images lost over best-effort DDS), the
+/diagnostics status warns and names the override that makes the subscription reliable.
+
+Start: the pipeline (and with it the solver and its tables) is built before any subscription
+exists, so the first frames of a burst do not wait for it; the node then logs that it is ready.
 """
 
 import math
@@ -61,6 +66,10 @@ OUTPUT_QOS = (ReliabilityPolicy.RELIABLE, 10)
 LOG_THROTTLE_S = 5.0
 DRAIN_ROUNDS = 50
 """Queued keypoints + depth messages the node takes in one executor wake at most."""
+DEPTH_RATE_SHARE = 0.9
+"""Depth messages per keypoints message in a diagnostics period below which the node warns."""
+DEPTH_RATE_MIN_FRAMES = 5
+"""Keypoints messages a diagnostics period needs before the depth rate is judged."""
 
 _ROS_TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
               float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
@@ -86,6 +95,22 @@ def descriptor_for(spec: ParameterSpec) -> ParameterDescriptor:
     return descriptor
 
 
+def depth_rate_warning(keypoints: int, depths: int, seconds: float, keypoints_topic: str,
+                       depth_topic: str) -> Optional[str]:
+    """
+    Return a warning when fewer depth messages than keypoints arrived in a period, else None.
+
+    ``keypoints`` and ``depths`` are the messages received in the last ``seconds``. The text
+    names both rates and the fix for the usual cause, large images lost over best-effort DDS.
+    """
+    if keypoints < DEPTH_RATE_MIN_FRAMES or depths >= DEPTH_RATE_SHARE * keypoints:
+        return None
+    return (f'{depth_topic} arrives at {depths / seconds:.1f} Hz, {keypoints_topic} at '
+            f'{keypoints / seconds:.1f} Hz: keypoints without their depth are dropped; over '
+            'best-effort DDS large depth images lose frames: if its publisher is reliable, '
+            f'set qos_overrides.{depth_topic}.subscription.reliability:=reliable')
+
+
 class JointedMotionNode(Node):
     """Keypoints + reference depth + camera info in; joints, lengths, markers, diagnostics out."""
 
@@ -107,6 +132,7 @@ class JointedMotionNode(Node):
             raise
 
     def _set_up(self) -> None:
+        started = time.monotonic()
         self._specs = specs_by_name()
         self._callback_errors = 0
         self._undecodable = 0
@@ -178,6 +204,8 @@ class JointedMotionNode(Node):
         self._restart_timers(values)
         self.add_post_set_parameters_callback(self._after_set_parameters)
         self._log_start(config)
+        self.get_logger().info(f'ready in {time.monotonic() - started:.2f} s (solver '
+                               f'{config.method!r} built before subscribing)')
 
     # ------------------------------------------------------------------------- set-up helpers
 
@@ -455,6 +483,16 @@ class JointedMotionNode(Node):
         drops = self.pipeline.frames_dropped + self._callback_errors + self._undecodable
         drops_in_period = drops - self._drops_at_diagnostics
         self._drops_at_diagnostics = drops
+        warnings = []
+        if self._depth_sub is not None:
+            depth_name = 'depth_image' if 'depth_image' in self._inputs else 'reference_depth'
+            warning = depth_rate_warning(
+                self._inputs['keypoints'] - counts['keypoints'],
+                self._inputs[depth_name] - counts[depth_name], elapsed,
+                self._keypoints_sub.topic_name, self._depth_sub.topic_name)
+            if warning is not None:
+                warnings.append(warning)
+                self.get_logger().warning(warning, throttle_duration_sec=LOG_THROTTLE_S)
         solver = self.pipeline.solver
         result = self._last_result
         uncertainty = result.uncertainty if result is not None else \
@@ -463,7 +501,8 @@ class JointedMotionNode(Node):
             self.get_clock().now().nanoseconds, self.get_name(),
             self.pipeline.skeleton.part_names, solver.lengths, solver.lower_bounds,
             uncertainty, counters, rates, self.pipeline.camera_source,
-            self.pipeline.state_status, drops_in_period, hardware_id=self._last_frame_id or ''))
+            self.pipeline.state_status, drops_in_period, hardware_id=self._last_frame_id or '',
+            warnings=warnings))
 
     # ------------------------------------------------------------------------- control
 

@@ -124,12 +124,14 @@ def diagnostics(stamp_ns: int, node_name: str, part_names: Sequence[str],
                 lengths: Sequence[float], lower_bounds: Sequence[float],
                 uncertainty: Sequence[float], counters: Mapping[str, int],
                 rates_hz: Mapping[str, float], camera_source: str, state_status: str,
-                drops_in_period: int, hardware_id: str = '') -> DiagnosticArray:
+                drops_in_period: int, hardware_id: str = '',
+                warnings: Sequence[str] = ()) -> DiagnosticArray:
     """
     Return the /diagnostics message: a solver status and a part-lengths status.
 
-    The solver status is WARN when frames were dropped in the last period (``drops_in_period``)
-    or no camera is known (``camera_source == 'none'``), else OK. It lists every counter
+    The solver status is WARN when frames were dropped in the last period (``drops_in_period``),
+    no camera is known (``camera_source == 'none'``) or the caller has ``warnings`` (each
+    becomes part of the message), else OK. It lists every counter
     (frames solved, ``dropped_<reason>`` ...), the input rates (Hz), the camera source and the
     state file status. The part-lengths status lists each part's length, lower bound and
     one-sigma uncertainty (m).
@@ -145,6 +147,7 @@ def diagnostics(stamp_ns: int, node_name: str, part_names: Sequence[str],
         problems.append('no camera: waiting for camera_info (no fx, fy, cx, cy set)')
     if drops_in_period > 0:
         problems.append(f'{drops_in_period} inputs dropped in the last period')
+    problems.extend(warnings)
     solver.level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
     solved = counters.get('frames_solved', 0)
     solver.message = '; '.join(problems) if problems else f'{solved} frames solved'

@@ -140,12 +140,14 @@ class Peer:
         self.camera_info_pub = node.create_publisher(CameraInfo, camera_info, RELIABLE)
         self.clock_pub = node.create_publisher(ClockMsg, '/clock', RELIABLE)
         self.joints: List[PoseArray] = []
+        self.joint_times: List[float] = []
+        """time.monotonic() when each of ``joints`` was taken."""
         self.lengths: List[Float64MultiArray] = []
         self.diagnostics: List[DiagnosticArray] = []
         self.markers: List[MarkerArray] = []
         self.logs: List[Log] = []
         self._subs = [
-            node.create_subscription(PoseArray, joints_3d, self.joints.append, RELIABLE),
+            node.create_subscription(PoseArray, joints_3d, self._on_joints, RELIABLE),
             node.create_subscription(Float64MultiArray, part_lengths, self.lengths.append,
                                      RELIABLE),
             node.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append,
@@ -154,6 +156,10 @@ class Peer:
                                      RELIABLE),
             node.create_subscription(Log, '/rosout', self._on_log, ROSOUT),
         ]
+
+    def _on_joints(self, msg: PoseArray) -> None:
+        self.joints.append(msg)
+        self.joint_times.append(time.monotonic())
 
     def _on_log(self, msg: Log) -> None:
         if msg.name == self.node_name or msg.name.startswith(self.node_name + '.'):

@@ -4,6 +4,7 @@ import os
 from pathlib import Path
 import signal
 import subprocess
+import time
 
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
 from ament_index_python.packages import PackageNotFoundError
@@ -122,5 +123,47 @@ def test_unknown_skeleton_exits_1_with_the_reason(tmp_path):
         assert code == 1, output
         assert 'cannot start' in output and 'no_such_model' in output
         assert 'Traceback' not in output
+    finally:
+        node.close()
+
+
+def test_a_burst_right_after_start_is_answered_from_its_first_frame(tmp_path, peer):
+    """
+    100 frames at 300 Hz as soon as the robust node is ready: all answered, the first at once.
+
+    A stall at the start (the robust solver's likelihood tables, ~0.2 s, were built on the
+    first frame) lost 13 of such 100 frames over the default 10-deep queues. Here the inputs
+    are reliable and 100 deep, so that a loaded machine's slower steady state loses nothing
+    either, and the stall is measured instead: the first frame must be answered within a few
+    frames' time (10 x the median interval between answers, + 50 ms), not after the tables.
+    """
+    overrides = [f'qos_overrides./test/{topic}.subscription.{policy}'
+                 for topic in ('keypoints', 'depth') for policy in ('reliability', 'depth')]
+    node = Running(tmp_path, '-p', 'method:=robust', '-p', "state_file:=''",
+                   '-p', 'fx:=1000.0', '-p', 'fy:=1000.0', '-p', 'cx:=640.0', '-p', 'cy:=360.0',
+                   '-r', 'keypoints:=/test/keypoints', '-r', 'reference_depth:=/test/depth',
+                   '-r', 'joints_3d:=/test/joints_3d',
+                   *[item for name in overrides for item in
+                     ('-p', f'{name}:={"reliable" if name.endswith("reliability") else 100}')])
+    try:
+        node.wait_for('ready in')
+        peer.wait_connected(timeout=30.0)
+        peer.spin_for(1.0)  # DDS delivers the first samples of new matches ~0.15 s late
+        truth = random_pose(SKELETON, LENGTHS, np.random.default_rng(5))
+        stamps = [10 * SECOND + i * SECOND // 300 for i in range(100)]
+        started = time.monotonic()
+        for i, stamp_ns in enumerate(stamps):
+            while time.monotonic() < started + i / 300.0:
+                peer.executor.spin_once(timeout_sec=0.0)
+            peer.send_frame(stamp_ns, truth)
+            peer.executor.spin_once(timeout_sec=0.0)
+        assert peer.spin_until(lambda: len(peer.joints) >= len(stamps), timeout=60.0), \
+            f'{len(peer.joints)} of {len(stamps)} frames answered:\n{node.output()}'
+        answered = [m.header.stamp.sec * SECOND + m.header.stamp.nanosec for m in peer.joints]
+        assert answered == stamps
+        times = np.array(peer.joint_times) - started
+        interval = float(np.median(np.diff(times)))
+        assert times[0] < 10.0 * interval + 0.05, \
+            f'first frame answered after {times[0]:.3f} s, then one every {interval:.4f} s'
     finally:
         node.close()

@@ -2,6 +2,7 @@
 
 import math
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from jointed_motion_ros import conversions
 from jointed_motion_ros.camera import CameraModel
 from jointed_motion_ros.depth_source import GroundPlane
@@ -13,7 +14,8 @@ import numpy as np
 from poses import random_pose
 import pytest
 from rclpy.parameter import Parameter
-from rclpy_fixtures import camera_info_msg, CX, CY, F, HEIGHT, joints_of, Peer, project
+from rclpy_fixtures import camera_info_msg, CX, CY, diagnostic_values, F, HEIGHT, joints_of, Peer
+from rclpy_fixtures import project
 from rclpy_fixtures import RELIABLE, WIDTH
 from sensor_msgs.msg import CameraInfo, Image
 
@@ -154,6 +156,44 @@ def test_a_capsule_body_over_a_floor_gives_the_pelvis_depth_within_centimetres(r
         joints, _ = peer.answer(stamp)
         assert abs(joints_of(joints)[SKELETON.reference, 2] - frame[SKELETON.reference, 2]) \
             < 0.04
+
+
+def depth_rate_warnings(peer, send_image) -> list:
+    """Send 40 frames in ~0.8 s, an image where ``send_image(i)``; return the solver statuses."""
+    truth = side_on_pose()
+    pixels, image = project(truth), renderer().render_patches(truth)
+    peer.diagnostics.clear()
+    for i in range(40):
+        stamp = (10 * SECOND) + i * SECOND // 50
+        if send_image(i):
+            peer.send_image(stamp, image)
+        peer.send_keypoints(stamp, pixels)
+        peer.spin_for(0.02)
+    peer.spin_for(0.5)
+    return [diagnostic_values(array) for array in peer.diagnostics]
+
+
+def test_diagnostics_warn_when_depth_images_arrive_slower_than_keypoints(ros):
+    """Half the images lost (as over best-effort DDS): WARN in /diagnostics, naming the fix."""
+    ros.start(reference_depth_source='depth_image', depth_image_joints='',
+              diagnostics_period=0.25)
+    statuses = depth_rate_warnings(ros.peer, lambda i: i % 2 == 0)
+    fix = 'qos_overrides./depth_image.subscription.reliability:=reliable'
+    warned = [s for s in statuses if fix in s.get('message', '')]
+    assert warned, [s.get('message') for s in statuses]
+    assert all(s['level'] == DiagnosticStatus.WARN for s in warned)
+    assert '/depth_image arrives at' in warned[0]['message']
+    rates = [float(s['rate_depth_image_hz']) / float(s['rate_keypoints_hz']) for s in warned]
+    assert all(rate < 0.9 for rate in rates), rates
+    ros.peer.wait_log(fix)
+
+
+def test_no_depth_rate_warning_when_every_image_arrives(ros):
+    ros.start(reference_depth_source='depth_image', depth_image_joints='',
+              diagnostics_period=0.25)
+    statuses = depth_rate_warnings(ros.peer, lambda i: True)
+    assert any(s.get('frames_solved') for s in statuses)
+    assert not [s for s in statuses if 'qos_overrides' in s.get('message', '')]
 
 
 def test_half_resolution_depth_is_scaled_through_depth_camera_info(ros):

@@ -421,7 +421,9 @@ class LengthEstimator:
         self.count = np.zeros(num_parts)
         self.moments = np.zeros((num_parts, 4))
         """Running sums per part: frames, distance, distance squared, noise variance."""
-        self._rows: Optional[_Rows] = None
+        # Built now (with the process's table, ~0.2 s once), not on the first frame: a node
+        # builds its solver before it subscribes, so no frame waits for the table.
+        self._rows: Optional[_Rows] = _Rows(self.grid)
         self._log_grid_list = self.log_grid.tolist()
         self._pooling: Optional[tuple] = None
         self._part_list = list(range(num_parts))
