@@ -281,38 +281,62 @@ class SideSmoother:
                noise: float) -> np.ndarray:
         """Return (T, J, 3) joints: the torso, then each chain, chosen by ``_viterbi``."""
         frames = np.arange(len(cand))
-        lateral = noise * float(np.nanmedian(np.abs(cand.reference[:, 2]))) if noise > 0.0 \
-            else 0.0
+        reference = cand.reference[:, None, None, :]
+        torso_var = np.zeros(cand.torso_joints.shape[:-1])               # (T, Kt, J)
+        for part in self.torso:
+            start, end = self._start[part], self._end[part]
+            torso_var[..., end] = torso_var[..., start] + _placement_var(
+                cand.torso_joints[..., start, :], cand.torso_joints[..., end, :],
+                lengths[part], noise)
         ends = self._end[self.torso] if self.torso else []
-        relative = cand.torso_joints[..., ends, :] - cand.reference[:, None, None, :]
-        torso = self._viterbi(relative, cand.torso_cost, cand.stamps, lateral)
+        torso = self._viterbi(cand.torso_joints[..., ends, :] - reference, torso_var[..., ends],
+                              cand.torso_cost, cand.stamps)
         joints = cand.torso_joints[frames, torso].copy()
+        variance = torso_var[frames, torso]                              # (T, J)
         for chain, points, costs in zip(self.chains, cand.chain_points, cand.chain_cost):
             pts = points[frames, torso].astype(float)                     # (T, Kc, G, 3)
-            choice = self._viterbi(pts - cand.reference[:, None, None, :],
-                                   costs[frames, torso], cand.stamps, lateral)
+            chain_var = self._chain_var(chain, joints, variance, pts, lengths, noise)
+            choice = self._viterbi(pts - reference, chain_var, costs[frames, torso],
+                                   cand.stamps)
             joints[:, self._end[chain]] = pts[frames, choice]
+            variance[:, self._end[chain]] = chain_var[frames, choice]
         for tail in self.tails:  # parts beyond MAX_GROUP of a long chain, decided last
             placed = self._place(seq, joints, tail, self._combos(len(tail)), lengths)
             cost = self._cost(seq, placed, tail, lengths, noise)
             kept, kept_cost = _keep(placed[..., self._end[tail], :], cost, KEEP)
-            choice = self._viterbi(kept - cand.reference[:, None, None, :], kept_cost,
-                                   cand.stamps, lateral)
+            tail_var = self._chain_var(tail, joints, variance, kept, lengths, noise)
+            choice = self._viterbi(kept - reference, tail_var, kept_cost, cand.stamps)
             joints[:, self._end[tail]] = kept[frames, choice]
+            variance[:, self._end[tail]] = tail_var[frames, choice]
         return joints
 
-    def _viterbi(self, points: np.ndarray, costs: np.ndarray, stamps: np.ndarray,
-                 lateral: float) -> np.ndarray:
+    def _chain_var(self, chain: List[int], joints: np.ndarray, variance: np.ndarray,
+                   points: np.ndarray, lengths: np.ndarray, noise: float) -> np.ndarray:
+        """Return (T, K, G) position variances of a chain's candidate end joints ``points``."""
+        out = np.zeros(points.shape[:-1])
+        column = {int(self._end[part]): i for i, part in enumerate(chain)}
+        for i, part in enumerate(chain):
+            start = int(self._start[part])
+            if start in column:
+                s, v = points[..., column[start], :], out[..., column[start]]
+            else:
+                s, v = joints[:, None, start], variance[:, None, start]
+            out[..., i] = v + _placement_var(s, points[..., i, :], lengths[part], noise)
+        return out
+
+    def _viterbi(self, points: np.ndarray, variances: np.ndarray, costs: np.ndarray,
+                 stamps: np.ndarray) -> np.ndarray:
         """
         Return (T,) the candidate per frame minimising evidence plus acceleration.
 
         ``points`` (T, K, G, 3) are the candidates' end joints (relative to the reference
-        joint), ``costs`` (T, K) their per-frame evidence (inf: not a candidate).
+        joint), ``variances`` (T, K, G) their position variances, ``costs`` (T, K) their
+        per-frame evidence (inf: not a candidate).
         """
         num_frames, keep = costs.shape
         if num_frames < 3 or self.settings.motion_weight <= 0.0 or points.shape[2] == 0:
             return np.argmin(costs, axis=1)
-        motion = self._motion_costs(points, stamps, lateral)  # (T, K, K, K)
+        motion = self._motion_costs(points, variances, stamps)  # (T, K, K, K)
         total = costs[0][:, None] + costs[1][None, :]          # (K, K): states (t-1, t)
         back = np.zeros((num_frames, keep, keep), dtype=np.intp)
         for t in range(2, num_frames):
@@ -326,13 +350,14 @@ class SideSmoother:
             path[t - 2] = back[t, path[t - 1], path[t]]
         return path
 
-    def _motion_costs(self, points: np.ndarray, stamps: np.ndarray,
-                      lateral: float) -> np.ndarray:
+    def _motion_costs(self, points: np.ndarray, variances: np.ndarray,
+                      stamps: np.ndarray) -> np.ndarray:
         """
         Return (T, K, K, K) robust acceleration costs of every triple of candidates.
 
         Entry [t, i, j, k] charges candidate i at t-2, j at t-1 and k at t (0 for t < 2,
-        and across a pause longer than ``max_gap``).
+        and across a pause longer than ``max_gap``); each joint's second difference is
+        weighed by the motion it may have plus the noise of its three positions.
         """
         settings = self.settings
         num_frames, keep = points.shape[:2]
@@ -341,18 +366,45 @@ class SideSmoother:
         dt0 = np.diff(stamps)[:-1]
         linked = (dt0 > 0.0) & (dt1 > 0.0) & (dt0 <= settings.max_gap) & \
             (dt1 <= settings.max_gap)
-        dt0 = np.where(linked, dt0, 1.0)[:, None, None, None, None, None]
-        dt1 = np.where(linked, dt1, 1.0)[:, None, None, None, None, None]
+        dt0 = np.where(linked, dt0, 1.0)[:, None, None, None, None]
+        dt1 = np.where(linked, dt1, 1.0)[:, None, None, None, None]
         now = points[2:, None, None, :]
         last = points[1:-1, None, :, None]
         before = points[:-2, :, None, None]
-        acc = (now * dt0 - last * (dt0 + dt1) + before * dt1)  # = 2nd difference x dt0 dt1
-        scale = settings.accel * dt0[..., 0] * dt1[..., 0]
-        var = scale * scale + 6.0 * lateral * lateral
+        acc = (now * dt0[..., None] - last * (dt0 + dt1)[..., None] + before * dt1[..., None])
+        # = the second difference x dt0 dt1; its variance from the three positions' noise
+        noise = (variances[2:, None, None, :] * dt0 * dt0
+                 + variances[1:-1, None, :, None] * (dt0 + dt1) ** 2
+                 + variances[:-2, :, None, None] * dt1 * dt1)
+        scale = settings.accel * dt0 * dt1 * 0.5 * (dt0 + dt1)
+        var = scale * scale + noise
         energy = np.nan_to_num(np.sum(acc * acc, axis=-1) / var, nan=0.0)
         cost = settings.motion_weight * np.sum(np.log1p(0.5 * energy), axis=-1)
         out[2:] = np.where(linked[:, None, None, None], cost, 0.0)
         return out
+
+
+def _placement_var(start: np.ndarray, end: np.ndarray, length: float,
+                   noise: float) -> np.ndarray:
+    """
+    Return the position variance (m^2) an end joint gets from its part's placement.
+
+    The keypoints' noise ``noise`` (radians) moves the end laterally and changes the ray's
+    distance D from the start; near side-on the depth offset sqrt(L^2 - D^2) amplifies that
+    (bounded by sqrt(2 L sigma_D) at the tangency).
+    """
+    if noise <= 0.0:
+        return np.zeros(end.shape[:-1])
+    with np.errstate(invalid='ignore', divide='ignore'):
+        ray = end / np.linalg.norm(end, axis=-1, keepdims=True)
+        closest = np.sum(start * ray, axis=-1, keepdims=True) * ray
+        offset_sq = np.sum((end - closest) ** 2, axis=-1)
+        distance_sq = np.sum((closest - start) ** 2, axis=-1)
+        lateral = noise * np.abs(end[..., 2])
+        sigma_d = math.sqrt(2.0) * lateral
+        var = lateral * lateral + distance_sq * sigma_d * sigma_d / (
+            offset_sq + 2.0 * length * sigma_d)
+    return np.nan_to_num(var, nan=0.0)
 
 
 def _keep(placed: np.ndarray, cost: np.ndarray, keep: int) -> tuple:
