@@ -502,7 +502,7 @@ class Pipeline:
                                       self._orientations)
 
     def _break_stream(self) -> None:
-        """The stream broke (time jumped back, reset): held lagged frames are due now."""
+        """Mark a break in the stream (time jumped back, reset): held frames are due now."""
         if self._recorder is not None:
             self._recorder.cut()
         if self._lagged is not None:

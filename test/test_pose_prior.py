@@ -1,15 +1,13 @@
 """The learned pose prior and the side smoother, on real motion capture never trained on."""
 
-import numpy as np
-import pytest
-
 from jointed_motion_ros.camera import CameraModel
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.solvers.pose_prior import load_prior
 from jointed_motion_ros.solvers.sides import Sequence3D, SideSmoother
-from jointed_motion_ros.tools import synthetic
-from jointed_motion_ros.tools import mocap
+from jointed_motion_ros.tools import mocap, synthetic
 from jointed_motion_ros.tools.train_pose_prior import fit_mixture
+import numpy as np
+import pytest
 
 CAMERA = CameraModel.from_intrinsics(1145.0, 1145.0, 640.0, 360.0)
 

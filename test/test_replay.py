@@ -490,7 +490,9 @@ def test_summary(scene, tmp_path, capsys):
 
 # ----------------------------------------------------------------------------- the node
 
-def test_replay_equals_the_node_fed_in_bag_order(scene, tmp_path, capsys, ros):
+@pytest.mark.parametrize('params', [{'method': 'seed'}, {'method': 'robust', 'robust.lag': 5}],
+                         ids=['seed', 'robust-lag5'])
+def test_replay_equals_the_node_fed_in_bag_order(scene, tmp_path, capsys, ros, params):
     """Publish the bag's messages in bag order to an in-process node: the same answers."""
     from rclpy.serialization import deserialize_message
     from rclpy_fixtures import joints_of
@@ -504,10 +506,12 @@ def test_replay_equals_the_node_fed_in_bag_order(scene, tmp_path, capsys, ros):
                 pixels=scene['pixels'][:count], confidences=scene['confidences'][:count],
                 depths=scene['depths'][:count], depth_stamp_offsets_ns=offsets)
     out = tmp_path / 'out'
-    assert main([str(bag), str(out), '-q', '-p', 'method:=seed'] + OFF) == 0
+    settings = [item for name, value in params.items() for item in ('-p', f'{name}:={value}')]
+    assert main([str(bag), str(out), '-q'] + settings + OFF) == 0
     stamps, joints, lengths = read_output_bag(out)
+    count -= params.get('robust.lag', 0)  # the newest frames wait for frames that never come
 
-    node, peer = ros.start(publish_markers=False, camera_info=False), ros.peer
+    node, peer = ros.start(publish_markers=False, camera_info=False, **params), ros.peer
     kinds = {'/keypoints': (PoseArray, peer.keypoints_pub, 'keypoints_received'),
              '/reference_depth': (PointStamped, peer.depth_pub, 'depths_received'),
              '/camera_info': (CameraInfo, peer.camera_info_pub, 'camera_infos_received')}

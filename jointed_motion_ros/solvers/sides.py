@@ -224,7 +224,7 @@ class SideSmoother:
             if parent in chain:
                 above.append(own[chain.index(parent)])
             elif parent >= 0:
-                vector = torso[:, :, int(self._end[parent])] - torso[:, :, int(self._start[parent])]
+                vector = torso[:, :, self._end[parent]] - torso[:, :, self._start[parent]]
                 above.append(np.broadcast_to(_unit(vector)[:, :, None], own[0].shape))
             else:
                 above.append(own[chain.index(part)])

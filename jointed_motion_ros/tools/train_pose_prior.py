@@ -64,8 +64,8 @@ def _log_responsibility_terms(data: np.ndarray, weights: np.ndarray, means: np.n
         inverse = np.linalg.inv(covs[k])
         _, logdet = np.linalg.slogdet(covs[k])
         maha = np.einsum('nd,de,ne->n', diff, inverse, diff)
-        out[:, k] = np.log(weights[k] + 1e-300) - 0.5 * (maha + logdet
-                                                        + data.shape[1] * np.log(2 * np.pi))
+        constant = logdet + data.shape[1] * np.log(2 * np.pi)
+        out[:, k] = np.log(weights[k] + 1e-300) - 0.5 * (maha + constant)
     return out
 
 
