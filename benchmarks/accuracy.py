@@ -46,7 +46,8 @@ import numpy as np
 OUTPUT = Path(__file__).resolve().parent / 'output'
 SIGMAS = (0.0, 2.0, 5.0, 10.0)
 FPS = 30.0
-METHODS = ('seed (oracle)', 'seed', 'robust', 'robust (prior off)', 'robust offline')
+METHODS = ('seed (oracle)', 'seed', 'robust', 'robust (prior off)', 'robust lag 5',
+           'robust lag 15', 'robust offline')
 CLEAR_DEPTH = 0.05
 """A part is clearly out of the image plane when its ends differ in depth by more (m)."""
 
@@ -140,14 +141,14 @@ def run_pipeline(method: str, skeleton, info, pixels, conf, depths, options=None
         stamp = int(round(t * 1e9 / FPS))
         pipeline.on_keypoints(stamp, 'camera', pixels[t], conf[t])
         for result in pipeline.on_depth(stamp, float(depths[t])):
-            joints[t] = result.joints
-            lengths[t] = result.lengths
+            index = int(round(result.stamp_ns * FPS / 1e9))  # a lagged frame comes later
+            joints[index] = result.joints
+            lengths[index] = result.lengths
     if whole:
-        stamps = [int(round(t * 1e9 / FPS)) for t in range(frames)]
         for result in pipeline.sequence_results():
-            t = stamps.index(result.stamp_ns)
-            joints[t] = result.joints
-            lengths[t] = result.lengths
+            index = int(round(result.stamp_ns * FPS / 1e9))
+            joints[index] = result.joints
+            lengths[index] = result.lengths
     return joints, lengths, time.perf_counter() - started
 
 
@@ -174,7 +175,8 @@ def run_oracle_seed(skeleton, camera, truth, pixels, conf, depths):
 
 def metrics(skeleton, truth, joints, lengths, true_lengths) -> dict:
     """Return the benchmark's numbers for one run."""
-    final = np.abs(lengths[-1] - true_lengths) / true_lengths
+    solved = np.nonzero(np.any(lengths > 0.0, axis=1))[0]  # a lag leaves the newest out
+    final = np.abs(lengths[solved[-1] if solved.size else -1] - true_lengths) / true_lengths
     over_time = np.mean(np.abs(lengths - true_lengths) / true_lengths, axis=1)
     error = np.linalg.norm(joints - truth, axis=2)[:, 1:]
     relative = np.linalg.norm((joints - joints[:, :1]) - (truth - truth[:, :1]), axis=2)[:, 1:]
@@ -206,6 +208,8 @@ def run_case(args) -> list[dict]:
                                                        depths)
         else:
             options = {'pose_prior': False} if method == 'robust (prior off)' else {}
+            if method.startswith('robust lag'):
+                options = {'lag': int(method.split()[-1])}
             joints, lengths, seconds = run_pipeline(method.split()[0], skeleton, info, pixels,
                                                     conf, depths, options,
                                                     whole=method == 'robust offline')

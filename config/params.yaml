@@ -81,8 +81,8 @@ jointed_motion_node:
       joint_limits: true
       # Pool the evidence of the skeleton's symmetric part pairs (equal lengths).
       symmetry: true
-      # Weak prior on human body proportions (free overall size) for human models.
-      length_prior: true
+      # Weak prior on Human3.6M body proportions (free overall size) for human models.
+      length_prior: false
       # Filter the keypoints (causal Kalman) before placing the joints.
       smoothing: true
       # Frames a missing joint is predicted so that the parts below it are still placed.

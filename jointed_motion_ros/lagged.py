@@ -23,7 +23,7 @@ from jointed_motion_ros.solvers.pose_prior import PosePrior
 from jointed_motion_ros.solvers.sides import Candidates, Sequence3D, SideSmoother
 import numpy as np
 
-HISTORY = 10
+HISTORY = 3
 """Frames before the one published that stay in the window (they steady its motion cost)."""
 
 

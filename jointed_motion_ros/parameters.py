@@ -234,8 +234,8 @@ PARAMETERS: list = [
         "Pool the evidence of the skeleton's symmetric part pairs (equal lengths).",
         read_only=True, solver_option=True, for_method='robust'),
     ParameterSpec(
-        'robust.length_prior', True, bool,
-        'Weak prior on human body proportions (free overall size) for human models.',
+        'robust.length_prior', False, bool,
+        'Weak prior on Human3.6M body proportions (free overall size) for human models.',
         read_only=True, solver_option=True, for_method='robust'),
     ParameterSpec(
         'robust.smoothing', True, bool,

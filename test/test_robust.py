@@ -247,7 +247,7 @@ def test_exit_test_lets_the_body_choose_the_continuation(human):
     shares = []
     for window in (RobustSolver._pending_time, 0.0):
         # the exit test alone: the pose prior would decide most of these frames itself
-        solver = RobustSolver(skeleton, pose_prior=False)
+        solver = RobustSolver(skeleton, pose_prior=False, length_prior=True)
         solver._pending_time = window
         solved = np.array([solver.solve(obs).joints for obs in observations(camera, joints)])
         shares.append(_wrong_share(skeleton, joints, solved))

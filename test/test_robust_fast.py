@@ -102,7 +102,8 @@ def _run(noise: float, occlusion: float, seed: int, motion: str, frames: int):
                                              reference=skeleton)
     # The detector-fault handling (label swaps, Huber updates) came after the freeze; the
     # values hold for the solver without it (test_detector_faults.py tests it).
-    solver = RobustSolver(skeleton, label_swaps=False, robust_update=False, pose_prior=False)
+    solver = RobustSolver(skeleton, label_swaps=False, robust_update=False, pose_prior=False,
+                          length_prior=True)
     for t in range(frames):
         origins, directions = camera.rays(pixels[t], float(depths[t]))
         solution = solver.solve(FrameObservation(origins, directions, float(depths[t]),

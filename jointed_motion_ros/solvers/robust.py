@@ -85,7 +85,7 @@ class RobustSolver:
                  branch_memory: float = 1.0, branch_threshold: float = 2.0,
                  joint_limits: bool = True, symmetry: bool = True, max_coast: int = 15,
                  max_gap: float = 0.5, outlier_rate: float = 0.02, smoothing: bool = True,
-                 lag: int = 0, length_prior: bool = True, offset_accel: float = 40.0,
+                 lag: int = 0, length_prior: bool = False, offset_accel: float = 40.0,
                  pose_prior: bool = True, label_swaps: bool = True,
                  robust_update: bool = True) -> None:
         """
@@ -106,7 +106,8 @@ class RobustSolver:
         smoothing: filter keypoints before placing joints (lengths always use raw keypoints).
         lag: frames of smoothing delay; the solver itself is causal (the pipeline holds the
             frames, see ``lagged.py``).
-        length_prior: weak prior on human proportions (free overall scale), human models only.
+        length_prior: weak prior on Human3.6M proportions (free overall scale), human models
+            only; off by default: other landmark conventions (motion capture) differ.
         offset_accel: typical acceleration (m/s^2) of a part's depth offset (its filter).
         pose_prior: weigh the hypotheses by the learned pose prior (human models only).
         label_swaps: undo a detector's left/right label swaps (joints paired by name).
