@@ -77,26 +77,29 @@ class SequenceRecorder:
         uncertainties of every result become the final ones.
         """
         smoother = SideSmoother(self.skeleton, self.prior)
+        stretches = [(stretch, self._rays(stretch, noise)) for stretch in self._stretches
+                     if stretch]
+        lengths = np.asarray(lengths, dtype=float)
+        solved = [self._solve(smoother, seq, seen, lengths, noise)
+                  for _, (seq, seen) in stretches]
+        reached = self._reached_lengths(stretches, solved, lengths, noise)
+        if np.any(reached > lengths):  # some rays reached past their lengths: solve again
+            lengths = reached
+            solved = [self._solve(smoother, seq, seen, lengths, noise)
+                      for _, (seq, seen) in stretches]
         out = []
-        last = None
-        for stretch in self._stretches:
-            if not stretch:
-                continue
-            joints = self._solve_stretch(smoother, stretch, lengths, noise)
+        last = stretches[-1][0][-1].result if stretches else None
+        for (stretch, _), joints in zip(stretches, solved):
             for frame, placed in zip(stretch, joints):
-                last = frame.result
                 out.append(replace(frame.result, joints=placed,
                                    orientations=orientations(placed), lengths=lengths.copy(),
-                                   placed=np.isfinite(placed[self.skeleton.part_end, 0])))
-        if last is not None:
-            for index, result in enumerate(out):
-                out[index] = replace(result, lower_bounds=last.lower_bounds,
-                                     uncertainty=last.uncertainty)
+                                   placed=np.isfinite(placed[self.skeleton.part_end, 0]),
+                                   lower_bounds=last.lower_bounds,
+                                   uncertainty=last.uncertainty))
         return out
 
-    def _solve_stretch(self, smoother: SideSmoother, stretch: List[_Frame],
-                       lengths: np.ndarray, noise: float) -> np.ndarray:
-        """Return (T, J, 3) joints of one stretch (NaN where a joint was not seen)."""
+    def _rays(self, stretch: List[_Frame], noise: float) -> tuple:
+        """Return a stretch's smoothed rays as a Sequence3D, and (T, J) where joints were seen."""
         stamps = np.array([frame.stamp_ns for frame in stretch], dtype=float) * 1e-9
         origins = np.stack([frame.origins for frame in stretch])
         directions = np.stack([frame.directions for frame in stretch])
@@ -108,11 +111,44 @@ class SequenceRecorder:
         o, d = origins[:, ref], directions[:, ref]
         reference = o + ((depth - o[:, 2]) / d[:, 2])[:, None] * d
         origins = np.where(np.isfinite(directions), np.nan_to_num(origins), np.nan)
-        joints = smoother.solve(Sequence3D(origins, directions, reference, stamps),
-                                np.asarray(lengths, dtype=float), noise)
+        return Sequence3D(origins, directions, reference, stamps), seen
+
+    def _solve(self, smoother: SideSmoother, seq: Sequence3D, seen: np.ndarray,
+               lengths: np.ndarray, noise: float) -> np.ndarray:
+        """Return (T, J, 3) joints of one stretch (NaN where a joint was not seen)."""
+        joints = smoother.solve(seq, lengths, noise)
         joints[~seen] = np.nan
-        joints[:, ref] = reference
+        joints[:, self.skeleton.reference] = seq.reference
         return joints
+
+    def _reached_lengths(self, stretches: list, solved: List[np.ndarray], lengths: np.ndarray,
+                         noise: float) -> np.ndarray:
+        """
+        Return the lengths raised to what the rays reach from their placed start joints.
+
+        A part's ray that passes farther from its start than the part is long proves it
+        longer (the paper's bound); with noise, the 95th percentile of those distances less
+        two noise sigmas. Where the estimate already reaches that, it stays.
+        """
+        out = lengths.copy()
+        skeleton = self.skeleton
+        for part in range(skeleton.num_parts):
+            start, end = int(skeleton.part_start[part]), int(skeleton.part_end[part])
+            distances, sigmas = [], []
+            for (_, (seq, _)), joints in zip(stretches, solved):
+                s = joints[:, start]
+                o, d = seq.origins[:, end], seq.directions[:, end]
+                t = np.sum((s - o) * d, axis=1) / np.sum(d * d, axis=1)
+                gap = o + t[:, None] * d - s
+                distances.append(np.linalg.norm(gap, axis=1))
+                sigmas.append(np.sqrt(2.0) * noise * np.abs(s[:, 2]))
+            distance = np.concatenate(distances)
+            sigma = np.concatenate(sigmas)
+            usable = np.isfinite(distance) & np.isfinite(sigma)
+            if np.count_nonzero(usable) >= 10:
+                reach = np.quantile(distance[usable], 0.95) - 2.0 * np.median(sigma[usable])
+                out[part] = max(out[part], reach)
+        return out
 
 
 def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarray,

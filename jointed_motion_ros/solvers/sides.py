@@ -27,6 +27,7 @@ from typing import List, Optional, Sequence
 
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.pose_prior import body_frames, PosePrior
+from jointed_motion_ros.solvers.robust_anatomy import HumanLimits
 import numpy as np
 
 MAX_GROUP = 5
@@ -45,6 +46,7 @@ class SideSettings:
     motion_weight: float = 1.0   # weight of the motion cost against the prior
     prior_weight: float = 1.0
     miss_weight: float = 1.0
+    limits_weight: float = 1.0   # the human joint limits' torso rules (robust_anatomy)
     max_gap: float = 0.5         # s: a longer pause breaks the motion links
 
 
@@ -148,6 +150,8 @@ class SideSmoother:
         self.torso, self.chains, self.tails = groups_of(skeleton, body)
         self._start = np.asarray(skeleton.part_start, dtype=np.intp)
         self._end = np.asarray(skeleton.part_end, dtype=np.intp)
+        limits = HumanLimits(tuple(skeleton.joint_names))
+        self._limits = limits if limits.enabled and self.settings.limits_weight > 0.0 else None
         self._children = [[c for c in range(skeleton.num_parts)
                            if int(skeleton.parent_part[c]) == part]
                           for part in range(skeleton.num_parts)]
@@ -172,6 +176,10 @@ class SideSmoother:
             placed = self._place(seq, base[:, 0], self.torso, self._combos(len(self.torso)),
                                  lengths)                                   # (T, C, J, 3)
             cost = self._cost(seq, placed, self.torso, lengths, noise)
+            if self._limits is not None:  # the torso's rules: hips apart, shoulders level...
+                flat = placed.reshape((-1,) + placed.shape[-2:])
+                cost = cost + self.settings.limits_weight * np.nan_to_num(
+                    self._limits.cost(flat)).reshape(cost.shape)
             torso_joints, torso_cost = _keep(placed, cost, KEEP_TORSO)
         else:
             torso_joints, torso_cost = base, np.zeros((num_frames, 1))
