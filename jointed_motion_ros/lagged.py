@@ -8,8 +8,8 @@ miss their spheres and a second-order motion cost). So a limb that passes side-o
 leaving it before its side is published, which tells a crossing from a bounce.
 
 Each frame's candidates are worked out once, when it arrives, on the rays through the causal
-solver's (filtered) joints and with the lengths of that moment; every frame after that only
-decodes the window. Frames still held when the stream breaks (time jumps back, a reset, a pause
+solver's (filtered) joints and with the lengths of that moment, the causal solver's own torso
+kept (it tracks the body well); every frame after that only decodes the window. Frames still held when the stream breaks (time jumps back, a reset, a pause
 longer than ``max_gap``) are published then; the last N frames before the node stops are not
 (``jointed_motion_replay --causal`` does the same, so it matches the node).
 """
@@ -51,7 +51,11 @@ class LaggedSides:
                              or stamp <= self._window[-1][2].stamps[0]):
             out = self.flush(lengths, noise, orientations)
         seq = self._rays(result)
-        self._window.append((result, self._smoother.candidates(seq, lengths, noise), seq))
+        # The causal tracker's torso is kept (it follows the body well); the limbs, which
+        # swing through side-on, are decided with the frames to come.
+        torso = np.asarray(result.joints, dtype=float)[None]
+        self._window.append((result, self._smoother.candidates(seq, lengths, noise, torso),
+                             seq))
         self._pending += 1
         if self._pending > self.lag:
             out.append(self._publish(self._pending - 1, lengths, noise, orientations))

@@ -167,12 +167,22 @@ class SideSmoother:
         return self.decode(self.candidates(seq, lengths, noise), seq, lengths, noise)
 
     # ------------------------------------------------------------------------- candidates
-    def candidates(self, seq: Sequence3D, lengths: np.ndarray, noise: float) -> Candidates:
-        """Return every frame's kept candidates and evidence (see ``Candidates``)."""
+    def candidates(self, seq: Sequence3D, lengths: np.ndarray, noise: float,
+                   torso: Optional[np.ndarray] = None) -> Candidates:
+        """
+        Return every frame's kept candidates and evidence (see ``Candidates``).
+
+        ``torso`` (T, J, 3), if given, fixes the torso's joints (one candidate per frame: a
+        tracker's own torso); only the chains are weighed then.
+        """
         num_frames = seq.origins.shape[0]
         base = np.full((num_frames, 1, self.skeleton.num_joints, 3), np.nan)
         base[:, 0, self.skeleton.reference] = seq.reference
-        if self.torso:
+        if torso is not None:
+            ends = self._end[self.torso] if self.torso else []
+            base[:, 0, ends] = torso[:, ends]
+            torso_joints, torso_cost = base, np.zeros((num_frames, 1))
+        elif self.torso:
             placed = self._place(seq, base[:, 0], self.torso, self._combos(len(self.torso)),
                                  lengths)                                   # (T, C, J, 3)
             cost = self._cost(seq, placed, self.torso, lengths, noise)
