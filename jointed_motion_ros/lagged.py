@@ -9,8 +9,9 @@ leaving it before its side is published, which tells a crossing from a bounce.
 
 Each frame's candidates are worked out once, when it arrives, on the rays through the causal
 solver's (filtered) joints and with the lengths of that moment, the causal solver's own torso
-kept (it tracks the body well); every frame after that only decodes the window. Frames still held when the stream breaks (time jumps back, a reset, a pause
-longer than ``max_gap``) are published then; the last N frames before the node stops are not
+kept (it tracks the body well); every frame after that only decodes the window. Frames
+still held when the stream breaks (time jumps back, a reset, a pause longer than ``max_gap``)
+are published then; the last N frames before the node stops are not
 (``jointed_motion_replay --causal`` does the same, so it matches the node).
 """
 
