@@ -367,7 +367,7 @@ def main(argv=None) -> int:
             '![error vs sigma](error_vs_sigma.png)', '']
     (OUTPUT / 'accuracy.md').write_text('\n'.join(text))
     print('\n'.join(text), flush=True)
-    plots(rows)
+    plots(real or rows)  # the user's world when it is in the run
     return 0
 
 
