@@ -141,20 +141,31 @@ class PosePrior:
         self._build(chosen)
 
     def _build(self, chosen: List[dict]) -> None:
-        """Stack every part's feature tables: 6-vector joint and 3-vector marginal or own."""
+        """
+        Stack every part's tables over the 28 quadratic features of (parent, own) 6-vectors.
+
+        ``_tables[row]`` (28, 2K): the first K columns give the joint (or own) density's
+        terms, the last K the parent marginal's (one zero term where there is none), so
+        ``log p(own | parent)`` is one matrix product and two log-sum-exps.
+        """
         components = max(len(model['weights']) for model in chosen) if chosen else 1
         self._row = {part: row for row, part in enumerate(self.parts)}
-        six, three = [], []
+        empty = _padded(np.zeros((28, 0)), components)
+        empty[-1, 0] = 0.0  # log 1: the density of "no parent"
+        tables = []
         for parent, model in zip(self.parents, chosen):
             w, m, c = (model[name] for name in ('weights', 'means', 'covs'))
             if parent >= 0:
-                six.append(_padded(_Mixture(w, m, c).table, components))
-                three.append(_padded(_Mixture(w, m[:, :3], c[:, :3, :3]).table, components))
+                joint = _padded(_Mixture(w, m, c).table, components)
+                marginal = _lifted(_padded(_Mixture(w, m[:, :3], c[:, :3, :3]).table,
+                                           components), 0)
             else:
-                six.append(_padded(np.zeros((28, 0)), components))
-                three.append(_padded(_Mixture(w, m, c).table, components))
-        self._six = np.stack(six) if six else np.zeros((0, 28, components))
-        self._three = np.stack(three) if three else np.zeros((0, 10, components))
+                joint = _lifted(_padded(_Mixture(w, m, c).table, components), 3)
+                marginal = empty
+            tables.append(np.concatenate([joint, marginal], axis=1))
+        self._tables = np.stack(tables) if tables else np.zeros((0, 28, 2 * components))
+        self._components = components
+        self._stacked: Dict[tuple, np.ndarray] = {}  # the tables of a list of rows, stacked
         self._parent_of = np.array(self.parents, dtype=np.intp)
         self._with_parent = np.array(self.conditional, dtype=bool)
 
@@ -163,8 +174,8 @@ class PosePrior:
         frames = body_frames(joints, self.body)
         index = np.asarray(parts, dtype=np.intp)
         vectors = joints[..., self._end[index], :] - joints[..., self._start[index], :]
-        vectors = vectors / np.linalg.norm(vectors, axis=-1, keepdims=True)
-        return np.einsum('...ij,...pj->...pi', frames, vectors)
+        vectors = vectors / np.sqrt(np.sum(vectors * vectors, axis=-1, keepdims=True))
+        return np.matmul(vectors, np.swapaxes(frames, -1, -2))
 
     def conditioned_on(self, part: int) -> int:
         """Return the part whose direction ``part``'s model is conditioned on (-1: none)."""
@@ -193,29 +204,28 @@ class PosePrior:
         Return (..., n) log densities of parts' body-frame unit directions ``own`` (..., n, 3).
 
         ``above`` (..., n, 3) holds the directions of the parts they are conditioned on
-        (``conditioned_on``; ignored for the others). Parts without a model give 0, values
-        below FLOOR give FLOOR, NaN directions give 0.
+        (``conditioned_on``; for the others anything finite, e.g. ``own`` again). Parts
+        without a model give 0, values below FLOOR give FLOOR, NaN directions give 0.
         """
         out = np.zeros(own.shape[:-1])
         columns = [c for c, part in enumerate(parts) if int(part) in self._row]
         if not self.enabled or not columns:
             return out
-        rows = np.array([self._row[int(parts[c])] for c in columns], dtype=np.intp)
-        paired = self._with_parent[rows]
+        rows = tuple(self._row[int(parts[c])] for c in columns)
+        tables = self._stacked.get(rows)
+        if tables is None:
+            tables = self._stacked[rows] = self._tables[list(rows)]
+        if len(columns) < len(parts):
+            own, above = own[..., columns, :], above[..., columns, :]
         with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
-            for mask, conditional in ((paired, True), (~paired, False)):
-                if not mask.any():
-                    continue
-                cols = np.array(columns, dtype=np.intp)[mask]
-                mine = own[..., cols, :]
-                if conditional:
-                    theirs = above[..., cols, :]
-                    x = np.concatenate([theirs, mine], axis=-1)
-                    value = _log_sum(_features(x), self._six[rows[mask]]) - \
-                        _log_sum(_features(theirs), self._three[rows[mask]])
-                else:
-                    value = _log_sum(_features(mine), self._three[rows[mask]])
-                out[..., cols] = np.maximum(np.where(np.isfinite(value), value, 0.0), FLOOR)
+            features = _features(np.concatenate([above, own], axis=-1))
+            terms = _matmul_rows(features, tables)
+            k = self._components
+            value = _log_sum_exp(terms[..., :k]) - _log_sum_exp(terms[..., k:])
+        value = np.maximum(np.where(np.isfinite(value), value, 0.0), FLOOR)
+        if len(columns) == len(parts):
+            return value
+        out[..., columns] = value
         return out
 
     def cost(self, joints: np.ndarray) -> np.ndarray:
@@ -232,15 +242,30 @@ def _features(x: np.ndarray) -> np.ndarray:
                           axis=-1)
 
 
-def _log_sum(features: np.ndarray, tables: np.ndarray) -> np.ndarray:
-    """Return (..., M) log-sum-exp over components of (..., M, F) features x (M, F, K)."""
+def _matmul_rows(features: np.ndarray, tables: np.ndarray) -> np.ndarray:
+    """Return (..., M, C): each of M rows' (..., M, F) features times its (F, C) table."""
     lead = features.shape[:-2]
     num_models, num_features = features.shape[-2:]
     flat = features.reshape(-1, num_models, num_features).transpose(1, 0, 2)
-    terms = np.matmul(flat, tables).transpose(1, 0, 2).reshape(lead + (num_models, -1))
+    return np.matmul(flat, tables).transpose(1, 0, 2).reshape(lead + (num_models, -1))
+
+
+def _log_sum_exp(terms: np.ndarray) -> np.ndarray:
+    """Return log sum exp over the last axis (a row of -inf or NaN stays non-finite)."""
     top = np.max(terms, axis=-1, keepdims=True)
     top = np.where(np.isfinite(top), top, 0.0)
     return np.log(np.sum(np.exp(terms - top), axis=-1)) + top[..., 0]
+
+
+def _lifted(table: np.ndarray, offset: int) -> np.ndarray:
+    """Return a 3-vector's (10, K) feature table as rows of the 6-vector's 28 features."""
+    out = np.zeros((28, table.shape[1]))
+    pairs = list(zip(*np.triu_indices(6)))
+    for index, (a, b) in enumerate(zip(*np.triu_indices(3))):
+        out[pairs.index((a + offset, b + offset))] = table[index]
+    out[21 + offset:24 + offset] = table[6:9]
+    out[27] = table[9]
+    return out
 
 
 def _padded(table: np.ndarray, components: int) -> np.ndarray:
