@@ -18,6 +18,10 @@ commands also need ``AMENT_PREFIX_PATH=$PWD/.venv``). Every command has ``--help
 ``floor``
     The cheapest per-frame work a robust-type solver cannot skip, each piece written as fast as
     Python + numpy allow, against the 50 us budget (``benchmarks.robust_floor``).
+``modes``
+    ``jointed_motion_replay`` on one bag of real motion capture (the mocap benchmark split,
+    2 px noise) in each mode: ``seed``, ``robust --causal`` (the node's frames), ``robust.lag``
+    5 and the whole-bag default, alternated, frames per wall second.
 ``ab OLD NEW``
     Two source trees' replays alternated in fresh processes on one cached bag: medians of
     frames per wall and per CPU second, and their ratio (e.g. ``OLD`` from
@@ -174,6 +178,55 @@ def run_ab(args: argparse.Namespace) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------------- modes
+
+MODES = (('seed', ['-p', 'method:=seed']), ('robust --causal', ['--causal']),
+         ('robust lag 5', ['--causal', '-p', 'robust.lag:=5']), ('robust whole bag', []))
+
+
+def real_motion_bag(path: Path, frames: int) -> int:
+    """Write a bag of the benchmark split's clips end to end (2 px noise); return frames."""
+    import numpy as np
+    from jointed_motion_ros.skeleton import load_skeleton
+    from jointed_motion_ros.tools import mocap
+    from jointed_motion_ros.tools.bagfile import write_input_bag
+    from jointed_motion_ros.tools.synthetic import default_camera
+    skeleton = load_skeleton('h36m17')
+    clips = mocap.load_clips(split='benchmark')
+    joints = np.concatenate([mocap.to_optical(clip.positions, 1.0 + index, distance=4.5)
+                             for index, clip in enumerate(clips)])[:frames]
+    joints = joints[:, mocap.preset_indices(skeleton)]
+    info, camera = default_camera(f=1145.0)
+    pixels = camera.project(joints.reshape(-1, 3)).reshape(len(joints), -1, 2)
+    pixels += np.random.default_rng(0).normal(0.0, 2.0, pixels.shape)
+    stamps = [1_000_000_000 + t * 33_333_333 for t in range(len(joints))]
+    write_input_bag(path, camera_info=info, stamps_ns=stamps, pixels=pixels,
+                    confidences=np.ones(pixels.shape[:2]), depths=joints[:, 0, 2],
+                    frame_id='camera')
+    return len(joints)
+
+
+def run_modes(args: argparse.Namespace) -> int:
+    """Replay one real-motion bag in every mode, ``--rounds`` times alternated."""
+    import tempfile
+    from jointed_motion_ros.replay import main as replay_main
+    with tempfile.TemporaryDirectory() as directory:
+        bag = Path(directory) / 'in'
+        frames = real_motion_bag(bag, args.frames)
+        rates: Dict[str, List[float]] = {name: [] for name, _ in MODES}
+        for round_index in range(args.rounds):
+            for mode, (name, extra) in enumerate(MODES):
+                out = Path(directory) / f'out_{round_index}_{mode}'
+                started = time.perf_counter()
+                code = replay_main([str(bag), str(out), '-q', '-p', "state_file:=''"] + extra)
+                assert code == 0, name
+                rates[name].append(frames / (time.perf_counter() - started))
+        for name, values in rates.items():
+            print(f'{name:18s} {statistics.median(values):8.0f} frames/s (median of '
+                  f'{len(values)}, {frames} frames)')
+    return 0
+
+
 # ----------------------------------------------------------------------------- main
 
 def parser() -> argparse.ArgumentParser:
@@ -199,6 +252,10 @@ def parser() -> argparse.ArgumentParser:
     floor = commands.add_parser('floor', help="a robust-type solver's floor vs 50 us")
     robust_floor.add_arguments(floor)
     floor.set_defaults(run=robust_floor.run)
+    modes = commands.add_parser('modes', help='the replay of real motion in every mode')
+    modes.add_argument('--frames', type=int, default=3000)
+    modes.add_argument('--rounds', type=int, default=2)
+    modes.set_defaults(run=run_modes)
     ab = commands.add_parser('ab', help="two source trees' replays alternated")
     ab.add_argument('old')
     ab.add_argument('new')
