@@ -23,8 +23,10 @@ Columns: MPJPE (mm) over the placed joints; placed share of all joints; wrong re
 (share of parts whose end joint is on the wrong side of its ray's closest point, among parts
 placed and not near side-on) for the node.
 
-Run from the repository root: ``python -m benchmarks.depth_joints [--frames 300] [--jobs 2]``;
-writes ``benchmarks/output/depth_joints.md``.
+Run from the repository root: ``python -m benchmarks.depth_joints [--frames 300] [--jobs 2]
+[--real]``; ``--real`` takes the mocap benchmark split's clips (each from its own azimuth, the
+camera level at 0.9 m) instead of the synthetic motions; writes
+``benchmarks/output/depth_joints.md``.
 """
 
 import argparse
@@ -148,8 +150,15 @@ def run_clip(args) -> List[dict]:
     """Run every method on one clip (motion, distance, seed, frames)."""
     motion, distance, seed, frames = args
     skeleton = load_skeleton('h36m17')
-    truth = synthetic.make_motion(skeleton, np.array(synthetic.HUMAN_LENGTHS_H36M), frames,
-                                  fps=FPS, motion=motion, distance=distance, seed=seed)
+    if motion.startswith('real:'):  # a clip of the mocap benchmark split
+        from jointed_motion_ros.tools import mocap
+        clip = next(c for c in mocap.load_clips(split='benchmark') if c.name == motion[5:])
+        truth = mocap.to_optical(clip.positions[:frames], 0.9 * seed + distance,
+                                 distance=distance, height=synthetic.CAMERA_HEIGHT, pitch=0.0)
+        truth = truth[:, mocap.preset_indices(skeleton)]
+    else:
+        truth = synthetic.make_motion(skeleton, np.array(synthetic.HUMAN_LENGTHS_H36M), frames,
+                                      fps=FPS, motion=motion, distance=distance, seed=seed)
     camera = CameraModel.from_camera_info(camera_info())
     pixels, confidences, _ = synthetic.observe(camera, truth, noise_px=NOISE_PX, seed=seed)
     images = render_clip(skeleton, truth, seed)
@@ -207,14 +216,21 @@ def main(argv=None) -> int:
     parser.add_argument('--seeds', type=int, default=1, help='clips per motion and distance')
     parser.add_argument('--jobs', type=int, default=2)
     parser.add_argument('--output', default=str(OUTPUT / 'depth_joints.md'))
+    parser.add_argument('--real', action='store_true',
+                        help='real motion capture (the mocap benchmark split) instead of the '
+                             'synthetic motions')
     args = parser.parse_args(argv)
     started = time.monotonic()
-    jobs = [(motion, distance, seed, args.frames) for motion in MOTIONS
+    motions = MOTIONS
+    if args.real:
+        from jointed_motion_ros.tools import mocap
+        motions = tuple('real:' + clip.name for clip in mocap.load_clips(split='benchmark'))
+    jobs = [(motion, distance, seed, args.frames) for motion in motions
             for distance in DISTANCES for seed in range(1, args.seeds + 1)]
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         rows = [row for result in pool.map(run_clip, jobs) for row in result]
     text = (f'# Joint depths from a depth image ({len(jobs)} clips x {args.frames} frames: '
-            f'motions {", ".join(MOTIONS)} at {", ".join(f"{d:g}" for d in DISTANCES)} m; '
+            f'motions {", ".join(motions)} at {", ".join(f"{d:g}" for d in DISTANCES)} m; '
             f'{WIDTH}x{HEIGHT}, f = {FOCAL:g} px, {NOISE_PX:g} px keypoint noise, depth noise '
             f'{DEPTH_NOISE:g} z^2, {100 * HOLES:g} % holes)\n\n' + table(rows) +
             '\nMPJPE (mm) by distance:\n\n' + by_distance(rows))

@@ -101,13 +101,17 @@ class Candidates:
     ``torso_joints`` (T, Kt, J, 3): the joints with the torso placed (and the reference) for
     each kept torso combination; ``torso_cost`` (T, Kt) its evidence, chains' best included;
     per chain, ``chain_points`` (T, Kt, Kc, G, 3) its end joints for its kept combinations
-    on each torso candidate and ``chain_cost`` (T, Kt, Kc). Frames concatenate (``join``).
+    on each torso candidate and ``chain_cost`` (T, Kt, Kc); ``torso_var`` (T, Kt, J) and
+    ``chain_var`` (T, Kt, Kc, G) the positions' noise variances. Frames concatenate
+    (``join``).
     """
 
     torso_joints: np.ndarray
     torso_cost: np.ndarray
+    torso_var: np.ndarray
     chain_points: List[np.ndarray]
     chain_cost: List[np.ndarray]
+    chain_var: List[np.ndarray]
     stamps: np.ndarray
     reference: np.ndarray
 
@@ -115,26 +119,18 @@ class Candidates:
         """Return the number of frames."""
         return len(self.stamps)
 
-    def window(self, first: int, last: int) -> 'Candidates':
-        """Return frames first..last-1."""
-        cut = slice(first, last)
-        return Candidates(self.torso_joints[cut], self.torso_cost[cut],
-                          [p[cut] for p in self.chain_points],
-                          [c[cut] for c in self.chain_cost], self.stamps[cut],
-                          self.reference[cut])
-
     @staticmethod
     def join(parts: Sequence['Candidates']) -> 'Candidates':
         """Return the candidates of consecutive stretches as one."""
-        def cat(arrays):
-            return np.concatenate(arrays, axis=0)
-        return Candidates(cat([p.torso_joints for p in parts]),
-                          cat([p.torso_cost for p in parts]),
-                          [cat([p.chain_points[i] for p in parts])
-                           for i in range(len(parts[0].chain_points))],
-                          [cat([p.chain_cost[i] for p in parts])
-                           for i in range(len(parts[0].chain_cost))],
-                          cat([p.stamps for p in parts]), cat([p.reference for p in parts]))
+        def cat(name: str) -> np.ndarray:
+            return np.concatenate([getattr(p, name) for p in parts], axis=0)
+
+        def cat_chains(name: str) -> List[np.ndarray]:
+            return [np.concatenate([getattr(p, name)[i] for p in parts], axis=0)
+                    for i in range(len(getattr(parts[0], name)))]
+        return Candidates(cat('torso_joints'), cat('torso_cost'), cat('torso_var'),
+                          cat_chains('chain_points'), cat_chains('chain_cost'),
+                          cat_chains('chain_var'), cat('stamps'), cat('reference'))
 
 
 class SideSmoother:
@@ -193,7 +189,8 @@ class SideSmoother:
             torso_joints, torso_cost = _keep(placed, cost, KEEP_TORSO)
         else:
             torso_joints, torso_cost = base, np.zeros((num_frames, 1))
-        points, costs = [], []
+        torso_var = self._torso_var(torso_joints, lengths, noise)
+        points, costs, variances = [], [], []
         frames = None
         if self.prior is not None and self.chains:
             with np.errstate(invalid='ignore', divide='ignore'):
@@ -204,9 +201,12 @@ class SideSmoother:
             kept, kept_cost = _keep(placed, cost, KEEP)
             points.append(kept.astype(np.float32))
             costs.append(kept_cost)
+            variances.append(self._chain_var(chain, torso_joints, torso_var, kept, lengths,
+                                             noise))
             torso_cost = torso_cost + np.where(np.isfinite(kept_cost[..., 0]),
                                                kept_cost[..., 0], 0.0)
-        return Candidates(torso_joints, torso_cost, points, costs, np.asarray(seq.stamps),
+        return Candidates(torso_joints, torso_cost, torso_var, points, costs, variances,
+                          np.asarray(seq.stamps),
                           np.asarray(seq.reference))
 
     def _chain_candidates(self, seq: Sequence3D, torso: np.ndarray,
@@ -300,20 +300,15 @@ class SideSmoother:
         """Return (T, J, 3) joints: the torso, then each chain, chosen by ``_viterbi``."""
         frames = np.arange(len(cand))
         reference = cand.reference[:, None, None, :]
-        torso_var = np.zeros(cand.torso_joints.shape[:-1])               # (T, Kt, J)
-        for part in self.torso:
-            start, end = self._start[part], self._end[part]
-            torso_var[..., end] = torso_var[..., start] + _placement_var(
-                cand.torso_joints[..., start, :], cand.torso_joints[..., end, :],
-                lengths[part], noise)
         ends = self._end[self.torso] if self.torso else []
-        torso = self._viterbi(cand.torso_joints[..., ends, :] - reference, torso_var[..., ends],
-                              cand.torso_cost, cand.stamps)
+        torso = self._viterbi(cand.torso_joints[..., ends, :] - reference,
+                              cand.torso_var[..., ends], cand.torso_cost, cand.stamps)
         joints = cand.torso_joints[frames, torso].copy()
-        variance = torso_var[frames, torso]                              # (T, J)
-        for chain, points, costs in zip(self.chains, cand.chain_points, cand.chain_cost):
+        variance = cand.torso_var[frames, torso]                         # (T, J)
+        for chain, points, costs, var in zip(self.chains, cand.chain_points, cand.chain_cost,
+                                             cand.chain_var):
             pts = points[frames, torso].astype(float)                     # (T, Kc, G, 3)
-            chain_var = self._chain_var(chain, joints, variance, pts, lengths, noise)
+            chain_var = var[frames, torso]
             choice = self._viterbi(pts - reference, chain_var, costs[frames, torso],
                                    cand.stamps)
             joints[:, self._end[chain]] = pts[frames, choice]
@@ -328,9 +323,24 @@ class SideSmoother:
             variance[:, self._end[tail]] = tail_var[frames, choice]
         return joints
 
+    def _torso_var(self, torso_joints: np.ndarray, lengths: np.ndarray,
+                   noise: float) -> np.ndarray:
+        """Return (T, Kt, J) position variances of the torso candidates' joints."""
+        out = np.zeros(torso_joints.shape[:-1])
+        for part in self.torso:
+            start, end = self._start[part], self._end[part]
+            out[..., end] = out[..., start] + _placement_var(
+                torso_joints[..., start, :], torso_joints[..., end, :], lengths[part], noise)
+        return out
+
     def _chain_var(self, chain: List[int], joints: np.ndarray, variance: np.ndarray,
                    points: np.ndarray, lengths: np.ndarray, noise: float) -> np.ndarray:
-        """Return (T, K, G) position variances of a chain's candidate end joints ``points``."""
+        """
+        Return (..., K, G) position variances of a chain's candidate end joints ``points``.
+
+        ``joints`` (..., J, 3) and ``variance`` (..., J) are the placed joints the chain
+        starts from and their variances; ``points`` (..., K, G, 3).
+        """
         out = np.zeros(points.shape[:-1])
         column = {int(self._end[part]): i for i, part in enumerate(chain)}
         for i, part in enumerate(chain):
@@ -338,7 +348,7 @@ class SideSmoother:
             if start in column:
                 s, v = points[..., column[start], :], out[..., column[start]]
             else:
-                s, v = joints[:, None, start], variance[:, None, start]
+                s, v = joints[..., None, start, :], variance[..., None, start]
             out[..., i] = v + _placement_var(s, points[..., i, :], lengths[part], noise)
         return out
 
