@@ -69,9 +69,8 @@ def real_truth(case: dict, skeleton, frames: int) -> tuple:
     """Return (truth (T, J, 3) in the optical frame, per-part mean lengths) of a real case."""
     from jointed_motion_ros.tools import mocap
     clip = next(c for c in mocap.load_clips(split='benchmark') if c.name == case['motion'])
-    optical = mocap.to_optical(clip.positions[:frames], case['azimuth'],
-                               distance=case['distance'])
-    truth = optical[:, mocap.preset_indices(skeleton)]
+    truth = mocap.in_view(clip.positions[:frames], skeleton, case['azimuth'],
+                          distance=case['distance'])
     lengths = np.linalg.norm(truth[:, skeleton.part_end] - truth[:, skeleton.part_start],
                              axis=2).mean(axis=0)
     return truth, lengths

@@ -153,9 +153,8 @@ def run_clip(args) -> List[dict]:
     if motion.startswith('real:'):  # a clip of the mocap benchmark split
         from jointed_motion_ros.tools import mocap
         clip = next(c for c in mocap.load_clips(split='benchmark') if c.name == motion[5:])
-        truth = mocap.to_optical(clip.positions[:frames], 0.9 * seed + distance,
-                                 distance=distance, height=synthetic.CAMERA_HEIGHT, pitch=0.0)
-        truth = truth[:, mocap.preset_indices(skeleton)]
+        truth = mocap.in_view(clip.positions[:frames], skeleton, 0.9 * seed + distance,
+                              distance=distance, height=synthetic.CAMERA_HEIGHT, pitch=0.0)
     else:
         truth = synthetic.make_motion(skeleton, np.array(synthetic.HUMAN_LENGTHS_H36M), frames,
                                       fps=FPS, motion=motion, distance=distance, seed=seed)

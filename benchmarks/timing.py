@@ -193,9 +193,9 @@ def real_motion_bag(path: Path, frames: int) -> int:
     from jointed_motion_ros.tools.synthetic import default_camera
     skeleton = load_skeleton('h36m17')
     clips = mocap.load_clips(split='benchmark')
-    joints = np.concatenate([mocap.to_optical(clip.positions, 1.0 + index, distance=4.5)
+    joints = np.concatenate([mocap.in_view(clip.positions, skeleton, 1.0 + index,
+                                           distance=4.5)
                              for index, clip in enumerate(clips)])[:frames]
-    joints = joints[:, mocap.preset_indices(skeleton)]
     info, camera = default_camera(f=1145.0)
     pixels = camera.project(joints.reshape(-1, 3)).reshape(len(joints), -1, 2)
     pixels += np.random.default_rng(0).normal(0.0, 2.0, pixels.shape)

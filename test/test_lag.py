@@ -15,8 +15,7 @@ FRAME_NS = 33_333_333
 def seen():
     """Return (truth, camera info, pixels at 2 px noise) of a real clip never trained on."""
     clip = mocap.load_clips(split='benchmark')[6]
-    truth = mocap.to_optical(clip.positions[:90], 1.3, distance=4.5)
-    truth = truth[:, mocap.preset_indices(SKELETON)]
+    truth = mocap.in_view(clip.positions[:90], SKELETON, 1.3, distance=4.5)
     info, camera = default_camera(f=1145.0)
     pixels = camera.project(truth.reshape(-1, 3)).reshape(len(truth), -1, 2)
     pixels += np.random.default_rng(2).normal(0.0, 2.0, pixels.shape)

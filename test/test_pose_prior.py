@@ -20,8 +20,7 @@ def clips():
 
 
 def _view(clip, skeleton, azimuth=0.7, distance=4.5, frames=150):
-    optical = mocap.to_optical(clip.positions[:frames], azimuth, distance=distance)
-    return optical[:, mocap.preset_indices(skeleton)]
+    return mocap.in_view(clip.positions[:frames], skeleton, azimuth, distance=distance)
 
 
 def _mirror_part(skeleton, joints, part):

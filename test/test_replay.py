@@ -668,8 +668,7 @@ def test_whole_bag_default_uses_every_frame(tmp_path, capsys):
     from jointed_motion_ros.tools import mocap
     skeleton = load_skeleton('h36m17')
     clip = mocap.load_clips(split='benchmark')[2]
-    joints = mocap.to_optical(clip.positions[:120], 2.4, distance=4.5)
-    joints = joints[:, mocap.preset_indices(skeleton)]
+    joints = mocap.in_view(clip.positions[:120], skeleton, 2.4, distance=4.5)
     info, camera = default_camera(f=1145.0)
     pixels = camera.project(joints.reshape(-1, 3)).reshape(len(joints), -1, 2)
     pixels += np.random.default_rng(5).normal(0.0, 3.0, pixels.shape)

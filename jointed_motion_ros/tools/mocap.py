@@ -463,6 +463,13 @@ def to_optical(joints: np.ndarray, azimuth: float, distance: float = 4.0,
     return (joints - centre) @ rotation.T
 
 
+def in_view(joints: np.ndarray, skeleton, azimuth: float, distance: float = 4.0,
+            **view) -> np.ndarray:
+    """Return a clip seen from a camera (``to_optical``) in a ``Skeleton``'s joint order."""
+    optical = to_optical(joints, azimuth, distance=distance, **view)
+    return optical[..., preset_indices(skeleton), :]
+
+
 def mirror_y_only(joints: np.ndarray) -> np.ndarray:
     """Apply the WRONG y-up to optical mapping (flip y alone, det -1): a mirror, for tests."""
     return joints * np.array([1.0, -1.0, 1.0])
