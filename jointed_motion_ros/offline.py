@@ -62,11 +62,6 @@ class SequenceRecorder:
         if self._stretches[-1]:
             self._stretches.append([])
 
-    @property
-    def frames(self) -> int:
-        """Return how many frames are recorded."""
-        return sum(len(stretch) for stretch in self._stretches)
-
     def results(self, lengths: np.ndarray, noise: float,
                 orientations: Callable[[np.ndarray], np.ndarray]) -> list:
         """
