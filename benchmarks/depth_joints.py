@@ -127,13 +127,8 @@ def wrong_reflections(skeleton: Skeleton, truth: np.ndarray, joints: np.ndarray,
     the start joint, in the truth and in the placed joints alike (so a depth error common to
     the whole body is no wrong side); parts within ``side_on`` m of side-on are not counted.
     """
-    def sides(points: np.ndarray) -> np.ndarray:
-        start, end = points[:, skeleton.part_start], points[:, skeleton.part_end]
-        direction = end / end[..., 2:3]
-        closest = np.sum(direction * start, -1) / np.sum(direction * direction, -1)
-        return end[..., 2] - closest
-
-    true, placed = sides(truth), sides(joints)
+    true = synthetic.reflection_gaps(skeleton, truth)
+    placed = synthetic.reflection_gaps(skeleton, joints)
     ok = np.isfinite(placed) & (np.abs(true) > side_on)
     return int(np.sum(ok & (np.sign(placed) != np.sign(true)))), int(ok.sum())
 

@@ -58,12 +58,8 @@ def lookup(pixels: np.ndarray, image: np.ndarray, push: float) -> np.ndarray:
 
 def wrong_share(joints: np.ndarray, truth: np.ndarray, side_on: float = 0.08) -> float:
     """Return the share of parts (clearly off side-on) placed on the wrong side."""
-    def sides(points):
-        start, end = points[:, SKELETON.part_start], points[:, SKELETON.part_end]
-        direction = end / end[..., 2:3]
-        closest = np.sum(direction * start, -1) / np.sum(direction * direction, -1)
-        return end[..., 2] - closest
-    true, placed = sides(truth), sides(joints)
+    true = synthetic.reflection_gaps(SKELETON, truth)
+    placed = synthetic.reflection_gaps(SKELETON, joints)
     counted = np.isfinite(placed) & (np.abs(true) > side_on)
     return float(np.sum(counted & (np.sign(placed) != np.sign(true))) / counted.sum())
 

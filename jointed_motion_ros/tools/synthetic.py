@@ -592,6 +592,24 @@ def perpendicularity(skeleton: Skeleton, joints3d: np.ndarray, part: int,
     return float((end - start) @ ray / (np.linalg.norm(end - start) * np.linalg.norm(ray)))
 
 
+def reflection_gaps(skeleton: Skeleton, joints3d: np.ndarray,
+                    projection: str = 'perspective') -> np.ndarray:
+    """
+    Return (..., P) each part's end depth minus its ray's closest point to the start (m).
+
+    The sign is the part's side (``true_reflections``); ``joints3d`` is (..., J, 3).
+    """
+    joints = np.asarray(joints3d, dtype=float)
+    start = joints[..., skeleton.part_start, :]
+    end = joints[..., skeleton.part_end, :]
+    if projection == 'orthographic':
+        closest = start[..., 2]
+    else:
+        direction = end / end[..., 2:3]
+        closest = np.sum(direction * start, -1) / np.sum(direction * direction, -1)
+    return end[..., 2] - closest
+
+
 def true_reflections(skeleton: Skeleton, joints3d: np.ndarray,
                      projection: str = 'perspective',
                      tolerance: float = 1e-9) -> np.ndarray:
@@ -602,19 +620,8 @@ def true_reflections(skeleton: Skeleton, joints3d: np.ndarray,
     start joint, -1 nearer, 0 within ``tolerance`` m (side-on: both reflections coincide).
     This is ``FrameObservation.reflections``.
     """
-    joints3d = np.asarray(joints3d, dtype=float)
-    single = joints3d.ndim == 2
-    joints = joints3d[None] if single else joints3d
-    start = joints[:, skeleton.part_start]
-    end = joints[:, skeleton.part_end]
-    if projection == 'orthographic':
-        closest = start[..., 2]
-    else:
-        direction = end / end[..., 2:3]
-        closest = np.sum(direction * start, -1) / np.sum(direction * direction, -1)
-    gap = end[..., 2] - closest
-    signs = np.where(np.abs(gap) <= tolerance, 0.0, np.sign(gap))
-    return signs[0] if single else signs
+    gap = reflection_gaps(skeleton, joints3d, projection)
+    return np.where(np.abs(gap) <= tolerance, 0.0, np.sign(gap))
 
 
 def joint_angles(skeleton: Skeleton, joints3d: np.ndarray, part_a: int,
