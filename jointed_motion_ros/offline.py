@@ -22,7 +22,7 @@ from typing import Callable, List
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.pose_prior import load_prior
-from jointed_motion_ros.solvers.sides import Sequence3D, SideSmoother
+from jointed_motion_ros.solvers.sides import ray_distance, Sequence3D, SideSmoother
 import numpy as np
 
 MAX_BRIDGE = 15
@@ -132,10 +132,7 @@ class SequenceRecorder:
             distances, sigmas = [], []
             for (_, (seq, _)), joints in zip(stretches, solved):
                 s = joints[:, start]
-                o, d = seq.origins[:, end], seq.directions[:, end]
-                t = np.sum((s - o) * d, axis=1) / np.sum(d * d, axis=1)
-                gap = o + t[:, None] * d - s
-                distances.append(np.linalg.norm(gap, axis=1))
+                distances.append(ray_distance(s, seq.origins[:, end], seq.directions[:, end]))
                 sigmas.append(np.sqrt(2.0) * noise * np.abs(s[:, 2]))
             distance = np.concatenate(distances)
             sigma = np.concatenate(sigmas)

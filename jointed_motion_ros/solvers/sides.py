@@ -228,10 +228,8 @@ class SideSmoother:
             s = positions[start] if start in positions else torso[:, :, None, start]
             o = seq.origins[:, None, None, end]
             d = seq.directions[:, None, None, end]
-            distance = _ray_distance(s, o, d)
-            sigma = noise * math.sqrt(2.0) * np.maximum(s[..., 2], 0.1) + 0.01 * lengths[part]
-            miss = np.maximum(distance - lengths[part], 0.0) / sigma
-            cost = cost + np.nan_to_num(0.5 * np.minimum(miss * miss, 9.0), nan=0.0)
+            cost = cost + self.settings.miss_weight * _miss(ray_distance(s, o, d), s,
+                                                            lengths[part], noise)
             positions[end] = _on_sphere(s, o, d, lengths[part], combos[:, column])
             own.append(_unit(positions[end] - s))
         points = np.stack([positions[int(self._end[p])] for p in chain], axis=-2)
@@ -287,11 +285,8 @@ class SideSmoother:
         for part in sorted(parts):
             start, end = self._start[part], self._end[part]
             s = placed[..., start, :]
-            distance = _ray_distance(s, seq.origins[lead + (end,)],
-                                     seq.directions[lead + (end,)])
-            sigma = noise * math.sqrt(2.0) * np.maximum(s[..., 2], 0.1) + 0.01 * lengths[part]
-            miss = np.maximum(distance - lengths[part], 0.0) / sigma
-            cost += np.nan_to_num(0.5 * np.minimum(miss * miss, 9.0), nan=0.0)
+            distance = ray_distance(s, seq.origins[lead + (end,)], seq.directions[lead + (end,)])
+            cost += _miss(distance, s, lengths[part], noise)
         return cost
 
     # ----------------------------------------------------------------------------- decode
@@ -451,20 +446,29 @@ def _unit(vectors: np.ndarray) -> np.ndarray:
         return vectors / np.linalg.norm(vectors, axis=-1, keepdims=True)
 
 
-def _ray_distance(s: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """Return the distance from points ``s`` to rays o + t d (broadcast, last axis 3)."""
+def _closest(s: np.ndarray, o: np.ndarray, d: np.ndarray) -> tuple:
+    """Return (t, d.d, squared distance) of rays o + t d's points closest to points ``s``."""
     dd = np.sum(d * d, axis=-1)
     t_c = np.sum((s - o) * d, axis=-1) / dd
     gap = o + t_c[..., None] * d - s
-    return np.sqrt(np.sum(gap * gap, axis=-1))
+    return t_c, dd, np.sum(gap * gap, axis=-1)
+
+
+def ray_distance(s: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Return the distance from points ``s`` to rays o + t d (broadcast, last axis 3)."""
+    return np.sqrt(_closest(s, o, d)[2])
+
+
+def _miss(distance: np.ndarray, start: np.ndarray, length: float, noise: float) -> np.ndarray:
+    """Return the cost of rays ``distance`` from their start joints ``start`` beyond ``length``."""
+    sigma = noise * math.sqrt(2.0) * np.maximum(start[..., 2], 0.1) + 0.01 * length
+    miss = np.maximum(distance - length, 0.0) / sigma
+    return np.nan_to_num(0.5 * np.minimum(miss * miss, 9.0), nan=0.0)
 
 
 def _on_sphere(s: np.ndarray, o: np.ndarray, d: np.ndarray, length: float,
                sign: np.ndarray) -> np.ndarray:
     """Return the ray point o + t d at ``length`` from ``s`` on the side ``sign`` (+ = far)."""
-    dd = np.sum(d * d, axis=-1)
-    t_c = np.sum((s - o) * d, axis=-1) / dd
-    gap = o + t_c[..., None] * d - s
-    dist_sq = np.sum(gap * gap, axis=-1)
+    t_c, dd, dist_sq = _closest(s, o, d)
     h = np.sqrt(np.maximum(length * length - dist_sq, 0.0) / dd)
     return o + (t_c + sign * h)[..., None] * d
