@@ -68,8 +68,8 @@ class SequenceRecorder:
         Return the recorded frames' results re-solved as sequences, in recorded order.
 
         ``lengths`` (P,) are the final estimates, ``noise`` the keypoint noise (radians),
-        ``orientations`` the pipeline's joints -> quaternions. Lengths, lower bounds and
-        uncertainties of every result become the final ones.
+        ``orientations`` the pipeline's joints -> quaternions. Lengths (raised where rays
+        reach past them), lower bounds and uncertainties of every result become the final ones.
         """
         smoother = SideSmoother(self.skeleton, self.prior)
         stretches = [(stretch, self._rays(stretch, noise)) for stretch in self._stretches

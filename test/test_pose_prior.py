@@ -118,3 +118,14 @@ def test_side_smoother_puts_real_motion_on_the_right_side(clips):
     assert _wrong(skeleton, truth, with_prior) < 0.5 * _wrong(skeleton, truth, without)
     error = np.linalg.norm(with_prior - truth, axis=2)[:, 1:]
     assert np.nanmean(error) < 0.04
+
+
+def test_side_smoother_gives_the_same_answer_in_chunks(clips, monkeypatch):
+    """A long stretch is worked out a chunk of frames at a time, with the same result."""
+    from jointed_motion_ros.solvers import sides
+    skeleton = load_skeleton('h36m17')
+    truth = _view(clips[1], skeleton, azimuth=1.1, frames=100)
+    whole = _smooth(skeleton, truth, load_prior(skeleton), noise_px=2.0)
+    monkeypatch.setattr(sides, 'CHUNK', 32)
+    chunked = _smooth(skeleton, truth, load_prior(skeleton), noise_px=2.0)
+    assert np.array_equal(whole, chunked, equal_nan=True)

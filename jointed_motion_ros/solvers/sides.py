@@ -34,6 +34,8 @@ MAX_GROUP = 5
 """Parts decided together at the most (2^5 combinations per frame)."""
 KEEP = 8
 """Combinations per frame kept for the motion pass (best per-frame evidence first)."""
+CHUNK = 1024
+"""Frames whose candidates are worked out together (64 torso combinations each: ~27 MB)."""
 KEEP_TORSO = 8
 """Torso combinations kept per frame, their chains weighed on each (best evidence first)."""
 
@@ -159,8 +161,19 @@ class SideSmoother:
                          for c in range(2 ** size)])
 
     def solve(self, seq: Sequence3D, lengths: np.ndarray, noise: float) -> np.ndarray:
-        """Return (T, J, 3) joints with every part's side chosen; NaN where not placed."""
-        return self.decode(self.candidates(seq, lengths, noise), seq, lengths, noise)
+        """
+        Return (T, J, 3) joints with every part's side chosen; NaN where not placed.
+
+        The candidates (each frame's own) are worked out CHUNK frames at a time, so a long
+        bag never holds every torso combination of every frame at once.
+        """
+        parts = []
+        for first in range(0, len(seq.stamps), CHUNK):
+            cut = slice(first, first + CHUNK)
+            piece = Sequence3D(seq.origins[cut], seq.directions[cut], seq.reference[cut],
+                               seq.stamps[cut])
+            parts.append(self.candidates(piece, lengths, noise))
+        return self.decode(Candidates.join(parts), seq, lengths, noise)
 
     # ------------------------------------------------------------------------- candidates
     def candidates(self, seq: Sequence3D, lengths: np.ndarray, noise: float,
