@@ -64,6 +64,16 @@ jointed_motion_node:
     publish_markers: true
     # Joint sphere diameter (m) in skeleton_markers; bones are drawn half as wide.
     marker_scale: 0.04
+    # True: follow every <people_namespace>/<id>/keypoints, one track per person id.
+    people: false
+    # Namespace of the per-person topics <id>/keypoints, <id>/joints_3d, ... (people: true).
+    people_namespace: humans/bodies
+    # Seconds a person id may be silent before its track is retired (people: true).
+    person_timeout: 3.0
+    # Retired people whose lengths are remembered (and kept in state_file); 0 = none.
+    people_memory: 20
+    # Seconds between looks at the ROS graph for new person topics (people: true).
+    people_discovery_period: 0.5
     robust:
       # Keypoint noise as an angle (px / focal length); -1 = estimate online, 0 = exact.
       ray_noise: -1.0

@@ -37,6 +37,7 @@ from typing import Any, Callable, Dict, List, Optional
 from geometry_msgs.msg import PointStamped, PoseArray
 from jointed_motion_ros import conversions, visuals
 from jointed_motion_ros.errors import JointedMotionError, ParameterError
+from jointed_motion_ros.people_node import PeopleShell
 from jointed_motion_ros.parameters import (check_values, config_from_values, NODE_NAME,
                                            PARAMETERS, ParameterSpec, specs_by_name,
                                            validate_value)
@@ -147,32 +148,39 @@ class JointedMotionNode(Node):
         self._declared = True
         values = self._parameter_values()
         config = config_from_values(values)
-        self.pipeline = Pipeline(config, log=self._pipeline_log)
         self._types = conversions.rclpy_message_types()
-        skeleton = self.pipeline.skeleton
-        self._part_start = [int(i) for i in skeleton.part_start]
-        self._part_end = [int(i) for i in skeleton.part_end]
+        self._people: Optional[PeopleShell] = None
         self._last_result: Optional[FrameResult] = None
         self._last_frame_id: Optional[str] = None
         self._empty_frame_warned = False
         self._publish_markers = bool(values['publish_markers'])
         self._marker_scale = float(values['marker_scale'])
-
-        self._joints_pub = self._publisher(self._types.PoseArray, 'joints_3d')
-        self._lengths_pub = self._publisher(self._types.Float64MultiArray, 'part_lengths')
-        self._markers_pub = self._publisher(visuals.MarkerArray, 'skeleton_markers')
-        self._diagnostics_pub = self._publisher(visuals.DiagnosticArray, '/diagnostics')
-
-        self._inputs = {'keypoints': 0, 'camera_info': 0}
         # keypoints and reference_depth arrive as CDR bytes (raw subscriptions), read straight
         # into numpy: rclpy would build 17 Pose objects first, costing more than the solve
         self._drained: List[tuple] = []  # (raw subscription, its guarded handler)
         self._guarded_drain = self._guard(self._drain)
-        self._keypoints_sub = self._subscription(PoseArray, 'keypoints', SENSOR_QOS,
-                                                 self._on_keypoints, raw=True)
-        self._depth_sub = self._depth_camera_info_sub = None
+        self._keypoints_sub = self._depth_sub = self._depth_camera_info_sub = None
+        self._inputs = {'camera_info': 0}
+        if values['people']:
+            self._people = PeopleShell(self, config, values, SENSOR_QOS, OUTPUT_QOS)
+            self.pipeline = None
+            skeleton = self._people.people.skeleton
+        else:
+            self.pipeline = Pipeline(config, log=self._pipeline_log)
+            skeleton = self.pipeline.skeleton
+            self._joints_pub = self._publisher(self._types.PoseArray, 'joints_3d')
+            self._lengths_pub = self._publisher(self._types.Float64MultiArray, 'part_lengths')
+        self._part_start = [int(i) for i in skeleton.part_start]
+        self._part_end = [int(i) for i in skeleton.part_end]
+        self._markers_pub = self._publisher(visuals.MarkerArray, 'skeleton_markers')
+        self._diagnostics_pub = self._publisher(visuals.DiagnosticArray, '/diagnostics')
+
         source = config.reference_depth_source
-        if source == 'topic':
+        if self._people is None:
+            self._inputs['keypoints'] = 0
+            self._keypoints_sub = self._subscription(PoseArray, 'keypoints', SENSOR_QOS,
+                                                     self._on_keypoints, raw=True)
+        if source == 'topic' and self._people is None:
             self._inputs['reference_depth'] = 0
             self._depth_sub = self._subscription(PointStamped, 'reference_depth', SENSOR_QOS,
                                                  self._on_depth, raw=True)
@@ -198,12 +206,20 @@ class JointedMotionNode(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._save_timer = None
         self._diagnostics_timer = None
-        self._solved_at_save = self.pipeline.counters.get('frames_solved', 0)
-        self._rate_window = (time.monotonic(), dict(self._inputs))
+        self._solved_at_save = self._core.counters.get('frames_solved', 0)
+        self._rate_window = (time.monotonic(), self._input_counts())
         self._drops_at_diagnostics = 0
         self._restart_timers(values)
         self.add_post_set_parameters_callback(self._after_set_parameters)
-        self._log_start(config)
+        self._discovery_timer = None
+        if self._people is not None:
+            self._people.discover()
+            self._discovery_timer = self.create_timer(
+                float(values['people_discovery_period']), self._guard(self._people.discover),
+                clock=self._steady)
+            self._log_people_start(config, values)
+        else:
+            self._log_start(config)
         self.get_logger().info(f'ready in {time.monotonic() - started:.2f} s (solver '
                                f'{config.method!r} built before subscribing)')
 
@@ -268,6 +284,41 @@ class JointedMotionNode(Node):
         log.info(f'{depth}; publishing {self._joints_pub.topic_name}, '
                  f'{self._lengths_pub.topic_name}, {self._markers_pub.topic_name}; service '
                  f'{self.get_fully_qualified_name()}/reset')
+
+    def _log_people_start(self, config: Any, values: Dict[str, Any]) -> None:
+        people = self._people.people
+        skeleton = people.skeleton
+        log = self.get_logger()
+        log.info(f'people: one track per {self._people.namespace}/<id>/keypoints; skeleton '
+                 f'{skeleton.name!r}, method {config.method!r}; reference depth from '
+                 + (f'{self._people.namespace}/<id>/reference_depth'
+                    if config.reference_depth_source == 'topic'
+                    else f'the shared {config.reference_depth_source!r} source'))
+        log.info(f'people: retired after {values["person_timeout"]:g} s of silence; the last '
+                 f'{values["people_memory"]} retired remembered; state file: '
+                 f'{people.state_status}; outputs <id>/joints_3d, <id>/part_lengths; service '
+                 f'{self.get_fully_qualified_name()}/reset')
+
+    @property
+    def _core(self) -> Any:
+        """The plain-Python core: the Pipeline, or with people: true the People."""
+        return self.pipeline if self._people is None else self._people.people
+
+    def _input_counts(self) -> Dict[str, int]:
+        counts = dict(self._inputs)
+        if self._people is not None:
+            counts.update(self._people.inputs)
+        return counts
+
+    def _keypoints_topic(self) -> str:
+        if self._people is None:
+            return self._keypoints_sub.topic_name
+        return f'{self._people.namespace}/<id>/keypoints'
+
+    def _depth_topic(self) -> str:
+        if self._depth_sub is not None:
+            return self._depth_sub.topic_name
+        return f'{self._people.namespace}/<id>/reference_depth'
 
     def _pipeline_log(self, level: str, message: str) -> None:
         # one call site per severity: rclpy refuses a call site whose severity changes
@@ -335,7 +386,7 @@ class JointedMotionNode(Node):
             if timer is not None:
                 self.destroy_timer(timer)
         self._save_timer = self._diagnostics_timer = None
-        if values['state_save_period'] > 0 and self.pipeline.state_path is not None:
+        if values['state_save_period'] > 0 and self._core.state_path is not None:
             self._save_timer = self.create_timer(
                 values['state_save_period'], self._guard(self._periodic_save),
                 clock=self._steady)
@@ -428,18 +479,21 @@ class JointedMotionNode(Node):
 
     def _on_camera_info(self, msg: Any) -> None:
         self._inputs['camera_info'] += 1
-        self.pipeline.on_camera_info(conversions.camera_info_to_data(msg))
+        self._core.on_camera_info(conversions.camera_info_to_data(msg))
 
     def _on_depth_image(self, msg: Any) -> None:
         self._inputs['depth_image'] += 1
         stamp_ns, frame_id, fields = conversions.image_to_depth_fields(msg)
         self._last_input_ns = stamp_ns
+        if self._people is not None:
+            self._people.on_depth_image(stamp_ns, frame_id, fields)
+            return
         self._publish(self.pipeline.on_depth_image(stamp_ns, frame_id, **fields,
                                                    now_ns=self._now_ns()))
 
     def _on_depth_camera_info(self, msg: Any) -> None:
         self._inputs['depth_camera_info'] += 1
-        self.pipeline.on_depth_camera_info(conversions.camera_info_to_data(msg))
+        self._core.on_depth_camera_info(conversions.camera_info_to_data(msg))
 
     def _on_clock_jump(self, jump: TimeJump) -> None:
         """Clear pairing and tracking, unless the input stamps already went back with it."""
@@ -450,7 +504,9 @@ class JointedMotionNode(Node):
             f'ROS clock jumped back by {-jump.delta.nanoseconds / 1e9:.3f} s '
             '(bag looped or restarted?)' +
             ('; the input stamps went back already' if already else ''))
-        if not already:
+        if not already and self._people is not None:
+            self._people.people.on_time_jump_back(now_ns)
+        elif not already:
             self.pipeline.on_time_jump_back()
 
     # ------------------------------------------------------------------------- outputs
@@ -475,24 +531,32 @@ class JointedMotionNode(Node):
         now = time.monotonic()
         started, counts = self._rate_window
         elapsed = max(now - started, 1e-9)
-        rates = {name: (self._inputs[name] - counts[name]) / elapsed for name in self._inputs}
-        self._rate_window = (now, dict(self._inputs))
-        counters = dict(self.pipeline.counters)
+        inputs = self._input_counts()
+        rates = {name: (inputs[name] - counts[name]) / elapsed for name in inputs}
+        self._rate_window = (now, inputs)
+        counters = dict(self._core.counters)
         counters['callback_errors'] = self._callback_errors
         counters['dropped_undecodable_messages'] = self._undecodable
-        drops = self.pipeline.frames_dropped + self._callback_errors + self._undecodable
+        drops = self._core.frames_dropped + self._callback_errors + self._undecodable
         drops_in_period = drops - self._drops_at_diagnostics
         self._drops_at_diagnostics = drops
         warnings = []
-        if self._depth_sub is not None:
-            depth_name = 'depth_image' if 'depth_image' in self._inputs else 'reference_depth'
+        if self._depth_sub is not None or 'reference_depth' in inputs:
+            depth_name = 'depth_image' if 'depth_image' in inputs else 'reference_depth'
             warning = depth_rate_warning(
-                self._inputs['keypoints'] - counts['keypoints'],
-                self._inputs[depth_name] - counts[depth_name], elapsed,
-                self._keypoints_sub.topic_name, self._depth_sub.topic_name)
+                inputs['keypoints'] - counts['keypoints'],
+                inputs[depth_name] - counts[depth_name], elapsed,
+                self._keypoints_topic(), self._depth_topic())
             if warning is not None:
                 warnings.append(warning)
                 self.get_logger().warning(warning, throttle_duration_sec=LOG_THROTTLE_S)
+        if self._people is not None:
+            array = visuals.DiagnosticArray()
+            array.header = conversions.make_header(
+                self._types, self.get_clock().now().nanoseconds, '')
+            array.status = self._people.statuses(rates, warnings)
+            self._diagnostics_pub.publish(array)
+            return
         solver = self.pipeline.solver
         result = self._last_result
         uncertainty = result.uncertainty if result is not None else \
@@ -507,6 +571,11 @@ class JointedMotionNode(Node):
     # ------------------------------------------------------------------------- control
 
     def _on_reset(self, request: Any, response: Any) -> Any:
+        if self._people is not None:
+            self._people.people.reset()
+            response.success = True
+            response.message = 'forgot the lengths of every person and every retired person'
+            return response
         self.pipeline.reset()
         self._last_result = None
         if self._last_frame_id is not None:
@@ -520,9 +589,9 @@ class JointedMotionNode(Node):
         return response
 
     def _periodic_save(self) -> None:
-        solved = self.pipeline.counters.get('frames_solved', 0)
+        solved = self._core.counters.get('frames_solved', 0)
         if solved != self._solved_at_save:
-            self.pipeline.save_state()
+            self._core.save_state()
             self._solved_at_save = solved
 
     def close(self) -> bool:
@@ -530,6 +599,8 @@ class JointedMotionNode(Node):
         if self._closed:
             return False
         self._closed = True
+        if self._people is not None:
+            return self._people.close()
         return self.pipeline.save_state()
 
 
@@ -558,7 +629,7 @@ def main(args: Optional[List[str]] = None) -> int:
             try:
                 saved = node.close()
             finally:
-                name, path = node.get_name(), node.pipeline.state_path
+                name, path = node.get_name(), node._core.state_path
                 node.destroy_node()  # before logging: its rosout publisher may be gone already
             if saved:
                 rclpy.logging.get_logger(name).info(f'state saved to {path}')

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import math
 import os
 from pathlib import Path
+import re
 import sys
 from typing import Any, Dict, Iterable, Mapping, Optional, Tuple
 
@@ -37,6 +38,8 @@ import yaml
 NODE_NAME = 'jointed_motion_node'
 DEFAULT_STATE_FILE = '$ROS_HOME/jointed_motion_ros/state.yaml'
 BUILTIN_SKELETONS = ('h36m17', 'coco17', 'body25')
+PEOPLE_NAMESPACE = re.compile(r'^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$')
+"""A relative or absolute ROS namespace (no '~', no substitutions, no trailing '/')."""
 
 
 @dataclass(frozen=True)
@@ -202,6 +205,26 @@ PARAMETERS: list = [
         'Joint sphere diameter (m) in skeleton_markers; bones are drawn half as wide.',
         range=(0.001, 1.0)),
     ParameterSpec(
+        'people', False, bool,
+        'True: follow every <people_namespace>/<id>/keypoints, one track per person id.',
+        read_only=True),
+    ParameterSpec(
+        'people_namespace', 'humans/bodies', str,
+        'Namespace of the per-person topics <id>/keypoints, <id>/joints_3d, ... (people: true).',
+        read_only=True),
+    ParameterSpec(
+        'person_timeout', 3.0, float,
+        'Seconds a person id may be silent before its track is retired (people: true).',
+        range=(0.05, 3600.0)),
+    ParameterSpec(
+        'people_memory', 20, int,
+        'Retired people whose lengths are remembered (and kept in state_file); 0 = none.',
+        range=(0, 1000), read_only=True),
+    ParameterSpec(
+        'people_discovery_period', 0.5, float,
+        'Seconds between looks at the ROS graph for new person topics (people: true).',
+        range=(0.01, 60.0), read_only=True),
+    ParameterSpec(
         'robust.ray_noise', -1.0, float,
         'Keypoint noise as an angle (px / focal length); -1 = estimate online, 0 = exact.',
         range=(-1.0, 1.0), read_only=True, solver_option=True, for_method='robust'),
@@ -355,6 +378,10 @@ def check_values(values: Mapping[str, Any], allow_unknown: bool = False) -> Dict
     if checked['depth_image_window'] % 2 == 0:
         raise ParameterError('depth_image_window must be odd (a window centred on the joint), '
                              f'got {checked["depth_image_window"]}')
+    if not PEOPLE_NAMESPACE.match(checked['people_namespace']):
+        raise ParameterError('people_namespace must be a ROS namespace (names of letters, '
+                             "digits and '_', separated by '/'), got "
+                             f'{checked["people_namespace"]!r}')
     if not checked['skeleton'].strip():
         raise ParameterError('skeleton must name a built-in model or a skeleton YAML file')
     return checked

@@ -324,6 +324,27 @@ class Pipeline:
         return self._recorder.results(self.solver.lengths, noise_of(self.solver),
                                       self._orientations)
 
+    def flush(self) -> List[FrameResult]:
+        """End the stream: return the frames a lag still holds (a retired person's last)."""
+        self._break_stream()
+        out, self._flushed = self._flushed, []
+        return out
+
+    def warm_start(self, solver_state: dict) -> None:
+        """
+        Take learned lengths (``solver.to_state()`` data) as this pipeline's from now on.
+
+        Temporal tracking starts afresh (the state is another track's). Raises
+        StateFileError if the data do not fit; the solver is then reset.
+        """
+        try:
+            self.solver.from_state(solver_state)
+        except StateFileError:
+            self.solver.reset()
+            raise
+        self.solver.reset_tracking()
+        self._good_state = solver_state
+
     def reset(self) -> None:
         """Forget all learned lengths and bounds (the ~/reset service) and save that."""
         self._break_stream()

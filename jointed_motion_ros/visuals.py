@@ -62,19 +62,22 @@ def clear_markers(stamp_ns: int, frame_id: str) -> MarkerArray:
 def skeleton_markers(stamp_ns: int, frame_id: str, joints: np.ndarray,
                      part_start: Sequence[int], part_end: Sequence[int],
                      reference: Optional[int] = None, scale: float = 0.04,
-                     lifetime_s: float = 0.0) -> MarkerArray:
+                     lifetime_s: float = 0.0, namespace: str = '') -> MarkerArray:
     """
     Return DELETEALL + bones (LINE_LIST) + joints (SPHERE_LIST) for one frame.
 
     ``joints`` is (J, 3) in ``frame_id`` (metres); ``part_start`` / ``part_end`` give each
-    bone's joint indices; ``scale`` is the sphere diameter, bones are half as wide.
+    bone's joint indices; ``scale`` is the sphere diameter, bones are half as wide. With a
+    ``namespace`` (one person of many) there is no DELETEALL, which would delete the others:
+    the bones and joints replace that namespace's previous ones, ``person_markers_deleted``
+    removes them.
     """
     joints = np.asarray(joints, dtype=np.float64).reshape(-1, 3)
     finite = np.all(np.isfinite(joints), axis=1)
     header = make_header(_types(), stamp_ns, frame_id)
-    array = clear_markers(stamp_ns, frame_id)
+    array = MarkerArray() if namespace else clear_markers(stamp_ns, frame_id)
 
-    bones = _base_marker(header, BONES_ID, Marker.LINE_LIST, lifetime_s)
+    bones = _base_marker(header, BONES_ID, Marker.LINE_LIST, lifetime_s, namespace)
     bones.scale.x = float(scale) / 2.0
     bones.color = _color(BONE_COLOR)
     points = []
@@ -84,7 +87,7 @@ def skeleton_markers(stamp_ns: int, frame_id: str, joints: np.ndarray,
             points.append(_point(joints[end].tolist()))
     bones.points = points
 
-    spheres = _base_marker(header, JOINTS_ID, Marker.SPHERE_LIST, lifetime_s)
+    spheres = _base_marker(header, JOINTS_ID, Marker.SPHERE_LIST, lifetime_s, namespace)
     spheres.scale.x = spheres.scale.y = spheres.scale.z = float(scale)
     spheres.color = _color(JOINT_COLOR)
     indices = np.flatnonzero(finite)
@@ -97,10 +100,22 @@ def skeleton_markers(stamp_ns: int, frame_id: str, joints: np.ndarray,
     return array
 
 
-def _base_marker(header, marker_id: int, kind: int, lifetime_s: float) -> Marker:
+def person_markers_deleted(stamp_ns: int, frame_id: str, namespace: str) -> MarkerArray:
+    """Return the DELETEs of one namespace's bones and joints (a person retired)."""
+    header = make_header(_types(), stamp_ns, frame_id)
+    array = MarkerArray()
+    for marker_id in (BONES_ID, JOINTS_ID):
+        marker = _base_marker(header, marker_id, Marker.LINE_LIST, 0.0, namespace)
+        marker.action = Marker.DELETE
+        array.markers.append(marker)
+    return array
+
+
+def _base_marker(header, marker_id: int, kind: int, lifetime_s: float,
+                 namespace: str = '') -> Marker:
     marker = Marker()
     marker.header = header
-    marker.ns = MARKER_NAMESPACE
+    marker.ns = namespace or MARKER_NAMESPACE
     marker.id = marker_id
     marker.type = kind
     marker.action = Marker.ADD
@@ -173,3 +188,47 @@ def diagnostics(stamp_ns: int, node_name: str, part_names: Sequence[str],
 
     array.status = [solver, parts]
     return array
+
+
+def person_status(node_name: str, person_id: str, counters: Mapping[str, int],
+                  part_names: Sequence[str], lengths: Sequence[float],
+                  uncertainty: Sequence[float], origin: str,
+                  drops_in_period: int) -> DiagnosticStatus:
+    """
+    Return one person's /diagnostics status: its counters, where its lengths came from, each
+    part's length and one-sigma uncertainty (m); WARN when it dropped frames in the period.
+    """
+    status = DiagnosticStatus()
+    status.name = f'{node_name}: person {person_id}'
+    status.hardware_id = person_id
+    solved = counters.get('frames_solved', 0)
+    status.level = DiagnosticStatus.WARN if drops_in_period > 0 else DiagnosticStatus.OK
+    status.message = (f'{drops_in_period} inputs dropped in the last period'
+                      if drops_in_period > 0 else f'{solved} frames solved ({origin})')
+    values = [_key_value('origin', origin)]
+    values += [_key_value(name, counters[name]) for name in sorted(counters)]
+    for name, length, sigma in zip(part_names, lengths, uncertainty):
+        values.append(_key_value(f'{name} length_m', float(length)))
+        values.append(_key_value(f'{name} uncertainty_m', float(sigma)))
+    status.values = values
+    return status
+
+
+def people_status(node_name: str, counters: Mapping[str, int],
+                  rates_hz: Mapping[str, float], camera_source: str, state_status: str,
+                  warnings: Sequence[str] = ()) -> DiagnosticStatus:
+    """Return the /diagnostics status of all people: how many are tracked, remembered, ..."""
+    status = DiagnosticStatus()
+    status.name = f'{node_name}: people'
+    problems = list(warnings)
+    if camera_source == 'none':
+        problems.insert(0, 'no camera: waiting for camera_info (no fx, fy, cx, cy set)')
+    status.level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
+    tracked = counters.get('people_tracked', 0)
+    status.message = '; '.join(problems) if problems else f'{tracked} people tracked'
+    values = [_key_value(name, counters[name]) for name in sorted(counters)]
+    values += [_key_value(f'rate_{name}_hz', float(rate)) for name, rate in rates_hz.items()]
+    values.append(_key_value('camera_source', camera_source))
+    values.append(_key_value('state_file', state_status))
+    status.values = values
+    return status

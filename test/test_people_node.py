@@ -1,0 +1,161 @@
+"""The node with ``people: true``: three people appear, move, leave and come back."""
+
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PointStamped, PoseArray
+from jointed_motion_ros.skeleton import load_skeleton
+from jointed_motion_ros.tools import synthetic
+import numpy as np
+import pytest
+from rclpy_fixtures import camera_info_msg, depth_msg, joints_of, keypoints_msg, project
+from rclpy_fixtures import RELIABLE
+from std_msgs.msg import Float64MultiArray
+
+SKELETON = load_skeleton('h36m17')
+BASE = synthetic.human_lengths(SKELETON)
+BUILDS = {'alice': 0.92, 'bob': 1.0, 'carol': 1.1}
+NAMESPACE = '/humans/bodies'
+
+
+class Person:
+    """One person seen by the peer: its publishers, its answers, its motion."""
+
+    def __init__(self, node, person_id: str, scale: float, seed: int) -> None:
+        self.node = node
+        self.person_id = person_id
+        self.lengths = BASE * scale
+        self.motion = synthetic.make_motion(SKELETON, self.lengths, 400, motion='walk',
+                                            seed=seed)
+        self.frame = 0
+        self.joints = []
+        self.part_lengths = []
+        base = f'{NAMESPACE}/{person_id}'
+        self.subscriptions = [
+            node.create_subscription(PoseArray, f'{base}/joints_3d', self.joints.append,
+                                     RELIABLE),
+            node.create_subscription(Float64MultiArray, f'{base}/part_lengths',
+                                     self.part_lengths.append, RELIABLE)]
+        self.publishers = []
+        self.appear()
+
+    def appear(self) -> None:
+        base = f'{NAMESPACE}/{self.person_id}'
+        self.publishers = [self.node.create_publisher(PoseArray, f'{base}/keypoints', RELIABLE),
+                           self.node.create_publisher(PointStamped, f'{base}/reference_depth',
+                                                      RELIABLE)]
+
+    def leave(self) -> None:
+        for publisher in self.publishers:
+            self.node.destroy_publisher(publisher)
+        self.publishers = []
+
+    def connected(self) -> bool:
+        return bool(self.publishers) and all(p.get_subscription_count() > 0
+                                             for p in self.publishers)
+
+    def send(self, stamp_ns: int) -> np.ndarray:
+        truth = self.motion[self.frame % len(self.motion)]
+        self.frame += 1
+        self.publishers[0].publish(keypoints_msg(stamp_ns, project(truth)))
+        self.publishers[1].publish(depth_msg(stamp_ns, float(truth[0, 2])))
+        return truth
+
+
+def _now_ns(node) -> int:
+    return node.get_clock().now().nanoseconds
+
+
+def _walk(ros, people, frames: int) -> dict:
+    """Send ``frames`` frames of each person (30 Hz stamps); return the last truths."""
+    truths = {}
+    start = _now_ns(ros.peer.node)
+    for i in range(frames):
+        stamp = start + int(i * 1e9 / 30)
+        for person in people:
+            truths[person.person_id] = (stamp, person.send(stamp))
+        ros.peer.spin_for(0.004)
+    for person in people:
+        count = len(person.joints)
+        assert ros.peer.spin_until(lambda: len(person.joints) >= count and any(
+            m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec == truths[
+                person.person_id][0] for m in person.joints), 10.0), person.person_id
+    return truths
+
+
+def _while_walking(ros, people, predicate, timeout: float = 10.0) -> bool:
+    """Keep ``people`` sending frames (30 Hz) until ``predicate()`` holds; return whether."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        stamp = _now_ns(ros.peer.node)
+        for person in people:
+            person.send(stamp)
+        ros.peer.spin_for(1 / 30)
+    return True
+
+
+def _lengths_error(person) -> float:
+    return float(np.median(np.abs(np.array(person.part_lengths[-1].data) / person.lengths - 1)))
+
+
+def test_three_people_appear_move_leave_and_come_back(ros, tmp_path):
+    state = tmp_path / 'people.yaml'
+    node = ros.start(connect=False, camera_info=False, method='robust', people=True,
+                     person_timeout=0.6, people_discovery_period=0.1, state_file=str(state),
+                     diagnostics_period=0.2)
+    diagnostics = []
+    ros.peer.node.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append,
+                                      RELIABLE)
+    people = [Person(ros.peer.node, pid, scale, seed)
+              for seed, (pid, scale) in enumerate(BUILDS.items())]
+    assert ros.peer.spin_until(lambda: all(p.connected() for p in people), 15.0)
+    ros.peer.camera_info_pub.publish(camera_info_msg())
+    assert ros.peer.spin_until(lambda: ros.peer.camera_info_pub.get_subscription_count() > 0)
+    ros.peer.camera_info_pub.publish(camera_info_msg())
+    assert ros.peer.spin_until(lambda: node._people.people.camera_source == 'camera_info')
+
+    truths = _walk(ros, people, 90)
+    for person in people:  # each its own outputs, its own lengths
+        stamp, truth = truths[person.person_id]
+        answer = next(m for m in person.joints
+                      if m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec == stamp)
+        assert np.nanmedian(np.linalg.norm(joints_of(answer) - truth, axis=1)) < 0.1
+        assert _lengths_error(person) < 0.05, person.person_id
+    ratio = np.array(people[2].part_lengths[-1].data) / people[0].part_lengths[-1].data
+    assert 1.1 < np.median(ratio) < 1.3  # nobody's lengths are another's
+    assert ros.peer.spin_until(lambda: any(
+        s.name.endswith(': people') and 'people_tracked' in {v.key for v in s.values}
+        for a in diagnostics[-3:] for s in a.status), 5.0)
+    last = diagnostics[-1]
+    names = {s.name for s in last.status}
+    assert {f'jointed_motion_node: person {pid}' for pid in BUILDS} <= names
+    summary = next(s for s in last.status if s.name.endswith(': people'))
+    assert {v.key: v.value for v in summary.values}['people_tracked'] == '3'
+
+    alice, bob, carol = people
+    bob.leave()
+    assert _while_walking(ros, [alice, carol], lambda: 'bob' not in node._people.people.people)
+    assert set(node._people.people.people) == {'alice', 'carol'}
+    assert len(node._people.people.memory) == 1
+
+    bob.appear()  # the same id again: its lengths come back with its first frame
+    assert ros.peer.spin_until(bob.connected, 15.0)
+    before = len(bob.part_lengths)
+    _walk(ros, [bob], 3)
+    first_back = np.array(bob.part_lengths[before].data)
+    assert np.median(np.abs(first_back / bob.lengths - 1)) < 0.05
+    assert node._people.people.people['bob'].origin == 'returned'
+
+    ros.stop(node)
+    assert state.exists()  # everyone remembered on shutdown
+    assert 'bob' in state.read_text() and 'carol' in state.read_text()
+
+
+def test_people_parameters_are_checked(ros):
+    from jointed_motion_ros.errors import ParameterError
+    with pytest.raises(ParameterError, match='people_namespace'):
+        ros.start(connect=False, camera_info=False, people=True,
+                  people_namespace='bad namespace!')
+    time.sleep(0.1)
