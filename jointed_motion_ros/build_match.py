@@ -1,6 +1,6 @@
 """TEMPORARY local stand-in (not committed): replaced by helper's build_match."""
 from dataclasses import dataclass
-from typing import List, Optional
+
 import numpy as np
 
 
@@ -26,6 +26,7 @@ class RetiredPerson:
 
 
 class PeopleMemory:
+
     def __init__(self, capacity=20):
         self.capacity = capacity
         self._people = []
@@ -55,13 +56,15 @@ class PeopleMemory:
         n = 0
         for d in data:
             try:
-                self.add(RetiredPerson.from_dict(d)); n += 1
+                self.add(RetiredPerson.from_dict(d))
+                n += 1
             except (KeyError, TypeError, ValueError):
                 pass
         return n
 
 
 class BuildMatcher:
+
     def __init__(self, memory, **settings):
         self.memory = memory
         self.decided = False

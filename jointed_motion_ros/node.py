@@ -37,10 +37,10 @@ from typing import Any, Callable, Dict, List, Optional
 from geometry_msgs.msg import PointStamped, PoseArray
 from jointed_motion_ros import conversions, visuals
 from jointed_motion_ros.errors import JointedMotionError, ParameterError
-from jointed_motion_ros.people_node import PeopleShell
 from jointed_motion_ros.parameters import (check_values, config_from_values, NODE_NAME,
                                            PARAMETERS, ParameterSpec, specs_by_name,
                                            validate_value)
+from jointed_motion_ros.people_node import PeopleShell
 from jointed_motion_ros.pipeline import FrameResult, Pipeline, silence_numeric_warnings
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
@@ -301,7 +301,7 @@ class JointedMotionNode(Node):
 
     @property
     def _core(self) -> Any:
-        """The plain-Python core: the Pipeline, or with people: true the People."""
+        """Return the plain-Python core: the Pipeline, or with people: true the People."""
         return self.pipeline if self._people is None else self._people.people
 
     def _input_counts(self) -> Dict[str, int]:

@@ -24,7 +24,6 @@ from jointed_motion_ros.build_match import BuildMatcher, PeopleMemory, RetiredPe
 from jointed_motion_ros.camera import CameraInfoData
 from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.pipeline import FrameResult, Log, Pipeline, PipelineConfig
-from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.state import load_state, save_state, set_aside
 import numpy as np
 
@@ -200,7 +199,7 @@ class People:
             person.pipeline.reset()
             person.matcher = None
         self.memory = PeopleMemory(self.memory.capacity)
-        self._log('info', 'reset: every person\'s lengths and the memory of retired people '
+        self._log('info', "reset: every person's lengths and the memory of retired people "
                           'forgotten')
         self.save_state()
 
@@ -287,7 +286,7 @@ class People:
     def _new_pipeline(self, person_id: str) -> Pipeline:
         def log(level: str, message: str) -> None:  # a person's news is debug, its trouble not
             self._log('debug' if level == 'info' else level, f'person {person_id!r}: {message}')
-        pipeline = Pipeline(self._person_config, log=log)
+        pipeline = Pipeline(self._person_config, log=log, skeleton=self.skeleton)
         if self.whole_sequence:
             pipeline.record_sequence()
         if self._camera_info is not None:
@@ -352,9 +351,8 @@ class People:
         self._log('warn', message)
 
     def _load_state(self) -> None:
-        skeleton = load_skeleton(self.config.skeleton, self.config.reference_joint or None)
         try:
-            loaded = load_state(self.state_path, skeleton)
+            loaded = load_state(self.state_path, self.skeleton)
             if loaded is not None and loaded.set_aside_as is None:
                 state = loaded.solver_state
                 if state.get('format') != PEOPLE_FORMAT or \

@@ -189,5 +189,5 @@ class PeopleShell:
         return self.people.close(self.node.get_clock().now().nanoseconds)[1]
 
     def state_path(self) -> Optional[str]:
-        """The state file of the people memory (None: persistence off)."""
+        """Return the state file of the people memory (None: persistence off)."""
         return self.people.state_path

@@ -130,16 +130,20 @@ LOGGED_ONCE = frozenset({'repeated_stamp', 'out_of_order', 'future_stamp', 'bad_
 class Pipeline:
     """Keypoints, depths and camera info in; solved frames out; state file kept."""
 
-    def __init__(self, config: PipelineConfig, log: Optional[Log] = None) -> None:
+    def __init__(self, config: PipelineConfig, log: Optional[Log] = None,
+                 skeleton: Optional[Skeleton] = None) -> None:
         """
         Build skeleton, solver and camera from ``config`` and load the state file.
 
-        Raises SkeletonError, ParameterError or CameraError for a configuration that cannot
-        work; everything that happens later is logged and counted instead.
+        ``skeleton``: the model ``config`` names, already loaded (many pipelines of one
+        model: a YAML parse costs more than the rest of the set-up). Raises SkeletonError,
+        ParameterError or CameraError for a configuration that cannot work; everything that
+        happens later is logged and counted instead.
         """
         self.config = config
         self._log = log or (lambda level, message: None)
-        self.skeleton: Skeleton = load_skeleton(config.skeleton, config.reference_joint or None)
+        self.skeleton: Skeleton = skeleton if skeleton is not None else \
+            load_skeleton(config.skeleton, config.reference_joint or None)
         options = dict(config.solver_options)
         lag = int(options.pop('lag', 0))
         self.solver = make_solver(config.method, self.skeleton, **options)

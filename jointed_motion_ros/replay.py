@@ -7,7 +7,7 @@ Usage::
         [--keypoints-topic /keypoints] [--depth-topic /reference_depth]
         [--camera-info-topic /camera_info] [--depth-image-topic /depth_image]
         [--depth-camera-info-topic /depth_camera_info] [--output-storage sqlite3|mcap]
-        [--node-name jointed_motion_node] [-q | -v]
+        [--node-name jointed_motion_node] [--causal] [--people] [-q | -v]
 
 The replay is a thin shell: it opens the bag with rosbags (a bag of one uncompressed sqlite3
 file is then read with rosbags' own message query on rosbags' own connection: the same rows in
@@ -67,6 +67,7 @@ Exit codes
 import argparse
 from collections import Counter
 from dataclasses import dataclass, field
+from functools import partial
 import math
 from operator import itemgetter
 import os
@@ -181,6 +182,8 @@ class ReplaySummary:
     wall_time_s: float = 0.0
     state_status: str = ''
     notes: List[str] = field(default_factory=list)
+    people_lengths: Optional[Dict[str, np.ndarray]] = None
+    """With --people: each person's final part lengths (m), by id."""
 
     @property
     def frames_read(self) -> int:
@@ -203,6 +206,20 @@ class ReplaySummary:
         """Keypoints frames read per second of wall time."""
         return self.frames_read / self.wall_time_s if self.wall_time_s > 0 else math.inf
 
+    def _lengths_lines(self) -> List[str]:
+        width = max((len(name) for name in self.part_names), default=0)
+        if self.people_lengths is None:
+            return ['  final part lengths (m):'] + [
+                f'    {name:<{width}}  {value:.4f}'
+                for name, value in zip(self.part_names, self.lengths)]
+        people = sorted(self.people_lengths)
+        lines = [f'  people    {len(people)} tracks written: ' + ', '.join(people),
+                 '  final part lengths (m), per person:']
+        for person_id in people:
+            values = ' '.join(f'{value:.3f}' for value in self.people_lengths[person_id])
+            lines.append(f'    {person_id}: {values}')
+        return lines
+
     def text(self) -> str:
         """Return the multi-line summary printed at the end of a run."""
         read = self.messages_read
@@ -218,15 +235,13 @@ class ReplaySummary:
                f'{read.get("depth", 0)} depths, ' if 'depth' in read else '')
             + f'{read.get("camera_info", 0)} camera_info',
             f'  solved    {self.frames_solved} frames ({self.frames_written} written to '
-            f'{JOINTS_TOPIC} and {LENGTHS_TOPIC})',
+            + (f'{JOINTS_TOPIC} and {LENGTHS_TOPIC})' if self.people_lengths is None else
+               "each person's joints_3d and part_lengths)"),
             f'  dropped   {sum(drops.values())}' + (f' ({drop_text})' if drops else ''),
         ]
         if self.counters.get('time_jumps_back'):
             lines.append(f'  time jumped back {self.counters["time_jumps_back"]} times')
-        lines.append('  final part lengths (m):')
-        width = max((len(name) for name in self.part_names), default=0)
-        for name, value in zip(self.part_names, self.lengths):
-            lines.append(f'    {name:<{width}}  {value:.4f}')
+        lines.extend(self._lengths_lines())
         lines.append(f'  state     {self.state_status}')
         lines.extend(f'  note      {note}' for note in self.notes)
         lines.append(f'  wall time {self.wall_time_s:.2f} s, {self.frames_per_second:.0f} '
@@ -389,6 +404,29 @@ def _select_connections(reader: Any, topics: Topics, input_bag: Path,
     return roles
 
 
+def _people_connections(reader: Any, topics: Topics, input_bag: Path, namespace: str,
+                        config: Any) -> Dict[int, tuple]:
+    """Map connection id -> (role, person id) for --people; refuse a bag without people."""
+    from jointed_motion_ros.replay_people import (CAMERA_INFO_TYPE, DEPTH_IMAGE_TYPE,
+                                                  people_roles)
+    shared = {topics.camera_info: ('camera_info', CAMERA_INFO_TYPE)}
+    if config.reference_depth_source == 'depth_image':
+        shared[topics.depth_image] = ('depth_image', DEPTH_IMAGE_TYPE)
+        shared[topics.depth_camera_info] = ('depth_camera_info', CAMERA_INFO_TYPE)
+    try:
+        roles = people_roles(reader.connections, namespace, shared)
+    except ValueError as error:
+        raise ReplayError(EXIT_INPUT, f'{input_bag}: {error}') from None
+    if not any(role == 'keypoints' for role, _ in roles.values()):
+        present = sorted({c.topic for c in reader.connections})
+        raise ReplayError(EXIT_INPUT, f'{input_bag}: no topic {namespace}/<id>/keypoints in '
+                                      f'the bag (topics: {", ".join(present) or "none"})')
+    if config.reference_depth_source == 'depth_image' and \
+            not any(role == 'depth_image' for role, _ in roles.values()):
+        raise ReplayError(EXIT_INPUT, f'{input_bag}: no topic {topics.depth_image} in the bag')
+    return roles
+
+
 def _open_reader(input_bag: Path) -> Any:
     from rosbags.rosbag2 import Reader
     if not input_bag.exists():
@@ -448,13 +486,15 @@ def replay(input_bag: str, output_bag: str, values: Dict[str, Any],
            topics: Optional[Topics] = None, output_storage: Optional[str] = None,
            progress: Optional[TextIO] = None, warnings: Optional[TextIO] = None,
            verbose: bool = False, ignored: Sequence[str] = (),
-           causal: bool = False) -> ReplaySummary:
+           causal: bool = False, people: bool = False) -> ReplaySummary:
     """
     Replay ``input_bag`` through the Pipeline into a new ``output_bag``.
 
     By default (``causal`` False) ``method: robust`` uses the whole bag: every frame is
     solved again at the end with the final lengths and sides smoothed over time
-    (``offline.py``); ``causal`` writes exactly what the live node publishes.
+    (``offline.py``); ``causal`` writes exactly what the live node publishes. ``people`` (or
+    the parameter ``people: true``) solves every ``<people_namespace>/<id>/keypoints`` topic
+    as its own person (``replay_people.py``).
 
     ``values`` are parameter values (as from :func:`parameter_values`), validated by
     ``parameters.config_from_values``. Progress lines go to ``progress``, pipeline warnings to
@@ -463,7 +503,9 @@ def replay(input_bag: str, output_bag: str, values: Dict[str, Any],
     """
     from rosbags.typesys import get_typestore, Stores
     from jointed_motion_ros.parameters import config_from_values
+    from jointed_motion_ros.people import People
     from jointed_motion_ros.pipeline import Pipeline
+    from jointed_motion_ros.replay_people import people_namespace, run_people
 
     started = time.monotonic()
     topics = topics or Topics()
@@ -483,13 +525,22 @@ def replay(input_bag: str, output_bag: str, values: Dict[str, Any],
         if ignored:
             notes.append('params file entries that are not parameters of the node, ignored: '
                          + ', '.join(ignored))
-        roles = _select_connections(reader, topics, source, notes,
-                                    config.reference_depth_source)
+        people = people or bool(values.get('people', False))
         storage = output_storage or input_storage(source)
         typestore = get_typestore(Stores.ROS2_JAZZY)
-        pipeline = Pipeline(config, log=_warning_printer(warnings, verbose))
-        if not causal:
-            pipeline.record_sequence()
+        log = _warning_printer(warnings, verbose)
+        if people:
+            namespace = people_namespace(str(values.get('people_namespace', 'humans/bodies')))
+            roles = _people_connections(reader, topics, source, namespace, config)
+            pipeline = People(config, int(values.get('people_memory', 20)),
+                              float(values.get('person_timeout', 3.0)), log=log,
+                              whole_sequence=not causal)
+        else:
+            roles = _select_connections(reader, topics, source, notes,
+                                        config.reference_depth_source)
+            pipeline = Pipeline(config, log=log)
+            if not causal:
+                pipeline.record_sequence()
         summary = ReplaySummary(
             input_bag=str(source), output_bag=str(target), output_storage=storage,
             method=config.method, part_names=tuple(pipeline.skeleton.part_names),
@@ -499,12 +550,16 @@ def replay(input_bag: str, output_bag: str, values: Dict[str, Any],
                           dict(values), default_flow_style=True).strip()}
         writer = _AtomicBagWriter(target, storage, provenance)
         try:
+            run = partial(run_people, namespace=namespace) if people else _run
             try:
-                _run(reader, roles, typestore, pipeline, writer, summary, source,
-                     _Progress(progress, sum(c.msgcount for c in reader.connections
-                                             if c.id in roles)))
+                run(reader, roles, typestore, pipeline, writer, summary, source,
+                    _Progress(progress, sum(c.msgcount for c in reader.connections
+                                            if c.id in roles)))
             finally:
-                pipeline.close()
+                if people:
+                    pipeline.save_state()
+                else:
+                    pipeline.close()
                 summary.counters = pipeline.counters
                 summary.state_status = pipeline.state_status
             if summary.frames_solved == 0 or summary.frames_written == 0:
@@ -747,6 +802,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--node-name', default=NODE_NAME,
                         help='node name whose params file section applies (default: '
                              '%(default)s)')
+    parser.add_argument('--people', action='store_true',
+                        help='solve every <people_namespace>/<id>/keypoints topic as its own '
+                             'person and write <id>/joints_3d and <id>/part_lengths (the same '
+                             'as -p people:=true)')
     parser.add_argument('--causal', action='store_true',
                         help='write exactly what the live node publishes, frame by frame '
                              '(default for method robust: use the whole bag, lengths from '
@@ -781,7 +840,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                          output_storage=args.output_storage,
                          progress=None if args.quiet else stderr,
                          warnings=None if args.quiet else stderr, verbose=args.verbose,
-                         ignored=ignored, causal=args.causal)
+                         ignored=ignored, causal=args.causal, people=args.people)
     except ReplayError as error:
         return _fail(error.exit_code, str(error))
     except ParameterError as error:

@@ -195,8 +195,10 @@ def person_status(node_name: str, person_id: str, counters: Mapping[str, int],
                   uncertainty: Sequence[float], origin: str,
                   drops_in_period: int) -> DiagnosticStatus:
     """
-    Return one person's /diagnostics status: its counters, where its lengths came from, each
-    part's length and one-sigma uncertainty (m); WARN when it dropped frames in the period.
+    Return one person's /diagnostics status.
+
+    It holds the person's counters, where its lengths came from, and each part's length and
+    one-sigma uncertainty (m); it is WARN when the person dropped frames in the period.
     """
     status = DiagnosticStatus()
     status.name = f'{node_name}: person {person_id}'

@@ -1,5 +1,6 @@
 """The node with ``people: true``: three people appear, move, leave and come back."""
 
+import signal
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -66,33 +67,33 @@ def _now_ns(node) -> int:
     return node.get_clock().now().nanoseconds
 
 
-def _walk(ros, people, frames: int) -> dict:
+def _walk(peer, people, frames: int) -> dict:
     """Send ``frames`` frames of each person (30 Hz stamps); return the last truths."""
     truths = {}
-    start = _now_ns(ros.peer.node)
+    start = _now_ns(peer.node)
     for i in range(frames):
         stamp = start + int(i * 1e9 / 30)
         for person in people:
             truths[person.person_id] = (stamp, person.send(stamp))
-        ros.peer.spin_for(0.004)
+        peer.spin_for(0.004)
     for person in people:
         count = len(person.joints)
-        assert ros.peer.spin_until(lambda: len(person.joints) >= count and any(
+        assert peer.spin_until(lambda: len(person.joints) >= count and any(
             m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec == truths[
                 person.person_id][0] for m in person.joints), 10.0), person.person_id
     return truths
 
 
-def _while_walking(ros, people, predicate, timeout: float = 10.0) -> bool:
+def _while_walking(peer, people, predicate, timeout: float = 10.0) -> bool:
     """Keep ``people`` sending frames (30 Hz) until ``predicate()`` holds; return whether."""
     deadline = time.monotonic() + timeout
     while not predicate():
         if time.monotonic() > deadline:
             return False
-        stamp = _now_ns(ros.peer.node)
+        stamp = _now_ns(peer.node)
         for person in people:
             person.send(stamp)
-        ros.peer.spin_for(1 / 30)
+        peer.spin_for(1 / 30)
     return True
 
 
@@ -100,23 +101,29 @@ def _lengths_error(person) -> float:
     return float(np.median(np.abs(np.array(person.part_lengths[-1].data) / person.lengths - 1)))
 
 
-def test_three_people_appear_move_leave_and_come_back(ros, tmp_path):
-    state = tmp_path / 'people.yaml'
-    node = ros.start(connect=False, camera_info=False, method='robust', people=True,
-                     person_timeout=0.6, people_discovery_period=0.1, state_file=str(state),
-                     diagnostics_period=0.2)
-    diagnostics = []
-    ros.peer.node.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append,
-                                      RELIABLE)
-    people = [Person(ros.peer.node, pid, scale, seed)
-              for seed, (pid, scale) in enumerate(BUILDS.items())]
-    assert ros.peer.spin_until(lambda: all(p.connected() for p in people), 15.0)
-    ros.peer.camera_info_pub.publish(camera_info_msg())
-    assert ros.peer.spin_until(lambda: ros.peer.camera_info_pub.get_subscription_count() > 0)
-    ros.peer.camera_info_pub.publish(camera_info_msg())
-    assert ros.peer.spin_until(lambda: node._people.people.camera_source == 'camera_info')
+def _summary(diagnostics) -> dict:
+    """Return the key/values of the newest 'people' status (empty before the first)."""
+    for array in reversed(diagnostics):
+        for status in array.status:
+            if status.name.endswith(': people'):
+                return {v.key: v.value for v in status.values}
+    return {}
 
-    truths = _walk(ros, people, 90)
+
+def scenario(peer, state) -> None:
+    """Three people appear, move, one leaves and comes back; then the node is stopped."""
+    diagnostics = []
+    peer.node.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append,
+                                  RELIABLE)
+    people = [Person(peer.node, pid, scale, seed)
+              for seed, (pid, scale) in enumerate(BUILDS.items())]
+    assert peer.spin_until(lambda: all(p.connected() for p in people), 30.0)
+    assert peer.spin_until(lambda: peer.camera_info_pub.get_subscription_count() > 0, 10.0)
+    peer.camera_info_pub.publish(camera_info_msg())
+    assert peer.spin_until(lambda: _summary(diagnostics).get('camera_source') ==
+                           'camera_info', 10.0)
+
+    truths = _walk(peer, people, 90)
     for person in people:  # each its own outputs, its own lengths
         stamp, truth = truths[person.person_id]
         answer = next(m for m in person.joints
@@ -125,32 +132,48 @@ def test_three_people_appear_move_leave_and_come_back(ros, tmp_path):
         assert _lengths_error(person) < 0.05, person.person_id
     ratio = np.array(people[2].part_lengths[-1].data) / people[0].part_lengths[-1].data
     assert 1.1 < np.median(ratio) < 1.3  # nobody's lengths are another's
-    assert ros.peer.spin_until(lambda: any(
-        s.name.endswith(': people') and 'people_tracked' in {v.key for v in s.values}
-        for a in diagnostics[-3:] for s in a.status), 5.0)
-    last = diagnostics[-1]
-    names = {s.name for s in last.status}
+    assert peer.spin_until(lambda: _summary(diagnostics).get('people_tracked') == '3', 5.0)
+    names = {s.name for s in diagnostics[-1].status}
     assert {f'jointed_motion_node: person {pid}' for pid in BUILDS} <= names
-    summary = next(s for s in last.status if s.name.endswith(': people'))
-    assert {v.key: v.value for v in summary.values}['people_tracked'] == '3'
 
     alice, bob, carol = people
     bob.leave()
-    assert _while_walking(ros, [alice, carol], lambda: 'bob' not in node._people.people.people)
-    assert set(node._people.people.people) == {'alice', 'carol'}
-    assert len(node._people.people.memory) == 1
+    assert _while_walking(peer, [alice, carol], lambda: _summary(diagnostics).get(
+        'people_tracked') == '2' and _summary(diagnostics).get('people_remembered') == '1')
+    peer.wait_log("person 'bob' retired after")
 
     bob.appear()  # the same id again: its lengths come back with its first frame
-    assert ros.peer.spin_until(bob.connected, 15.0)
+    assert peer.spin_until(bob.connected, 30.0)
     before = len(bob.part_lengths)
-    _walk(ros, [bob], 3)
+    _walk(peer, [bob], 3)
     first_back = np.array(bob.part_lengths[before].data)
     assert np.median(np.abs(first_back / bob.lengths - 1)) < 0.05
-    assert node._people.people.people['bob'].origin == 'returned'
+    peer.wait_log("person 'bob' returned")
 
+
+def test_three_people_in_process(ros, tmp_path):
+    state = tmp_path / 'people.yaml'
+    node = ros.start(connect=False, camera_info=False, method='robust', people=True,
+                     person_timeout=0.6, people_discovery_period=0.1, state_file=str(state),
+                     diagnostics_period=0.2)
+    scenario(ros.peer, state)
     ros.stop(node)
-    assert state.exists()  # everyone remembered on shutdown
     assert 'bob' in state.read_text() and 'carol' in state.read_text()
+
+
+def test_three_people_through_the_installed_executable(tmp_path, peer):
+    from test_executable import Running
+    state = tmp_path / 'people.yaml'
+    node = Running(tmp_path, '-p', 'people:=true', '-p', 'person_timeout:=0.6',
+                   '-p', 'people_discovery_period:=0.1', '-p', f'state_file:={state}',
+                   '-p', 'diagnostics_period:=0.2')
+    try:
+        peer.wait_log('ready in', timeout=30.0)
+        scenario(peer, state)
+        assert node.stop(signal.SIGINT) == 0, node.output()
+        assert 'bob' in state.read_text() and 'carol' in state.read_text()
+    finally:
+        node.close()
 
 
 def test_people_parameters_are_checked(ros):

@@ -145,29 +145,75 @@ def write_input_bag(path: Union[str, Path], camera_info: Optional['CameraInfoDat
             writer.write(conns[role], bag_time, typestore.serialize_cdr(msg, msgtype))
 
 
-def read_output_bag(path: Union[str, Path]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def write_people_bag(path: Union[str, Path], camera_info: 'CameraInfoData',
+                     people: dict, frame_id: str, namespace: str = '/humans/bodies',
+                     storage: str = 'sqlite3') -> None:
+    """
+    Write a bag of several people: ``people[id] = (stamps_ns, pixels, confidences, depths)``.
+
+    Each person's keypoints go to ``<namespace>/<id>/keypoints``, its depths (stamped as its
+    keypoints) to ``<namespace>/<id>/reference_depth``; one camera_info at the first stamp.
+    Messages are in time order (ties: camera_info, depths, keypoints, ids in order).
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    typestore = jazzy_typestore()
+    events = []
+    for rank, (person_id, (stamps, pixels, confidences, depths)) in enumerate(people.items()):
+        for t, stamp in enumerate(stamps):
+            events.append((int(stamp), 1, rank, person_id, 'depth', t))
+            events.append((int(stamp), 2, rank, person_id, 'keypoints', t))
+    events.sort(key=lambda event: event[:3])
+    plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
+    with Writer(Path(path), version=Writer.VERSION_LATEST, storage_plugin=plugin) as writer:
+        camera = writer.add_connection(CAMERA_INFO_TOPIC, CAMERA_INFO_TYPE, typestore=typestore)
+        conns = {}
+        for person_id in people:
+            base = f'{namespace}/{person_id}'
+            conns[person_id, 'keypoints'] = writer.add_connection(
+                f'{base}/keypoints', KEYPOINTS_TYPE, typestore=typestore)
+            conns[person_id, 'depth'] = writer.add_connection(
+                f'{base}/reference_depth', DEPTH_TYPE, typestore=typestore)
+        first = min(event[0] for event in events) if events else 0
+        writer.write(camera, first, typestore.serialize_cdr(
+            camera_info_message(typestore, camera_info, first, frame_id), CAMERA_INFO_TYPE))
+        for bag_time, _, _, person_id, role, t in events:
+            stamps, pixels, confidences, depths = people[person_id]
+            if role == 'keypoints':
+                msg, msgtype = keypoints_message(typestore, bag_time, frame_id, pixels[t],
+                                                 confidences[t]), KEYPOINTS_TYPE
+            else:
+                msg, msgtype = depth_message(typestore, bag_time, frame_id,
+                                             depths[t]), DEPTH_TYPE
+            writer.write(conns[person_id, role], bag_time,
+                         typestore.serialize_cdr(msg, msgtype))
+
+
+def read_output_bag(path: Union[str, Path], joints_topic: str = JOINTS_TOPIC,
+                    lengths_topic: str = LENGTHS_TOPIC
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     Read a replay's output: ``(stamps (T,) int64, joints (T, J, 3), lengths (T, P))``.
 
-    ``stamps`` are the ``/joints_3d`` bag times; row t of ``lengths`` is the t-th
-    ``/part_lengths`` message. Raises ValueError if the two topics differ in count or time.
+    ``stamps`` are the ``joints_topic`` bag times; row t of ``lengths`` is the t-th
+    ``lengths_topic`` message (one person's topics with --people). Raises ValueError if the
+    two topics differ in count or time.
     """
     from rosbags.rosbag2 import Reader
     typestore = jazzy_typestore()
     stamps, joints, lengths, length_times = [], [], [], []
     with Reader(Path(path)) as reader:
-        conns = [c for c in reader.connections if c.topic in (JOINTS_TOPIC, LENGTHS_TOPIC)]
+        conns = [c for c in reader.connections if c.topic in (joints_topic, lengths_topic)]
         for conn, bag_time, raw in reader.messages(connections=conns):
             msg = typestore.deserialize_cdr(raw, conn.msgtype)
-            if conn.topic == JOINTS_TOPIC:
+            if conn.topic == joints_topic:
                 stamps.append(bag_time)
                 joints.append([(p.position.x, p.position.y, p.position.z) for p in msg.poses])
             else:
                 length_times.append(bag_time)
                 lengths.append(np.asarray(msg.data, dtype=np.float64))
     if stamps != length_times:
-        raise ValueError(f'{path}: {len(stamps)} {JOINTS_TOPIC} but {len(length_times)} '
-                         f'{LENGTHS_TOPIC} messages, or at other times')
+        raise ValueError(f'{path}: {len(stamps)} {joints_topic} but {len(length_times)} '
+                         f'{lengths_topic} messages, or at other times')
     if not stamps:
         return np.zeros(0, dtype=np.int64), np.zeros((0, 0, 3)), np.zeros((0, 0))
     return (np.array(stamps, dtype=np.int64),
