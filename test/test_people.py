@@ -150,6 +150,17 @@ def test_identical_keypoints_of_two_ids_are_solved_independently_with_a_warning(
     assert people.people['a'].frames_solved == people.people['twin'].frames_solved == 5
 
 
+def test_reset_forgets_everyone_and_the_memory():
+    people = make_people(timeout_s=1.0)
+    feed(people, 'a', frames(1.0, 40, 1))
+    feed(people, 'b', frames(1.1, 40, 2, t0=10 * SECOND))
+    people.retire('a', 20 * SECOND)
+    assert len(people.memory) == 1
+    people.reset()
+    assert len(people.memory) == 0
+    assert np.all(people.people['b'].pipeline.solver.lengths == 0.0)
+
+
 def test_a_bad_person_id_is_dropped_and_counted():
     people = make_people()
     a = frames(1.0, 1, 1)

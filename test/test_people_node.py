@@ -128,19 +128,28 @@ def scenario(peer, state) -> None:
         stamp, truth = truths[person.person_id]
         answer = next(m for m in person.joints
                       if m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec == stamp)
-        assert np.nanmedian(np.linalg.norm(joints_of(answer) - truth, axis=1)) < 0.1
+        joints = joints_of(answer)  # on this person's rays, at this person's depth
+        np.testing.assert_allclose(joints[0], truth[0], atol=1e-6)
+        placed = np.isfinite(joints[:, 0])
+        assert placed.sum() >= 15
+        np.testing.assert_allclose(project(joints[placed]), project(truth[placed]), atol=2.0)
         assert _lengths_error(person) < 0.05, person.person_id
     ratio = np.array(people[2].part_lengths[-1].data) / people[0].part_lengths[-1].data
     assert 1.1 < np.median(ratio) < 1.3  # nobody's lengths are another's
     assert peer.spin_until(lambda: _summary(diagnostics).get('people_tracked') == '3', 5.0)
     names = {s.name for s in diagnostics[-1].status}
     assert {f'jointed_motion_node: person {pid}' for pid in BUILDS} <= names
+    assert peer.spin_until(lambda: {f'skeleton/{pid}' for pid in BUILDS} <= {
+        m.ns for a in peer.markers for m in a.markers}, 5.0)  # one namespace each
+    assert not any(m.action == m.DELETEALL for a in peer.markers for m in a.markers)
 
     alice, bob, carol = people
     bob.leave()
     assert _while_walking(peer, [alice, carol], lambda: _summary(diagnostics).get(
         'people_tracked') == '2' and _summary(diagnostics).get('people_remembered') == '1')
     peer.wait_log("person 'bob' retired after")
+    assert peer.spin_until(lambda: any(m.ns == 'skeleton/bob' and m.action == m.DELETE
+                                       for a in peer.markers for m in a.markers), 5.0)
 
     bob.appear()  # the same id again: its lengths come back with its first frame
     assert peer.spin_until(bob.connected, 30.0)
