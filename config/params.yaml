@@ -103,5 +103,9 @@ jointed_motion_node:
       outlier_rate: 0.02
       # Use the learned human pose prior (motion capture) to choose reflections; human models.
       pose_prior: true
+      # Undo a detector's left/right label swaps (joints paired by their l_/r_ names).
+      label_swaps: true
+      # Huber-weighted keypoint filter updates, for heavy-tailed detector errors.
+      robust_update: true
       # Frames a solved frame waits so the next ones help choose its reflections; 0 = causal.
       lag: 0

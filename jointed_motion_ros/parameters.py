@@ -281,6 +281,14 @@ PARAMETERS: list = [
         'Use the learned human pose prior (motion capture) to choose reflections; human models.',
         read_only=True, solver_option=True, for_method='robust'),
     ParameterSpec(
+        'robust.label_swaps', True, bool,
+        "Undo a detector's left/right label swaps (joints paired by their l_/r_ names).",
+        read_only=True, solver_option=True, for_method='robust'),
+    ParameterSpec(
+        'robust.robust_update', True, bool,
+        'Huber-weighted keypoint filter updates, for heavy-tailed detector errors.',
+        read_only=True, solver_option=True, for_method='robust'),
+    ParameterSpec(
         'robust.lag', 0, int,
         'Frames a solved frame waits so the next ones help choose its reflections; 0 = causal.',
         range=(0, 60), read_only=True, solver_option=True, for_method='robust'),
