@@ -52,6 +52,8 @@ NOISE_PX = 1.0
 DEPTH_NOISE = 0.003
 """sigma_z = DEPTH_NOISE * z^2 (m)."""
 HOLES = 0.03
+MAX_RANGE = 10.0
+"""The sensor's range (m): the floor farther away (toward the horizon) gives no return."""
 LOOKUP_PUSH = 0.05
 METHODS = ('lookup', 'lookup + 5 cm', 'node, evidence off', 'node, evidence on')
 
@@ -71,7 +73,8 @@ def render_clip(skeleton: Skeleton, truth: np.ndarray, seed: int,
     info = camera_info()
     renderer = synthetic_depth.DepthRenderer(CameraModel.from_camera_info(info), info.width,
                                              info.height,
-                                             floor=GroundPlane(synthetic.CAMERA_HEIGHT))
+                                             floor=GroundPlane(synthetic.CAMERA_HEIGHT),
+                                             max_range=MAX_RANGE)
     rng = np.random.default_rng(1000 + seed)
     images = []
     for frame in truth:

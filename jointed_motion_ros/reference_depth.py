@@ -20,7 +20,7 @@ from jointed_motion_ros.skeleton import Skeleton
 import numpy as np
 
 DEPTH_SOURCES = ('topic', 'depth_image', 'constant', 'ground_plane')
-JOINT_WINDOW = 3
+JOINT_WINDOW = 5
 """Side (pixels) of the window of every joint's depth sample (at most depth_image_window)."""
 
 

@@ -15,7 +15,9 @@ A joint in front of its seen surface is impossible but for a bad sample (a windo
 an edge reads the background): a small outlier share keeps that cost bounded.
 :func:`depth_cost` is the negative log-likelihood of the samples for each whole-body
 hypothesis (the robust solver adds it to the body's cost, so a wrong reflection loses at
-once); :func:`refine` fuses a seen joint's sample with its depth from the chain of spheres.
+once); :func:`place` then puts every seen joint at its sample (and the hidden ones where their
+parent's move takes them), deciding seen or hidden by the body itself: a joint is hidden where
+another part of the chain-placed body crosses its ray in front of it, at the sample's depth.
 """
 
 from functools import lru_cache
@@ -45,7 +47,18 @@ SPAN = 1.5
 """Depth range (m) over which an occluder's (and an outlier's) depth is spread uniformly."""
 MAX_PUSH = 0.5
 """A joint farther in front of its sample than this (m) is not moved back to it."""
-"""Depth range (m) over which an occluder's (and an outlier's) depth is spread uniformly."""
+OCCLUDER_MATCH = 0.2
+"""A sample within this (m) of another part's surface on the joint's ray is that part's."""
+FAR_BEHIND = 0.5
+"""A sample this far (m) behind the chain's joint is what lies past a thin limb's edge."""
+FAR_FRONT = 0.3
+"""A sample this far (m) in front of the chain's joint, where no part of the body is, is of
+something else in front (seen only if the part's length from the parent fits at it)."""
+LENGTH_FIT = 0.05
+"""How well (m) a part's length from its parent must fit at the sample to call it seen."""
+"""A sample this far (m) behind the chain's joint is what lies past a thin limb's edge."""
+SEGMENT_POINTS = 9
+"""Points along each part at which the occlusion test meets its capsule."""
 
 
 @lru_cache(maxsize=16)
@@ -166,4 +179,87 @@ def chain_variance(offset_var: np.ndarray, ancestors: np.ndarray, part_end: np.n
     offset_var = np.maximum(np.nan_to_num(offset_var, nan=1.0), 0.0)
     out = np.full(num_joints, reference_var)
     out[part_end] += offset_var + ancestors.astype(float) @ offset_var
+    return out
+
+
+def occluder_depths(joints: np.ndarray, directions: np.ndarray, part_start: np.ndarray,
+                    part_end: np.ndarray, part_radii: np.ndarray) -> np.ndarray:
+    """
+    Return (J,) the depth of the nearest surface of another part on each joint's ray.
+
+    Each part is a capsule of ``part_radii`` (P,) m about its two placed joints (met at
+    ``SEGMENT_POINTS`` points along it); the parts a joint belongs to are not its occluders.
+    Infinite where nothing crosses the ray (or the joints or the ray are not finite).
+    """
+    num_joints = len(joints)
+    with np.errstate(invalid='ignore', divide='ignore'):
+        unit = directions / np.linalg.norm(directions, axis=1, keepdims=True)
+        steps = np.linspace(0.0, 1.0, SEGMENT_POINTS)
+        start, end = joints[part_start], joints[part_end]
+        points = start[:, None, :] + steps[None, :, None] * (end - start)[:, None, :]
+        along = np.einsum('jk,pnk->jpn', unit, points)
+        across = np.einsum('pnk,pnk->pn', points, points)[None] - along * along
+        reach = (part_radii * part_radii)[None, :, None]
+        hit = across < reach
+        depth = (along - np.sqrt(np.maximum(reach - across, 0.0))) * unit[:, 2, None, None]
+    joint = np.arange(num_joints)[:, None]
+    own = (part_start[None, :] == joint) | (part_end[None, :] == joint)
+    depth = np.where(hit & ~own[:, :, None] & np.isfinite(depth) & (depth > 0.0), depth,
+                     np.inf)
+    return depth.min(axis=(1, 2)) if depth.size else np.full(num_joints, np.inf)
+
+
+def place(joints: np.ndarray, directions: np.ndarray, samples: Optional[np.ndarray],
+          skeleton) -> np.ndarray:
+    """
+    Return ``joints`` (J, 3) moved along their rays by their depth samples, occlusion-aware.
+
+    A joint is *hidden* where another part of the body as placed (capsules of the joints'
+    radii) crosses its ray in front of it, within OCCLUDER_MATCH of the sample: the sample is
+    that part's; or where its sample is FAR_FRONT in front of it and its part's length does
+    not fit there (something else hides it). Every other joint with a sample is *seen* and goes to ``sample + radius``
+    (unless the sample lies FAR_BEHIND it: the background past a thin limb's edge). The
+    joints that are not seen follow their parent's move (top-down), and a hidden joint in
+    front of its occluder's surface is pushed behind it. The reference joint too is seen.
+    """
+    if samples is None:
+        return joints
+    samples = np.asarray(samples, dtype=float)
+    radii, _ = joint_radii(tuple(skeleton.joint_names))
+    start = np.asarray(skeleton.part_start, dtype=np.intp)
+    end = np.asarray(skeleton.part_end, dtype=np.intp)
+    z = joints[:, 2]
+    with np.errstate(invalid='ignore'):
+        target = samples + radii
+        occluder = occluder_depths(joints, directions, start, end, radii[end])
+        hidden = np.isfinite(occluder) & (np.abs(samples - occluder) < OCCLUDER_MATCH) & \
+            (occluder < z - radii)
+        usable = np.isfinite(target) & (samples > 0.0) & np.isfinite(z) & (z > 0.0)
+        # Far in front with no part of the body there: something else (a table, another
+        # person) hides the joint, unless its part's length from the parent fits there too.
+        far = usable & ~hidden & (target - z < -FAR_FRONT)
+        for part in np.flatnonzero(far[end]).tolist():
+            parent, child = start[part], end[part]
+            at = joints[child] + (target[child] - z[child]) / directions[child, 2] * \
+                directions[child]
+            length = np.linalg.norm(joints[child] - joints[parent])
+            if abs(np.linalg.norm(at - joints[parent]) - length) < LENGTH_FIT:
+                far[child] = False
+        hidden |= far
+        seen = usable & ~hidden & (target - z < FAR_BEHIND)
+        new_z = np.where(seen, target, z)
+    for part in skeleton.topdown:
+        parent, joint = start[part], end[part]
+        if seen[joint]:
+            continue
+        moved = new_z[joint] + (new_z[parent] - z[parent])
+        if usable[joint] and hidden[joint] and moved < samples[joint] + 0.5 * radii[joint]:
+            moved = target[joint]   # hidden: behind its occluder's surface
+        if np.isfinite(moved):
+            new_z[joint] = moved
+    with np.errstate(invalid='ignore', divide='ignore'):
+        step = (new_z - z) / directions[:, 2]   # along the ray
+    good = np.isfinite(step) & (new_z > 0.0)
+    out = joints.copy()
+    out[good] = joints[good] + step[good, None] * directions[good]
     return out

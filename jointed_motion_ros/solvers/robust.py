@@ -49,7 +49,7 @@ from typing import List, Optional
 from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.base import FrameObservation, FrameSolution
-from jointed_motion_ros.solvers.depth_evidence import chain_variance, depth_cost, refine
+from jointed_motion_ros.solvers.depth_evidence import depth_cost, place
 from jointed_motion_ros.solvers.keypoint_filter import (HUBER_K, huber_weight, LabelSwaps,
                                                         predictions)
 from jointed_motion_ros.solvers.pose_prior import load_prior
@@ -325,10 +325,8 @@ class RobustSolver:
         joints, distances, raw_distances, start_depth = self._place(
             obs, f_origins, f_directions, origins, directions, usable, valid, weights, noise,
             dt, hints)
-        if obs.joint_depths is not None:  # seen joints fuse their depth samples
-            joints = refine(joints, f_directions, obs.joint_depths, chain_variance(
-                self._delta_cov[:, 0, 0], self._ancestor_matrix, self._end,
-                skeleton.num_joints), skeleton.joint_names, skeleton.reference)
+        if obs.joint_depths is not None:  # seen joints to their samples (depth_evidence)
+            joints = place(joints, f_directions, obs.joint_depths, skeleton)
         # Lengths from the raw measurements of parts whose two joints were both seen.
         trusted = valid & ~self._gated & ~self._suspect
         seen = trusted[self._start] & trusted[self._end] & np.isfinite(raw_distances)

@@ -48,8 +48,14 @@ class DepthRenderer:
     """Ray-cast depth images of capsule bodies for one depth camera (rays cached)."""
 
     def __init__(self, camera: CameraModel, width: int, height: int,
-                 floor: Optional[GroundPlane] = None, background: float = np.nan) -> None:
-        """Cache the rays of every pixel and the static scene (floor, background wall)."""
+                 floor: Optional[GroundPlane] = None, background: float = np.nan,
+                 max_range: float = np.inf) -> None:
+        """
+        Cache the rays of every pixel and the static scene (floor, background wall).
+
+        ``max_range`` (m): the sensor's range; the static scene beyond it gives no return
+        (NaN), as a real sensor's floor near the horizon (else thousands of metres away).
+        """
         self.width, self.height = int(width), int(height)
         cols, rows = np.meshgrid(np.arange(self.width, dtype=float),
                                  np.arange(self.height, dtype=float))
@@ -64,7 +70,7 @@ class DepthRenderer:
                 t = floor.height / along
             hit = np.isfinite(t) & (along > 0.0) & (t > 0.0)
             static = np.where(hit & ~(t > static), t, static)
-        self.static = static
+        self.static = np.where(static > float(max_range), np.nan, static)
 
     def render(self, skeleton: Skeleton, joints: np.ndarray,
                radii: Optional[np.ndarray] = None, margin: int = 4) -> np.ndarray:
