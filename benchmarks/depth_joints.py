@@ -7,7 +7,9 @@ keypoints (1 px Gaussian noise, every joint reported, as a 2D detector does even
 hidden behind the body). The depth images are ray-cast from a capsule body over a floor
 (``synthetic_depth.DepthRenderer``: self-occlusion, the surface in front of each joint), with
 per-pixel noise sigma_z = 0.003 z^2 m (``synthetic_depth.add_depth_noise``, about 2 % of the
-depth at 4 m), 3 % random holes and 16UC1 millimetres.
+depth at 4 m), 3 % random holes, no return beyond the sensor's 10 m range (else the floor near
+the horizon returns depths of kilometres, which no sensor gives and which would swell the
+lookup's error) and 16UC1 millimetres.
 
 Methods (per joint, over all frames):
 

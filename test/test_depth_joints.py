@@ -121,16 +121,60 @@ def test_a_hidden_joint_is_not_pulled_to_its_occluder():
     assert np.median(np.abs(hidden - hole)) < 0.02
 
 
-def test_refine_leaves_hidden_joints_and_fuses_seen_ones():
-    names = ('pelvis', 'knee', 'wrist')
-    joints = np.array([[0.0, 0.0, 3.0], [0.1, 0.4, 3.2], [0.3, 0.0, 3.1]])
-    directions = joints / joints[:, 2:3]
-    radii, _ = depth_evidence.joint_radii(names)
-    samples = np.array([np.nan, 3.25 - radii[1], 2.6])   # knee seen 5 cm deeper, wrist hidden
-    out = depth_evidence.refine(joints, directions, samples, np.full(3, 0.05 ** 2), names)
-    assert out[2] == pytest.approx(joints[2])
-    assert 3.2 < out[1, 2] < 3.25
-    assert out[1, :2] / out[1, 2] == pytest.approx(directions[1, :2])   # along its ray
+def arm_pose(wrist_z=None) -> np.ndarray:
+    """Return h36m17 joints (a person 3.5 m away), the left wrist moved to ``wrist_z``."""
+    joints = synthetic.make_motion(SKELETON, LENGTHS, 1, fps=FPS, motion='walk',
+                                   distance=3.5, seed=2)[0]
+    if wrist_z is not None:
+        wrist = SKELETON.joint_names.index('l_wrist')
+        joints[wrist] *= wrist_z / joints[wrist, 2]   # along its ray
+    return joints
+
+
+def test_place_puts_seen_joints_at_their_samples_and_leaves_hidden_ones():
+    radii, _ = depth_evidence.joint_radii(SKELETON.joint_names)
+    wrist = SKELETON.joint_names.index('l_wrist')
+    truth = arm_pose(3.6)
+    directions = truth / truth[:, 2:3]
+    chain = truth.copy()
+    chain[:, 2] += 0.08                          # the chain 8 cm too deep everywhere
+    chain[:, :2] = directions[:, :2] * chain[:, 2:3]
+    samples = truth[:, 2] - radii
+    out = depth_evidence.place(chain, directions, samples, SKELETON)
+    np.testing.assert_allclose(out[:, 2], truth[:, 2], atol=1e-9)   # every joint seen
+    np.testing.assert_allclose(out[:, :2] / out[:, 2:3], directions[:, :2])   # on its ray
+    # the torso between the camera and the wrist: the sample is the torso's, not the wrist's
+    thorax = SKELETON.joint_names.index('thorax')
+    spine = SKELETON.joint_names.index('spine')
+    hidden = chain.copy()
+    centre = 0.5 * (hidden[thorax] + hidden[spine])
+    hidden[wrist] = centre * (centre[2] + 0.3) / centre[2]   # 30 cm behind the chest
+    rays = hidden / hidden[:, 2:3]
+    occluded = depth_evidence.occluder_depths(hidden, rays, np.asarray(SKELETON.part_start),
+                                              np.asarray(SKELETON.part_end),
+                                              radii[np.asarray(SKELETON.part_end)])
+    assert occluded[wrist] < centre[2]           # the torso's surface, in front of the wrist
+    samples = hidden[:, 2] - radii
+    samples[wrist] = occluded[wrist]
+    out = depth_evidence.place(hidden, rays, samples, SKELETON)
+    assert out[wrist, 2] == pytest.approx(hidden[wrist, 2])
+
+
+def test_place_is_not_drawn_to_a_foreign_occluder_nor_to_the_background():
+    radii, _ = depth_evidence.joint_radii(SKELETON.joint_names)
+    wrist = SKELETON.joint_names.index('l_wrist')
+    joints = arm_pose(None)
+    rays = joints / joints[:, 2:3]
+    samples = joints[:, 2] - radii
+    samples[wrist] = joints[wrist, 2] - 0.6      # a table in front: the length cannot fit
+    out = depth_evidence.place(joints, rays, samples, SKELETON)
+    assert out[wrist, 2] == pytest.approx(joints[wrist, 2])
+    samples[wrist] = joints[wrist, 2] + 2.0      # the floor past a thin limb's edge
+    out = depth_evidence.place(joints, rays, samples, SKELETON)
+    assert out[wrist, 2] == pytest.approx(joints[wrist, 2])
+    samples[:] = np.nan                          # holes: nothing moves
+    np.testing.assert_array_equal(depth_evidence.place(joints, rays, samples, SKELETON),
+                                  joints)
 
 
 def test_all_holes_solve_as_without_samples():

@@ -45,8 +45,6 @@ SEEN, HIDDEN, OUTLIER = 0.7, 0.28, 0.02
 """Prior shares of a sample showing the joint, an occluder, or nothing sensible."""
 SPAN = 1.5
 """Depth range (m) over which an occluder's (and an outlier's) depth is spread uniformly."""
-MAX_PUSH = 0.5
-"""A joint farther in front of its sample than this (m) is not moved back to it."""
 OCCLUDER_MATCH = 0.2
 """A sample within this (m) of another part's surface on the joint's ray is that part's."""
 FAR_BEHIND = 0.5
@@ -118,43 +116,6 @@ def depth_cost(depths: np.ndarray, samples: Optional[np.ndarray], names: Sequenc
     return cost - cost.min() if np.isfinite(cost).all() else np.nan_to_num(cost)
 
 
-def refine(joints: np.ndarray, directions: np.ndarray, samples: Optional[np.ndarray],
-           variance: np.ndarray, names: Sequence[str], skip: int = -1) -> np.ndarray:
-    """
-    Return ``joints`` (J, 3) moved along their rays toward their samples where seen.
-
-    A joint whose sample agrees with it (within three sigmas of ``sample + radius``) takes the
-    inverse-variance mean of its chain depth (``variance``, (J,) m^2) and the sample's; a
-    joint in front of its seen surface, by less than ``MAX_PUSH``, is moved back to it (to
-    ``sample + radius``, less one sigma). The others stay: a hidden joint (an occluder well
-    in front), and one whose sample lies farther behind it, which is not its own surface but
-    what a window at a thin limb's edge sees past it (the floor, a wall).
-    """
-    if samples is None:
-        return joints
-    samples = np.asarray(samples, dtype=float)
-    out = joints.copy()
-    z = joints[:, 2]
-    radii, spread = joint_radii(tuple(names))
-    with np.errstate(invalid='ignore'):
-        sigma = sample_sigma(samples, spread)
-        target = samples + radii
-        use = np.isfinite(samples) & (samples > 0.0) & np.isfinite(z) & \
-            np.isfinite(directions).all(axis=1) & np.isfinite(variance)
-        if 0 <= skip < use.size:
-            use[skip] = False
-        agree = use & (np.abs(z - target) < 3.0 * sigma)
-        weight = variance / (variance + sigma * sigma)
-        new_z = np.where(agree, z + weight * (target - z), z)
-        front = use & ~agree & (z < target - 3.0 * sigma) & (z > target - MAX_PUSH)
-        new_z = np.where(front, target - sigma, new_z)
-    moved = agree | front
-    if moved.any():
-        step = (new_z - z) / directions[:, 2]   # along the ray
-        out[moved] = joints[moved] + step[moved, None] * directions[moved]
-    return out
-
-
 def _erf(x: np.ndarray) -> np.ndarray:
     """Return erf(x) (Abramowitz-Stegun 7.1.26, |error| < 1.5e-7) without scipy."""
     sign = np.sign(x)
@@ -165,21 +126,6 @@ def _erf(x: np.ndarray) -> np.ndarray:
         poly = coefficient + t * poly
     poly = poly * t
     return sign * (1.0 - poly * np.exp(-a * a))
-
-
-def chain_variance(offset_var: np.ndarray, ancestors: np.ndarray, part_end: np.ndarray,
-                   num_joints: int, reference_var: float = 0.02 ** 2) -> np.ndarray:
-    """
-    Return (J,) the depth variance (m^2) of every joint placed down the chain of spheres.
-
-    ``offset_var`` (P,): each part's depth offset variance; ``ancestors`` (P, P) bool: the
-    parts above each part. A joint's depth error is the sum of its path's offset errors
-    (independent) and the reference depth's (``reference_var``).
-    """
-    offset_var = np.maximum(np.nan_to_num(offset_var, nan=1.0), 0.0)
-    out = np.full(num_joints, reference_var)
-    out[part_end] += offset_var + ancestors.astype(float) @ offset_var
-    return out
 
 
 def occluder_depths(joints: np.ndarray, directions: np.ndarray, part_start: np.ndarray,
