@@ -163,10 +163,11 @@ def place(joints: np.ndarray, directions: np.ndarray, samples: Optional[np.ndarr
     A joint is *hidden* where another part of the body as placed (capsules of the joints'
     radii) crosses its ray in front of it, within OCCLUDER_MATCH of the sample: the sample is
     that part's; or where its sample is FAR_FRONT in front of it and its part's length does
-    not fit there (something else hides it). Every other joint with a sample is *seen* and goes to ``sample + radius``
-    (unless the sample lies FAR_BEHIND it: the background past a thin limb's edge). The
-    joints that are not seen follow their parent's move (top-down), and a hidden joint in
-    front of its occluder's surface is pushed behind it. The reference joint too is seen.
+    not fit there (something else hides it). Every other joint with a sample is *seen* and
+    goes to ``sample + radius`` (unless the sample lies FAR_BEHIND it: the background past a
+    thin limb's edge). The joints that are not seen follow their parent's move (top-down),
+    and a hidden joint in front of its occluder's surface is pushed behind it. The reference
+    joint too is seen.
     """
     if samples is None:
         return joints
