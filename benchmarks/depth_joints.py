@@ -7,7 +7,9 @@ keypoints (1 px Gaussian noise, every joint reported, as a 2D detector does even
 hidden behind the body). The depth images are ray-cast from a capsule body over a floor
 (``synthetic_depth.DepthRenderer``: self-occlusion, the surface in front of each joint), with
 per-pixel noise sigma_z = 0.003 z^2 m (``synthetic_depth.add_depth_noise``, about 2 % of the
-depth at 4 m), 3 % random holes and 16UC1 millimetres.
+depth at 4 m), 3 % random holes, no return beyond the sensor's 10 m range (else the floor near
+the horizon returns depths of kilometres, which no sensor gives and which would swell the
+lookup's error) and 16UC1 millimetres.
 
 Methods (per joint, over all frames):
 
@@ -52,6 +54,8 @@ NOISE_PX = 1.0
 DEPTH_NOISE = 0.003
 """sigma_z = DEPTH_NOISE * z^2 (m)."""
 HOLES = 0.03
+MAX_RANGE = 10.0
+"""The sensor's range (m): the floor farther away (toward the horizon) gives no return."""
 LOOKUP_PUSH = 0.05
 METHODS = ('lookup', 'lookup + 5 cm', 'node, evidence off', 'node, evidence on')
 
@@ -71,7 +75,8 @@ def render_clip(skeleton: Skeleton, truth: np.ndarray, seed: int,
     info = camera_info()
     renderer = synthetic_depth.DepthRenderer(CameraModel.from_camera_info(info), info.width,
                                              info.height,
-                                             floor=GroundPlane(synthetic.CAMERA_HEIGHT))
+                                             floor=GroundPlane(synthetic.CAMERA_HEIGHT),
+                                             max_range=MAX_RANGE)
     rng = np.random.default_rng(1000 + seed)
     images = []
     for frame in truth:
