@@ -35,6 +35,7 @@ from jointed_motion_ros.reference_depth import DepthContext, k_of, ReferenceDept
 from jointed_motion_ros.skeleton import load_skeleton, Skeleton
 from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import FrameObservation, FrameSolution
+from jointed_motion_ros.solvers.depth_evidence import joint_radii
 from jointed_motion_ros.solvers.pose_prior import load_prior
 from jointed_motion_ros.state import load_state, save_state, set_aside
 import numpy as np
@@ -185,6 +186,7 @@ class Pipeline:
         self._future_ns = int(round(config.max_future_stamp * 1e9))
         self._held: Optional[Tuple[str, int, Callable[[], List[FrameResult]]]] = None
         self._recorder: Optional[SequenceRecorder] = None
+        self._depth_only_results: List[FrameResult] = []
         self.state_path: Optional[Path] = Path(config.state_file) if config.state_file else None
         self._state_error = ''
         self._good_state: Optional[dict] = None
@@ -325,8 +327,11 @@ class Pipeline:
         """Return every recorded frame re-solved with all frames known (see ``offline``)."""
         if self._recorder is None:
             return []
-        return self._recorder.results(self.solver.lengths, noise_of(self.solver),
-                                      self._orientations)
+        results = self._recorder.results(self.solver.lengths, noise_of(self.solver),
+                                         self._orientations)
+        if self._depth_only_results:  # frames without the reference joint, in stamp order
+            results = sorted(results + self._depth_only_results, key=lambda r: r.stamp_ns)
+        return results
 
     def flush(self) -> List[FrameResult]:
         """End the stream: return the frames a lag still holds (a retired person's last)."""
@@ -546,8 +551,7 @@ class Pipeline:
         all_present = self._all_seen(keypoints)
         present = self._all_present if all_present else self._present(keypoints)
         if not present[self.skeleton.reference]:
-            self._drop_reference_missing()
-            return None
+            return self._depth_only(stamp_ns, keypoints, present, depth_input)
         try:
             samples = None
             if self.depth_source in ('topic', 'constant'):  # the depth needs no context
@@ -593,6 +597,46 @@ class Pipeline:
                              solution.lower_bounds, solution.uncertainty, solution.placed, depth)
         if self._recorder is not None:
             self._recorder.add(observation, result)
+        return result
+
+    def _depth_only(self, stamp_ns: int, keypoints: _Keypoints, present: np.ndarray,
+                    depth_input: Any) -> Optional[FrameResult]:
+        """
+        Place the seen joints of a frame without its reference joint from a depth image.
+
+        With ``depth_image`` joint evidence (perspective, no lag) every present joint with a
+        depth sample goes to its ray at the sample plus the joint's radius; the solver and its
+        state are left alone (nothing is learned from such a frame). Else the frame is dropped
+        as ``reference_missing``.
+        """
+        if not (self.depth_source == 'depth_image' and self.config.depth_image_joint_evidence
+                and self._lagged is None and self.camera.projection == 'perspective'):
+            self._drop_reference_missing()
+            return None
+        context = DepthContext(self.camera, self._camera_info, self._depth_camera_info,
+                               self.solver.lower_bounds, self._last_joints)
+        try:
+            samples = self.reference_depth.joint_depths(keypoints.pixels, present,
+                                                        depth_input, context)
+            _, directions = self.camera.rays(np.where(present[:, None], keypoints.pixels,
+                                                      np.nan), 1.0)
+        except (FrameError, CameraError):
+            samples = np.full(len(present), np.nan)
+        if not np.any(np.isfinite(samples)):
+            self._drop_reference_missing()
+            return None
+        radii, _ = joint_radii(self.skeleton.joint_names)
+        joints = directions * (samples + radii)[:, None]  # NaN where no sample
+        self._last_solved_ns = stamp_ns
+        self._counters['frames_depth_only'] = self._counters.get('frames_depth_only', 0) + 1
+        solver = self.solver
+        ends = np.isfinite(joints[self.skeleton.part_end, 0])
+        result = FrameResult(stamp_ns, keypoints.frame_id, joints, self._orientations(joints),
+                             solver.lengths.copy(), solver.lower_bounds.copy(),
+                             _uncertainty_of(solver),
+                             ends & np.isfinite(joints[self.skeleton.part_start, 0]))
+        if self._recorder is not None:
+            self._depth_only_results.append(result)
         return result
 
     def _drop_reference_missing(self) -> None:
@@ -697,6 +741,14 @@ class _Orientations:
             size = sqrt(dz * dz + dy * dy + w * w)
             rows[end] = (0.0, -dz / size, dy / size, w / size)
         return np.fromiter(chain.from_iterable(rows), float, 4 * self.joints).reshape(-1, 4)
+
+
+def _uncertainty_of(solver: Any) -> np.ndarray:
+    """Return a copy of the solver's one-sigma length uncertainties (NaN where none)."""
+    sigma = getattr(solver, 'uncertainty', None)
+    if sigma is None:
+        return np.full(len(solver.lengths), np.nan)
+    return np.array(sigma, dtype=float)
 
 
 def _state_is_sane(solution: FrameSolution) -> bool:

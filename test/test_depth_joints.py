@@ -203,3 +203,36 @@ def test_a_frame_whose_joint_windows_are_all_holes_still_solves():
         images.append(image)
     joints = run(pixels, confidences, images, evidence=True)
     assert np.isfinite(joints).all()
+
+
+def test_a_frame_without_its_reference_joint_still_places_the_seen_joints():
+    truth, pixels, confidences, images = clip(frames=40)
+    pixels, confidences = pixels.copy(), confidences.copy()
+    pixels[30:, SKELETON.reference] = np.nan  # the pelvis leaves the image
+    confidences[30:, SKELETON.reference] = 0.0
+    pipeline = Pipeline(PipelineConfig(reference_depth_source='depth_image'))
+    pipeline.on_camera_info(INFO)
+    published = {}
+    for t, image in enumerate(images):
+        stamp = int(round((t + 1) * 1e9 / FPS))
+        pipeline.on_depth_image(stamp, 'camera', **synthetic_depth.image_fields(image))
+        for result in pipeline.on_keypoints(stamp, 'camera', pixels[t], confidences[t]):
+            published[t] = result
+        if t == 29:
+            lengths = pipeline.solver.lengths.copy()
+    assert sorted(published) == list(range(40))
+    assert pipeline.counters['frames_depth_only'] == 10
+    np.testing.assert_array_equal(pipeline.solver.lengths, lengths)  # nothing learned
+    for t in range(30, 40):
+        joints = published[t].joints
+        assert np.isnan(joints[SKELETON.reference]).all()
+        seen = np.isfinite(joints[:, 0])
+        assert seen.sum() >= 12
+        error = np.linalg.norm(joints[seen] - truth[t][seen], axis=1)
+        assert np.median(error) < 0.08
+    off = Pipeline(PipelineConfig(reference_depth_source='depth_image',
+                                  depth_image_joint_evidence=False))
+    off.on_camera_info(INFO)
+    off.on_depth_image(1, 'camera', **synthetic_depth.image_fields(images[35]))
+    assert off.on_keypoints(1, 'camera', pixels[35], confidences[35]) == []
+    assert off.counters['dropped_reference_missing'] == 1
