@@ -162,15 +162,17 @@ class PeopleMemory:
 
 # ----------------------------------------------------------------------------- matching
 
+SIGMA_SCALE = 0.25
+"""Factor on the solver's one-sigma uncertainties (they overstate the same-person spread)."""
 FLOOR = 0.03
 """Relative modelling floor added to each part's combined sigma."""
-TRIM = 2
+TRIM = 1
 """Largest per-part terms left out of a score."""
-SIZE_WEIGHT = 1.0
+SIZE_WEIGHT = 0.0
 """Weight of the squared mean signed difference (overall size) in a score."""
-GATE = 2.0
+GATE = 0.5
 """Largest score the best candidate may have."""
-MARGIN = 1.0
+MARGIN = 0.3
 """Least score difference (second best minus best)."""
 MIN_FRAMES = 60
 CHECK_EVERY = 15
@@ -213,20 +215,21 @@ def unit_values(lengths: np.ndarray, uncertainty: np.ndarray,
 
 def build_score(logs_a: np.ndarray, sigmas_a: np.ndarray, logs_b: np.ndarray,
                 sigmas_b: np.ndarray, floor: float = FLOOR, trim: int = TRIM,
-                size_weight: float = SIZE_WEIGHT, min_parts: int = MIN_PARTS) -> float:
+                size_weight: float = SIZE_WEIGHT, min_parts: int = MIN_PARTS,
+                sigma_scale: float = SIGMA_SCALE) -> float:
     """
     Return how unlike two builds are (about 1 for one person; inf when too little is known).
 
     The mean of ``z**2`` over the units both know, the ``trim`` largest left out, plus
     ``size_weight`` times the squared mean ``z``, where ``z`` is the log-length difference over
-    ``sqrt(sigma_a**2 + sigma_b**2 + floor**2)``.
+    ``sqrt(sigma_scale**2 * (sigma_a**2 + sigma_b**2) + floor**2)`` (relative sigmas).
     """
     known = np.isfinite(logs_a) & np.isfinite(logs_b) & np.isfinite(sigmas_a) \
         & np.isfinite(sigmas_b)
     if np.count_nonzero(known) < max(min_parts, trim + 1):
         return math.inf
-    z = (logs_a[known] - logs_b[known]) / np.sqrt(sigmas_a[known] ** 2 + sigmas_b[known] ** 2
-                                                  + floor * floor)
+    spread = sigma_scale * sigma_scale * (sigmas_a[known] ** 2 + sigmas_b[known] ** 2)
+    z = (logs_a[known] - logs_b[known]) / np.sqrt(spread + floor * floor)
     squares = np.sort(z * z)
     kept = squares[:squares.size - trim] if trim > 0 else squares
     return float(kept.mean() + size_weight * z.mean() ** 2)
@@ -239,6 +242,7 @@ class BuildMatcher:
                  size_weight: float = SIZE_WEIGHT, gate: float = GATE, margin: float = MARGIN,
                  min_frames: int = MIN_FRAMES, check_every: int = CHECK_EVERY,
                  agree: int = AGREE, horizon: int = HORIZON, min_parts: int = MIN_PARTS,
+                 sigma_scale: float = SIGMA_SCALE,
                  symmetric_parts: Sequence[Tuple[int, int]] = ()) -> None:
         """
         Prepare the matcher; the defaults are the benchmark's (``benchmarks/people_recognition``).
@@ -248,13 +252,15 @@ class BuildMatcher:
         least lead of the best over the second best; min_frames: frames the track must have
         solved before the first check; check_every: frames between checks; agree: passing
         checks in a row (same person) that decide; horizon: frames after which the answer is
-        nobody; min_parts: least parts both must know; symmetric_parts: pairs counted as one
-        (``skeleton.symmetric_parts``).
+        nobody; min_parts: least parts both must know; sigma_scale: factor on the solver's
+        uncertainties; symmetric_parts: pairs counted as one (``skeleton.symmetric_parts``).
         """
         if agree < 1 or check_every < 1 or horizon < 0 or min_frames < 0:
             raise ValueError('build matcher: agree and check_every >= 1, frames >= 0')
-        if floor < 0.0 or trim < 0 or gate <= 0.0 or margin < 0.0:
-            raise ValueError('build matcher: floor, trim and margin >= 0, gate > 0')
+        if floor < 0.0 or trim < 0 or gate <= 0.0 or margin < 0.0 or sigma_scale < 0.0:
+            raise ValueError('build matcher: floor, trim, margin, sigma_scale >= 0, gate > 0')
+        if floor == 0.0 and sigma_scale == 0.0:
+            raise ValueError('build matcher: floor and sigma_scale cannot both be 0')
         self.memory = memory
         self.floor = float(floor)
         self.trim = int(trim)
@@ -266,6 +272,7 @@ class BuildMatcher:
         self.agree = int(agree)
         self.horizon = int(horizon)
         self.min_parts = int(min_parts)
+        self.sigma_scale = float(sigma_scale)
         self.symmetric_parts = tuple(tuple(pair) for pair in symmetric_parts)
         self.decided = False
         self.verdict = 'pending'
@@ -277,6 +284,12 @@ class BuildMatcher:
         self._streak = 0
         self._next_check: Optional[int] = None
         self._units: Optional[list] = None
+
+    def settings(self) -> dict:
+        """Return the matching settings (plain data, for logs and reports)."""
+        names = ('floor', 'sigma_scale', 'trim', 'size_weight', 'gate', 'margin', 'min_frames',
+                 'check_every', 'agree', 'horizon', 'min_parts')
+        return {name: getattr(self, name) for name in names}
 
     def scores(self, lengths: np.ndarray, uncertainty: np.ndarray) -> dict:
         """Return the score against every remembered person: {person_id: score}."""
@@ -292,7 +305,7 @@ class BuildMatcher:
                                                    self._units)
             out[person.person_id] = build_score(logs, sigmas, other_logs, other_sigmas,
                                                 self.floor, self.trim, self.size_weight,
-                                                self.min_parts)
+                                                self.min_parts, self.sigma_scale)
         return out
 
     def check(self, lengths: np.ndarray, uncertainty: np.ndarray) -> Optional[str]:

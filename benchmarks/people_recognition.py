@@ -1,0 +1,434 @@
+"""
+Recognising a returning person by their build (issue 13), on real motion capture.
+
+People of different builds are made from the CMU clips (``tools/mocap.py``): a build is a set
+of absolute part lengths (the split's mean lengths times an overall scale in 0.85-1.15 times a
+per-part jitter of a few %, left = right), and a clip is re-posed to it frame by frame, top-down:
+``end = start + s_k * (orig_end - orig_start)`` with ``s_k`` the build's length over the clip's
+mean length of part k (so the clip's own slight bending of the spine and neck stays).
+
+A crowd holds people of distinct builds plus near twins: for some people a second person whose
+build differs by exactly 5 % (mean relative part-length difference), or by 2-3 %, half of them
+by overall size, half by proportions at the same size. Each person's first track (a random clip
+segment, camera 3.5-6 m away at a random azimuth, f = 1100 px, Gaussian pixel noise sigma) runs
+through the real ``robust`` solver; its final lengths and uncertainties go to a
+``PeopleMemory``. Later tracks (other clips or segments, other views) are fed frame by frame to
+a ``BuildMatcher``:
+
+* every person returns once: correct match, wrong match or no match;
+* leave-one-out: every returning track is also a newcomer when its own first track is left out
+  of memory (its twin, if any, stays in) - any match is then a false positive;
+* newcomers of fresh builds (some 5 % or 3 % from someone remembered) never seen before.
+
+The solver runs are the expensive part; their per-frame lengths and uncertainties are cached
+(``benchmarks/output/people_streams_*.npz``) so matcher settings can be tried quickly.
+Train clips (CMU subjects 01, 06, 07) tune, the benchmark split (02, 03) reports.
+
+Run: ``python -m benchmarks.people_recognition [--quick] [--jobs 2] [--split benchmark]``.
+"""
+
+import argparse
+from concurrent.futures import ProcessPoolExecutor
+import math
+from pathlib import Path
+import sys
+import time
+from typing import Optional
+
+from jointed_motion_ros.build_match import BuildMatcher, PeopleMemory, RetiredPerson
+from jointed_motion_ros.skeleton import load_skeleton
+from jointed_motion_ros.solvers import make_solver
+from jointed_motion_ros.solvers.base import FrameObservation
+from jointed_motion_ros.tools import mocap, synthetic
+import numpy as np
+
+OUTPUT = Path(__file__).resolve().parent / 'output'
+FPS = 30.0
+SIGMAS = (0.0, 2.0, 5.0)
+SKELETON = 'h36m17'
+
+
+# ----------------------------------------------------------------------------- builds
+
+def part_joints(skeleton) -> tuple[np.ndarray, np.ndarray]:
+    """Stored-joint indices (``mocap.STORED_JOINTS``) of each part's start and end joint."""
+    index = {name: k for k, name in enumerate(mocap.STORED_JOINTS)}
+    names = skeleton.joint_names
+    start = np.array([index[names[j]] for j in skeleton.part_start])
+    end = np.array([index[names[j]] for j in skeleton.part_end])
+    return start, end
+
+
+def clip_lengths(positions: np.ndarray, skeleton) -> np.ndarray:
+    """(P,) mean part lengths of a clip (stored joints, (T, 19, 3))."""
+    start, end = part_joints(skeleton)
+    return np.linalg.norm(positions[:, end] - positions[:, start], axis=2).mean(axis=0)
+
+
+def build_difference(a: np.ndarray, b: np.ndarray) -> float:
+    """Mean over parts of |a - b| / mean(a, b): how different two builds are."""
+    return float(np.mean(np.abs(a - b) / (0.5 * (a + b))))
+
+
+def symmetric(skeleton, values: np.ndarray) -> np.ndarray:
+    """Copy each symmetric pair's first part onto its second (left = right)."""
+    values = np.array(values, dtype=float)
+    for a, b in skeleton.symmetric_parts:
+        values[b] = values[a]
+    return values
+
+
+def random_build(rng: np.random.Generator, base: np.ndarray, skeleton,
+                 jitter: float = 0.04) -> np.ndarray:
+    """A person: base lengths times an overall scale in 0.85-1.15 times a per-part jitter."""
+    scale = rng.uniform(0.85, 1.15)
+    parts = symmetric(skeleton, 1.0 + rng.normal(0.0, jitter, base.size))
+    return base * scale * parts
+
+
+def twin_build(rng: np.random.Generator, build: np.ndarray, skeleton, difference: float,
+               kind: str) -> np.ndarray:
+    """A build differing from ``build`` by ``difference`` (mean relative): by size or shape."""
+    if kind == 'size':
+        direction = np.full(build.size, rng.choice((-1.0, 1.0)))
+    else:  # proportions: part changes of zero mean log, at the same overall size
+        direction = symmetric(skeleton, rng.normal(0.0, 1.0, build.size))
+        direction -= direction.mean()
+    low, high = 0.0, 1.0
+    for _ in range(60):  # bisect the step to the exact mean difference
+        step = 0.5 * (low + high)
+        if build_difference(build * np.exp(step * direction), build) < difference:
+            low = step
+        else:
+            high = step
+    return build * np.exp(0.5 * (low + high) * direction)
+
+
+def repose(positions: np.ndarray, skeleton, lengths: np.ndarray) -> np.ndarray:
+    """Re-pose a clip (T, 19, 3) to part ``lengths`` (top-down, each part's mean scaled)."""
+    start, end = part_joints(skeleton)
+    scale = lengths / clip_lengths(positions, skeleton)
+    out = positions.copy()
+    for part in skeleton.topdown:
+        a, b = start[part], end[part]
+        out[:, b] = out[:, a] + scale[part] * (positions[:, b] - positions[:, a])
+    return out
+
+
+# ----------------------------------------------------------------------------- the crowd
+
+def crowd(seed: int, base: np.ndarray, skeleton, people: int, newcomers: int) -> dict:
+    """
+    Builds of a crowd: distinct people, near twins among them, and newcomers.
+
+    Returns {'people': (N, P), 'newcomers': (M, P), 'notes': per person/newcomer labels}.
+    People 0 .. N/2 - 1 are distinct (pairwise >= 6 %); the rest are twins of them at 5 %,
+    2.5 % or 5 % again (alternating size / proportions). Newcomers: fresh distinct builds and
+    some 5 % / 3 % from a remembered person.
+    """
+    rng = np.random.default_rng(1000 + seed)
+    distinct = max(people - people // 2, 1)
+    builds: list[np.ndarray] = []
+    while len(builds) < distinct:
+        candidate = random_build(rng, base, skeleton)
+        if all(build_difference(candidate, b) >= 0.06 for b in builds):
+            builds.append(candidate)
+    notes = ['distinct'] * distinct
+    twin_steps = (0.05, 0.025, 0.05, 0.03)
+    for k in range(people - distinct):
+        difference = twin_steps[k % len(twin_steps)]
+        kind = 'size' if (k + seed) % 2 == 0 else 'proportions'
+        builds.append(twin_build(rng, builds[k % distinct], skeleton, difference, kind))
+        notes.append(f'{100 * difference:g} % {kind} twin of person {k % distinct}')
+    fresh: list[np.ndarray] = []
+    fresh_notes = []
+    for k in range(newcomers):
+        if k % 3 == 1:
+            target = k % people
+            fresh.append(twin_build(rng, builds[target], skeleton, 0.05,
+                                    'size' if k % 2 else 'proportions'))
+            fresh_notes.append(f'5 % from person {target}')
+        elif k % 3 == 2:
+            target = k % people
+            fresh.append(twin_build(rng, builds[target], skeleton, 0.03, 'proportions'))
+            fresh_notes.append(f'3 % from person {target}')
+        else:
+            while True:
+                candidate = random_build(rng, base, skeleton)
+                if all(build_difference(candidate, b) >= 0.06 for b in builds + fresh):
+                    break
+            fresh.append(candidate)
+            fresh_notes.append('distinct')
+    return {'people': np.array(builds), 'newcomers': np.array(fresh),
+            'notes': notes, 'newcomer_notes': fresh_notes}
+
+
+def tracks(seed: int, clips: list, people: int, newcomers: int, frames: int) -> list[dict]:
+    """The tracks of a crowd: each person twice (first, return), each newcomer once."""
+    rng = np.random.default_rng(2000 + seed)
+    long_enough = [k for k, clip in enumerate(clips) if len(clip.positions) >= frames]
+    if not long_enough:
+        raise ValueError(f'no clip has {frames} frames')
+    out = []
+    plan = ([('first', p) for p in range(people)] + [('return', p) for p in range(people)]
+            + [('newcomer', n) for n in range(newcomers)])
+    used: dict[int, tuple[int, int]] = {}
+    for role, who in plan:
+        while True:
+            clip = int(rng.choice(long_enough))
+            begin = int(rng.integers(0, len(clips[clip].positions) - frames + 1))
+            previous = used.get(who) if role == 'return' else None
+            if previous is None or previous[0] != clip or abs(previous[1] - begin) >= frames:
+                break  # a return shows other motion than the first track
+        if role == 'first':
+            used[who] = (clip, begin)
+        out.append({'role': role, 'who': who, 'clip': clip, 'begin': begin, 'frames': frames,
+                    'azimuth': float(rng.uniform(0.0, 2.0 * math.pi)),
+                    'distance': float(rng.uniform(3.5, 6.0)), 'noise_seed': int(rng.integers(1e6))})
+    return out
+
+
+# ----------------------------------------------------------------------------- solver runs
+
+_CLIPS: dict = {}
+
+
+def _clips(split: str) -> list:
+    if split not in _CLIPS:
+        _CLIPS[split] = mocap.load_clips(split, derived=False)
+    return _CLIPS[split]
+
+
+def base_lengths(split: str, skeleton) -> np.ndarray:
+    """(P,) the split's mean part lengths (left = right): the crowd's average build."""
+    lengths = np.mean([clip_lengths(c.positions, skeleton) for c in _clips(split)], axis=0)
+    for a, b in skeleton.symmetric_parts:
+        lengths[a] = lengths[b] = 0.5 * (lengths[a] + lengths[b])
+    return lengths
+
+
+def run_track(args) -> dict:
+    """Solve one track with ``robust``; return its per-frame lengths and uncertainties."""
+    split, track, build, sigma = args
+    skeleton = load_skeleton(SKELETON)
+    clip = _clips(split)[track['clip']]
+    positions = clip.positions[track['begin']:track['begin'] + track['frames']]
+    truth = mocap.in_view(repose(positions, skeleton, build), skeleton, track['azimuth'],
+                          distance=track['distance'])
+    _, camera = synthetic.default_camera()
+    pixels, conf, depths = synthetic.observe(camera, truth, noise_px=sigma,
+                                             seed=track['noise_seed'], reference=skeleton)
+    solver = make_solver('robust', skeleton)
+    frames = len(truth)
+    lengths = np.zeros((frames, skeleton.num_parts))
+    uncertainty = np.full((frames, skeleton.num_parts), np.nan)
+    for t in range(frames):
+        origins, directions = camera.rays(pixels[t], float(depths[t]))
+        solution = solver.solve(FrameObservation(origins, directions, float(depths[t]),
+                                                 conf[t], int(round(t * 1e9 / FPS))))
+        lengths[t] = solution.lengths
+        uncertainty[t] = solution.uncertainty
+    return {'lengths': lengths.astype(np.float32), 'uncertainty': uncertainty.astype(np.float32),
+            'state': solver.to_state()}
+
+
+def streams(split: str, sigmas, crowds: int, people: int, newcomers: int, frames: int,
+            jobs: int, cache: bool = True) -> list[dict]:
+    """Every crowd's builds, tracks and solver streams (cached by their description)."""
+    skeleton = load_skeleton(SKELETON)
+    base = base_lengths(split, skeleton)
+    key = f'{split}_c{crowds}_p{people}_n{newcomers}_f{frames}'
+    scenes = []
+    tasks = []
+    for seed in range(crowds):
+        builds = crowd(seed, base, skeleton, people, newcomers)
+        plan = tracks(seed, _clips(split), people, newcomers, frames)
+        for sigma in sigmas:
+            scenes.append({'seed': seed, 'sigma': sigma, 'builds': builds, 'tracks': plan})
+            for track in plan:
+                group = builds['newcomers'] if track['role'] == 'newcomer' else builds['people']
+                tasks.append((split, track, group[track['who']], sigma))
+    path = OUTPUT / f'people_streams_{key}.npz'
+    wanted = [f's{sigma:g}_c{seed}_t{k}' for seed in range(crowds) for sigma in sigmas
+              for k in range(len(scenes[0]['tracks']))]
+    stored = {}
+    if cache and path.exists():
+        with np.load(path) as data:
+            stored = {name: data[name] for name in data.files}
+    missing = [k for k, name in enumerate(wanted) if f'{name}_len' not in stored]
+    if missing:
+        todo = [tasks[k] for k in missing]
+        if jobs > 1:
+            with ProcessPoolExecutor(jobs) as pool:
+                results = list(pool.map(run_track, todo, chunksize=1))
+        else:
+            results = [run_track(task) for task in todo]
+        for k, result in zip(missing, results):
+            stored[f'{wanted[k]}_len'] = result['lengths']
+            stored[f'{wanted[k]}_unc'] = result['uncertainty']
+        if cache:
+            OUTPUT.mkdir(parents=True, exist_ok=True)
+            np.savez_compressed(path, **stored)
+    index = 0
+    for scene in scenes:
+        scene['streams'] = []
+        for _ in scene['tracks']:
+            name = wanted[index]
+            scene['streams'].append((stored[f'{name}_len'].astype(float),
+                                     stored[f'{name}_unc'].astype(float)))
+            index += 1
+    return scenes
+
+
+# ----------------------------------------------------------------------------- matching
+
+def retired(scene: dict, track: int, person_id: str) -> RetiredPerson:
+    """The person a track leaves in memory: its final lengths and uncertainties."""
+    lengths, uncertainty = scene['streams'][track]
+    return RetiredPerson(person_id, lengths[-1], uncertainty[-1], len(lengths), {}, 0)
+
+
+def run_matcher(memory: PeopleMemory, stream: tuple, settings: dict,
+                symmetric_parts) -> tuple[Optional[str], Optional[int]]:
+    """Feed a track's stream to a fresh matcher: (matched id or None, frames to decision)."""
+    matcher = BuildMatcher(memory, symmetric_parts=symmetric_parts, **settings)
+    lengths, uncertainty = stream
+    for t in range(len(lengths)):
+        person = matcher.observe(lengths[t], uncertainty[t], t + 1)
+        if person is not None:
+            return person.person_id, matcher.decided_at
+        if matcher.decided:
+            break
+    return None, matcher.decided_at
+
+
+def evaluate(scenes: list[dict], settings: dict) -> list[dict]:
+    """Every decision of every scene: returns, leave-one-out newcomers and fresh newcomers."""
+    skeleton = load_skeleton(SKELETON)
+    pairs = skeleton.symmetric_parts
+    rows = []
+    for scene in scenes:
+        plan = scene['tracks']
+        people = scene['builds']['people']
+        firsts = {t['who']: k for k, t in enumerate(plan) if t['role'] == 'first'}
+        everyone = [retired(scene, k, f'p{who}') for who, k in sorted(firsts.items())]
+        for k, track in enumerate(plan):
+            if track['role'] == 'first':
+                continue
+            if track['role'] == 'newcomer':
+                own = scene['builds']['newcomers'][track['who']]
+                cases = [('newcomer', everyone, None)]
+            else:
+                own = people[track['who']]
+                others = [p for p in everyone if p.person_id != f"p{track['who']}"]
+                cases = [('return', everyone, f"p{track['who']}"),
+                         ('left out', others, None)]
+                if scene['builds']['notes'][track['who']] == 'distinct':
+                    distinct = [p for p, note in zip(everyone, scene['builds']['notes'])
+                                if note == 'distinct']
+                    cases.append(('return, no twin', distinct, f"p{track['who']}"))
+            for kind, remembered, truth in cases:
+                memory = PeopleMemory(len(remembered))
+                for person in remembered:
+                    memory.add(person)
+                matched, frames = run_matcher(memory, scene['streams'][k], settings, pairs)
+                difference = (None if matched is None
+                              else build_difference(own, people[int(matched[1:])]))
+                nearest = min((build_difference(own, people[int(p.person_id[1:])])
+                               for p in remembered if p.person_id != truth), default=math.inf)
+                rows.append({'sigma': scene['sigma'], 'seed': scene['seed'], 'kind': kind,
+                             'truth': truth, 'matched': matched, 'frames': frames,
+                             'difference': difference, 'nearest_other': nearest})
+    return rows
+
+
+def summary(rows: list[dict]) -> dict:
+    """Return precision, recall, decision frames and the worst wrong match of ``rows``."""
+    returns = [r for r in rows if r['truth'] is not None]
+    correct = [r for r in returns if r['matched'] == r['truth']]
+    wrong = [r for r in rows if r['matched'] is not None and r['matched'] != r['truth']]
+    matches = len(correct) + len(wrong)
+    frames = [r['frames'] for r in correct]
+    worst = max((r['difference'] for r in wrong), default=None)
+    return {'returns': len(returns), 'correct': len(correct),
+            'wrong_returns': sum(1 for r in returns if r['matched'] not in (None, r['truth'])),
+            'missed': sum(1 for r in returns if r['matched'] is None),
+            'strangers': sum(1 for r in rows if r['truth'] is None),
+            'false_positives': sum(1 for r in rows
+                                   if r['truth'] is None and r['matched'] is not None),
+            'precision': len(correct) / matches if matches else float('nan'),
+            'recall': len(correct) / len(returns) if returns else float('nan'),
+            'frames_median': float(np.median(frames)) if frames else float('nan'),
+            'frames_p90': float(np.percentile(frames, 90)) if frames else float('nan'),
+            'worst_wrong': worst}
+
+
+def table(rows: list[dict]) -> str:
+    """Return the Markdown table: per sigma, recall by case, precision over every decision."""
+    lines = ['| sigma (px) | recall, no twin in memory | recall, 2.5-5 % twin in memory '
+             '| strangers matched | wrong matches | precision | frames to decide (median, '
+             'p90) | worst wrong match |', '| ---: | ---: | ---: | ---: | ---: | ---: | ---: '
+             '| ---: |']
+    for sigma in sorted({r['sigma'] for r in rows}):
+        chosen = [r for r in rows if r['sigma'] == sigma]
+        every = summary(chosen)
+        solo = summary([r for r in chosen if r['kind'] == 'return, no twin'])
+        twin = summary([r for r in chosen if r['kind'] == 'return'])
+        worst = every['worst_wrong']
+        lines.append(
+            f"| {sigma:g} | {solo['correct']}/{solo['returns']} ({100 * solo['recall']:.0f} %) "
+            f"| {twin['correct']}/{twin['returns']} ({100 * twin['recall']:.0f} %) "
+            f"| {every['false_positives']}/{every['strangers']} "
+            f"| {every['wrong_returns']} | {100 * every['precision']:.1f} % "
+            f"| {every['frames_median']:.0f}, {every['frames_p90']:.0f} "
+            f"| {'-' if worst is None else f'{100 * worst:.1f} %'} |")
+    return '\n'.join(lines)
+
+
+def main(argv=None) -> int:
+    """Solve the crowds (cached), run the matcher, write and print the tables."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--quick', action='store_true',
+                        help='one small crowd, 150 frames, sigma 2 px (under a minute)')
+    parser.add_argument('--jobs', type=int, default=2, help='worker processes')
+    parser.add_argument('--split', choices=('train', 'benchmark', 'both'), default='both')
+    parser.add_argument('--no-cache', action='store_true', help='re-run every solver')
+    args = parser.parse_args(argv)
+    splits = ('train', 'benchmark') if args.split == 'both' else (args.split,)
+    if args.quick:
+        config = {'sigmas': (2.0,), 'crowds': 1, 'people': 4, 'newcomers': 2, 'frames': 150}
+    else:
+        config = {'sigmas': SIGMAS, 'crowds': 3, 'people': 8, 'newcomers': 4, 'frames': 300}
+    settings = BuildMatcher(PeopleMemory()).settings()
+    text = ['# People recognition by build', '',
+            f"{config['crowds']} crowds per split of {config['people']} people (half of them "
+            '2.5-5 % twins of the others) and '
+            f"{config['newcomers']} newcomers, tracks of {config['frames']} frames, robust "
+            'solver, f = 1100 px, 3.5-6 m. Returns are matched against everyone remembered '
+            '(twins included) and, for people without a twin, against the distinct people '
+            'only; strangers are the newcomers and every returning track with its own first '
+            'track left out of memory. Precision: correct matches over all matches. '
+            f'Matcher settings: {settings}.', '']
+    failures = []
+    started = time.perf_counter()
+    for split in splits:
+        scenes = streams(split, config['sigmas'], config['crowds'], config['people'],
+                         config['newcomers'], config['frames'], args.jobs,
+                         cache=not args.no_cache)
+        rows = evaluate(scenes, {})
+        text += [f'## {split} split', '', table(rows), '']
+        failures += [r for r in rows if r['matched'] is not None and r['matched'] != r['truth']
+                     and r['difference'] >= 0.05 - 1e-6]
+    text.append(f'Ran in {time.perf_counter() - started:.0f} s.')
+    OUTPUT.mkdir(parents=True, exist_ok=True)
+    (OUTPUT / 'people_recognition.md').write_text('\n'.join(text) + '\n')
+    print('\n'.join(text), flush=True)
+    if failures:
+        print(f'FAIL: {len(failures)} wrong matches between builds 5 % or more apart',
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
