@@ -80,7 +80,7 @@ def symmetric(skeleton, values: np.ndarray) -> np.ndarray:
 
 def random_build(rng: np.random.Generator, base: np.ndarray, skeleton,
                  jitter: float = 0.04) -> np.ndarray:
-    """A person: base lengths times an overall scale in 0.85-1.15 times a per-part jitter."""
+    """Return a person: base lengths times a scale in 0.85-1.15 times a per-part jitter."""
     scale = rng.uniform(0.85, 1.15)
     parts = symmetric(skeleton, 1.0 + rng.normal(0.0, jitter, base.size))
     return base * scale * parts
@@ -88,7 +88,7 @@ def random_build(rng: np.random.Generator, base: np.ndarray, skeleton,
 
 def twin_build(rng: np.random.Generator, build: np.ndarray, skeleton, difference: float,
                kind: str) -> np.ndarray:
-    """A build differing from ``build`` by ``difference`` (mean relative): by size or shape."""
+    """Return a build ``difference`` (mean relative) away from ``build``: by size or shape."""
     if kind == 'size':
         direction = np.full(build.size, rng.choice((-1.0, 1.0)))
     else:  # proportions: part changes of zero mean log, at the same overall size
@@ -119,7 +119,7 @@ def repose(positions: np.ndarray, skeleton, lengths: np.ndarray) -> np.ndarray:
 
 def crowd(seed: int, base: np.ndarray, skeleton, people: int, newcomers: int) -> dict:
     """
-    Builds of a crowd: distinct people, near twins among them, and newcomers.
+    Make the builds of a crowd: distinct people, near twins among them, and newcomers.
 
     Returns {'people': (N, P), 'newcomers': (M, P), 'notes': per person/newcomer labels}.
     People 0 .. N/2 - 1 are distinct (pairwise >= 6 %); the rest are twins of them at 5 %,
@@ -164,7 +164,7 @@ def crowd(seed: int, base: np.ndarray, skeleton, people: int, newcomers: int) ->
 
 
 def tracks(seed: int, clips: list, people: int, newcomers: int, frames: int) -> list[dict]:
-    """The tracks of a crowd: each person twice (first, return), each newcomer once."""
+    """Plan the tracks of a crowd: each person twice (first, return), each newcomer once."""
     rng = np.random.default_rng(2000 + seed)
     long_enough = [k for k, clip in enumerate(clips) if len(clip.positions) >= frames]
     if not long_enough:
@@ -184,7 +184,8 @@ def tracks(seed: int, clips: list, people: int, newcomers: int, frames: int) -> 
             used[who] = (clip, begin)
         out.append({'role': role, 'who': who, 'clip': clip, 'begin': begin, 'frames': frames,
                     'azimuth': float(rng.uniform(0.0, 2.0 * math.pi)),
-                    'distance': float(rng.uniform(3.5, 6.0)), 'noise_seed': int(rng.integers(1e6))})
+                    'distance': float(rng.uniform(3.5, 6.0)),
+                    'noise_seed': int(rng.integers(1e6))})
     return out
 
 
@@ -234,7 +235,7 @@ def run_track(args) -> dict:
 
 def streams(split: str, sigmas, crowds: int, people: int, newcomers: int, frames: int,
             jobs: int, cache: bool = True) -> list[dict]:
-    """Every crowd's builds, tracks and solver streams (cached by their description)."""
+    """Return the crowds: builds, tracks, per-frame solver output (cached by description)."""
     skeleton = load_skeleton(SKELETON)
     base = base_lengths(split, skeleton)
     key = f'{split}_c{crowds}_p{people}_n{newcomers}_f{frames}'
@@ -283,7 +284,7 @@ def streams(split: str, sigmas, crowds: int, people: int, newcomers: int, frames
 # ----------------------------------------------------------------------------- matching
 
 def retired(scene: dict, track: int, person_id: str) -> RetiredPerson:
-    """The person a track leaves in memory: its final lengths and uncertainties."""
+    """Return the person a track leaves in memory: its final lengths and uncertainties."""
     lengths, uncertainty = scene['streams'][track]
     return RetiredPerson(person_id, lengths[-1], uncertainty[-1], len(lengths), {}, 0)
 

@@ -91,7 +91,7 @@ def _plain(values: np.ndarray) -> list:
 
 
 def _numbers(values, name: str) -> np.ndarray:
-    """A list of numbers (None / NaN = unknown, else finite and >= 0) as a float array."""
+    """Read a list of numbers (None / NaN = unknown, else finite, >= 0) as a float array."""
     if not isinstance(values, (list, tuple)):
         raise ValueError(f'{name} must be a list of numbers')
     out = []
@@ -183,7 +183,7 @@ MIN_PARTS = 4
 
 
 def part_units(num_parts: int, symmetric_parts: Sequence[Tuple[int, int]] = ()) -> list:
-    """Groups of part indices compared as one: each symmetric pair, then every other part."""
+    """Group the part indices compared as one: each symmetric pair, then every other part."""
     units = []
     paired = set()
     for a, b in symmetric_parts:
@@ -286,7 +286,7 @@ class BuildMatcher:
         self._units: Optional[list] = None
 
     def settings(self) -> dict:
-        """Return the matching settings (plain data, for logs and reports)."""
+        """Return the settings this matcher uses, as plain data (for logs and reports)."""
         names = ('floor', 'sigma_scale', 'trim', 'size_weight', 'gate', 'margin', 'min_frames',
                  'check_every', 'agree', 'horizon', 'min_parts')
         return {name: getattr(self, name) for name in names}
@@ -364,18 +364,24 @@ LOGLIK_FLOOR = 60.0
 
 
 def merge_robust_states(retired_state: dict, current_state: dict,
-                        symmetric_parts: Sequence[Tuple[int, int]] = ()) -> dict:
+                        symmetric_parts: Sequence[Tuple[int, int]] = (),
+                        floor: float = FLOOR) -> dict:
     """
     Combine a retired person's robust solver state with the new track's (both ``to_state``).
 
     The length evidence adds up: the per-part log-likelihoods over the length grid (each
     relative to its peak, so the sum is the joint evidence up to a constant), the frame counts
-    and the distance moments; the lengths and one-sigma uncertainties are read off the sum
-    (symmetric pairs pooled as the solver pools them; the solver re-reads them at its next
-    frame anyway), the lower bounds are the larger of the two (never above the lengths). The
-    keypoint and reflection tracks, the noise level and the measurement-sigma means are the
-    new track's: it is the one being tracked now. Raise ValueError when the two are not full
-    robust states on the same grid (then warm-start from the retired state alone).
+    and the distance moments. The retired evidence is tempered first: where it is sharper than
+    ``floor`` (relative one sigma: what two tracks of one person agree to, other motion, other
+    distance) it is scaled down to that width, so it acts as a prior the new track's own
+    evidence overrules once that is sharp (untempered, two sharp curves that disagree by more
+    than their widths - noise-free keypoints - would put the peak anywhere between). The
+    lengths and one-sigma uncertainties are read off the sum (symmetric pairs pooled as the
+    solver pools them; the solver re-reads them at its next frame anyway), the lower bounds
+    are the larger of the two (never above the lengths). The keypoint and reflection tracks,
+    the noise level and the measurement-sigma means are the new track's: it is the one being
+    tracked now. Raise ValueError when the two are not full robust states on the same grid
+    (then warm-start from the retired state alone).
     """
     for name, state in (('retired', retired_state), ('current', current_state)):
         if not isinstance(state, dict) or state.get('format') != 'robust':
@@ -399,13 +405,23 @@ def merge_robust_states(retired_state: dict, current_state: dict,
         rate = np.minimum(np.array(retired_state['length_rate'], dtype=float),
                           np.array(current_state['length_rate'], dtype=float))
         sigma_mean = np.array(current_state['sigma_mean'], dtype=float)
+        retired_lengths = np.array(retired_state['lengths'], dtype=float)
+        retired_stat = np.array(retired_state['uncertainty_stat'], dtype=float)
+        retired_count = np.array(retired_state['count'], dtype=float)
+        retired_moments = np.array(retired_state['moments'], dtype=float)
     except (KeyError, TypeError, ValueError) as err:
         raise ValueError(f'malformed robust state: {err}') from None
     parts = count.size
     if (a.shape != (parts, grid.size) or b.shape != a.shape or moments.shape != (parts, 4)
             or bounds.shape != (parts,) or sigma_mean.shape != (parts,)):
         raise ValueError('the two robust states differ in their number of parts')
-    total = a + b
+    with np.errstate(invalid='ignore', divide='ignore'):
+        relative = retired_stat / retired_lengths
+    temper = np.where(np.isfinite(relative) & (floor > 0.0),
+                      np.minimum((relative / max(floor, 1e-12)) ** 2, 1.0), 1.0)
+    count = temper * retired_count + (count - retired_count)
+    moments = temper[:, None] * retired_moments + (moments - retired_moments)
+    total = temper[:, None] * a + b
     total -= total.max(axis=1, keepdims=True)
     np.maximum(total, -LOGLIK_FLOOR, out=total)
     pooled, pooled_count = total.copy(), count.copy()
@@ -448,4 +464,3 @@ def _peaks(total: np.ndarray, count: np.ndarray,
         lengths[part] = math.exp(log_grid[k] + shift * step)
         sigmas[part] = lengths[part] * min(sigma_log, 10.0)
     return lengths, sigmas
-

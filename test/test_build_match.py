@@ -1,0 +1,231 @@
+"""Recognising a returning person by their build: memory, matcher rules, a real-mocap run."""
+
+import math
+
+from benchmarks import people_recognition as bench
+from jointed_motion_ros.build_match import (BuildMatcher, merge_robust_states, PeopleMemory,
+                                            RetiredPerson)
+from jointed_motion_ros.skeleton import load_skeleton
+from jointed_motion_ros.solvers import make_solver
+import numpy as np
+import pytest
+import yaml
+
+SKELETON = load_skeleton('h36m17')
+PAIRS = SKELETON.symmetric_parts
+FRAMES = 270
+BUILD = np.array([0.12, 0.45, 0.46, 0.12, 0.45, 0.46, 0.12, 0.29, 0.10, 0.21, 0.19, 0.27,
+                  0.23, 0.19, 0.27, 0.23])
+
+
+def person(person_id, lengths=BUILD, relative=0.02, frames=300):
+    lengths = np.asarray(lengths, dtype=float)
+    return RetiredPerson(person_id, lengths, relative * lengths, frames, {'lengths': [1.0]}, 7)
+
+
+def memory_of(*people, capacity=20):
+    memory = PeopleMemory(capacity)
+    for one in people:
+        memory.add(one)
+    return memory
+
+
+def stream(build, seed, frames=300, bias=0.01):
+    """Lengths converging to ``build`` (with a per-track bias per part) and their sigmas."""
+    rng = np.random.default_rng(seed)
+    offset = bench.symmetric(SKELETON, rng.normal(0.0, bias, build.size))
+    start = bench.symmetric(SKELETON, rng.normal(0.0, 0.08, build.size))
+    for t in range(1, frames + 1):
+        settle = 1.0 / math.sqrt(t)
+        jitter = rng.normal(0.0, 0.004, build.size)
+        yield (build * (1.0 + offset + start * settle + jitter),
+               build * (0.02 + 0.15 * settle), t)
+
+
+def decide(matcher, frames):
+    for lengths, uncertainty, t in frames:
+        found = matcher.observe(lengths, uncertainty, t)
+        if found is not None or matcher.decided:
+            return found
+    return None
+
+
+def other_build(difference, kind='proportions', seed=0):
+    return bench.twin_build(np.random.default_rng(seed), BUILD, SKELETON, difference, kind)
+
+
+# ----------------------------------------------------------------------------- memory
+
+def test_memory_keeps_the_newest_oldest_first_and_take_removes():
+    memory = memory_of(*(person(f'p{k}') for k in range(5)), capacity=3)
+    assert [p.person_id for p in memory.people()] == ['p2', 'p3', 'p4'] and len(memory) == 3
+    memory.add(person('p3'))  # the same id again: replaced, now the newest
+    assert [p.person_id for p in memory.people()] == ['p2', 'p4', 'p3']
+    taken = memory.take('p4')
+    assert taken.person_id == 'p4' and memory.take('p4') is None
+    assert [p.person_id for p in memory.people()] == ['p2', 'p3']
+    nobody = memory_of(person('a'), capacity=0)
+    assert len(nobody) == 0 and nobody.people() == []
+    with pytest.raises(ValueError):
+        PeopleMemory(-1)
+
+
+def test_round_trip_through_yaml_and_bad_data_rejected():
+    lengths = BUILD.copy()
+    lengths[3] = np.nan
+    one = RetiredPerson('track 7', lengths, 0.02 * BUILD, 321,
+                        {'format': 'robust', 'lengths': [0.1, None]}, 123456789)
+    back = RetiredPerson.from_dict(yaml.safe_load(yaml.safe_dump(one.to_dict())))
+    assert back.person_id == 'track 7' and back.frames == 321 and back.retired_ns == 123456789
+    np.testing.assert_array_equal(back.lengths, lengths)
+    np.testing.assert_array_equal(back.uncertainty, 0.02 * BUILD)
+    assert back.solver_state == {'format': 'robust', 'lengths': [0.1, None]}
+    good = one.to_dict()
+    bad = [None, [], {**good, 'person_id': ''}, {**good, 'person_id': 5},
+           {**good, 'lengths': [0.1, -0.2]}, {**good, 'lengths': 'long'},
+           {**good, 'uncertainty': good['uncertainty'][:3]}, {**good, 'frames': -1},
+           {**good, 'frames': 2.5}, {**good, 'solver_state': [1]},
+           {**good, 'lengths': [float('inf')] * 16}, {**good, 'lengths': ['a'] * 16}]
+    for data in bad:
+        with pytest.raises(ValueError):
+            RetiredPerson.from_dict(data)
+    memory = PeopleMemory(2)
+    assert memory.from_list([good, bad[2], {**good, 'person_id': 'b'},
+                             {**good, 'person_id': 'c'}]) == 2
+    assert [p.person_id for p in memory.people()] == ['b', 'c']
+    assert memory.from_list('junk') == 0 and len(memory) == 0
+    restored = PeopleMemory()
+    assert restored.from_list(yaml.safe_load(yaml.safe_dump(memory_of(
+        person('x'), person('y')).to_list()))) == 2
+    assert [p.person_id for p in restored.people()] == ['x', 'y']
+
+
+# ----------------------------------------------------------------------------- rules
+
+def test_matches_the_same_build_and_refuses_one_five_percent_off():
+    for seed in range(4):
+        matcher = BuildMatcher(memory_of(person('other', other_build(0.08, seed=seed)),
+                                         person('same')), symmetric_parts=PAIRS)
+        found = decide(matcher, stream(BUILD, seed))
+        assert found is not None and found.person_id == 'same', (seed, matcher.last_scores)
+        assert matcher.verdict == 'matched:same' and matcher.decided
+        assert matcher.observe(BUILD, 0.02 * BUILD, 400) is None  # decided: None forever
+        for kind in ('size', 'proportions'):
+            near = person('near', other_build(0.05, kind, seed=seed))
+            matcher = BuildMatcher(memory_of(near), symmetric_parts=PAIRS)
+            assert decide(matcher, stream(BUILD, seed)) is None, (kind, matcher.last_scores)
+            assert matcher.verdict == 'nobody'
+
+
+def test_margin_two_near_identical_builds_give_no_match():
+    twin = person('twin', other_build(0.01, seed=3))
+    matcher = BuildMatcher(memory_of(person('same'), twin), symmetric_parts=PAIRS)
+    assert decide(matcher, stream(BUILD, 1)) is None
+    assert matcher.verdict == 'nobody'
+    assert min(matcher.last_scores.values()) < matcher.gate  # each alone would pass
+
+
+def test_one_lucky_check_does_not_decide():
+    matcher = BuildMatcher(memory_of(person('same'), person('far', other_build(0.15))),
+                           symmetric_parts=PAIRS)
+    far = other_build(0.3, 'size')
+    t = 0
+    for round_ in range(10):  # a good frame at every other check, far ones between
+        for _ in range(matcher.check_every):
+            t += 1
+            lengths = BUILD if round_ % 2 == 0 else far
+            assert matcher.observe(lengths, 0.02 * lengths, t + matcher.min_frames) is None
+    assert not matcher.decided and matcher.verdict == 'pending'
+    # the same answer at ``agree`` checks in a row decides, no earlier
+    matcher = BuildMatcher(memory_of(person('same')), symmetric_parts=PAIRS)
+    decided_at = None
+    for t in range(1, 400):
+        if matcher.observe(BUILD, 0.02 * BUILD, t) is not None:
+            decided_at = t
+            break
+    assert decided_at == matcher.min_frames + (matcher.agree - 1) * matcher.check_every
+
+
+def test_gives_up_after_the_horizon():
+    matcher = BuildMatcher(PeopleMemory(), horizon=120)
+    for t in range(1, 120):
+        assert matcher.observe(BUILD, 0.02 * BUILD, t) is None
+    assert not matcher.decided
+    assert matcher.observe(BUILD, 0.02 * BUILD, 120) is None
+    assert matcher.decided and matcher.verdict == 'nobody' and matcher.decided_at == 120
+    matcher.memory.add(person('late'))
+    assert matcher.observe(BUILD, 0.02 * BUILD, 121) is None  # decided stays decided
+    with pytest.raises(ValueError):
+        BuildMatcher(PeopleMemory(), agree=0)
+
+
+def test_unknown_parts_do_not_count_and_too_few_never_match():
+    lengths = BUILD.copy()
+    lengths[:] = 0.0
+    lengths[:3] = BUILD[:3]  # two units known: not enough to recognise anyone
+    matcher = BuildMatcher(memory_of(person('same')), symmetric_parts=PAIRS, horizon=200)
+    for t in range(1, 201):
+        assert matcher.observe(lengths, np.where(lengths > 0, 0.02 * BUILD, np.nan), t) is None
+    assert matcher.verdict == 'nobody' and math.isinf(matcher.last_scores['same'])
+
+
+# ----------------------------------------------------------------------------- real solver
+
+def solve_real_tracks():
+    """Solve a tiny crowd on real motion capture with robust at 0 px: streams and states."""
+    base = bench.base_lengths('train', SKELETON)
+    rng = np.random.default_rng(5)
+    builds = [base, bench.twin_build(rng, base, SKELETON, 0.08, 'size'),
+              bench.twin_build(rng, base, SKELETON, 0.08, 'proportions')]
+    clips = bench._clips('train')
+    long_clips = [k for k, c in enumerate(clips) if len(c.positions) >= 600]
+    plan = [(0, long_clips[0], 0, 300), (1, long_clips[1], 0, 120), (2, long_clips[2], 0, 120),
+            (0, long_clips[3], 300, FRAMES)]
+    out = []
+    for who, clip, begin, frames in plan:
+        track = {'clip': clip, 'begin': begin, 'frames': frames, 'azimuth': 0.5 + who,
+                 'distance': 4.0 + 0.5 * who, 'noise_seed': 11 + who + begin}
+        out.append((who, bench.run_track(('train', track, builds[who], 0.0))))
+    return out
+
+
+@pytest.fixture(scope='module')
+def real_tracks():
+    return solve_real_tracks()
+
+
+def test_real_motion_returning_person_is_recognised(real_tracks):
+    memory = PeopleMemory()
+    for who, result in real_tracks[:3]:
+        memory.add(RetiredPerson(f'p{who}', result['lengths'][-1], result['uncertainty'][-1],
+                                 len(result['lengths']), result['state'], 0))
+    who, result = real_tracks[3]
+    matched, frames = bench.run_matcher(memory, (result['lengths'], result['uncertainty']),
+                                        {}, PAIRS)
+    assert matched == 'p0' and frames <= FRAMES
+
+
+def test_merge_robust_states_adds_the_evidence_and_keeps_the_new_tracks(real_tracks):
+    retired, current = real_tracks[0][1]['state'], real_tracks[3][1]['state']
+    merged = merge_robust_states(retired, current, PAIRS)
+    assert merged['tracking'] == current['tracking'] and merged['noise'] == current['noise']
+    count = np.array(merged['count'])  # the retired frames count less where they were sharp
+    assert np.all(count >= np.array(current['count'])) and np.all(
+        count <= np.add(retired['count'], current['count']) + 1e-9)
+    # Each state merged with itself reads its own stored evidence back; the merge of the two
+    # lies between them (one grid step of slack) and is no less certain than the new track.
+    alone = [np.array(merge_robust_states(s, s, PAIRS)['lengths']) for s in (retired, current)]
+    step = 1.0 + math.log(3.0 / 0.02) / 767
+    lengths = np.array(merged['lengths'])
+    assert np.all(lengths >= np.minimum(*alone) / step) and np.all(
+        lengths <= np.maximum(*alone) * step)
+    stat = [np.array(s['uncertainty_stat'], dtype=float) for s in (retired, current, merged)]
+    assert np.all(stat[2] <= np.maximum(stat[1] * 1.05, (step - 1.0) * lengths))  # grid step
+    solver = make_solver('robust', SKELETON)
+    solver.from_state(merged)  # the solver takes it, tracks and all, and solves on
+    np.testing.assert_allclose(solver.lengths, lengths)
+    assert solver.to_state()['tracking'] == current['tracking']
+    with pytest.raises(ValueError):
+        merge_robust_states({'lengths': [0.1]}, current)
+    with pytest.raises(ValueError):
+        merge_robust_states(retired, {**current, 'grid': [0.01, 3.0, 10]})
