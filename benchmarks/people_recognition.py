@@ -370,14 +370,15 @@ def table(rows: list[dict]) -> str:
              '| strangers matched | wrong matches | precision | frames to decide (median, '
              'p90) | worst wrong match |', '| ---: | ---: | ---: | ---: | ---: | ---: | ---: '
              '| ---: |']
-    for sigma in sorted({r['sigma'] for r in rows}):
-        chosen = [r for r in rows if r['sigma'] == sigma]
+    sigmas = sorted({r['sigma'] for r in rows})
+    for sigma in sigmas + (['all'] if len(sigmas) > 1 else []):
+        chosen = [r for r in rows if sigma == 'all' or r['sigma'] == sigma]
         every = summary(chosen)
         solo = summary([r for r in chosen if r['kind'] == 'return, no twin'])
         twin = summary([r for r in chosen if r['kind'] == 'return'])
         worst = every['worst_wrong']
         lines.append(
-            f"| {sigma:g} | {solo['correct']}/{solo['returns']} ({100 * solo['recall']:.0f} %) "
+            f"| {sigma if sigma == 'all' else f'{sigma:g}'} | {solo['correct']}/{solo['returns']} ({100 * solo['recall']:.0f} %) "
             f"| {twin['correct']}/{twin['returns']} ({100 * twin['recall']:.0f} %) "
             f"| {every['false_positives']}/{every['strangers']} "
             f"| {every['wrong_returns']} | {100 * every['precision']:.1f} % "
