@@ -35,7 +35,8 @@ import sys
 import time
 from typing import Optional
 
-from jointed_motion_ros.build_match import BuildMatcher, PeopleMemory, RetiredPerson
+from jointed_motion_ros.build_match import (build_difference, BuildMatcher,
+                                            merge_robust_states, PeopleMemory, RetiredPerson)
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import FrameObservation
@@ -63,11 +64,6 @@ def clip_lengths(positions: np.ndarray, skeleton) -> np.ndarray:
     """(P,) mean part lengths of a clip (stored joints, (T, 19, 3))."""
     start, end = part_joints(skeleton)
     return np.linalg.norm(positions[:, end] - positions[:, start], axis=2).mean(axis=0)
-
-
-def build_difference(a: np.ndarray, b: np.ndarray) -> float:
-    """Mean over parts of |a - b| / mean(a, b): how different two builds are."""
-    return float(np.mean(np.abs(a - b) / (0.5 * (a + b))))
 
 
 def symmetric(skeleton, values: np.ndarray) -> np.ndarray:
@@ -209,8 +205,15 @@ def base_lengths(split: str, skeleton) -> np.ndarray:
 
 
 def run_track(args) -> dict:
-    """Solve one track with ``robust``; return its per-frame lengths and uncertainties."""
-    split, track, build, sigma = args
+    """
+    Solve one track with ``robust``; return its per-frame lengths and uncertainties.
+
+    ``args``: (split, track, build, sigma) and optionally a warm start (frame, retired solver
+    state, 'retired' | 'merged'): after that many frames the solver is warm-started from the
+    retired state alone (``from_state`` + ``reset_tracking``) or from ``merge_robust_states``.
+    """
+    split, track, build, sigma = args[:4]
+    warm = args[4] if len(args) > 4 else None
     skeleton = load_skeleton(SKELETON)
     clip = _clips(split)[track['clip']]
     positions = clip.positions[track['begin']:track['begin'] + track['frames']]
@@ -224,6 +227,13 @@ def run_track(args) -> dict:
     lengths = np.zeros((frames, skeleton.num_parts))
     uncertainty = np.full((frames, skeleton.num_parts), np.nan)
     for t in range(frames):
+        if warm is not None and t == warm[0]:
+            if warm[2] == 'retired':
+                solver.from_state(warm[1])
+                solver.reset_tracking()
+            else:
+                solver.from_state(merge_robust_states(warm[1], solver.to_state(),
+                                                      skeleton.symmetric_parts))
         origins, directions = camera.rays(pixels[t], float(depths[t]))
         solution = solver.solve(FrameObservation(origins, directions, float(depths[t]),
                                                  conf[t], int(round(t * 1e9 / FPS))))
@@ -364,6 +374,62 @@ def summary(rows: list[dict]) -> dict:
             'worst_wrong': worst}
 
 
+def warm_starts(split: str, sigma: float, config: dict, jobs: int) -> str:
+    """
+    Return a Markdown table: length error after a correct match, cold vs the two warm starts.
+
+    Re-solves the first tracks (for their solver states) and every correctly matched return
+    twice more, warm-started at the decision frame; the error is the mean over parts of
+    |length - truth| / truth, averaged over the frames after the decision and at the last one.
+    """
+    scenes = streams(split, (sigma,), config['crowds'], config['people'], config['newcomers'],
+                     config['frames'], jobs)
+    skeleton = load_skeleton(SKELETON)
+    firsts, returns = [], []
+    for scene in scenes:
+        plan = scene['tracks']
+        people = scene['builds']['people']
+        first = {t['who']: k for k, t in enumerate(plan) if t['role'] == 'first'}
+        memory = PeopleMemory()
+        for who, k in sorted(first.items()):
+            memory.add(retired(scene, k, f'p{who}'))
+        for k, track in enumerate(plan):
+            if track['role'] != 'return':
+                continue
+            matched, frames = run_matcher(memory, scene['streams'][k], {},
+                                          skeleton.symmetric_parts)
+            if matched == f"p{track['who']}":
+                firsts.append((split, plan[first[track['who']]], people[track['who']], sigma))
+                returns.append((k, scene, track, frames))
+    if not returns:
+        return 'No correct match to warm-start.'
+    with ProcessPoolExecutor(max(jobs, 1)) as pool:
+        states = [r['state'] for r in pool.map(run_track, firsts)]
+        tasks = [(split, track, scene['builds']['people'][track['who']], sigma,
+                  (frames, state, mode))
+                 for (k, scene, track, frames), state in zip(returns, states)
+                 for mode in ('retired', 'merged')]
+        warm = list(pool.map(run_track, tasks))
+    errors = {'cold': [], 'retired': [], 'merged': []}
+    for index, (k, scene, track, frames) in enumerate(returns):
+        truth = scene['builds']['people'][track['who']]
+        runs = {'cold': scene['streams'][k][0], 'retired': warm[2 * index]['lengths'],
+                'merged': warm[2 * index + 1]['lengths']}
+        for mode, lengths in runs.items():
+            error = np.mean(np.abs(lengths[frames:] - truth) / truth, axis=1)
+            errors[mode].append((float(error.mean()), float(error[-1])))
+    lines = [f'{len(returns)} correct matches ({split} split, sigma {sigma:g} px).', '',
+             '| start | length error after the decision | at the last frame |',
+             '| --- | ---: | ---: |']
+    for mode, label in (('cold', 'none (the new track alone)'),
+                        ('retired', 'from_state(retired) + reset_tracking'),
+                        ('merged', 'merge_robust_states')):
+        values = np.array(errors[mode])
+        lines.append(f'| {label} | {100 * values[:, 0].mean():.2f} % '
+                     f'| {100 * values[:, 1].mean():.2f} % |')
+    return '\n'.join(lines)
+
+
 def table(rows: list[dict]) -> str:
     """Return the Markdown table: per sigma, recall by case, precision over every decision."""
     lines = ['| sigma (px) | recall, no twin in memory | recall, 2.5-5 % twin in memory '
@@ -377,8 +443,9 @@ def table(rows: list[dict]) -> str:
         solo = summary([r for r in chosen if r['kind'] == 'return, no twin'])
         twin = summary([r for r in chosen if r['kind'] == 'return'])
         worst = every['worst_wrong']
+        label = sigma if sigma == 'all' else f'{sigma:g}'
         lines.append(
-            f"| {sigma if sigma == 'all' else f'{sigma:g}'} | {solo['correct']}/{solo['returns']} ({100 * solo['recall']:.0f} %) "
+            f"| {label} | {solo['correct']}/{solo['returns']} ({100 * solo['recall']:.0f} %) "
             f"| {twin['correct']}/{twin['returns']} ({100 * twin['recall']:.0f} %) "
             f"| {every['false_positives']}/{every['strangers']} "
             f"| {every['wrong_returns']} | {100 * every['precision']:.1f} % "
@@ -395,6 +462,8 @@ def main(argv=None) -> int:
     parser.add_argument('--jobs', type=int, default=2, help='worker processes')
     parser.add_argument('--split', choices=('train', 'benchmark', 'both'), default='both')
     parser.add_argument('--no-cache', action='store_true', help='re-run every solver')
+    parser.add_argument('--warm', action='store_true',
+                        help='also compare warm starts after correct matches (2 px, slow)')
     args = parser.parse_args(argv)
     splits = ('train', 'benchmark') if args.split == 'both' else (args.split,)
     if args.quick:
@@ -419,6 +488,9 @@ def main(argv=None) -> int:
                          cache=not args.no_cache)
         rows = evaluate(scenes, {})
         text += [f'## {split} split', '', table(rows), '']
+        if args.warm and not args.quick:
+            text += [f'### Warm start after a match ({split})', '',
+                     warm_starts(split, 2.0, config, args.jobs), '']
         failures += [r for r in rows if r['matched'] is not None and r['matched'] != r['truth']
                      and r['difference'] >= 0.05 - 1e-6]
     text.append(f'Ran in {time.perf_counter() - started:.0f} s.')

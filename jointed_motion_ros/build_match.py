@@ -162,6 +162,13 @@ class PeopleMemory:
 
 # ----------------------------------------------------------------------------- matching
 
+def build_difference(a: np.ndarray, b: np.ndarray) -> float:
+    """Return how different two builds are: the mean over parts of |a - b| / mean(a, b)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    return float(np.mean(np.abs(a - b) / (0.5 * (a + b))))
+
+
 SIGMA_SCALE = 0.25
 """Factor on the solver's one-sigma uncertainties (they overstate the same-person spread)."""
 FLOOR = 0.03

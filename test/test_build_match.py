@@ -2,11 +2,12 @@
 
 import math
 
-from benchmarks import people_recognition as bench
-from jointed_motion_ros.build_match import (BuildMatcher, merge_robust_states, PeopleMemory,
-                                            RetiredPerson)
+from jointed_motion_ros.build_match import (build_difference, BuildMatcher,
+                                            merge_robust_states, PeopleMemory, RetiredPerson)
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.solvers import make_solver
+from jointed_motion_ros.solvers.base import FrameObservation
+from jointed_motion_ros.tools import mocap, synthetic
 import numpy as np
 import pytest
 import yaml
@@ -16,6 +17,30 @@ PAIRS = SKELETON.symmetric_parts
 FRAMES = 270
 BUILD = np.array([0.12, 0.45, 0.46, 0.12, 0.45, 0.46, 0.12, 0.29, 0.10, 0.21, 0.19, 0.27,
                   0.23, 0.19, 0.27, 0.23])
+
+
+def symmetric(values):
+    values = np.array(values, dtype=float)
+    for a, b in PAIRS:
+        values[b] = values[a]
+    return values
+
+
+def twin_build(rng, build, difference, kind):
+    """Return a build ``difference`` (mean relative) from ``build``: by size or shape."""
+    if kind == 'size':
+        direction = np.full(build.size, rng.choice((-1.0, 1.0)))
+    else:
+        direction = symmetric(rng.normal(0.0, 1.0, build.size))
+        direction -= direction.mean()
+    low, high = 0.0, 1.0
+    for _ in range(60):
+        step = 0.5 * (low + high)
+        if build_difference(build * np.exp(step * direction), build) < difference:
+            low = step
+        else:
+            high = step
+    return build * np.exp(0.5 * (low + high) * direction)
 
 
 def person(person_id, lengths=BUILD, relative=0.02, frames=300):
@@ -33,8 +58,8 @@ def memory_of(*people, capacity=20):
 def stream(build, seed, frames=300, bias=0.01):
     """Lengths converging to ``build`` (with a per-track bias per part) and their sigmas."""
     rng = np.random.default_rng(seed)
-    offset = bench.symmetric(SKELETON, rng.normal(0.0, bias, build.size))
-    start = bench.symmetric(SKELETON, rng.normal(0.0, 0.08, build.size))
+    offset = symmetric(rng.normal(0.0, bias, build.size))
+    start = symmetric(rng.normal(0.0, 0.08, build.size))
     for t in range(1, frames + 1):
         settle = 1.0 / math.sqrt(t)
         jitter = rng.normal(0.0, 0.004, build.size)
@@ -51,7 +76,7 @@ def decide(matcher, frames):
 
 
 def other_build(difference, kind='proportions', seed=0):
-    return bench.twin_build(np.random.default_rng(seed), BUILD, SKELETON, difference, kind)
+    return twin_build(np.random.default_rng(seed), BUILD, difference, kind)
 
 
 # ----------------------------------------------------------------------------- memory
@@ -171,22 +196,50 @@ def test_unknown_parts_do_not_count_and_too_few_never_match():
 
 # ----------------------------------------------------------------------------- real solver
 
+STORED = {name: k for k, name in enumerate(mocap.STORED_JOINTS)}
+STARTS = np.array([STORED[SKELETON.joint_names[j]] for j in SKELETON.part_start])
+ENDS = np.array([STORED[SKELETON.joint_names[j]] for j in SKELETON.part_end])
+
+
+def clip_lengths(positions):
+    return np.linalg.norm(positions[:, ENDS] - positions[:, STARTS], axis=2).mean(axis=0)
+
+
+def solve_track(positions, lengths, azimuth, distance):
+    """Re-pose a clip to ``lengths`` top-down, view it, solve with robust (0 px)."""
+    scale = lengths / clip_lengths(positions)
+    posed = positions.copy()
+    for part in SKELETON.topdown:
+        posed[:, ENDS[part]] = posed[:, STARTS[part]] + scale[part] * (
+            positions[:, ENDS[part]] - positions[:, STARTS[part]])
+    truth = mocap.in_view(posed, SKELETON, azimuth, distance=distance)
+    _, camera = synthetic.default_camera()
+    pixels, conf, depths = synthetic.observe(camera, truth, reference=SKELETON)
+    solver = make_solver('robust', SKELETON)
+    lengths, uncertainty = [], []
+    for t in range(len(truth)):
+        origins, directions = camera.rays(pixels[t], float(depths[t]))
+        solution = solver.solve(FrameObservation(origins, directions, float(depths[t]),
+                                                 conf[t], int(round(t * 1e9 / 30.0))))
+        lengths.append(solution.lengths)
+        uncertainty.append(solution.uncertainty)
+    return np.array(lengths), np.array(uncertainty), solver.to_state()
+
+
 def solve_real_tracks():
     """Solve a tiny crowd on real motion capture with robust at 0 px: streams and states."""
-    base = bench.base_lengths('train', SKELETON)
+    clips = mocap.load_clips('train', derived=False)
+    base = np.mean([clip_lengths(c.positions) for c in clips], axis=0)
+    for a, b in PAIRS:
+        base[a] = base[b] = 0.5 * (base[a] + base[b])
     rng = np.random.default_rng(5)
-    builds = [base, bench.twin_build(rng, base, SKELETON, 0.08, 'size'),
-              bench.twin_build(rng, base, SKELETON, 0.08, 'proportions')]
-    clips = bench._clips('train')
-    long_clips = [k for k, c in enumerate(clips) if len(c.positions) >= 600]
+    builds = [base, twin_build(rng, base, 0.08, 'size'),
+              twin_build(rng, base, 0.08, 'proportions')]
+    long_clips = [c for c in clips if len(c.positions) >= 600]
     plan = [(0, long_clips[0], 0, 300), (1, long_clips[1], 0, 120), (2, long_clips[2], 0, 120),
             (0, long_clips[3], 300, FRAMES)]
-    out = []
-    for who, clip, begin, frames in plan:
-        track = {'clip': clip, 'begin': begin, 'frames': frames, 'azimuth': 0.5 + who,
-                 'distance': 4.0 + 0.5 * who, 'noise_seed': 11 + who + begin}
-        out.append((who, bench.run_track(('train', track, builds[who], 0.0))))
-    return out
+    return [(who, solve_track(clip.positions[begin:begin + frames], builds[who], 0.5 + who,
+                              4.0 + 0.5 * who)) for who, clip, begin, frames in plan]
 
 
 @pytest.fixture(scope='module')
@@ -196,17 +249,17 @@ def real_tracks():
 
 def test_real_motion_returning_person_is_recognised(real_tracks):
     memory = PeopleMemory()
-    for who, result in real_tracks[:3]:
-        memory.add(RetiredPerson(f'p{who}', result['lengths'][-1], result['uncertainty'][-1],
-                                 len(result['lengths']), result['state'], 0))
-    who, result = real_tracks[3]
-    matched, frames = bench.run_matcher(memory, (result['lengths'], result['uncertainty']),
-                                        {}, PAIRS)
-    assert matched == 'p0' and frames <= FRAMES
+    for who, (lengths, uncertainty, state) in real_tracks[:3]:
+        memory.add(RetiredPerson(f'p{who}', lengths[-1], uncertainty[-1], len(lengths), state, 0))
+    lengths, uncertainty, _ = real_tracks[3][1]
+    matcher = BuildMatcher(memory, symmetric_parts=PAIRS)
+    found = decide(matcher, zip(lengths, uncertainty, range(1, FRAMES + 1)))
+    assert found is not None and found.person_id == 'p0', matcher.last_scores
+    assert matcher.verdict == 'matched:p0' and matcher.decided_at <= FRAMES
 
 
 def test_merge_robust_states_adds_the_evidence_and_keeps_the_new_tracks(real_tracks):
-    retired, current = real_tracks[0][1]['state'], real_tracks[3][1]['state']
+    retired, current = real_tracks[0][1][2], real_tracks[3][1][2]
     merged = merge_robust_states(retired, current, PAIRS)
     assert merged['tracking'] == current['tracking'] and merged['noise'] == current['noise']
     count = np.array(merged['count'])  # the retired frames count less where they were sharp
