@@ -36,7 +36,8 @@ import time
 from typing import Optional
 
 from jointed_motion_ros.build_match import (build_difference, BuildMatcher,
-                                            merge_robust_states, PeopleMemory, RetiredPerson)
+                                            merge_robust_states, PeopleMemory, RetiredPerson,
+                                            TEMPER)
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import FrameObservation
@@ -233,7 +234,7 @@ def run_track(args) -> dict:
                 solver.reset_tracking()
             else:
                 solver.from_state(merge_robust_states(warm[1], solver.to_state(),
-                                                      skeleton.symmetric_parts))
+                                                      skeleton.symmetric_parts, *warm[3:]))
         origins, directions = camera.rays(pixels[t], float(depths[t]))
         solution = solver.solve(FrameObservation(origins, directions, float(depths[t]),
                                                  conf[t], int(round(t * 1e9 / FPS))))
@@ -374,7 +375,8 @@ def summary(rows: list[dict]) -> dict:
             'worst_wrong': worst}
 
 
-def warm_starts(split: str, sigma: float, config: dict, jobs: int) -> str:
+def warm_starts(split: str, sigma: float, config: dict, jobs: int,
+                tempers=(TEMPER, 0.01)) -> str:
     """
     Return a Markdown table: length error after a correct match, cold vs the two warm starts.
 
@@ -405,25 +407,30 @@ def warm_starts(split: str, sigma: float, config: dict, jobs: int) -> str:
         return 'No correct match to warm-start.'
     with ProcessPoolExecutor(max(jobs, 1)) as pool:
         states = [r['state'] for r in pool.map(run_track, firsts)]
+        modes = [('retired',)] + [('merged', temper) for temper in tempers]
         tasks = [(split, track, scene['builds']['people'][track['who']], sigma,
-                  (frames, state, mode))
+                  (frames, state) + mode)
                  for (k, scene, track, frames), state in zip(returns, states)
-                 for mode in ('retired', 'merged')]
+                 for mode in modes]
         warm = list(pool.map(run_track, tasks))
-    errors = {'cold': [], 'retired': [], 'merged': []}
+    labels = {('retired',): 'from_state(retired) + reset_tracking'}
+    labels.update({('merged', t): f'merge_robust_states, temper {100 * t:g} %' for t in tempers})
+    errors = {'cold': []}
+    errors.update({mode: [] for mode in modes})
     for index, (k, scene, track, frames) in enumerate(returns):
         truth = scene['builds']['people'][track['who']]
-        runs = {'cold': scene['streams'][k][0], 'retired': warm[2 * index]['lengths'],
-                'merged': warm[2 * index + 1]['lengths']}
+        runs = {'cold': scene['streams'][k][0]}
+        runs.update({mode: warm[len(modes) * index + j]['lengths']
+                     for j, mode in enumerate(modes)})
         for mode, lengths in runs.items():
             error = np.mean(np.abs(lengths[frames:] - truth) / truth, axis=1)
             errors[mode].append((float(error.mean()), float(error[-1])))
     lines = [f'{len(returns)} correct matches ({split} split, sigma {sigma:g} px).', '',
              '| start | length error after the decision | at the last frame |',
              '| --- | ---: | ---: |']
-    for mode, label in (('cold', 'none (the new track alone)'),
-                        ('retired', 'from_state(retired) + reset_tracking'),
-                        ('merged', 'merge_robust_states')):
+    labels['cold'] = 'none (the new track alone)'
+    for mode in errors:
+        label = labels[mode]
         values = np.array(errors[mode])
         lines.append(f'| {label} | {100 * values[:, 0].mean():.2f} % '
                      f'| {100 * values[:, 1].mean():.2f} % |')
@@ -490,7 +497,8 @@ def main(argv=None) -> int:
         text += [f'## {split} split', '', table(rows), '']
         if args.warm and not args.quick:
             text += [f'### Warm start after a match ({split})', '',
-                     warm_starts(split, 2.0, config, args.jobs), '']
+                     warm_starts(split, 2.0, config, args.jobs), '',
+                     warm_starts(split, 0.0, config, args.jobs), '']
         failures += [r for r in rows if r['matched'] is not None and r['matched'] != r['truth']
                      and r['difference'] >= 0.05 - 1e-6]
     text.append(f'Ran in {time.perf_counter() - started:.0f} s.')

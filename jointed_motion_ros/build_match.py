@@ -368,21 +368,25 @@ class BuildMatcher:
 
 LOGLIK_FLOOR = 60.0
 """As the robust solver stores it: log-likelihoods clipped this far below each peak."""
+TEMPER = 0.0
+"""Relative one-sigma width the retired evidence is tempered to where sharper (0 = never)."""
 
 
 def merge_robust_states(retired_state: dict, current_state: dict,
                         symmetric_parts: Sequence[Tuple[int, int]] = (),
-                        floor: float = FLOOR) -> dict:
+                        temper: float = TEMPER) -> dict:
     """
     Combine a retired person's robust solver state with the new track's (both ``to_state``).
 
     The length evidence adds up: the per-part log-likelihoods over the length grid (each
     relative to its peak, so the sum is the joint evidence up to a constant), the frame counts
-    and the distance moments. The retired evidence is tempered first: where it is sharper than
-    ``floor`` (relative one sigma: what two tracks of one person agree to, other motion, other
-    distance) it is scaled down to that width, so it acts as a prior the new track's own
-    evidence overrules once that is sharp (untempered, two sharp curves that disagree by more
-    than their widths - noise-free keypoints - would put the peak anywhere between). The
+    and the distance moments. With ``temper`` > 0 the retired evidence is tempered first:
+    where it is sharper than ``temper`` (relative one sigma) it is scaled down to that width,
+    a prior the new track's own evidence overrules once sharper. Off by default: on the
+    benchmark's correct matches tempering (0.5-3 %) gave worse lengths than the plain sum
+    (``benchmarks/people_recognition.py --warm``), although noise-free tracks store curves so
+    sharp (clipped at ``LOGLIK_FLOOR``) that two which disagree put the summed peak anywhere
+    between them, a little outside even. The
     lengths and one-sigma uncertainties are read off the sum (symmetric pairs pooled as the
     solver pools them; the solver re-reads them at its next frame anyway), the lower bounds
     are the larger of the two (never above the lengths). The keypoint and reflection tracks,
@@ -424,11 +428,11 @@ def merge_robust_states(retired_state: dict, current_state: dict,
         raise ValueError('the two robust states differ in their number of parts')
     with np.errstate(invalid='ignore', divide='ignore'):
         relative = retired_stat / retired_lengths
-    temper = np.where(np.isfinite(relative) & (floor > 0.0),
-                      np.minimum((relative / max(floor, 1e-12)) ** 2, 1.0), 1.0)
-    count = temper * retired_count + (count - retired_count)
-    moments = temper[:, None] * retired_moments + (moments - retired_moments)
-    total = temper[:, None] * a + b
+    factor = np.where(np.isfinite(relative) & (temper > 0.0),
+                      np.minimum((relative / max(temper, 1e-12)) ** 2, 1.0), 1.0)
+    count = factor * retired_count + (count - retired_count)
+    moments = factor[:, None] * retired_moments + (moments - retired_moments)
+    total = factor[:, None] * a + b
     total -= total.max(axis=1, keepdims=True)
     np.maximum(total, -LOGLIK_FLOOR, out=total)
     pooled, pooled_count = total.copy(), count.copy()

@@ -262,12 +262,16 @@ def test_merge_robust_states_adds_the_evidence_and_keeps_the_new_tracks(real_tra
     retired, current = real_tracks[0][1][2], real_tracks[3][1][2]
     merged = merge_robust_states(retired, current, PAIRS)
     assert merged['tracking'] == current['tracking'] and merged['noise'] == current['noise']
+    np.testing.assert_allclose(merged['count'], np.add(retired['count'], current['count']))
+    # Tempered (noise-free curves are too sharp to sum as they are), each state merged with
+    # itself reads its own stored evidence back; the merge of the two lies between them (one
+    # grid step of slack) and is no less certain than the new track.
+    merged = merge_robust_states(retired, current, PAIRS, temper=0.01)
     count = np.array(merged['count'])  # the retired frames count less where they were sharp
     assert np.all(count >= np.array(current['count'])) and np.all(
         count <= np.add(retired['count'], current['count']) + 1e-9)
-    # Each state merged with itself reads its own stored evidence back; the merge of the two
-    # lies between them (one grid step of slack) and is no less certain than the new track.
-    alone = [np.array(merge_robust_states(s, s, PAIRS)['lengths']) for s in (retired, current)]
+    alone = [np.array(merge_robust_states(s, s, PAIRS, temper=0.01)['lengths'])
+             for s in (retired, current)]
     step = 1.0 + math.log(3.0 / 0.02) / 767
     lengths = np.array(merged['lengths'])
     assert np.all(lengths >= np.minimum(*alone) / step) and np.all(
