@@ -7,9 +7,9 @@ When a new track appears, a ``BuildMatcher`` compares its lengths, frame by fram
 converge, with every remembered person, and answers once it is sure:
 
 * per part, the log-length difference over its combined one-sigma (both tracks' uncertainties
-  times ``sigma_scale``, and a modelling floor ``floor`` relative, for the biases the estimator does not share between
-  two tracks of one person: other motion, another distance), ``z``; symmetric pairs (which
-  the robust solver pools) count as one part;
+  times ``sigma_scale``, and a modelling floor ``floor`` relative, for the biases the
+  estimator does not share between two tracks of one person: other motion, another
+  distance), ``z``; symmetric pairs (which the robust solver pools) count as one part;
 * a candidate's score is the mean of ``z**2`` over the parts both know, the ``trim`` largest
   left out (one badly estimated part cannot decide), plus ``size_weight`` (off by default: it
   did not separate better) times the squared mean ``z``, an overall-size term;
