@@ -20,7 +20,8 @@ from dataclasses import replace
 import re
 from typing import Any, Dict, List, Optional, Tuple
 
-from jointed_motion_ros.build_match import BuildMatcher, PeopleMemory, RetiredPerson
+from jointed_motion_ros.build_match import BuildMatcher, merge_robust_states, PeopleMemory
+from jointed_motion_ros.build_match import RetiredPerson
 from jointed_motion_ros.camera import CameraInfoData
 from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.pipeline import FrameResult, Log, Pipeline, PipelineConfig
@@ -279,8 +280,9 @@ class People:
         if returning is not None:
             self._warm_start(person, returning, 'returned')
             self._counters['people_returned'] += 1
-        elif len(self.memory) > 0:
-            person.matcher = BuildMatcher(self.memory)
+        elif self.memory.capacity > 0:  # who retires later is a candidate too (an id switch)
+            person.matcher = BuildMatcher(self.memory,
+                                          symmetric_parts=self.skeleton.symmetric_parts)
         return person
 
     def _new_pipeline(self, person_id: str) -> Pipeline:
@@ -307,8 +309,22 @@ class People:
             person.matcher = None
 
     def _warm_start(self, person: Person, returning: RetiredPerson, how: str) -> None:
+        """
+        Give a track the remembered evidence of ``returning``, added to its own.
+
+        Robust states merge (``merge_robust_states``: the length evidence of both tracks,
+        the new track's tracking kept); anything else is taken as it is, tracking afresh.
+        """
+        pipeline = person.pipeline
         try:
-            person.pipeline.warm_start(returning.solver_state)
+            try:
+                merged = merge_robust_states(returning.solver_state,
+                                             pipeline.solver.to_state(),
+                                             self.skeleton.symmetric_parts)
+            except ValueError:
+                pipeline.warm_start(returning.solver_state)
+            else:
+                pipeline.warm_start(merged, keep_tracking=True)
         except StateFileError as error:
             self._log('warn', f'person {person.person_id!r}: the remembered lengths of '
                               f'{returning.person_id!r} do not fit ({error}); starting afresh')

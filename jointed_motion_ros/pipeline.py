@@ -339,11 +339,12 @@ class Pipeline:
         out, self._flushed = self._flushed, []
         return out
 
-    def warm_start(self, solver_state: dict) -> None:
+    def warm_start(self, solver_state: dict, keep_tracking: bool = False) -> None:
         """
         Take learned lengths (``solver.to_state()`` data) as this pipeline's from now on.
 
-        Temporal tracking starts afresh (the state is another track's). Raises
+        Temporal tracking starts afresh (the state is another track's), unless
+        ``keep_tracking`` (a state whose tracks are this pipeline's own, merged). Raises
         StateFileError if the data do not fit; the solver is then reset.
         """
         try:
@@ -351,7 +352,8 @@ class Pipeline:
         except StateFileError:
             self.solver.reset()
             raise
-        self.solver.reset_tracking()
+        if not keep_tracking:
+            self.solver.reset_tracking()
         self._good_state = solver_state
 
     def reset(self) -> None:

@@ -130,7 +130,7 @@ def run_people(reader: Any, roles: Dict[int, Tuple[str, str]], typestore: Any, p
                writer: Any, summary: Any, source: Any, progress: Any, namespace: str) -> None:
     """Feed the people's messages in bag order; write each person's frames; close."""
     from jointed_motion_ros.replay import (_bag_order_messages, _camera_info, _first_line,
-                                           EXIT_INPUT, EXIT_OUTPUT, ReplayError)
+                                           EXIT_INPUT, ReplayError)
     conns = [c for c in reader.connections if c.id in roles]
     read = {'keypoints': 0, 'camera_info': 0}
     read.update({'depth': 0} if people.depth_source == 'topic' else
@@ -144,6 +144,9 @@ def run_people(reader: Any, roles: Dict[int, Tuple[str, str]], typestore: Any, p
     done, checked_ns, bag_time = 0, None, 0
     for cid, bag_time, raw in rows:
         role, person_id, conn = lookup[cid]
+        if checked_ns is None or bag_time - checked_ns >= RETIRE_CHECK_NS:
+            checked_ns = bag_time  # before the message: a newcomer sees who left meanwhile
+            _write(out.due, people.retire_silent(bag_time), writer)
         try:
             solved = feed(people, role, person_id, raw, bag_time, typestore.deserialize_cdr,
                           conn.msgtype, lambda make: _camera_info(raw, role, last_info, make))
@@ -153,18 +156,22 @@ def run_people(reader: Any, roles: Dict[int, Tuple[str, str]], typestore: Any, p
                                           f'{_first_line(error)}') from None
         read[role] += 1
         done += 1
-        try:
-            if not people.whole_sequence:
-                out.due(solved)
-            if checked_ns is None or bag_time - checked_ns >= RETIRE_CHECK_NS:
-                checked_ns = bag_time
-                out.due(people.retire_silent(bag_time))
-        except Exception as error:  # noqa: B902 (rosbags/sqlite3/OS errors)
-            raise ReplayError(EXIT_OUTPUT, f'cannot write output bag {writer.output}: '
-                                           f'{_first_line(error)}') from None
+        if not people.whole_sequence:
+            _write(out.due, solved, writer)
         if role == 'keypoints':
             progress.tick(done, read['keypoints'], out.frames_written)
-    due, _ = people.close(bag_time)
-    out.due(due)
+    _write(out.due, people.close(bag_time)[0], writer)
     summary.frames_written = out.frames_written
     summary.people_lengths = out.lengths
+
+
+def _write(write: Any, solved: Dict[str, list], writer: Any) -> None:
+    """Write frames; an error of the output bag becomes the replay's output error."""
+    from jointed_motion_ros.replay import _first_line, EXIT_OUTPUT, ReplayError
+    if not solved:
+        return
+    try:
+        write(solved)
+    except Exception as error:  # noqa: B902 (rosbags/sqlite3/OS errors)
+        raise ReplayError(EXIT_OUTPUT, f'cannot write output bag {writer.output}: '
+                                       f'{_first_line(error)}') from None
