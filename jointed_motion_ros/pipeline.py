@@ -123,6 +123,10 @@ DEPTH_IMAGE_MAX_PENDING = 10
 
 _ZERO_ROW = (0.0, 0.0, 0.0)  # a ray origin of the perspective camera
 
+NO_REFERENCE_DEPTH = frozenset({'reference_missing', 'reference_outside_depth_image',
+                                'depth_window_invalid'})
+"""Reasons a depth image gives no reference depth while other joints may have theirs."""
+
 LOGGED_ONCE = frozenset({'repeated_stamp', 'out_of_order', 'future_stamp', 'bad_keypoints_stamp',
                          'bad_depth_stamp'})
 """Drops of time anomalies, logged at the first only; other drops at the 1st, 10th, 100th..."""
@@ -571,6 +575,8 @@ class Pipeline:
             observation = self._observe(keypoints, depth, stamp_ns, present, all_present,
                                         samples)
         except FrameError as error:
+            if error.reason in NO_REFERENCE_DEPTH:  # the seen joints may still be placed
+                return self._depth_only(stamp_ns, keypoints, present, depth_input, error)
             self._drop(error.reason, f'frame dropped: {error}')
             return None
         except CameraError as error:
@@ -602,18 +608,25 @@ class Pipeline:
         return result
 
     def _depth_only(self, stamp_ns: int, keypoints: _Keypoints, present: np.ndarray,
-                    depth_input: Any) -> Optional[FrameResult]:
+                    depth_input: Any, error: Optional[FrameError] = None
+                    ) -> Optional[FrameResult]:
         """
-        Place the seen joints of a frame without its reference joint from a depth image.
+        Place the seen joints of a frame without a reference depth from a depth image.
 
-        With ``depth_image`` joint evidence (perspective, no lag) every present joint with a
-        depth sample goes to its ray at the sample plus the joint's radius; the solver and its
-        state are left alone (nothing is learned from such a frame). Else the frame is dropped
-        as ``reference_missing``.
+        The reference joint is missing, or the image has no depth for it (off the image, all
+        holes). With ``depth_image`` joint evidence (perspective, no lag) every present joint
+        with a depth sample goes to its ray at the sample plus the joint's radius; the solver
+        and its state are left alone (nothing is learned from such a frame). Else the frame is
+        dropped (``error``'s reason, or ``reference_missing``).
         """
+        def drop() -> None:
+            if error is None:
+                self._drop_reference_missing()
+            else:
+                self._drop(error.reason, f'frame dropped: {error}')
         if not (self.depth_source == 'depth_image' and self.config.depth_image_joint_evidence
                 and self._lagged is None and self.camera.projection == 'perspective'):
-            self._drop_reference_missing()
+            drop()
             return None
         context = DepthContext(self.camera, self._camera_info, self._depth_camera_info,
                                self.solver.lower_bounds, self._last_joints)
@@ -625,7 +638,7 @@ class Pipeline:
         except (FrameError, CameraError):
             samples = np.full(len(present), np.nan)
         if not np.any(np.isfinite(samples)):
-            self._drop_reference_missing()
+            drop()
             return None
         radii, _ = joint_radii(self.skeleton.joint_names)
         joints = directions * (samples + radii)[:, None]  # NaN where no sample

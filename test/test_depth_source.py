@@ -316,9 +316,14 @@ def test_bad_depth_images_are_counted_drops_never_guesses():
         solved += pipeline.on_keypoints((t + 1) * 33 * MS, 'camera', pixels[t],
                                         confidences[t])
     counters = pipeline.counters
-    assert [r.stamp_ns for r in solved] == [5 * 33 * MS, 6 * 33 * MS]
+    # frame 3 has holes at the reference joint only: its other joints are placed from their
+    # own depth samples, the reference left unplaced (joint evidence is on by default)
+    assert [r.stamp_ns for r in solved] == [3 * 33 * MS, 5 * 33 * MS, 6 * 33 * MS]
+    assert np.isnan(solved[0].joints[SKELETON.reference]).all()
+    assert np.isfinite(solved[0].joints[:, 0]).sum() >= 10
+    assert counters['frames_depth_only'] == 1 and counters['frames_solved'] == 2
     assert counters['dropped_depth_image_encoding'] == 1
-    assert counters['dropped_depth_window_invalid'] == 2
+    assert counters['dropped_depth_window_invalid'] == 1
     assert counters['dropped_depth_image_malformed'] == 1
     assert any("encoding 'rgb8' refused" in line for line in lines)
 
