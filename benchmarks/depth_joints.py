@@ -138,12 +138,15 @@ def wrong_reflections(skeleton: Skeleton, truth: np.ndarray, joints: np.ndarray,
     return int(np.sum(ok & (np.sign(placed) != np.sign(true)))), int(ok.sum())
 
 
-def score(truth: np.ndarray, joints: np.ndarray) -> dict:
-    """Return summed errors and counts of one method on one clip."""
+def score(truth: np.ndarray, joints: np.ndarray, pixels: np.ndarray) -> dict:
+    """Return summed errors and counts of one method on one clip (``pixels``: keypoints)."""
     placed = np.isfinite(joints).all(axis=-1)
     error = np.linalg.norm(joints - truth, axis=-1)
+    inside = (pixels[..., 0] >= -0.5) & (pixels[..., 0] <= WIDTH - 0.5) & \
+        (pixels[..., 1] >= -0.5) & (pixels[..., 1] <= HEIGHT - 0.5)
     return {'error_sum': float(error[placed].sum()), 'placed': int(placed.sum()),
-            'joints': int(placed.size)}
+            'joints': int(placed.size), 'in_image': int(inside.sum()),
+            'in_image_placed': int((inside & placed).sum())}
 
 
 def run_clip(args) -> List[dict]:
@@ -169,7 +172,7 @@ def run_clip(args) -> List[dict]:
                                for p, image in zip(pixels, images)])
         else:
             joints = run_node(skeleton, pixels, confidences, images, method.endswith('on'))
-        row = score(truth, joints)
+        row = score(truth, joints, pixels)
         row['wrong'], row['counted'] = wrong_reflections(skeleton, truth, joints)
         row.update(method=method, motion=motion, distance=distance)
         rows.append(row)
@@ -179,8 +182,8 @@ def run_clip(args) -> List[dict]:
 def table(rows: Iterable[dict]) -> str:
     """Return the Markdown table: one line per method, summed over the clips."""
     rows = list(rows)
-    lines = ['| method | MPJPE (mm) | placed | wrong reflections |',
-             '| --- | ---: | ---: | ---: |']
+    lines = ['| method | MPJPE (mm) | placed | joints in the image placed | wrong reflections |',
+             '| --- | ---: | ---: | ---: | ---: |']
     for method in METHODS:
         mine = [r for r in rows if r['method'] == method]
         placed = sum(r['placed'] for r in mine)
@@ -188,7 +191,10 @@ def table(rows: Iterable[dict]) -> str:
         share = 100.0 * placed / max(sum(r['joints'] for r in mine), 1)
         counted = sum(r['counted'] for r in mine)
         wrong = 100.0 * sum(r['wrong'] for r in mine) / max(counted, 1)
-        lines.append(f'| {method} | {error:.0f} | {share:.1f} % | {wrong:.1f} % |')
+        seen = 100.0 * sum(r['in_image_placed'] for r in mine) / \
+            max(sum(r['in_image'] for r in mine), 1)
+        lines.append(f'| {method} | {error:.0f} | {share:.1f} % | {seen:.2f} % | '
+                     f'{wrong:.1f} % |')
     return '\n'.join(lines) + '\n'
 
 
