@@ -160,6 +160,39 @@ def crowd(seed: int, base: np.ndarray, skeleton, people: int, newcomers: int) ->
             'notes': notes, 'newcomer_notes': fresh_notes}
 
 
+POPULATION_SCALE = 0.06
+"""One-sigma overall scale of the adult population model (relative)."""
+POPULATION_JITTER = 0.03
+"""One-sigma per-part proportion jitter of the population model (relative, left = right)."""
+
+
+def population_build(rng: np.random.Generator, base: np.ndarray, skeleton) -> np.ndarray:
+    """Return an adult: base lengths times a scale ~N(1, 0.06) times a ~N(1, 0.03) per part."""
+    scale = 1.0 + rng.normal(0.0, POPULATION_SCALE)
+    parts = symmetric(skeleton, 1.0 + rng.normal(0.0, POPULATION_JITTER, base.size))
+    return base * scale * parts
+
+
+def population_crowd(seed: int, base: np.ndarray, skeleton, people: int,
+                     newcomers: int) -> dict:
+    """
+    Make a crowd drawn from the population model: near twins only as often as among adults.
+
+    Same layout as ``crowd``: {'people': (N, P), 'newcomers': (M, P), notes}.
+    """
+    rng = np.random.default_rng(3000 + seed)
+    builds = np.array([population_build(rng, base, skeleton) for _ in range(people)])
+    fresh = np.array([population_build(rng, base, skeleton) for _ in range(newcomers)])
+    return {'people': builds, 'newcomers': fresh, 'notes': ['population'] * people,
+            'newcomer_notes': ['population'] * newcomers}
+
+
+def pair_differences(builds: np.ndarray) -> list[float]:
+    """Every pair's ``build_difference`` among ``builds``."""
+    return [build_difference(builds[i], builds[j]) for i in range(len(builds))
+            for j in range(i + 1, len(builds))]
+
+
 def tracks(seed: int, clips: list, people: int, newcomers: int, frames: int) -> list[dict]:
     """Plan the tracks of a crowd: each person twice (first, return), each newcomer once."""
     rng = np.random.default_rng(2000 + seed)
@@ -227,6 +260,7 @@ def run_track(args) -> dict:
     frames = len(truth)
     lengths = np.zeros((frames, skeleton.num_parts))
     uncertainty = np.full((frames, skeleton.num_parts), np.nan)
+    curves, centres = [], []
     for t in range(frames):
         if warm is not None and t == warm[0]:
             if warm[2] == 'retired':
@@ -240,21 +274,54 @@ def run_track(args) -> dict:
                                                  conf[t], int(round(t * 1e9 / FPS))))
         lengths[t] = solution.lengths
         uncertainty[t] = solution.uncertainty
+        if t + 1 in CURVE_FRAMES:
+            window, centre = curve_window(solver.to_state())
+            curves.append(window)
+            centres.append(centre)
     return {'lengths': lengths.astype(np.float32), 'uncertainty': uncertainty.astype(np.float32),
-            'state': solver.to_state()}
+            'state': solver.to_state(), 'curves': np.array(curves, dtype=np.float16),
+            'centres': np.array(centres, dtype=np.int16)}
+
+
+CURVE_FRAMES = frozenset(range(60, 301, 15))
+"""Frames at which the length log-likelihood curves are kept (the matcher's check frames)."""
+CURVE_HALF = 48
+"""Grid points kept either side of each curve's peak (0.65 % each: +-31 %)."""
+
+
+def curve_window(state: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Each part's log-likelihood around its peak: ((P, 2 HALF + 1), (P,) peak indices)."""
+    loglik = np.array(state['loglik'], dtype=float)
+    centre = np.clip(np.argmax(loglik, axis=1), CURVE_HALF, loglik.shape[1] - 1 - CURVE_HALF)
+    index = centre[:, None] + np.arange(-CURVE_HALF, CURVE_HALF + 1)[None, :]
+    window = np.take_along_axis(loglik, index, axis=1)
+    window[np.array(state['count'], dtype=float) <= 0.0] = np.nan
+    return window, centre
 
 
 def streams(split: str, sigmas, crowds: int, people: int, newcomers: int, frames: int,
-            jobs: int, cache: bool = True) -> list[dict]:
-    """Return the crowds: builds, tracks, per-frame solver output (cached by description)."""
+            jobs: int, cache: bool = True, kind: str = 'twins',
+            curves: bool = False) -> list[dict]:
+    """
+    Return the crowds: builds, tracks, per-frame solver output (cached by description).
+
+    ``kind``: 'twins' (``crowd``) or 'population' (``population_crowd``, other clips too).
+    The cache holds every crowd ever run for the description; more crowds only add.
+    ``curves``: re-solve tracks cached without their log-likelihood curves.
+    """
     skeleton = load_skeleton(SKELETON)
     base = base_lengths(split, skeleton)
-    key = f'{split}_c{crowds}_p{people}_n{newcomers}_f{frames}'
+    prefix = '' if kind == 'twins' else f'{kind}_'
+    key = f'{prefix}{split}_p{people}_n{newcomers}_f{frames}'
     scenes = []
     tasks = []
     for seed in range(crowds):
-        builds = crowd(seed, base, skeleton, people, newcomers)
-        plan = tracks(seed, _clips(split), people, newcomers, frames)
+        if kind == 'twins':
+            builds = crowd(seed, base, skeleton, people, newcomers)
+            plan = tracks(seed, _clips(split), people, newcomers, frames)
+        else:
+            builds = population_crowd(seed, base, skeleton, people, newcomers)
+            plan = tracks(500 + seed, _clips(split), people, newcomers, frames)
         for sigma in sigmas:
             scenes.append({'seed': seed, 'sigma': sigma, 'builds': builds, 'tracks': plan})
             for track in plan:
@@ -264,23 +331,32 @@ def streams(split: str, sigmas, crowds: int, people: int, newcomers: int, frames
     wanted = [f's{sigma:g}_c{seed}_t{k}' for seed in range(crowds) for sigma in sigmas
               for k in range(len(scenes[0]['tracks']))]
     stored = {}
-    if cache and path.exists():
-        with np.load(path) as data:
-            stored = {name: data[name] for name in data.files}
-    missing = [k for k, name in enumerate(wanted) if f'{name}_len' not in stored]
-    if missing:
-        todo = [tasks[k] for k in missing]
+    legacy = OUTPUT / f'people_streams_{split}_c3_p{people}_n{newcomers}_f{frames}.npz'
+    for source in ((legacy, path) if kind == 'twins' else (path,)):
+        if cache and source.exists():
+            with np.load(source) as data:
+                stored.update({name: data[name] for name in data.files})
+    need = '_ll' if curves else '_len'
+    missing = [k for k, name in enumerate(wanted) if f'{name}{need}' not in stored]
+    batch = 2 * len(scenes[0]['tracks'])
+    for first in range(0, len(missing), batch):  # saved batch by batch: interruptible
+        chosen = missing[first:first + batch]
+        todo = [tasks[k] for k in chosen]
         if jobs > 1:
             with ProcessPoolExecutor(jobs) as pool:
                 results = list(pool.map(run_track, todo, chunksize=1))
         else:
             results = [run_track(task) for task in todo]
-        for k, result in zip(missing, results):
+        for k, result in zip(chosen, results):
             stored[f'{wanted[k]}_len'] = result['lengths']
             stored[f'{wanted[k]}_unc'] = result['uncertainty']
+            stored[f'{wanted[k]}_ll'] = result['curves']
+            stored[f'{wanted[k]}_llc'] = result['centres']
         if cache:
             OUTPUT.mkdir(parents=True, exist_ok=True)
             np.savez_compressed(path, **stored)
+        print(f'{key}: {first + len(chosen)}/{len(missing)} tracks solved', file=sys.stderr,
+              flush=True)
     index = 0
     for scene in scenes:
         scene['streams'] = []
@@ -288,6 +364,9 @@ def streams(split: str, sigmas, crowds: int, people: int, newcomers: int, frames
             name = wanted[index]
             scene['streams'].append((stored[f'{name}_len'].astype(float),
                                      stored[f'{name}_unc'].astype(float)))
+            scene.setdefault('curves', []).append(
+                (stored[f'{name}_ll'].astype(float), stored[f'{name}_llc'].astype(int))
+                if f'{name}_ll' in stored else None)
             index += 1
     return scenes
 
@@ -351,6 +430,100 @@ def evaluate(scenes: list[dict], settings: dict) -> list[dict]:
                 rows.append({'sigma': scene['sigma'], 'seed': scene['seed'], 'kind': kind,
                              'truth': truth, 'matched': matched, 'frames': frames,
                              'difference': difference, 'nearest_other': nearest})
+    return rows
+
+
+def cases(scenes: list[dict]):
+    """
+    Yield every decision ``evaluate`` makes, as (scene, track index, kind, remembered, truth).
+
+    ``remembered``: the RetiredPerson list in memory; ``truth``: the right id or None.
+    """
+    for scene in scenes:
+        plan = scene['tracks']
+        firsts = {t['who']: k for k, t in enumerate(plan) if t['role'] == 'first'}
+        everyone = [retired(scene, k, f'p{who}') for who, k in sorted(firsts.items())]
+        notes = scene['builds']['notes']
+        for k, track in enumerate(plan):
+            if track['role'] == 'first':
+                continue
+            if track['role'] == 'newcomer':
+                yield scene, k, 'newcomer', everyone, None
+                continue
+            own = f"p{track['who']}"
+            yield scene, k, 'return', everyone, own
+            yield scene, k, 'left out', [p for p in everyone if p.person_id != own], None
+            if notes[track['who']] == 'distinct':
+                yield scene, k, 'return, no twin', [
+                    p for p, note in zip(everyone, notes) if note == 'distinct'], own
+
+
+def check_scores(scenes: list[dict], score_settings: dict) -> list[dict]:
+    """
+    Every decision's scores at every check (frames 60, 75, ... 300), for fast rule tuning.
+
+    ``score_settings``: the BuildMatcher keywords that shape a score (floor, sigma_scale,
+    trim, size_weight). Returns one dict per decision: kind, truth, sigma, ids, the build
+    difference to each id, and 'checks' [(frames, (K,) scores)].
+    """
+    pairs = load_skeleton(SKELETON).symmetric_parts
+    out = []
+    for scene, k, kind, remembered, truth in cases(scenes):
+        track = scene['tracks'][k]
+        group = scene['builds']['newcomers' if track['role'] == 'newcomer' else 'people']
+        own = group[track['who']]
+        people = scene['builds']['people']
+        matcher = BuildMatcher(PeopleMemory(len(remembered)), symmetric_parts=pairs,
+                               **score_settings)
+        for person in remembered:
+            matcher.memory.add(person)
+        ids = [p.person_id for p in remembered]
+        lengths, uncertainty = scene['streams'][k]
+        checks = []
+        for frames in range(60, len(lengths) + 1, 15):
+            scores = matcher.scores(lengths[frames - 1], uncertainty[frames - 1])
+            checks.append((frames, np.array([scores[i] for i in ids])))
+        out.append({'kind': kind, 'truth': truth, 'sigma': scene['sigma'], 'ids': ids,
+                    'seed': scene['seed'],
+                    'difference': [build_difference(own, people[int(i[1:])]) for i in ids],
+                    'checks': checks})
+    return out
+
+
+def decide_rule(case: dict, gate: float, margin: float, agree: int,
+                min_frames: int = 60, every: int = 15) -> tuple[Optional[str], Optional[int]]:
+    """Apply the matcher's decision rule to precomputed ``check_scores``: (id, frames)."""
+    streak_id, streak = None, 0
+    for frames, scores in case['checks']:
+        if frames < min_frames or (frames - min_frames) % every:
+            continue
+        passed = None
+        if scores.size:
+            order = np.argsort(scores)
+            best = scores[order[0]]
+            second = scores[order[1]] if scores.size > 1 else math.inf
+            if best < gate and second - best >= margin:
+                passed = case['ids'][order[0]]
+        if passed is not None and passed == streak_id:
+            streak += 1
+        else:
+            streak_id, streak = passed, (0 if passed is None else 1)
+        if passed is not None and streak >= agree:
+            return passed, frames
+    return None, None
+
+
+def rule_rows(score_cases: list[dict], gate: float, margin: float, agree: int,
+              **rule) -> list[dict]:
+    """``evaluate``-like rows of ``decide_rule`` over ``check_scores`` cases."""
+    rows = []
+    for case in score_cases:
+        matched, frames = decide_rule(case, gate, margin, agree, **rule)
+        difference = (None if matched is None
+                      else case['difference'][case['ids'].index(matched)])
+        rows.append({'sigma': case['sigma'], 'seed': case['seed'], 'kind': case['kind'],
+                     'truth': case['truth'], 'matched': matched, 'frames': frames,
+                     'difference': difference})
     return rows
 
 

@@ -367,6 +367,8 @@ class BuildMatcher:
 
 LOGLIK_FLOOR = 60.0
 """As the robust solver stores it: log-likelihoods clipped this far below each peak."""
+MIN_SLOPE = 1e-3
+"""Least fall per grid step of a curve continued past its clipped plateau (``unclip``)."""
 TEMPER = 0.0
 """Relative one-sigma width the retired evidence is tempered to where sharper (0 = never)."""
 
@@ -431,9 +433,8 @@ def merge_robust_states(retired_state: dict, current_state: dict,
                       np.minimum((relative / max(temper, 1e-12)) ** 2, 1.0), 1.0)
     count = factor * retired_count + (count - retired_count)
     moments = factor[:, None] * retired_moments + (moments - retired_moments)
-    total = factor[:, None] * a + b
+    total = factor[:, None] * unclip(a) + unclip(b)
     total -= total.max(axis=1, keepdims=True)
-    np.maximum(total, -LOGLIK_FLOOR, out=total)
     pooled, pooled_count = total.copy(), count.copy()
     for p, q in symmetric_parts:
         pooled[p] += total[q]
@@ -452,6 +453,34 @@ def merge_robust_states(retired_state: dict, current_state: dict,
         'count': _plain(count), 'moments': [_plain(row) for row in moments],
         'exact_lengths': _plain(exact), 'length_rate': _plain(rate)})
     return merged
+
+
+def unclip(loglik: np.ndarray, floor: float = LOGLIK_FLOOR) -> np.ndarray:
+    """
+    Continue each stored log-likelihood past its clipped plateau along the edge's tangent.
+
+    ``to_state`` clips each part's curve ``floor`` below its peak: a length it had ruled out
+    by thousands of nats is stored as ruled out by 60, and a few frames of other evidence
+    (noise-free or sharp tracks add tens of nats a frame) can then lift it back to the peak:
+    a state restored mid-track gave lengths 4-8 times worse than the uninterrupted track.
+    Beyond the last unclipped point on either side the curve goes on falling with the slope
+    it had there (per grid step, at least ``MIN_SLOPE``), which for a concave curve is still
+    an upper bound of the true one. Rows with fewer than 2 unclipped points (or none
+    clipped) are left as they are.
+    """
+    out = np.array(loglik, dtype=float)
+    for row in out:
+        free = np.flatnonzero(row > -floor + 1e-9)
+        if free.size < 2 or free.size == row.size:
+            continue
+        low, high = int(free[0]), int(free[-1])
+        if low > 0:
+            slope = max(row[low + 1] - row[low], MIN_SLOPE)
+            row[:low] = row[low] - slope * (low - np.arange(low))
+        if high < row.size - 1:
+            slope = max(row[high - 1] - row[high], MIN_SLOPE)
+            row[high + 1:] = row[high] - slope * (np.arange(high + 1, row.size) - high)
+    return out
 
 
 def _peaks(total: np.ndarray, count: np.ndarray,
