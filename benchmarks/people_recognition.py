@@ -36,8 +36,8 @@ import time
 from typing import Optional
 
 from jointed_motion_ros.build_match import (build_difference, BuildMatcher,
-                                            merge_robust_states, PeopleMemory, RetiredPerson,
-                                            TEMPER)
+                                            merge_robust_states, part_units, PeopleMemory,
+                                            RetiredPerson, TEMPER, unit_values)
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import FrameObservation
@@ -45,6 +45,11 @@ from jointed_motion_ros.tools import mocap, synthetic
 import numpy as np
 
 OUTPUT = Path(__file__).resolve().parent / 'output'
+CROWDS = {'train': 8, 'benchmark': 3}
+"""Twin-heavy crowds per split (train: more, for the tuning statistics)."""
+POPULATION_CROWDS = {'train': 4, 'benchmark': 3}
+"""Population-model crowds per split."""
+POPULATION_PEOPLE = 10
 FPS = 30.0
 SIGMAS = (0.0, 2.0, 5.0)
 SKELETON = 'h36m17'
@@ -458,35 +463,55 @@ def cases(scenes: list[dict]):
                     p for p, note in zip(everyone, notes) if note == 'distinct'], own
 
 
-def check_scores(scenes: list[dict], score_settings: dict) -> list[dict]:
+def check_units(scenes: list[dict]) -> list[dict]:
     """
-    Every decision's scores at every check (frames 60, 75, ... 300), for fast rule tuning.
+    Every decision's unit log lengths and relative sigmas at every check, for fast tuning.
 
-    ``score_settings``: the BuildMatcher keywords that shape a score (floor, sigma_scale,
-    trim, size_weight). Returns one dict per decision: kind, truth, sigma, ids, the build
-    difference to each id, and 'checks' [(frames, (K,) scores)].
+    One dict per decision: kind, truth, sigma, seed, ids (remembered), the build difference
+    to each, 'frames' (C,) check frames 60, 75, ... 300 and the new track's (C, U) 'logs' and
+    'sigmas', the remembered people's (K, U) 'memory_logs' and 'memory_sigmas'.
     """
-    pairs = load_skeleton(SKELETON).symmetric_parts
+    skeleton = load_skeleton(SKELETON)
+    units = part_units(skeleton.num_parts, skeleton.symmetric_parts)
     out = []
     for scene, k, kind, remembered, truth in cases(scenes):
         track = scene['tracks'][k]
         group = scene['builds']['newcomers' if track['role'] == 'newcomer' else 'people']
         own = group[track['who']]
         people = scene['builds']['people']
-        matcher = BuildMatcher(PeopleMemory(len(remembered)), symmetric_parts=pairs,
-                               **score_settings)
-        for person in remembered:
-            matcher.memory.add(person)
-        ids = [p.person_id for p in remembered]
         lengths, uncertainty = scene['streams'][k]
-        checks = []
-        for frames in range(60, len(lengths) + 1, 15):
-            scores = matcher.scores(lengths[frames - 1], uncertainty[frames - 1])
-            checks.append((frames, np.array([scores[i] for i in ids])))
+        frames = np.arange(60, len(lengths) + 1, 15)
+        logs, sigmas = zip(*(unit_values(lengths[f - 1], uncertainty[f - 1], units)
+                             for f in frames))
+        memory = [unit_values(p.lengths, p.uncertainty, units) for p in remembered]
+        ids = [p.person_id for p in remembered]
         out.append({'kind': kind, 'truth': truth, 'sigma': scene['sigma'], 'ids': ids,
-                    'seed': scene['seed'],
+                    'seed': scene['seed'], 'frames': frames,
                     'difference': [build_difference(own, people[int(i[1:])]) for i in ids],
-                    'checks': checks})
+                    'logs': np.array(logs), 'sigmas': np.array(sigmas),
+                    'memory_logs': np.array([m[0] for m in memory]).reshape(len(ids), -1),
+                    'memory_sigmas': np.array([m[1] for m in memory]).reshape(len(ids), -1)})
+    return out
+
+
+def check_scores(unit_cases: list[dict], floor: float, sigma_scale: float,
+                 trim: int = 1, min_parts: int = 4) -> list[dict]:
+    """``build_score`` of every check against every remembered person, vectorised."""
+    out = []
+    for case in unit_cases:
+        logs, sigmas = case['logs'][:, None, :], case['sigmas'][:, None, :]
+        other, other_sigmas = case['memory_logs'][None], case['memory_sigmas'][None]
+        spread = sigma_scale ** 2 * (sigmas ** 2 + other_sigmas ** 2) + floor ** 2
+        squares = (logs - other) ** 2 / spread  # (C, K, U), NaN where unknown
+        known = np.isfinite(squares)
+        count = known.sum(axis=2)
+        ordered = np.sort(np.where(known, squares, np.inf), axis=2)
+        keep = np.arange(ordered.shape[2])[None, None, :] < (count - trim)[..., None]
+        total = np.where(keep, ordered, 0.0).sum(axis=2)
+        with np.errstate(invalid='ignore', divide='ignore'):
+            scores = total / (count - trim)
+        scores[count < max(min_parts, trim + 1)] = np.inf
+        out.append({**case, 'checks': list(zip(case['frames'].tolist(), scores))})
     return out
 
 
@@ -549,7 +574,7 @@ def summary(rows: list[dict]) -> dict:
 
 
 def warm_starts(split: str, sigma: float, config: dict, jobs: int,
-                tempers=(TEMPER, 0.01)) -> str:
+                tempers=(TEMPER,)) -> str:
     """
     Return a Markdown table: length error after a correct match, cold vs the two warm starts.
 
@@ -648,13 +673,18 @@ def main(argv=None) -> int:
     splits = ('train', 'benchmark') if args.split == 'both' else (args.split,)
     if args.quick:
         config = {'sigmas': (2.0,), 'crowds': 1, 'people': 4, 'newcomers': 2, 'frames': 150}
+        kinds = {'twins': {'train': 1, 'benchmark': 1}}
     else:
         config = {'sigmas': SIGMAS, 'crowds': 3, 'people': 8, 'newcomers': 4, 'frames': 300}
+        kinds = {'twins': CROWDS, 'population': POPULATION_CROWDS}
     settings = BuildMatcher(PeopleMemory()).settings()
     text = ['# People recognition by build', '',
-            f"{config['crowds']} crowds per split of {config['people']} people (half of them "
-            '2.5-5 % twins of the others) and '
-            f"{config['newcomers']} newcomers, tracks of {config['frames']} frames, robust "
+            'Twin-heavy crowds: '
+            f"{config['people']} people (half of them 2.5-5 % twins of the others) and "
+            f"{config['newcomers']} newcomers; population crowds: {POPULATION_PEOPLE} people "
+            f"and {config['newcomers']} newcomers drawn from the adult model (scale "
+            f'~N(1, {POPULATION_SCALE:g}), parts ~N(1, {POPULATION_JITTER:g}), left = right). '
+            f"Tracks of {config['frames']} frames, robust "
             'solver, f = 1100 px, 3.5-6 m. Returns are matched against everyone remembered '
             '(twins included) and, for people without a twin, against the distinct people '
             'only; strangers are the newcomers and every returning track with its own first '
@@ -663,17 +693,26 @@ def main(argv=None) -> int:
     failures = []
     started = time.perf_counter()
     for split in splits:
-        scenes = streams(split, config['sigmas'], config['crowds'], config['people'],
-                         config['newcomers'], config['frames'], args.jobs,
-                         cache=not args.no_cache)
-        rows = evaluate(scenes, {})
-        text += [f'## {split} split', '', table(rows), '']
+        for kind, counts in kinds.items():
+            people = POPULATION_PEOPLE if kind == 'population' else config['people']
+            scenes = streams(split, config['sigmas'], counts[split], people,
+                             config['newcomers'], config['frames'], args.jobs,
+                             cache=not args.no_cache, kind=kind)
+            rows = evaluate(scenes, {})
+            text += [f'## {split} split, {kind} ({counts[split]} crowds)', '', table(rows), '']
+            if kind == 'population':
+                every = [d for c in range(counts[split]) for d in pair_differences(np.vstack(
+                    [scenes[len(config['sigmas']) * c]['builds'][g]
+                     for g in ('people', 'newcomers')]))]
+                text += [f'{len(every)} pairs of builds in these crowds: '
+                         f'{100 * np.mean(np.array(every) < 0.05):.0f} % under 5 % apart, '
+                         f'{100 * np.mean(np.array(every) < 0.025):.1f} % under 2.5 %.', '']
+            failures += [r for r in rows if r['matched'] is not None
+                         and r['matched'] != r['truth'] and r['difference'] >= 0.05 - 1e-6]
         if args.warm and not args.quick:
             text += [f'### Warm start after a match ({split})', '',
                      warm_starts(split, 2.0, config, args.jobs), '',
                      warm_starts(split, 0.0, config, args.jobs), '']
-        failures += [r for r in rows if r['matched'] is not None and r['matched'] != r['truth']
-                     and r['difference'] >= 0.05 - 1e-6]
     text.append(f'Ran in {time.perf_counter() - started:.0f} s.')
     OUTPUT.mkdir(parents=True, exist_ok=True)
     (OUTPUT / 'people_recognition.md').write_text('\n'.join(text) + '\n')

@@ -2,8 +2,9 @@
 
 import math
 
-from jointed_motion_ros.build_match import (build_difference, BuildMatcher,
-                                            merge_robust_states, PeopleMemory, RetiredPerson)
+from jointed_motion_ros.build_match import (build_difference, BuildMatcher, LOGLIK_FLOOR,
+                                            merge_robust_states, PeopleMemory, RetiredPerson,
+                                            unclip)
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import FrameObservation
@@ -286,3 +287,52 @@ def test_merge_robust_states_adds_the_evidence_and_keeps_the_new_tracks(real_tra
         merge_robust_states({'lengths': [0.1]}, current)
     with pytest.raises(ValueError):
         merge_robust_states(retired, {**current, 'grid': [0.01, 3.0, 10]})
+
+
+def test_unclip_continues_a_clipped_curve_along_its_edge_tangent():
+    grid = np.arange(40, dtype=float)
+    row = -0.5 * ((grid - 20.0) / 2.0) ** 2  # a parabola, clipped 60 below its peak
+    stored = np.maximum(row, -LOGLIK_FLOOR)
+    flat = np.zeros(40)  # no evidence: left as it is
+    out = unclip(np.stack([stored, flat]))
+    free = stored > -LOGLIK_FLOOR
+    np.testing.assert_array_equal(out[0, free], stored[free])
+    np.testing.assert_array_equal(out[1], flat)
+    assert np.all(out[0, ~free] < -LOGLIK_FLOOR)  # ruled out more firmly than the clip said
+    assert np.all(np.diff(out[0, :20]) > 0.0) and np.all(np.diff(out[0, 20:]) < 0.0)
+    assert np.all(out[0] >= row - 1e-9)  # the tangent of a concave curve: never below it
+    merged = unclip(np.stack([stored, np.roll(stored, 6)])).sum(axis=0)
+    assert 22 <= int(np.argmax(merged)) <= 24  # two disagreeing sharp curves meet halfway
+
+
+def test_a_state_merged_mid_track_solves_on_like_the_uninterrupted_track():
+    clip = next(c for c in mocap.load_clips('train', derived=False) if len(c.positions) >= 200)
+    truth = mocap.in_view(clip.positions[:200], SKELETON, 0.7, distance=4.5)
+    _, camera = synthetic.default_camera()
+    pixels, conf, depths = synthetic.observe(camera, truth, reference=SKELETON)
+
+    def frame(t):
+        origins, directions = camera.rays(pixels[t], float(depths[t]))
+        return FrameObservation(origins, directions, float(depths[t]), conf[t],
+                                int(round(t * 1e9 / 30.0)))
+
+    solver = make_solver('robust', SKELETON)
+    for t in range(120):
+        solver.solve(frame(t))
+    state = solver.to_state()
+    restored = make_solver('robust', SKELETON)
+    # merged with an empty track's evidence (no frames): only the stored curves go through
+    empty = {**state, 'loglik': [[0.0] * len(row) for row in state['loglik']],
+             'count': [0.0] * len(state['count']),
+             'moments': [[0.0] * 4 for _ in state['moments']]}
+    restored.from_state(merge_robust_states(empty, state, PAIRS))
+    plain = make_solver('robust', SKELETON)
+    plain.from_state(state)  # the curves as stored, clipped 60 below their peaks
+    for t in range(120, 200):
+        expected = solver.solve(frame(t)).lengths
+        got = restored.solve(frame(t)).lengths
+        clipped = plain.solve(frame(t)).lengths
+    off, off_clipped = np.abs(got / expected - 1.0), np.abs(clipped / expected - 1.0)
+    # noise-free curves are bumpy, not concave: the tangent is not exact (the hips here, 5 %)
+    assert off.mean() < 0.01 and off.max() < 0.06, off
+    assert off_clipped.max() > 0.1 and off.mean() < 0.5 * off_clipped.mean()  # the clip's cost
