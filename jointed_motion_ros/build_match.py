@@ -168,9 +168,9 @@ def build_difference(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.mean(np.abs(a - b) / (0.5 * (a + b))))
 
 
-SIGMA_SCALE = 0.25
+SIGMA_SCALE = 0.15
 """Factor on the solver's one-sigma uncertainties (they overstate the same-person spread)."""
-FLOOR = 0.03
+FLOOR = 0.025
 """Relative modelling floor added to each part's combined sigma."""
 TRIM = 1
 """Largest per-part terms left out of a score."""
@@ -178,11 +178,11 @@ SIZE_WEIGHT = 0.0
 """Weight of the squared mean signed difference (overall size) in a score."""
 GATE = 0.5
 """Largest score the best candidate may have."""
-MARGIN = 0.3
+MARGIN = 0.5
 """Least score difference (second best minus best)."""
 MIN_FRAMES = 60
 CHECK_EVERY = 15
-AGREE = 3
+AGREE = 2
 HORIZON = 300
 MIN_PARTS = 4
 """Least number of parts (symmetric pairs as one) both must know for a score."""
