@@ -143,6 +143,20 @@ def test_matches_the_same_build_and_refuses_one_five_percent_off():
             assert matcher.verdict == 'nobody'
 
 
+def test_five_percent_off_among_many_with_wide_uncertainties_is_never_matched():
+    # As at 5 px (one-sigma ~10 % per part, 1.5 % per-track biases): a returning build absent
+    # from a memory of nine, one of them 5 % off, must give no match (the settings before the
+    # population crowds took such a one in 2 of these 20)
+    for seed in range(20):
+        others = [other_build(0.08 + 0.01 * k, seed=10 * seed + k) for k in range(8)]
+        others.append(other_build(0.05, 'size' if seed % 2 else 'proportions', seed=seed))
+        matcher = BuildMatcher(memory_of(*(RetiredPerson(f'o{k}', b, 0.1 * b, 300)
+                                           for k, b in enumerate(others))),
+                               symmetric_parts=PAIRS)
+        wide = ((lengths, 0.1 * lengths, t) for lengths, _, t in stream(BUILD, seed, bias=0.015))
+        assert decide(matcher, wide) is None, (seed, matcher.verdict)
+
+
 def test_margin_two_near_identical_builds_give_no_match():
     twin = person('twin', other_build(0.01, seed=3))
     matcher = BuildMatcher(memory_of(person('same'), twin), symmetric_parts=PAIRS)
