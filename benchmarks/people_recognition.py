@@ -20,8 +20,15 @@ a ``BuildMatcher``:
   of memory (its twin, if any, stays in) - any match is then a false positive;
 * newcomers of fresh builds (some 5 % or 3 % from someone remembered) never seen before.
 
+Beside these twin-heavy crowds, population crowds draw every build (people and newcomers)
+from an adult population model: the split's mean lengths times an overall scale ~N(1, 0.06)
+times a per-part proportion ~N(1, 0.03), left = right; near twins occur only as often as the
+model makes them (about a third of pairs are under 5 % apart, 2-3 % under 2.5 %).
+
 The solver runs are the expensive part; their per-frame lengths and uncertainties are cached
-(``benchmarks/output/people_streams_*.npz``) so matcher settings can be tried quickly.
+(``benchmarks/output/people_streams_*.npz``, with each part's length log-likelihood around
+its peak at every check frame) so matcher settings can be tried quickly (``check_units``,
+``check_scores`` and ``decide_rule``: the matcher's score and rule, vectorised).
 Train clips (CMU subjects 01, 06, 07) tune, the benchmark split (02, 03) reports.
 
 Run: ``python -m benchmarks.people_recognition [--quick] [--jobs 2] [--split benchmark]``.
@@ -637,8 +644,8 @@ def warm_starts(split: str, sigma: float, config: dict, jobs: int,
 
 def table(rows: list[dict]) -> str:
     """Return the Markdown table: per sigma, recall by case, precision over every decision."""
-    lines = ['| sigma (px) | recall, no twin in memory | recall, 2.5-5 % twin in memory '
-             '| strangers matched | wrong matches | precision | frames to decide (median, '
+    lines = ['| sigma (px) | recall, no twin in memory | recall, everyone in memory '
+             '| strangers matched | wrong returns | precision | frames to decide (median, '
              'p90) | worst wrong match |', '| ---: | ---: | ---: | ---: | ---: | ---: | ---: '
              '| ---: |']
     sigmas = sorted({r['sigma'] for r in rows})
@@ -649,12 +656,18 @@ def table(rows: list[dict]) -> str:
         twin = summary([r for r in chosen if r['kind'] == 'return'])
         worst = every['worst_wrong']
         label = sigma if sigma == 'all' else f'{sigma:g}'
+        matches = every['correct'] + every['false_positives'] + every['wrong_returns']
+        precision = (f"{100 * every['precision']:.1f} % ({every['correct']}/{matches})"
+                     if matches else '-')
+        frames = (f"{every['frames_median']:.0f}, {every['frames_p90']:.0f}"
+                  if every['correct'] else '-')
+        alone = ('-' if not solo['returns'] else
+                 f"{solo['correct']}/{solo['returns']} ({100 * solo['recall']:.0f} %)")
         lines.append(
-            f"| {label} | {solo['correct']}/{solo['returns']} ({100 * solo['recall']:.0f} %) "
+            f'| {label} | {alone} '
             f"| {twin['correct']}/{twin['returns']} ({100 * twin['recall']:.0f} %) "
             f"| {every['false_positives']}/{every['strangers']} "
-            f"| {every['wrong_returns']} | {100 * every['precision']:.1f} % "
-            f"| {every['frames_median']:.0f}, {every['frames_p90']:.0f} "
+            f"| {every['wrong_returns']} | {precision} | {frames} "
             f"| {'-' if worst is None else f'{100 * worst:.1f} %'} |")
     return '\n'.join(lines)
 

@@ -19,8 +19,8 @@ converge, with every remembered person, and answers once it is sure:
   decide; after ``horizon`` frames without a decision the answer is nobody.
 
 ``merge_robust_states`` combines a retired person's robust solver state with the new track's:
-the length evidence (log-likelihoods, counts) of both, the tracks (keypoint and reflection
-filters) and noise level of the new one, so the warm start loses neither.
+the length evidence (log-likelihoods, unclipped, and counts) of both, the tracks (keypoint and
+reflection filters) and noise level of the new one, so the warm start loses neither.
 """
 
 from dataclasses import dataclass, field
@@ -383,11 +383,11 @@ def merge_robust_states(retired_state: dict, current_state: dict,
     relative to its peak, so the sum is the joint evidence up to a constant), the frame counts
     and the distance moments. With ``temper`` > 0 the retired evidence is tempered first:
     where it is sharper than ``temper`` (relative one sigma) it is scaled down to that width,
-    a prior the new track's own evidence overrules once sharper. Off by default: on the
-    benchmark's correct matches tempering (0.5-3 %) gave worse lengths than the plain sum
-    (``benchmarks/people_recognition.py --warm``), although noise-free tracks store curves so
-    sharp (clipped at ``LOGLIK_FLOOR``) that two which disagree put the summed peak anywhere
-    between them, a little outside even. The
+    a prior the new track's own evidence overrules once sharper. Off by default (it gave
+    worse lengths than the plain sum on the benchmark's correct matches). Each stored curve
+    is first continued past its clipped plateau (``unclip``) and the sum is not clipped: the
+    solver's ``to_state`` clips at ``LOGLIK_FLOOR``, and restoring clipped curves mid-track
+    lets lengths the track had ruled out come back (``docs/people.md``). The
     lengths and one-sigma uncertainties are read off the sum (symmetric pairs pooled as the
     solver pools them; the solver re-reads them at its next frame anyway), the lower bounds
     are the larger of the two (never above the lengths). The keypoint and reflection tracks,
