@@ -20,8 +20,15 @@ a ``BuildMatcher``:
   of memory (its twin, if any, stays in) - any match is then a false positive;
 * newcomers of fresh builds (some 5 % or 3 % from someone remembered) never seen before.
 
+Beside these twin-heavy crowds, population crowds draw every build (people and newcomers)
+from an adult population model: the split's mean lengths times an overall scale ~N(1, 0.06)
+times a per-part proportion ~N(1, 0.03), left = right; near twins occur only as often as the
+model makes them (about a third of pairs are under 5 % apart, 2-3 % under 2.5 %).
+
 The solver runs are the expensive part; their per-frame lengths and uncertainties are cached
-(``benchmarks/output/people_streams_*.npz``) so matcher settings can be tried quickly.
+(``benchmarks/output/people_streams_*.npz``, with each part's length log-likelihood around
+its peak at every check frame) so matcher settings can be tried quickly (``check_units``,
+``check_scores`` and ``decide_rule``: the matcher's score and rule, vectorised).
 Train clips (CMU subjects 01, 06, 07) tune, the benchmark split (02, 03) reports.
 
 Run: ``python -m benchmarks.people_recognition [--quick] [--jobs 2] [--split benchmark]``.
@@ -36,8 +43,8 @@ import time
 from typing import Optional
 
 from jointed_motion_ros.build_match import (build_difference, BuildMatcher,
-                                            merge_robust_states, PeopleMemory, RetiredPerson,
-                                            TEMPER)
+                                            merge_robust_states, part_units, PeopleMemory,
+                                            RetiredPerson, TEMPER, unit_values)
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import FrameObservation
@@ -45,6 +52,11 @@ from jointed_motion_ros.tools import mocap, synthetic
 import numpy as np
 
 OUTPUT = Path(__file__).resolve().parent / 'output'
+CROWDS = {'train': 8, 'benchmark': 3}
+"""Twin-heavy crowds per split (train: more, for the tuning statistics)."""
+POPULATION_CROWDS = {'train': 4, 'benchmark': 3}
+"""Population-model crowds per split."""
+POPULATION_PEOPLE = 10
 FPS = 30.0
 SIGMAS = (0.0, 2.0, 5.0)
 SKELETON = 'h36m17'
@@ -160,6 +172,39 @@ def crowd(seed: int, base: np.ndarray, skeleton, people: int, newcomers: int) ->
             'notes': notes, 'newcomer_notes': fresh_notes}
 
 
+POPULATION_SCALE = 0.06
+"""One-sigma overall scale of the adult population model (relative)."""
+POPULATION_JITTER = 0.03
+"""One-sigma per-part proportion jitter of the population model (relative, left = right)."""
+
+
+def population_build(rng: np.random.Generator, base: np.ndarray, skeleton) -> np.ndarray:
+    """Return an adult: base lengths times a scale ~N(1, 0.06) times a ~N(1, 0.03) per part."""
+    scale = 1.0 + rng.normal(0.0, POPULATION_SCALE)
+    parts = symmetric(skeleton, 1.0 + rng.normal(0.0, POPULATION_JITTER, base.size))
+    return base * scale * parts
+
+
+def population_crowd(seed: int, base: np.ndarray, skeleton, people: int,
+                     newcomers: int) -> dict:
+    """
+    Make a crowd drawn from the population model: near twins only as often as among adults.
+
+    Same layout as ``crowd``: {'people': (N, P), 'newcomers': (M, P), notes}.
+    """
+    rng = np.random.default_rng(3000 + seed)
+    builds = np.array([population_build(rng, base, skeleton) for _ in range(people)])
+    fresh = np.array([population_build(rng, base, skeleton) for _ in range(newcomers)])
+    return {'people': builds, 'newcomers': fresh, 'notes': ['population'] * people,
+            'newcomer_notes': ['population'] * newcomers}
+
+
+def pair_differences(builds: np.ndarray) -> list[float]:
+    """Every pair's ``build_difference`` among ``builds``."""
+    return [build_difference(builds[i], builds[j]) for i in range(len(builds))
+            for j in range(i + 1, len(builds))]
+
+
 def tracks(seed: int, clips: list, people: int, newcomers: int, frames: int) -> list[dict]:
     """Plan the tracks of a crowd: each person twice (first, return), each newcomer once."""
     rng = np.random.default_rng(2000 + seed)
@@ -227,6 +272,7 @@ def run_track(args) -> dict:
     frames = len(truth)
     lengths = np.zeros((frames, skeleton.num_parts))
     uncertainty = np.full((frames, skeleton.num_parts), np.nan)
+    curves, centres = [], []
     for t in range(frames):
         if warm is not None and t == warm[0]:
             if warm[2] == 'retired':
@@ -240,21 +286,54 @@ def run_track(args) -> dict:
                                                  conf[t], int(round(t * 1e9 / FPS))))
         lengths[t] = solution.lengths
         uncertainty[t] = solution.uncertainty
+        if t + 1 in CURVE_FRAMES:
+            window, centre = curve_window(solver.to_state())
+            curves.append(window)
+            centres.append(centre)
     return {'lengths': lengths.astype(np.float32), 'uncertainty': uncertainty.astype(np.float32),
-            'state': solver.to_state()}
+            'state': solver.to_state(), 'curves': np.array(curves, dtype=np.float16),
+            'centres': np.array(centres, dtype=np.int16)}
+
+
+CURVE_FRAMES = frozenset(range(60, 301, 15))
+"""Frames at which the length log-likelihood curves are kept (the matcher's check frames)."""
+CURVE_HALF = 48
+"""Grid points kept either side of each curve's peak (0.65 % each: +-31 %)."""
+
+
+def curve_window(state: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Each part's log-likelihood around its peak: ((P, 2 HALF + 1), (P,) peak indices)."""
+    loglik = np.array(state['loglik'], dtype=float)
+    centre = np.clip(np.argmax(loglik, axis=1), CURVE_HALF, loglik.shape[1] - 1 - CURVE_HALF)
+    index = centre[:, None] + np.arange(-CURVE_HALF, CURVE_HALF + 1)[None, :]
+    window = np.take_along_axis(loglik, index, axis=1)
+    window[np.array(state['count'], dtype=float) <= 0.0] = np.nan
+    return window, centre
 
 
 def streams(split: str, sigmas, crowds: int, people: int, newcomers: int, frames: int,
-            jobs: int, cache: bool = True) -> list[dict]:
-    """Return the crowds: builds, tracks, per-frame solver output (cached by description)."""
+            jobs: int, cache: bool = True, kind: str = 'twins',
+            curves: bool = False) -> list[dict]:
+    """
+    Return the crowds: builds, tracks, per-frame solver output (cached by description).
+
+    ``kind``: 'twins' (``crowd``) or 'population' (``population_crowd``, other clips too).
+    The cache holds every crowd ever run for the description; more crowds only add.
+    ``curves``: re-solve tracks cached without their log-likelihood curves.
+    """
     skeleton = load_skeleton(SKELETON)
     base = base_lengths(split, skeleton)
-    key = f'{split}_c{crowds}_p{people}_n{newcomers}_f{frames}'
+    prefix = '' if kind == 'twins' else f'{kind}_'
+    key = f'{prefix}{split}_p{people}_n{newcomers}_f{frames}'
     scenes = []
     tasks = []
     for seed in range(crowds):
-        builds = crowd(seed, base, skeleton, people, newcomers)
-        plan = tracks(seed, _clips(split), people, newcomers, frames)
+        if kind == 'twins':
+            builds = crowd(seed, base, skeleton, people, newcomers)
+            plan = tracks(seed, _clips(split), people, newcomers, frames)
+        else:
+            builds = population_crowd(seed, base, skeleton, people, newcomers)
+            plan = tracks(500 + seed, _clips(split), people, newcomers, frames)
         for sigma in sigmas:
             scenes.append({'seed': seed, 'sigma': sigma, 'builds': builds, 'tracks': plan})
             for track in plan:
@@ -264,23 +343,32 @@ def streams(split: str, sigmas, crowds: int, people: int, newcomers: int, frames
     wanted = [f's{sigma:g}_c{seed}_t{k}' for seed in range(crowds) for sigma in sigmas
               for k in range(len(scenes[0]['tracks']))]
     stored = {}
-    if cache and path.exists():
-        with np.load(path) as data:
-            stored = {name: data[name] for name in data.files}
-    missing = [k for k, name in enumerate(wanted) if f'{name}_len' not in stored]
-    if missing:
-        todo = [tasks[k] for k in missing]
+    legacy = OUTPUT / f'people_streams_{split}_c3_p{people}_n{newcomers}_f{frames}.npz'
+    for source in ((legacy, path) if kind == 'twins' else (path,)):
+        if cache and source.exists():
+            with np.load(source) as data:
+                stored.update({name: data[name] for name in data.files})
+    need = '_ll' if curves else '_len'
+    missing = [k for k, name in enumerate(wanted) if f'{name}{need}' not in stored]
+    batch = 2 * len(scenes[0]['tracks'])
+    for first in range(0, len(missing), batch):  # saved batch by batch: interruptible
+        chosen = missing[first:first + batch]
+        todo = [tasks[k] for k in chosen]
         if jobs > 1:
             with ProcessPoolExecutor(jobs) as pool:
                 results = list(pool.map(run_track, todo, chunksize=1))
         else:
             results = [run_track(task) for task in todo]
-        for k, result in zip(missing, results):
+        for k, result in zip(chosen, results):
             stored[f'{wanted[k]}_len'] = result['lengths']
             stored[f'{wanted[k]}_unc'] = result['uncertainty']
+            stored[f'{wanted[k]}_ll'] = result['curves']
+            stored[f'{wanted[k]}_llc'] = result['centres']
         if cache:
             OUTPUT.mkdir(parents=True, exist_ok=True)
             np.savez_compressed(path, **stored)
+        print(f'{key}: {first + len(chosen)}/{len(missing)} tracks solved', file=sys.stderr,
+              flush=True)
     index = 0
     for scene in scenes:
         scene['streams'] = []
@@ -288,6 +376,9 @@ def streams(split: str, sigmas, crowds: int, people: int, newcomers: int, frames
             name = wanted[index]
             scene['streams'].append((stored[f'{name}_len'].astype(float),
                                      stored[f'{name}_unc'].astype(float)))
+            scene.setdefault('curves', []).append(
+                (stored[f'{name}_ll'].astype(float), stored[f'{name}_llc'].astype(int))
+                if f'{name}_ll' in stored else None)
             index += 1
     return scenes
 
@@ -354,6 +445,120 @@ def evaluate(scenes: list[dict], settings: dict) -> list[dict]:
     return rows
 
 
+def cases(scenes: list[dict]):
+    """
+    Yield every decision ``evaluate`` makes, as (scene, track index, kind, remembered, truth).
+
+    ``remembered``: the RetiredPerson list in memory; ``truth``: the right id or None.
+    """
+    for scene in scenes:
+        plan = scene['tracks']
+        firsts = {t['who']: k for k, t in enumerate(plan) if t['role'] == 'first'}
+        everyone = [retired(scene, k, f'p{who}') for who, k in sorted(firsts.items())]
+        notes = scene['builds']['notes']
+        for k, track in enumerate(plan):
+            if track['role'] == 'first':
+                continue
+            if track['role'] == 'newcomer':
+                yield scene, k, 'newcomer', everyone, None
+                continue
+            own = f"p{track['who']}"
+            yield scene, k, 'return', everyone, own
+            yield scene, k, 'left out', [p for p in everyone if p.person_id != own], None
+            if notes[track['who']] == 'distinct':
+                yield scene, k, 'return, no twin', [
+                    p for p, note in zip(everyone, notes) if note == 'distinct'], own
+
+
+def check_units(scenes: list[dict]) -> list[dict]:
+    """
+    Every decision's unit log lengths and relative sigmas at every check, for fast tuning.
+
+    One dict per decision: kind, truth, sigma, seed, ids (remembered), the build difference
+    to each, 'frames' (C,) check frames 60, 75, ... 300 and the new track's (C, U) 'logs' and
+    'sigmas', the remembered people's (K, U) 'memory_logs' and 'memory_sigmas'.
+    """
+    skeleton = load_skeleton(SKELETON)
+    units = part_units(skeleton.num_parts, skeleton.symmetric_parts)
+    out = []
+    for scene, k, kind, remembered, truth in cases(scenes):
+        track = scene['tracks'][k]
+        group = scene['builds']['newcomers' if track['role'] == 'newcomer' else 'people']
+        own = group[track['who']]
+        people = scene['builds']['people']
+        lengths, uncertainty = scene['streams'][k]
+        frames = np.arange(60, len(lengths) + 1, 15)
+        logs, sigmas = zip(*(unit_values(lengths[f - 1], uncertainty[f - 1], units)
+                             for f in frames))
+        memory = [unit_values(p.lengths, p.uncertainty, units) for p in remembered]
+        ids = [p.person_id for p in remembered]
+        out.append({'kind': kind, 'truth': truth, 'sigma': scene['sigma'], 'ids': ids,
+                    'seed': scene['seed'], 'frames': frames,
+                    'difference': [build_difference(own, people[int(i[1:])]) for i in ids],
+                    'logs': np.array(logs), 'sigmas': np.array(sigmas),
+                    'memory_logs': np.array([m[0] for m in memory]).reshape(len(ids), -1),
+                    'memory_sigmas': np.array([m[1] for m in memory]).reshape(len(ids), -1)})
+    return out
+
+
+def check_scores(unit_cases: list[dict], floor: float, sigma_scale: float,
+                 trim: int = 1, min_parts: int = 4) -> list[dict]:
+    """``build_score`` of every check against every remembered person, vectorised."""
+    out = []
+    for case in unit_cases:
+        logs, sigmas = case['logs'][:, None, :], case['sigmas'][:, None, :]
+        other, other_sigmas = case['memory_logs'][None], case['memory_sigmas'][None]
+        spread = sigma_scale ** 2 * (sigmas ** 2 + other_sigmas ** 2) + floor ** 2
+        squares = (logs - other) ** 2 / spread  # (C, K, U), NaN where unknown
+        known = np.isfinite(squares)
+        count = known.sum(axis=2)
+        ordered = np.sort(np.where(known, squares, np.inf), axis=2)
+        keep = np.arange(ordered.shape[2])[None, None, :] < (count - trim)[..., None]
+        total = np.where(keep, ordered, 0.0).sum(axis=2)
+        with np.errstate(invalid='ignore', divide='ignore'):
+            scores = total / (count - trim)
+        scores[count < max(min_parts, trim + 1)] = np.inf
+        out.append({**case, 'checks': list(zip(case['frames'].tolist(), scores))})
+    return out
+
+
+def decide_rule(case: dict, gate: float, margin: float, agree: int,
+                min_frames: int = 60, every: int = 15) -> tuple[Optional[str], Optional[int]]:
+    """Apply the matcher's decision rule to precomputed ``check_scores``: (id, frames)."""
+    streak_id, streak = None, 0
+    for frames, scores in case['checks']:
+        if frames < min_frames or (frames - min_frames) % every:
+            continue
+        passed = None
+        if scores.size:
+            order = np.argsort(scores)
+            best = scores[order[0]]
+            second = scores[order[1]] if scores.size > 1 else math.inf
+            if best < gate and second - best >= margin:
+                passed = case['ids'][order[0]]
+        if passed is not None and passed == streak_id:
+            streak += 1
+        else:
+            streak_id, streak = passed, (0 if passed is None else 1)
+        if passed is not None and streak >= agree:
+            return passed, frames
+    return None, None
+
+
+def rule_rows(score_cases: list[dict], gate: float, margin: float, agree: int,
+              **rule) -> list[dict]:
+    """``evaluate``-like rows of ``decide_rule`` over ``check_scores`` cases."""
+    rows = []
+    for case in score_cases:
+        matched, frames = decide_rule(case, gate, margin, agree, **rule)
+        difference = (None if matched is None
+                      else case['difference'][case['ids'].index(matched)])
+        rows.append({'sigma': case['sigma'], 'seed': case['seed'], 'kind': case['kind'],
+                     'truth': case['truth'], 'matched': matched, 'frames': frames,
+                     'difference': difference})
+    return rows
+
+
 def summary(rows: list[dict]) -> dict:
     """Return precision, recall, decision frames and the worst wrong match of ``rows``."""
     returns = [r for r in rows if r['truth'] is not None]
@@ -376,7 +581,7 @@ def summary(rows: list[dict]) -> dict:
 
 
 def warm_starts(split: str, sigma: float, config: dict, jobs: int,
-                tempers=(TEMPER, 0.01)) -> str:
+                tempers=(TEMPER,)) -> str:
     """
     Return a Markdown table: length error after a correct match, cold vs the two warm starts.
 
@@ -439,8 +644,8 @@ def warm_starts(split: str, sigma: float, config: dict, jobs: int,
 
 def table(rows: list[dict]) -> str:
     """Return the Markdown table: per sigma, recall by case, precision over every decision."""
-    lines = ['| sigma (px) | recall, no twin in memory | recall, 2.5-5 % twin in memory '
-             '| strangers matched | wrong matches | precision | frames to decide (median, '
+    lines = ['| sigma (px) | recall, no twin in memory | recall, everyone in memory '
+             '| strangers matched | wrong returns | precision | frames to decide (median, '
              'p90) | worst wrong match |', '| ---: | ---: | ---: | ---: | ---: | ---: | ---: '
              '| ---: |']
     sigmas = sorted({r['sigma'] for r in rows})
@@ -451,12 +656,18 @@ def table(rows: list[dict]) -> str:
         twin = summary([r for r in chosen if r['kind'] == 'return'])
         worst = every['worst_wrong']
         label = sigma if sigma == 'all' else f'{sigma:g}'
+        matches = every['correct'] + every['false_positives'] + every['wrong_returns']
+        precision = (f"{100 * every['precision']:.1f} % ({every['correct']}/{matches})"
+                     if matches else '-')
+        frames = (f"{every['frames_median']:.0f}, {every['frames_p90']:.0f}"
+                  if every['correct'] else '-')
+        alone = ('-' if not solo['returns'] else
+                 f"{solo['correct']}/{solo['returns']} ({100 * solo['recall']:.0f} %)")
         lines.append(
-            f"| {label} | {solo['correct']}/{solo['returns']} ({100 * solo['recall']:.0f} %) "
+            f'| {label} | {alone} '
             f"| {twin['correct']}/{twin['returns']} ({100 * twin['recall']:.0f} %) "
             f"| {every['false_positives']}/{every['strangers']} "
-            f"| {every['wrong_returns']} | {100 * every['precision']:.1f} % "
-            f"| {every['frames_median']:.0f}, {every['frames_p90']:.0f} "
+            f"| {every['wrong_returns']} | {precision} | {frames} "
             f"| {'-' if worst is None else f'{100 * worst:.1f} %'} |")
     return '\n'.join(lines)
 
@@ -475,13 +686,18 @@ def main(argv=None) -> int:
     splits = ('train', 'benchmark') if args.split == 'both' else (args.split,)
     if args.quick:
         config = {'sigmas': (2.0,), 'crowds': 1, 'people': 4, 'newcomers': 2, 'frames': 150}
+        kinds = {'twins': {'train': 1, 'benchmark': 1}}
     else:
         config = {'sigmas': SIGMAS, 'crowds': 3, 'people': 8, 'newcomers': 4, 'frames': 300}
+        kinds = {'twins': CROWDS, 'population': POPULATION_CROWDS}
     settings = BuildMatcher(PeopleMemory()).settings()
     text = ['# People recognition by build', '',
-            f"{config['crowds']} crowds per split of {config['people']} people (half of them "
-            '2.5-5 % twins of the others) and '
-            f"{config['newcomers']} newcomers, tracks of {config['frames']} frames, robust "
+            'Twin-heavy crowds: '
+            f"{config['people']} people (half of them 2.5-5 % twins of the others) and "
+            f"{config['newcomers']} newcomers; population crowds: {POPULATION_PEOPLE} people "
+            f"and {config['newcomers']} newcomers drawn from the adult model (scale "
+            f'~N(1, {POPULATION_SCALE:g}), parts ~N(1, {POPULATION_JITTER:g}), left = right). '
+            f"Tracks of {config['frames']} frames, robust "
             'solver, f = 1100 px, 3.5-6 m. Returns are matched against everyone remembered '
             '(twins included) and, for people without a twin, against the distinct people '
             'only; strangers are the newcomers and every returning track with its own first '
@@ -490,17 +706,26 @@ def main(argv=None) -> int:
     failures = []
     started = time.perf_counter()
     for split in splits:
-        scenes = streams(split, config['sigmas'], config['crowds'], config['people'],
-                         config['newcomers'], config['frames'], args.jobs,
-                         cache=not args.no_cache)
-        rows = evaluate(scenes, {})
-        text += [f'## {split} split', '', table(rows), '']
+        for kind, counts in kinds.items():
+            people = POPULATION_PEOPLE if kind == 'population' else config['people']
+            scenes = streams(split, config['sigmas'], counts[split], people,
+                             config['newcomers'], config['frames'], args.jobs,
+                             cache=not args.no_cache, kind=kind)
+            rows = evaluate(scenes, {})
+            text += [f'## {split} split, {kind} ({counts[split]} crowds)', '', table(rows), '']
+            if kind == 'population':
+                every = [d for c in range(counts[split]) for d in pair_differences(np.vstack(
+                    [scenes[len(config['sigmas']) * c]['builds'][g]
+                     for g in ('people', 'newcomers')]))]
+                text += [f'{len(every)} pairs of builds in these crowds: '
+                         f'{100 * np.mean(np.array(every) < 0.05):.0f} % under 5 % apart, '
+                         f'{100 * np.mean(np.array(every) < 0.025):.1f} % under 2.5 %.', '']
+            failures += [r for r in rows if r['matched'] is not None
+                         and r['matched'] != r['truth'] and r['difference'] >= 0.05 - 1e-6]
         if args.warm and not args.quick:
             text += [f'### Warm start after a match ({split})', '',
                      warm_starts(split, 2.0, config, args.jobs), '',
                      warm_starts(split, 0.0, config, args.jobs), '']
-        failures += [r for r in rows if r['matched'] is not None and r['matched'] != r['truth']
-                     and r['difference'] >= 0.05 - 1e-6]
     text.append(f'Ran in {time.perf_counter() - started:.0f} s.')
     OUTPUT.mkdir(parents=True, exist_ok=True)
     (OUTPUT / 'people_recognition.md').write_text('\n'.join(text) + '\n')

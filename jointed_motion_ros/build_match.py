@@ -19,8 +19,8 @@ converge, with every remembered person, and answers once it is sure:
   decide; after ``horizon`` frames without a decision the answer is nobody.
 
 ``merge_robust_states`` combines a retired person's robust solver state with the new track's:
-the length evidence (log-likelihoods, counts) of both, the tracks (keypoint and reflection
-filters) and noise level of the new one, so the warm start loses neither.
+the length evidence (log-likelihoods, unclipped, and counts) of both, the tracks (keypoint and
+reflection filters) and noise level of the new one, so the warm start loses neither.
 """
 
 from dataclasses import dataclass, field
@@ -168,9 +168,9 @@ def build_difference(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.mean(np.abs(a - b) / (0.5 * (a + b))))
 
 
-SIGMA_SCALE = 0.25
+SIGMA_SCALE = 0.15
 """Factor on the solver's one-sigma uncertainties (they overstate the same-person spread)."""
-FLOOR = 0.03
+FLOOR = 0.025
 """Relative modelling floor added to each part's combined sigma."""
 TRIM = 1
 """Largest per-part terms left out of a score."""
@@ -178,11 +178,11 @@ SIZE_WEIGHT = 0.0
 """Weight of the squared mean signed difference (overall size) in a score."""
 GATE = 0.5
 """Largest score the best candidate may have."""
-MARGIN = 0.3
+MARGIN = 0.5
 """Least score difference (second best minus best)."""
 MIN_FRAMES = 60
 CHECK_EVERY = 15
-AGREE = 3
+AGREE = 2
 HORIZON = 300
 MIN_PARTS = 4
 """Least number of parts (symmetric pairs as one) both must know for a score."""
@@ -367,6 +367,8 @@ class BuildMatcher:
 
 LOGLIK_FLOOR = 60.0
 """As the robust solver stores it: log-likelihoods clipped this far below each peak."""
+MIN_SLOPE = 1e-3
+"""Least fall per grid step of a curve continued past its clipped plateau (``unclip``)."""
 TEMPER = 0.0
 """Relative one-sigma width the retired evidence is tempered to where sharper (0 = never)."""
 
@@ -381,11 +383,11 @@ def merge_robust_states(retired_state: dict, current_state: dict,
     relative to its peak, so the sum is the joint evidence up to a constant), the frame counts
     and the distance moments. With ``temper`` > 0 the retired evidence is tempered first:
     where it is sharper than ``temper`` (relative one sigma) it is scaled down to that width,
-    a prior the new track's own evidence overrules once sharper. Off by default: on the
-    benchmark's correct matches tempering (0.5-3 %) gave worse lengths than the plain sum
-    (``benchmarks/people_recognition.py --warm``), although noise-free tracks store curves so
-    sharp (clipped at ``LOGLIK_FLOOR``) that two which disagree put the summed peak anywhere
-    between them, a little outside even. The
+    a prior the new track's own evidence overrules once sharper. Off by default (it gave
+    worse lengths than the plain sum on the benchmark's correct matches). Each stored curve
+    is first continued past its clipped plateau (``unclip``) and the sum is not clipped: the
+    solver's ``to_state`` clips at ``LOGLIK_FLOOR``, and restoring clipped curves mid-track
+    lets lengths the track had ruled out come back (``docs/people.md``). The
     lengths and one-sigma uncertainties are read off the sum (symmetric pairs pooled as the
     solver pools them; the solver re-reads them at its next frame anyway), the lower bounds
     are the larger of the two (never above the lengths). The keypoint and reflection tracks,
@@ -431,9 +433,8 @@ def merge_robust_states(retired_state: dict, current_state: dict,
                       np.minimum((relative / max(temper, 1e-12)) ** 2, 1.0), 1.0)
     count = factor * retired_count + (count - retired_count)
     moments = factor[:, None] * retired_moments + (moments - retired_moments)
-    total = factor[:, None] * a + b
+    total = factor[:, None] * unclip(a) + unclip(b)
     total -= total.max(axis=1, keepdims=True)
-    np.maximum(total, -LOGLIK_FLOOR, out=total)
     pooled, pooled_count = total.copy(), count.copy()
     for p, q in symmetric_parts:
         pooled[p] += total[q]
@@ -452,6 +453,34 @@ def merge_robust_states(retired_state: dict, current_state: dict,
         'count': _plain(count), 'moments': [_plain(row) for row in moments],
         'exact_lengths': _plain(exact), 'length_rate': _plain(rate)})
     return merged
+
+
+def unclip(loglik: np.ndarray, floor: float = LOGLIK_FLOOR) -> np.ndarray:
+    """
+    Continue each stored log-likelihood past its clipped plateau along the edge's tangent.
+
+    ``to_state`` clips each part's curve ``floor`` below its peak: a length it had ruled out
+    by thousands of nats is stored as ruled out by 60, and a few frames of other evidence
+    (noise-free or sharp tracks add tens of nats a frame) can then lift it back to the peak:
+    a state restored mid-track gave lengths 4-8 times worse than the uninterrupted track.
+    Beyond the last unclipped point on either side the curve goes on falling with the slope
+    it had there (per grid step, at least ``MIN_SLOPE``), which for a concave curve is still
+    an upper bound of the true one. Rows with fewer than 2 unclipped points (or none
+    clipped) are left as they are.
+    """
+    out = np.array(loglik, dtype=float)
+    for row in out:
+        free = np.flatnonzero(row > -floor + 1e-9)
+        if free.size < 2 or free.size == row.size:
+            continue
+        low, high = int(free[0]), int(free[-1])
+        if low > 0:
+            slope = max(row[low + 1] - row[low], MIN_SLOPE)
+            row[:low] = row[low] - slope * (low - np.arange(low))
+        if high < row.size - 1:
+            slope = max(row[high - 1] - row[high], MIN_SLOPE)
+            row[high + 1:] = row[high] - slope * (np.arange(high + 1, row.size) - high)
+    return out
 
 
 def _peaks(total: np.ndarray, count: np.ndarray,
