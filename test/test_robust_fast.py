@@ -7,11 +7,17 @@ last frame of two fixed noisy sequences as the per-part, per-hypothesis implemen
 commit f7fe361 computed them; the fast solver agrees to rounding (lengths to ~1e-14). At
 sigma = 0 px both the old and the new solver amplify rounding (a 1e-15 change of the input
 rays grows to centimetres within ~50 frames), so exact-keypoint runs are not frozen here.
+
+The frozen values hold for the whole-grid length update (``robust.LENGTH_WINDOW = 0``); the
+default updates a settled length's grid only around its peak, a batch of frames at a time,
+which moves the values by more than rounding: its own tests check it against the whole-grid
+form (the same estimates to rounding without batching, within 0.5 % with it).
 """
 
 import math
 
 from jointed_motion_ros.skeleton import builtin_skeleton_names, load_skeleton
+from jointed_motion_ros.solvers import robust
 from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.robust import _median, RobustSolver
 from jointed_motion_ros.solvers.robust_anatomy import HumanLimits
@@ -113,8 +119,9 @@ def _run(noise: float, occlusion: float, seed: int, motion: str, frames: int):
 
 @pytest.mark.parametrize('name, args', [('NOISY', (2.0, 0.05, 3, 'turn', 120)),
                                         ('WAVE', (5.0, 0.0, 4, 'wave', 120))])
-def test_the_fast_solver_matches_the_frozen_reference(name, args):
+def test_the_fast_solver_matches_the_frozen_reference(name, args, monkeypatch):
     """Lengths, uncertainty, bounds and joints equal the old implementation's to rounding."""
+    monkeypatch.setattr(robust, 'LENGTH_WINDOW', 0)  # the whole-grid update, as frozen
     solution = _run(*args)
     frozen = globals()
     np.testing.assert_allclose(solution.lengths, frozen[f'{name}_LENGTHS'], rtol=1e-9)
@@ -280,3 +287,76 @@ def test_the_windowed_side_on_density_equals_the_clamped_full_one(rows):
         sigmas = np.full(rows, sigma)
         want = np.maximum(grid_rows.log_side_on(distances, sigmas), floor)
         assert np.array_equal(grid_rows.side_on_floored(distances, sigmas, floor), want)
+
+
+def _noisy_frames(parts: int, frames: int, seed: int):
+    """Yield (parts, distances, sigmas) of noisy distance measurements, some side-on."""
+    rng = np.random.default_rng(seed)
+    for _ in range(frames):
+        chosen = np.flatnonzero(rng.random(parts) < 0.9)
+        true = np.linspace(0.1, 0.45, parts)[chosen]
+        sines = np.sin(np.arccos(rng.uniform(0.0, 1.0, len(chosen))))
+        sines = np.where(chosen % 3 == 0, 0.995, sines)
+        sigmas = np.exp(rng.uniform(math.log(1e-3), math.log(0.01), len(chosen)))
+        yield chosen, np.abs(true * sines + rng.normal(0.0, 1.0, len(chosen)) * sigmas), sigmas
+
+
+@pytest.mark.parametrize('batch, rtol', [(1, 1e-12), (8, 5e-3)])
+def test_windowed_length_grids_keep_the_estimates(batch, rtol):
+    """Windows around the peaks give the whole grid's estimates (batched: within 0.5 %)."""
+    whole = LengthEstimator(16)
+    windowed = LengthEstimator(16, window=64, window_after=30, batch=batch)
+    held = 0
+    for parts, distances, sigmas in _noisy_frames(16, 400, 3):
+        assert whole.update(parts, distances, sigmas)
+        held += not windowed.update(parts, distances, sigmas, settled=np.ones(16, bool))
+    assert held > (300 if batch > 1 else -1) and (held == 0) == (batch == 1)
+    windowed.flush()
+    np.testing.assert_allclose(windowed.estimate()[0], whole.estimate()[0], rtol=rtol)
+    np.testing.assert_allclose(windowed.estimate()[1], whole.estimate()[1], rtol=40 * rtol)
+    np.testing.assert_allclose(windowed.count, whole.count)
+    # Outside the windows the grid stays below the peak by at least as much as it was.
+    lowest = np.min(windowed.loglik - windowed.loglik.max(axis=1, keepdims=True), axis=1)
+    assert np.all(lowest < -50.0)
+
+
+def test_an_unsettled_length_is_never_held():
+    """Parts not marked settled take the whole-grid update at once (the same values)."""
+    whole = LengthEstimator(16)
+    windowed = LengthEstimator(16, window=64, window_after=0, batch=8)
+    settled = np.arange(16) % 2 == 0
+    for parts, distances, sigmas in _noisy_frames(16, 60, 4):
+        whole.update(parts, distances, sigmas)
+        windowed.update(parts, distances, sigmas, settled=settled)
+    assert np.array_equal(windowed.loglik[~settled], whole.loglik[~settled])
+    assert not np.array_equal(windowed.loglik[settled], whole.loglik[settled])
+
+
+@pytest.mark.parametrize('motion, noise', [('walk', 2.0), ('mixed', 5.0)])
+def test_windowed_lengths_are_as_accurate_as_the_whole_grid(motion, noise, monkeypatch):
+    """Over 300 frames the default solver's lengths and sides match the whole-grid form's."""
+    skeleton = load_skeleton('h36m17')
+    truth = np.array(synthetic.HUMAN_LENGTHS_H36M)
+    _, camera = synthetic.default_camera()
+    joints = synthetic.make_motion(skeleton, truth, 300, motion=motion, distance=4.0, seed=1)
+    pixels, conf, depths = synthetic.observe(camera, joints, noise_px=noise, seed=2,
+                                             reference=skeleton)
+    runs = {}
+    default = robust.LENGTH_WINDOW
+    assert default > 0
+    for window in (default, 0):
+        monkeypatch.setattr(robust, 'LENGTH_WINDOW', window)
+        solver = RobustSolver(skeleton)
+        placed = []
+        for t in range(300):
+            origins, directions = camera.rays(pixels[t], float(depths[t]))
+            placed.append(solver.solve(FrameObservation(
+                origins, directions, float(depths[t]), conf[t], int(round(t * 1e9 / FPS)))
+                ).joints)
+        sides = synthetic.true_reflections(skeleton, np.array(placed))
+        runs[window] = (solver.lengths, np.mean(sides != synthetic.true_reflections(
+            skeleton, joints)))
+    (fast, fast_wrong), (whole, whole_wrong) = runs[default], runs[0]
+    np.testing.assert_allclose(fast, whole, rtol=0.01)
+    assert np.mean(np.abs(fast - truth) / truth) < np.mean(np.abs(whole - truth) / truth) + 0.002
+    assert fast_wrong < whole_wrong + 0.02

@@ -73,12 +73,20 @@ def body_frames(joints: np.ndarray, body: Sequence[int]) -> np.ndarray:
     """
     l_hip, r_hip, l_sh, r_sh = (joints[..., index, :] for index in body)
     left = (l_hip - r_hip) + (l_sh - r_sh)
-    left = left / np.linalg.norm(left, axis=-1, keepdims=True)
-    up = 0.5 * (l_sh + r_sh) - 0.5 * (l_hip + r_hip)
-    up = up - np.sum(up * left, axis=-1, keepdims=True) * left
-    up = up / np.linalg.norm(up, axis=-1, keepdims=True)
-    forward = np.cross(left, up)
+    left /= np.sqrt(np.sum(left * left, axis=-1, keepdims=True))
+    up = (l_sh + r_sh) - (l_hip + r_hip)
+    up *= 0.5
+    up -= np.sum(up * left, axis=-1, keepdims=True) * left
+    up /= np.sqrt(np.sum(up * up, axis=-1, keepdims=True))
+    # left x up, written out (np.cross costs several times as much at these sizes)
+    forward = left[..., _NEXT] * up[..., _AFTER]
+    forward -= left[..., _AFTER] * up[..., _NEXT]
     return np.stack([left, forward, up], axis=-2)
+
+
+_NEXT = [1, 2, 0]
+_AFTER = [2, 0, 1]
+_ROWS6, _COLS6 = np.triu_indices(6)
 
 
 class _Mixture:
@@ -168,13 +176,14 @@ class PosePrior:
         self._stacked: Dict[tuple, np.ndarray] = {}  # the tables of a list of rows, stacked
         self._parent_of = np.array(self.parents, dtype=np.intp)
         self._with_parent = np.array(self.conditional, dtype=bool)
+        self._cost_parts: Optional[tuple] = None
 
     def directions(self, joints: np.ndarray, parts: Sequence[int]) -> np.ndarray:
         """Return (..., len(parts), 3) unit directions in the body frame of (..., J, 3)."""
         frames = body_frames(joints, self.body)
         index = np.asarray(parts, dtype=np.intp)
         vectors = joints[..., self._end[index], :] - joints[..., self._start[index], :]
-        vectors = vectors / np.sqrt(np.sum(vectors * vectors, axis=-1, keepdims=True))
+        vectors /= np.sqrt(np.sum(vectors * vectors, axis=-1, keepdims=True))
         return np.matmul(vectors, np.swapaxes(frames, -1, -2))
 
     def conditioned_on(self, part: int) -> int:
@@ -218,11 +227,7 @@ class PosePrior:
         if len(columns) < len(parts):
             own, above = own[..., columns, :], above[..., columns, :]
         with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
-            features = _features(np.concatenate([above, own], axis=-1))
-            terms = _matmul_rows(features, tables)
-            k = self._components
-            value = _log_sum_exp(terms[..., :k]) - _log_sum_exp(terms[..., k:])
-        value = np.maximum(np.where(np.isfinite(value), value, 0.0), FLOOR)
+            value = self._log_conditional(own, above, tables)
         if len(columns) == len(parts):
             return value
         out[..., columns] = value
@@ -232,29 +237,42 @@ class PosePrior:
         """Return the (...,) negative log prior of (..., J, 3) joint hypotheses, weighted."""
         if not self.enabled or self.weight <= 0.0:
             return np.zeros(joints.shape[:-2])
-        return -self.weight * np.sum(self.part_log_density(joints), axis=-1)
+        if self._cost_parts is None:
+            above = [p if p >= 0 else q for p, q in zip(self.parents, self.parts)]
+            every = list(range(len(self._start)))
+            self._cost_parts = (every, self.parts, above, self._tables)
+        every, own, above, tables = self._cost_parts
+        with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
+            u = self.directions(joints, every)
+            value = self._log_conditional(u[..., own, :], u[..., above, :], tables)
+        return -self.weight * np.sum(value, axis=-1)
 
+    def _log_conditional(self, own: np.ndarray, above: np.ndarray,
+                         tables: np.ndarray) -> np.ndarray:
+        """
+        Return (..., n) the floored log densities of ``own`` given ``above`` (..., n, 3).
 
-def _features(x: np.ndarray) -> np.ndarray:
-    """Return the quadratic features (x_i x_j for i <= j, x_i, 1) of (..., D) inputs."""
-    rows, cols = np.triu_indices(x.shape[-1])
-    return np.concatenate([x[..., rows] * x[..., cols], x, np.ones(x.shape[:-1] + (1,))],
-                          axis=-1)
-
-
-def _matmul_rows(features: np.ndarray, tables: np.ndarray) -> np.ndarray:
-    """Return (..., M, C): each of M rows' (..., M, F) features times its (F, C) table."""
-    lead = features.shape[:-2]
-    num_models, num_features = features.shape[-2:]
-    flat = features.reshape(-1, num_models, num_features).transpose(1, 0, 2)
-    return np.matmul(flat, tables).transpose(1, 0, 2).reshape(lead + (num_models, -1))
-
-
-def _log_sum_exp(terms: np.ndarray) -> np.ndarray:
-    """Return log sum exp over the last axis (a row of -inf or NaN stays non-finite)."""
-    top = np.max(terms, axis=-1, keepdims=True)
-    top = np.where(np.isfinite(top), top, 0.0)
-    return np.log(np.sum(np.exp(terms - top), axis=-1)) + top[..., 0]
+        Worked out model-major, (n, ..., features), so each model's rows are one matrix
+        product; the two log-sum-exps (joint and parent marginal) are one.
+        """
+        lead = own.shape[:-2]
+        n = own.shape[-2]
+        x = np.concatenate([above, own], axis=-1).reshape(-1, n, 6).transpose(1, 0, 2)
+        features = np.empty(x.shape[:2] + (28,))
+        np.multiply(x[..., _ROWS6], x[..., _COLS6], out=features[..., :21])
+        features[..., 21:27] = x
+        features[..., 27] = 1.0
+        terms = np.matmul(features, tables)
+        terms = terms.reshape(terms.shape[:2] + (2, self._components))
+        top = np.max(terms, axis=-1, keepdims=True)
+        terms -= top
+        np.exp(terms, out=terms)
+        sums = np.log(np.sum(terms, axis=-1))
+        sums += top[..., 0]
+        value = sums[..., 0] - sums[..., 1]
+        value[~np.isfinite(value)] = 0.0
+        np.maximum(value, FLOOR, out=value)
+        return value.T.reshape(lead + (n,))
 
 
 def _lifted(table: np.ndarray, offset: int) -> np.ndarray:

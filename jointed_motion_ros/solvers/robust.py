@@ -64,6 +64,10 @@ GATE = 6.0
 HUBER_K2 = HUBER_K * HUBER_K
 MIN_WEIGHT = 0.05
 """Confidences below this count as this (the noise grows as 1 / sqrt(confidence))."""
+LENGTH_WINDOW = 64
+"""Grid columns (0.65 % apart) either side of a settled length's peak that a frame updates."""
+LENGTH_BATCH = 8
+"""Frames of settled lengths added to their grids at a time (their estimates lag as much)."""
 
 
 class RobustSolver:
@@ -202,7 +206,8 @@ class RobustSolver:
         self._part_joints = list(zip(range(num_parts), self._start_l, self._end_l))
         self._topdown_joints = [(part, self._start_l[part], self._end_l[part])
                                 for part in self._topdown]
-        self._estimator = LengthEstimator(num_parts, outlier_rate=outlier_rate)
+        self._estimator = LengthEstimator(num_parts, outlier_rate=outlier_rate,
+                                          window=LENGTH_WINDOW, batch=LENGTH_BATCH)
         self._bounds = np.zeros(num_parts)
         self._exact_lengths = np.zeros(num_parts)
         self._lengths = np.zeros(num_parts)
@@ -1082,11 +1087,18 @@ class RobustSolver:
         forget = np.maximum.reduce(np.where(self._ancestor_matrix, unsettled, 0.0), axis=1)
         if (forget > 0.0).any():
             self._estimator.discount(np.arange(num_parts), 1.0 - 0.05 * forget)
-        self._estimator.update(parts, distance, np.maximum(sigma, 1e-6))
+        changed = self._estimator.update(parts, distance, np.maximum(sigma, 1e-6),
+                                         settled=unsettled <= 0.0)
         bound = np.maximum(distance - 3.0 * sigma, 0.0)
         rise = bound > self._bounds[parts]
         raised[parts[rise]] = True
         self._bounds[parts[rise]] = bound[rise]
+        self._sigma_mean[parts] += 0.05 * (sigma - self._sigma_mean[parts])
+        if not changed:  # settled lengths held for a batch: the estimates stand
+            self._length_rate *= 0.9
+            self._bounds = np.minimum(self._bounds, np.where(self._lengths > 0, self._lengths,
+                                                             np.inf))
+            return raised
         pairs = self._pairs if self.symmetry else ()
         lengths, uncertainty = self._estimator.estimate(pairs, prior=self._prior)
         change = np.abs(lengths - self._lengths) / np.maximum(lengths, 1e-9)
@@ -1095,7 +1107,6 @@ class RobustSolver:
         self._uncertainty_stat = uncertainty
         # Honest one sigma: the statistics, plus model error (the sine prior, the start
         # joint's depth) that grows with the noise: 1 % and half a measurement sigma.
-        self._sigma_mean[parts] += 0.05 * (sigma - self._sigma_mean[parts])
         self._uncertainty = np.where(np.isfinite(uncertainty),
                                      np.sqrt(uncertainty ** 2 + (0.01 * lengths) ** 2
                                              + (0.5 * self._sigma_mean) ** 2),
@@ -1195,6 +1206,7 @@ class RobustSolver:
                 'evidence': _floats(self._evidence),
                 'pending': [_floats(row) for row in np.stack(
                     [self._pending, self._pending_ev], axis=1)],
+                'held_lengths': [_floats(row) for row in estimator.held_rows()],
             },
         }
 
@@ -1298,6 +1310,12 @@ class RobustSolver:
             pending = np.zeros((num_parts, 2))  # an older state: no exit test open
         self._pending = pending[:, 0].copy()
         self._pending_ev = pending[:, 1].copy()
+        try:  # length measurements held for a batch (absent in older states: none)
+            held = _read(tracking, 'held_lengths', self._estimator.held_rows().shape,
+                         allow_nan=True)
+        except StateFileError:
+            held = np.zeros((0, 4))
+        self._estimator.hold_rows(held)
 
     def _restore_swaps(self, tracking: dict) -> None:
         """Restore the filters' ages and the label-swap runs (absent in older states)."""

@@ -361,6 +361,66 @@ class _Rows:
         np.put(value, column, inside)
         return value
 
+    def log_q_window(self, distances: np.ndarray, log_sigma: np.ndarray,
+                     columns: np.ndarray) -> np.ndarray:
+        """
+        Return (n, W) ``log_q`` of each row's distance at its own grid ``columns`` (n, W).
+
+        The same bilinear lookup and tail as ``log_q_into``, on a window of the grid.
+        """
+        wt = (log_sigma - self.log_tau0)[:, None] / self.log_tau_step
+        wt = wt - np.take(self.tau_column, columns)
+        np.clip(wt, 0.0, self.tau_top, out=wt)
+        it = np.trunc(wt)
+        wt -= it
+        inverse = np.take(self.inverse, columns)
+        wx = distances[:, None] * np.take(self.x_scale, columns)
+        beyond = wx > self.beyond
+        np.minimum(wx, self.x_top, out=wx)
+        ix = np.trunc(wx)
+        wx -= ix
+        it *= self.n_x
+        it += ix
+        cell = np.take(self.cells, it.astype(np.intp), axis=0)
+        low = wx * cell[..., 1]
+        low += cell[..., 0]
+        value = wx * cell[..., 3]
+        value += cell[..., 2]
+        value -= low
+        value *= wt
+        value += low
+        if beyond.any():
+            a = np.maximum(distances[:, None] * inverse - 1.0, 1e-12)
+            tau = np.maximum(np.exp(log_sigma)[:, None] * inverse, self.tau_floor)
+            tail = -0.5 * np.log(a) - _LOG_2 - 0.5 * (a / tau) ** 2
+            np.copyto(value, tail, where=beyond)
+        return value
+
+    def side_on_window(self, distances: np.ndarray, sigmas: np.ndarray,
+                       columns: np.ndarray) -> np.ndarray:
+        """Return (n, W) ``log_side_on`` of each row at its own grid ``columns`` (n, W)."""
+        inverse = np.take(self.inverse, columns)
+        if (np.min(distances) <= 1e-12 * self.grid_top or np.min(sigmas) <= 1e-6 * self.grid_top
+                or np.min(distances / (sigmas * sigmas)) * self.grid_bottom < 3.75):
+            x = np.maximum(distances[:, None] * inverse, 1e-12)
+            tau = np.maximum(sigmas[:, None] * inverse, 1e-6)
+            return _log_rice(x, 1.0, tau)
+        ratio = distances[:, None] - np.take(self.side_grid, columns)
+        ratio *= (1.0 / sigmas)[:, None]
+        u = (3.75 * sigmas * sigmas / distances)[:, None] * inverse
+        poly = u * 0.00392377
+        for coefficient in _I0E_LARGE:
+            poly += coefficient
+            poly *= u
+        poly += 0.39894228
+        value = np.log(poly, out=poly)
+        ratio *= ratio
+        ratio *= 0.5
+        value -= ratio
+        value += (0.5 * np.log(distances) - np.log(sigmas))[:, None]
+        value += np.take(self.half_log_grid, columns)
+        return value
+
 
 _AROUND = np.array([-1, 0, 1])
 _LOG_2 = math.log(2.0)
@@ -409,9 +469,20 @@ class LengthEstimator:
 
     def __init__(self, num_parts: int, grid_min: float = 0.02, grid_max: float = 3.0,
                  grid_size: int = 768, outlier_rate: float = 0.02,
-                 outlier_range: float = 4.0) -> None:
-        """Prepare an empty (flat) log-likelihood for each of ``num_parts`` parts."""
+                 outlier_range: float = 4.0, window: int = 0,
+                 window_after: float = 60.0, batch: int = 1) -> None:
+        """
+        Prepare an empty (flat) log-likelihood for each of ``num_parts`` parts.
+
+        ``window``: grid columns either side of a part's peak that a frame updates once the
+        part was seen ``window_after`` times (0: always the whole grid; see ``update``);
+        ``batch``: such windowed frames are added ``batch`` frames at a time.
+        """
         self.num_parts = num_parts
+        self.window = int(window)
+        self.window_after = float(window_after)
+        self.batch = max(int(batch), 1)
+        self._held: list = []  # windowed rows not added yet: (parts, distances, sigmas, share)
         self.grid = np.geomspace(grid_min, grid_max, grid_size)
         self.log_grid = np.log(self.grid)
         self.log_step = float(self.log_grid[1] - self.log_grid[0])
@@ -447,6 +518,7 @@ class LengthEstimator:
 
     def reset(self, parts: Optional[np.ndarray] = None) -> None:
         """Forget the evidence of ``parts`` (all when None)."""
+        self.flush()
         if parts is None:
             self.loglik[:] = 0.0
             self.count[:] = 0.0
@@ -458,6 +530,7 @@ class LengthEstimator:
 
     def discount(self, parts: np.ndarray, factor) -> None:
         """Scale down the evidence of ``parts`` (a factor, or one per part) by ``factor``."""
+        self.flush()
         factor = np.broadcast_to(np.asarray(factor, dtype=float), (len(parts),))
         self.loglik[parts] *= factor[:, None]
         self.count[parts] *= factor
@@ -487,10 +560,20 @@ class LengthEstimator:
         return np.array(share)
 
     def update(self, parts: np.ndarray, distances: np.ndarray, sigmas: np.ndarray,
-               weights: Optional[np.ndarray] = None) -> None:
-        """Add one frame's distance measurements of ``parts`` (arrays of equal length)."""
+               weights: Optional[np.ndarray] = None,
+               settled: Optional[np.ndarray] = None) -> bool:
+        """
+        Add one frame's distance measurements of ``parts``; return whether ``loglik`` changed.
+
+        With ``window`` set, a part seen ``window_after`` times or more gets the frame's exact
+        log-likelihood only on the ``2 window + 1`` grid columns around its peak; the columns
+        outside get the window's smallest value (so they stay at least as far below the peak
+        as they were, and never become it: the peak's neighbourhood is all that is read).
+        Such rows of parts ``settled`` (P,) marks are held and added ``batch`` frames at a time
+        (``flush``): their estimates lag by as much.
+        """
         if len(parts) == 0:
-            return
+            return False
         part_list = parts.tolist()
         every = part_list == self._part_list
         moments = self.moments
@@ -507,9 +590,45 @@ class LengthEstimator:
             moments[parts, 3] += sigmas * sigmas
         if self._rows is None:
             self._rows = _Rows(self.grid)
-        rows = self._rows
-        log_p = rows.log_q_into(distances, np.log(sigmas), self._frame_buffer(len(parts)))
+        narrow = self._narrow(parts, part_list, weights, settled)
+        if narrow is not None:
+            self.count[parts] += 1.0
+            return self._update_windows(parts, distances, sigmas, narrow)
         share = self.spread_share()[parts]
+        log_p = self._log_p(distances, sigmas, share)
+        if weights is not None:
+            log_p = log_p * weights[:, None]
+            self.count[parts] += weights
+        elif every:
+            self.count += 1.0
+        else:
+            self.count[parts] += 1.0
+        if every:
+            self.loglik += log_p
+        elif len(set(part_list)) == len(parts):
+            self.loglik[parts] += log_p
+        else:
+            np.add.at(self.loglik, parts, log_p)
+        return True
+
+    def _narrow(self, parts: np.ndarray, part_list: list, weights: Optional[np.ndarray],
+                settled: Optional[np.ndarray]) -> Optional[np.ndarray]:
+        """Return (n,) which rows are held for the windowed update, or None for none."""
+        if (self.window <= 0 or weights is not None or self.outlier_rate <= 0.0
+                or 2 * self.window + 1 >= self.grid.size):
+            return None
+        narrow = self.count[parts] >= self.window_after
+        if settled is not None:
+            narrow &= settled[parts]
+        if not narrow.any() or (len(part_list) > 1 and len(set(part_list)) != len(part_list)):
+            return None
+        return narrow
+
+    def _log_p(self, distances: np.ndarray, sigmas: np.ndarray,
+               share: np.ndarray) -> np.ndarray:
+        """Return (n, G) the frame's log-likelihood rows on the whole grid."""
+        rows = self._rows
+        log_p = rows.log_q_into(distances, np.log(sigmas), self._frame_buffer(len(distances)))
         mixed = np.flatnonzero(share < 1.0)
         if self.outlier_rate > 0.0:
             # The mixtures in probability space: with the outlier floor r / range added
@@ -527,27 +646,100 @@ class LengthEstimator:
                 prob[mixed] = side_on
             prob *= rows.inverse * (1.0 - self.outlier_rate)
             prob += self.outlier_rate / self.outlier_range
-            log_p = np.log(prob, out=prob)
+            return np.log(prob, out=prob)
+        if mixed.size:
+            w = share[mixed][:, None]
+            side_on = rows.log_side_on(distances[mixed], sigmas[mixed])
+            log_p[mixed] = _logaddexp(np.log(w) + log_p[mixed],
+                                      np.log1p(-np.minimum(w, 0.999999)) + side_on)
+        log_p -= self.log_grid
+        return log_p
+
+    def _log_p_window(self, distances: np.ndarray, sigmas: np.ndarray, share: np.ndarray,
+                      columns: np.ndarray) -> np.ndarray:
+        """Return (n, W) the frame's log-likelihood rows at their grid ``columns``."""
+        rows = self._rows
+        low = self._log_density_floor
+        prob = rows.log_q_window(distances, np.log(sigmas), columns)
+        prob = np.exp(np.maximum(prob, low, out=prob), out=prob)
+        mixed = np.flatnonzero(share < 1.0)
+        if mixed.size:
+            w = share[mixed][:, None]
+            side_on = rows.side_on_window(distances[mixed], sigmas[mixed], columns[mixed])
+            side_on = np.exp(np.maximum(side_on, low, out=side_on), out=side_on)
+            side_on *= 1.0 - np.minimum(w, 0.999999)
+            side_on += w * prob[mixed]
+            prob[mixed] = side_on
+        prob *= np.take(rows.inverse, columns)
+        prob *= 1.0 - self.outlier_rate
+        prob += self.outlier_rate / self.outlier_range
+        return np.log(prob, out=prob)
+
+    def _update_windows(self, parts: np.ndarray, distances: np.ndarray, sigmas: np.ndarray,
+                        narrow: np.ndarray) -> bool:
+        """Add a frame: rows ``narrow`` held for windows, the others in full at once."""
+        if narrow.all():
+            self._held.append((parts, distances, sigmas))
+            wide = ()
         else:
-            if mixed.size:
-                w = share[mixed][:, None]
-                side_on = rows.log_side_on(distances[mixed], sigmas[mixed])
-                log_p[mixed] = _logaddexp(np.log(w) + log_p[mixed],
-                                          np.log1p(-np.minimum(w, 0.999999)) + side_on)
-            log_p -= self.log_grid
-        if weights is not None:
-            log_p = log_p * weights[:, None]
-            self.count[parts] += weights
-        elif every:
-            self.count += 1.0
-        else:
-            self.count[parts] += 1.0
-        if every:
-            self.loglik += log_p
-        elif len(set(part_list)) == len(parts):
-            self.loglik[parts] += log_p
-        else:
-            np.add.at(self.loglik, parts, log_p)
+            wide = np.flatnonzero(~narrow)
+            share = self.spread_share()[parts[wide]]
+            self.loglik[parts[wide]] += self._log_p(distances[wide], sigmas[wide], share)
+            rows = np.flatnonzero(narrow)
+            self._held.append((parts[rows], distances[rows], sigmas[rows]))
+        if len(self._held) >= self.batch:
+            self.flush()
+            return True
+        return len(wide) > 0
+
+    def flush(self) -> None:
+        """Add the held windowed rows to ``loglik`` (each around its part's current peak)."""
+        if not self._held:
+            return
+        held, self._held = self._held, []
+        self.loglik += self._windowed_sum(*(np.concatenate(column) for column in zip(*held)))
+
+    def _windowed_sum(self, parts: np.ndarray, distances: np.ndarray,
+                      sigmas: np.ndarray) -> np.ndarray:
+        """
+        Return (P, G) the held rows' log-likelihoods: exact in the windows, least outside.
+
+        The sine model's mixture weights are the parts' current ones (``spread_share``).
+        """
+        share = self.spread_share()[parts]
+        size = self.grid.size
+        width = 2 * self.window + 1
+        centre = np.argmax(self.loglik, axis=1)[parts]
+        first = np.clip(centre - self.window, 0, size - width)
+        columns = first[:, None] + np.arange(width)
+        log_p = self._log_p_window(distances, sigmas, share, columns)
+        least = np.min(log_p, axis=1)
+        log_p -= least[:, None]
+        columns += (parts * size)[:, None]
+        total = np.bincount(columns.ravel(), log_p.ravel(), self.num_parts * size)
+        total = total.reshape(self.num_parts, size)
+        total += np.bincount(parts, least, self.num_parts)[:, None]
+        return total
+
+    def held_rows(self) -> np.ndarray:
+        """Return (batch * P, 4) the held rows (frame, part, distance, sigma), NaN padded."""
+        out = np.full((self.batch * self.num_parts, 4), np.nan)
+        row = 0
+        for frame, (parts, distances, sigmas) in enumerate(self._held):
+            count = len(parts)
+            out[row:row + count] = np.stack([np.full(count, float(frame)), parts, distances,
+                                             sigmas], axis=1)
+            row += count
+        return out
+
+    def hold_rows(self, rows: np.ndarray) -> None:
+        """Hold ``held_rows`` output again (a restart); rows of unknown parts are dropped."""
+        self._held = []
+        rows = rows[np.isfinite(rows).all(axis=1)]
+        rows = rows[(rows[:, 1] >= 0) & (rows[:, 1] < self.num_parts) & (rows[:, 3] > 0)]
+        for frame in sorted(set(rows[:, 0].tolist()))[:self.batch - 1]:
+            pick = rows[rows[:, 0] == frame]
+            self._held.append((pick[:, 1].astype(np.intp), pick[:, 2].copy(), pick[:, 3].copy()))
 
     def estimate(self, pairs: tuple[tuple[int, int], ...] = (),
                  pair_weight: float = 1.0, prior: Optional[np.ndarray] = None,
