@@ -257,7 +257,8 @@ class PosePrior:
         """
         lead = own.shape[:-2]
         n = own.shape[-2]
-        x = np.concatenate([above, own], axis=-1).reshape(-1, n, 6).transpose(1, 0, 2)
+        x = np.ascontiguousarray(
+            np.concatenate([above, own], axis=-1).reshape(-1, n, 6).transpose(1, 0, 2))
         features = np.empty(x.shape[:2] + (28,))
         np.multiply(x[..., _ROWS6], x[..., _COLS6], out=features[..., :21])
         features[..., 21:27] = x

@@ -1314,7 +1314,7 @@ class RobustSolver:
             held = _read(tracking, 'held_lengths', self._estimator.held_rows().shape,
                          allow_nan=True)
         except StateFileError:
-            held = np.zeros((0, 4))
+            held = np.zeros((0, 5))
         self._estimator.hold_rows(held)
 
     def _restore_swaps(self, tracking: dict) -> None:

@@ -678,15 +678,15 @@ class LengthEstimator:
     def _update_windows(self, parts: np.ndarray, distances: np.ndarray, sigmas: np.ndarray,
                         narrow: np.ndarray) -> bool:
         """Add a frame: rows ``narrow`` held for windows, the others in full at once."""
+        share = self.spread_share()[parts]
         if narrow.all():
-            self._held.append((parts, distances, sigmas))
+            self._held.append((parts, distances, sigmas, share))
             wide = ()
         else:
             wide = np.flatnonzero(~narrow)
-            share = self.spread_share()[parts[wide]]
-            self.loglik[parts[wide]] += self._log_p(distances[wide], sigmas[wide], share)
+            self.loglik[parts[wide]] += self._log_p(distances[wide], sigmas[wide], share[wide])
             rows = np.flatnonzero(narrow)
-            self._held.append((parts[rows], distances[rows], sigmas[rows]))
+            self._held.append((parts[rows], distances[rows], sigmas[rows], share[rows]))
         if len(self._held) >= self.batch:
             self.flush()
             return True
@@ -699,14 +699,9 @@ class LengthEstimator:
         held, self._held = self._held, []
         self.loglik += self._windowed_sum(*(np.concatenate(column) for column in zip(*held)))
 
-    def _windowed_sum(self, parts: np.ndarray, distances: np.ndarray,
-                      sigmas: np.ndarray) -> np.ndarray:
-        """
-        Return (P, G) the held rows' log-likelihoods: exact in the windows, least outside.
-
-        The sine model's mixture weights are the parts' current ones (``spread_share``).
-        """
-        share = self.spread_share()[parts]
+    def _windowed_sum(self, parts: np.ndarray, distances: np.ndarray, sigmas: np.ndarray,
+                      share: np.ndarray) -> np.ndarray:
+        """Return (P, G) the held rows' log-likelihoods: exact in the windows, least outside."""
         size = self.grid.size
         width = 2 * self.window + 1
         centre = np.argmax(self.loglik, axis=1)[parts]
@@ -722,13 +717,13 @@ class LengthEstimator:
         return total
 
     def held_rows(self) -> np.ndarray:
-        """Return (batch * P, 4) the held rows (frame, part, distance, sigma), NaN padded."""
-        out = np.full((self.batch * self.num_parts, 4), np.nan)
+        """Return (batch * P, 5) held rows (frame, part, distance, sigma, share), NaN padded."""
+        out = np.full((self.batch * self.num_parts, 5), np.nan)
         row = 0
-        for frame, (parts, distances, sigmas) in enumerate(self._held):
+        for frame, (parts, distances, sigmas, share) in enumerate(self._held):
             count = len(parts)
             out[row:row + count] = np.stack([np.full(count, float(frame)), parts, distances,
-                                             sigmas], axis=1)
+                                             sigmas, share], axis=1)
             row += count
         return out
 
@@ -739,7 +734,8 @@ class LengthEstimator:
         rows = rows[(rows[:, 1] >= 0) & (rows[:, 1] < self.num_parts) & (rows[:, 3] > 0)]
         for frame in sorted(set(rows[:, 0].tolist()))[:self.batch - 1]:
             pick = rows[rows[:, 0] == frame]
-            self._held.append((pick[:, 1].astype(np.intp), pick[:, 2].copy(), pick[:, 3].copy()))
+            self._held.append((pick[:, 1].astype(np.intp), pick[:, 2].copy(), pick[:, 3].copy(),
+                               np.clip(pick[:, 4], MIN_SPREAD, 1.0)))
 
     def estimate(self, pairs: tuple[tuple[int, int], ...] = (),
                  pair_weight: float = 1.0, prior: Optional[np.ndarray] = None,
