@@ -64,8 +64,8 @@ GATE = 6.0
 HUBER_K2 = HUBER_K * HUBER_K
 MIN_WEIGHT = 0.05
 """Confidences below this count as this (the noise grows as 1 / sqrt(confidence))."""
-LENGTH_WINDOW = 64
-"""Grid columns (0.65 % apart) either side of a settled length's peak that a frame updates."""
+LENGTH_WINDOW = 32
+"""Grid columns (0.65 % apart) either side of a settled length's estimate a frame updates."""
 LENGTH_BATCH = 8
 """Frames of settled lengths added to their grids at a time (their estimates lag as much)."""
 
@@ -1316,6 +1316,7 @@ class RobustSolver:
         except StateFileError:
             held = np.zeros((0, 5))
         self._estimator.hold_rows(held)
+        self._estimator.estimate(self._pairs if self.symmetry else (), prior=self._prior)
 
     def _restore_swaps(self, tracking: dict) -> None:
         """Restore the filters' ages and the label-swap runs (absent in older states)."""

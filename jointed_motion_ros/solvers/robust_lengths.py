@@ -483,6 +483,7 @@ class LengthEstimator:
         self.window_after = float(window_after)
         self.batch = max(int(batch), 1)
         self._held: list = []  # windowed rows not added yet: (parts, distances, sigmas, share)
+        self._centre: Optional[np.ndarray] = None  # the grid columns of the last estimates
         self.grid = np.geomspace(grid_min, grid_max, grid_size)
         self.log_grid = np.log(self.grid)
         self.log_step = float(self.log_grid[1] - self.log_grid[0])
@@ -519,6 +520,7 @@ class LengthEstimator:
     def reset(self, parts: Optional[np.ndarray] = None) -> None:
         """Forget the evidence of ``parts`` (all when None)."""
         self.flush()
+        self._centre = None
         if parts is None:
             self.loglik[:] = 0.0
             self.count[:] = 0.0
@@ -704,7 +706,10 @@ class LengthEstimator:
         """Return (P, G) the held rows' log-likelihoods: exact in the windows, least outside."""
         size = self.grid.size
         width = 2 * self.window + 1
-        centre = np.argmax(self.loglik, axis=1)[parts]
+        # Around the estimates (symmetric pairs pooled, the length prior): where ``estimate``
+        # reads; before any, around each part's own peak.
+        centre = np.argmax(self.loglik, axis=1) if self._centre is None else self._centre
+        centre = centre[parts]
         first = np.clip(centre - self.window, 0, size - width)
         columns = first[:, None] + np.arange(width)
         log_p = self._log_p_window(distances, sigmas, share, columns)
@@ -802,6 +807,8 @@ class LengthEstimator:
         size = self.grid.size
         top = size - 2
         peaks = [min(max(k, 1), top) for k in np.argmax(total, axis=1).tolist()]
+        if not lengths_only and total.shape[0] == self.num_parts:
+            self._centre = np.array(peaks)
         if total.shape[0] == self.num_parts:
             around = np.take(total, np.add(self._around_flat, np.array(peaks)[:, None]))
         else:
