@@ -93,6 +93,9 @@ class LabelSwaps:
         self.min_age = int(min_age)
         self.run = np.zeros(len(pairs), dtype=np.intp)
         self.count = 0
+        self._left_list = self.left.tolist()
+        self._right_list = self.right.tolist()
+        self._group_lists = [group.tolist() for group in groups]
         self.enabled = len(pairs) > 0
 
     def reset(self) -> None:
@@ -142,20 +145,63 @@ class LabelSwaps:
 
         ``predicted`` (J, 2) and ``variance`` (J,) are the filter's predictions and
         innovation variances (angular units), ``usable`` the joints whose filters may judge.
+        The same decisions as ``decide(gains(...))``, in plain floats (a handful of pairs).
         """
         suspect_joints = np.zeros(valid.shape[0], dtype=bool)
         if not self.enabled:
             return None, suspect_joints
-        swap, suspect = self.decide(self.gains(raw_m, valid, predicted, variance, usable))
-        suspect_joints[self.left[suspect]] = True
-        suspect_joints[self.right[suspect]] = True
-        if not swap.any():
+        gain = self._gain_list(raw_m.tolist(), (valid & usable).tolist(), predicted.tolist(),
+                               variance.tolist())
+        margin = self.margin
+        swap = [value > margin for value in gain]
+        for group in self._group_lists:
+            if sum(gain[k] for k in group) > margin:
+                for k in group:
+                    swap[k] = swap[k] or gain[k] > LEAN
+        runs = self.run.tolist()
+        limit = self.max_frames
+        swap = [flag and run < limit for flag, run in zip(swap, runs)]
+        self.run = np.array([run + 1 if flag else 0 for flag, run in zip(swap, runs)],
+                            dtype=np.intp)
+        left, right = self._left_list, self._right_list
+        for k, (flag, value) in enumerate(zip(swap, gain)):
+            if not flag and value > 0.5 * margin:
+                suspect_joints[left[k]] = suspect_joints[right[k]] = True
+        if not any(swap):
             return None, suspect_joints
         order = np.arange(valid.shape[0])
-        order[self.left[swap]] = self.right[swap]
-        order[self.right[swap]] = self.left[swap]
+        for k, flag in enumerate(swap):
+            if flag:
+                order[left[k]], order[right[k]] = right[k], left[k]
         self.count += 1
         return order, suspect_joints
+
+    def _gain_list(self, raw: list, judged: list, predicted: list, variance: list) -> list:
+        """Return ``gains`` as a list of floats (0 where a joint cannot judge or not finite)."""
+        half_dof = 0.5 * (self.dof + 2.0)
+        dof = self.dof
+        out = []
+        for a, b in zip(self._left_list, self._right_list):
+            if not (judged[a] and judged[b]):
+                out.append(0.0)
+                continue
+            (xa0, xa1), (xb0, xb1) = raw[a], raw[b]
+            (pa0, pa1), (pb0, pb1) = predicted[a], predicted[b]
+            va, vb = variance[a], variance[b]
+            try:
+                given = (half_dof * math.log1p(((xa0 - pa0) ** 2 + (xa1 - pa1) ** 2) / va / dof)
+                         + half_dof * math.log1p(((xb0 - pb0) ** 2 + (xb1 - pb1) ** 2) / vb
+                                                 / dof))
+                swapped = (half_dof * math.log1p(((xb0 - pa0) ** 2 + (xb1 - pa1) ** 2) / va
+                                                 / dof)
+                           + half_dof * math.log1p(((xa0 - pb0) ** 2 + (xa1 - pb1) ** 2) / vb
+                                                   / dof))
+            except (ValueError, ZeroDivisionError, OverflowError):
+                out.append(0.0)
+                continue
+            gain = given - swapped
+            out.append(gain if math.isfinite(gain) else 0.0)
+        return out
 
     def to_state(self) -> dict:
         """Return the runs and the count as plain data."""
