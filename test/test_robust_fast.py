@@ -357,6 +357,9 @@ def test_windowed_lengths_are_as_accurate_as_the_whole_grid(motion, noise, monke
         runs[window] = (solver.lengths, np.mean(sides != synthetic.true_reflections(
             skeleton, joints)))
     (fast, fast_wrong), (whole, whole_wrong) = runs[default], runs[0]
+    if robust.LENGTH_BATCH == 1:  # windows only: the same estimates to rounding
+        np.testing.assert_allclose(fast, whole, rtol=1e-9)
+        assert fast_wrong == whole_wrong
     np.testing.assert_allclose(fast, whole, rtol=0.03)  # chaos: a side flip moves lengths
     assert np.mean(np.abs(fast - truth) / truth) < np.mean(np.abs(whole - truth) / truth) + 0.002
     assert fast_wrong < whole_wrong + 0.02
