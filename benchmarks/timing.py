@@ -21,7 +21,8 @@ commands also need ``AMENT_PREFIX_PATH=$PWD/.venv``). Every command has ``--help
 ``modes``
     ``jointed_motion_replay`` on one bag of real motion capture (the mocap benchmark split,
     2 px noise) in each mode: ``seed``, ``robust --causal`` (the node's frames), ``robust.lag``
-    5 and the whole-bag default, alternated, frames per wall second.
+    5 and the whole-bag default, alternated, frames per wall second; and a bare rosbags
+    copy of the same bag (read every message, write it to a new bag, nothing decoded).
 ``ab OLD NEW``
     Two source trees' replays alternated in fresh processes on one cached bag: medians of
     frames per wall and per CPU second, and their ratio (e.g. ``OLD`` from
@@ -206,6 +207,22 @@ def real_motion_bag(path: Path, frames: int) -> int:
     return len(joints)
 
 
+def bare_pass(bag: Path, out: Path) -> None:
+    """Copy every message of ``bag`` to a new sqlite3 bag with rosbags alone (no decoding)."""
+    from rosbags.rosbag2 import Reader, Writer
+    from rosbags.typesys import get_typestore, Stores
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(bag) as reader, Writer(out, version=Writer.VERSION_LATEST) as writer:
+        connections = {}
+        for connection in reader.connections:
+            connections[connection.id] = writer.add_connection(
+                connection.topic, connection.msgtype, typestore=typestore,
+                serialization_format=connection.ext.serialization_format,
+                offered_qos_profiles=connection.ext.offered_qos_profiles)
+        for connection, stamp, raw in reader.messages():
+            writer.write(connections[connection.id], stamp, raw)
+
+
 def run_modes(args: argparse.Namespace) -> int:
     """Replay one real-motion bag in every mode, ``--rounds`` times alternated."""
     import tempfile
@@ -214,7 +231,11 @@ def run_modes(args: argparse.Namespace) -> int:
         bag = Path(directory) / 'in'
         frames = real_motion_bag(bag, args.frames)
         rates: Dict[str, List[float]] = {name: [] for name, _ in MODES}
+        rates['bare rosbags copy'] = []
         for round_index in range(args.rounds):
+            started = time.perf_counter()
+            bare_pass(bag, Path(directory) / f'bare_{round_index}')
+            rates['bare rosbags copy'].append(frames / (time.perf_counter() - started))
             for mode, (name, extra) in enumerate(MODES):
                 out = Path(directory) / f'out_{round_index}_{mode}'
                 started = time.perf_counter()
