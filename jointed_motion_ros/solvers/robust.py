@@ -64,8 +64,9 @@ GATE = 6.0
 HUBER_K2 = HUBER_K * HUBER_K
 MIN_WEIGHT = 0.05
 """Confidences below this count as this (the noise grows as 1 / sqrt(confidence))."""
-LENGTH_WINDOW = 64
-"""Grid columns (0.65 % apart) either side of a settled length's estimate a frame updates."""
+LENGTH_WINDOW = 128
+"""Grid columns (0.65 % apart, so +-84 %) either side of a settled length's estimate a frame
+updates (64 missed a second mode 55 % away overtaking the first, a real clip at 0 px)."""
 LENGTH_BATCH = 1
 """Frames of settled lengths added to their grids at a time (their estimates lag as much; 8
 frames cost ~0.15 points of final length error on the accuracy benchmark, so 1: off)."""
