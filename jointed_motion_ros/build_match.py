@@ -366,7 +366,8 @@ class BuildMatcher:
 # ----------------------------------------------------------------------------- warm start
 
 LOGLIK_FLOOR = 60.0
-"""As the robust solver stores it: log-likelihoods clipped this far below each peak."""
+"""As the robust solver stored them until 2026-12-17 (state files of then): log-likelihoods
+clipped this far below each peak. It now stores them whole."""
 MIN_SLOPE = 1e-3
 """Least fall per grid step of a curve continued past its clipped plateau (``unclip``)."""
 TEMPER = 0.0
@@ -470,7 +471,9 @@ def unclip(loglik: np.ndarray, floor: float = LOGLIK_FLOOR) -> np.ndarray:
     """
     out = np.array(loglik, dtype=float)
     for row in out:
-        free = np.flatnonzero(row > -floor + 1e-9)
+        # clipped points sit exactly on the plateau (states of older versions; the solver
+        # now stores its curves whole, and then there is nothing to continue)
+        free = np.flatnonzero(np.abs(row + floor) > 1e-9)
         if free.size < 2 or free.size == row.size:
             continue
         low, high = int(free[0]), int(free[-1])

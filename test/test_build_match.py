@@ -341,7 +341,7 @@ def test_a_state_merged_mid_track_solves_on_like_the_uninterrupted_track():
              'moments': [[0.0] * 4 for _ in state['moments']]}
     restored.from_state(merge_robust_states(empty, state, PAIRS))
     plain = make_solver('robust', SKELETON)
-    plain.from_state(state)  # the curves as stored, clipped 60 below their peaks
+    plain.from_state(state)  # the curves as stored
     for t in range(120, 200):
         expected = solver.solve(frame(t)).lengths
         got = restored.solve(frame(t)).lengths

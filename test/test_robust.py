@@ -130,11 +130,12 @@ def test_reflection_survives_tangency(crossing):
     assert wrong == 0
 
 
-def test_restart_from_state_continues_without_a_jump(human):
+@pytest.mark.parametrize('noise_px', [0.0, 2.0])
+def test_restart_from_state_continues_without_a_jump(human, noise_px):
     """A solver rebuilt from to_state() (through YAML) carries on like the original."""
     skeleton, lengths, camera = human
     joints = synthetic.make_motion(skeleton, lengths, 160, motion='walk', seed=2)
-    frames = list(observations(camera, joints, noise_px=2.0, seed=4))
+    frames = list(observations(camera, joints, noise_px=noise_px, seed=4))
     original = RobustSolver(skeleton)
     for obs in frames[:100]:
         original.solve(obs)

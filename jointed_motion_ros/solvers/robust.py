@@ -1332,8 +1332,10 @@ class RobustSolver:
             self._swaps.from_state(tracking.get('label_swaps'))
 
 
-LOGLIK_FLOOR = 60.0
-"""Stored log-likelihoods are clipped this far below each part's peak (they matter no more)."""
+LOGLIK_FLOOR = 1.0e9
+"""Stored log-likelihoods are clipped this far below each part's peak: only infinities are
+(a clip at 60 let a restored noise-free track re-admit lengths it had ruled out by thousands).
+"""
 
 
 def _nan_to_num(values: np.ndarray, nan: float) -> np.ndarray:
