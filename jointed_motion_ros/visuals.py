@@ -166,11 +166,7 @@ def diagnostics(stamp_ns: int, node_name: str, part_names: Sequence[str],
     solver.level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
     solved = counters.get('frames_solved', 0)
     solver.message = '; '.join(problems) if problems else f'{solved} frames solved'
-    values = [_key_value(name, counters[name]) for name in sorted(counters)]
-    values += [_key_value(f'rate_{name}_hz', float(rate)) for name, rate in rates_hz.items()]
-    values.append(_key_value('camera_source', camera_source))
-    values.append(_key_value('state_file', state_status))
-    solver.values = values
+    solver.values = _run_values(counters, rates_hz, camera_source, state_status)
 
     parts = DiagnosticStatus()
     parts.name = f'{node_name}: part lengths'
@@ -228,9 +224,15 @@ def people_status(node_name: str, counters: Mapping[str, int],
     status.level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
     tracked = counters.get('people_tracked', 0)
     status.message = '; '.join(problems) if problems else f'{tracked} people tracked'
+    status.values = _run_values(counters, rates_hz, camera_source, state_status)
+    return status
+
+
+def _run_values(counters: Mapping[str, int], rates_hz: Mapping[str, float],
+                camera_source: str, state_status: str) -> list:
+    """Return the key/values of a run: every counter, the input rates, camera and state."""
     values = [_key_value(name, counters[name]) for name in sorted(counters)]
     values += [_key_value(f'rate_{name}_hz', float(rate)) for name, rate in rates_hz.items()]
     values.append(_key_value('camera_source', camera_source))
     values.append(_key_value('state_file', state_status))
-    status.values = values
-    return status
+    return values

@@ -2,13 +2,12 @@
 
 import math
 
-from jointed_motion_ros.build_match import (build_difference, BuildMatcher, LOGLIK_FLOOR,
-                                            merge_robust_states, PeopleMemory, RetiredPerson,
-                                            unclip)
+from jointed_motion_ros.build_match import (BuildMatcher, LOGLIK_FLOOR, merge_robust_states,
+                                            PeopleMemory, RetiredPerson, unclip)
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import FrameObservation
-from jointed_motion_ros.tools import mocap, synthetic
+from jointed_motion_ros.tools import builds, mocap, synthetic
 import numpy as np
 import pytest
 import yaml
@@ -21,27 +20,12 @@ BUILD = np.array([0.12, 0.45, 0.46, 0.12, 0.45, 0.46, 0.12, 0.29, 0.10, 0.21, 0.
 
 
 def symmetric(values):
-    values = np.array(values, dtype=float)
-    for a, b in PAIRS:
-        values[b] = values[a]
-    return values
+    return builds.symmetric(SKELETON, values)
 
 
 def twin_build(rng, build, difference, kind):
     """Return a build ``difference`` (mean relative) from ``build``: by size or shape."""
-    if kind == 'size':
-        direction = np.full(build.size, rng.choice((-1.0, 1.0)))
-    else:
-        direction = symmetric(rng.normal(0.0, 1.0, build.size))
-        direction -= direction.mean()
-    low, high = 0.0, 1.0
-    for _ in range(60):
-        step = 0.5 * (low + high)
-        if build_difference(build * np.exp(step * direction), build) < difference:
-            low = step
-        else:
-            high = step
-    return build * np.exp(0.5 * (low + high) * direction)
+    return builds.twin_build(rng, build, SKELETON, difference, kind)
 
 
 def person(person_id, lengths=BUILD, relative=0.02, frames=300):
@@ -211,23 +195,14 @@ def test_unknown_parts_do_not_count_and_too_few_never_match():
 
 # ----------------------------------------------------------------------------- real solver
 
-STORED = {name: k for k, name in enumerate(mocap.STORED_JOINTS)}
-STARTS = np.array([STORED[SKELETON.joint_names[j]] for j in SKELETON.part_start])
-ENDS = np.array([STORED[SKELETON.joint_names[j]] for j in SKELETON.part_end])
-
-
 def clip_lengths(positions):
-    return np.linalg.norm(positions[:, ENDS] - positions[:, STARTS], axis=2).mean(axis=0)
+    return builds.clip_lengths(positions, SKELETON)
 
 
 def solve_track(positions, lengths, azimuth, distance):
     """Re-pose a clip to ``lengths`` top-down, view it, solve with robust (0 px)."""
-    scale = lengths / clip_lengths(positions)
-    posed = positions.copy()
-    for part in SKELETON.topdown:
-        posed[:, ENDS[part]] = posed[:, STARTS[part]] + scale[part] * (
-            positions[:, ENDS[part]] - positions[:, STARTS[part]])
-    truth = mocap.in_view(posed, SKELETON, azimuth, distance=distance)
+    truth = mocap.in_view(builds.repose(positions, SKELETON, lengths), SKELETON, azimuth,
+                          distance=distance)
     _, camera = synthetic.default_camera()
     pixels, conf, depths = synthetic.observe(camera, truth, reference=SKELETON)
     solver = make_solver('robust', SKELETON)
@@ -248,13 +223,13 @@ def solve_real_tracks():
     for a, b in PAIRS:
         base[a] = base[b] = 0.5 * (base[a] + base[b])
     rng = np.random.default_rng(5)
-    builds = [base, twin_build(rng, base, 0.08, 'size'),
-              twin_build(rng, base, 0.08, 'proportions')]
+    people_builds = [base, twin_build(rng, base, 0.08, 'size'),
+                     twin_build(rng, base, 0.08, 'proportions')]
     long_clips = [c for c in clips if len(c.positions) >= 600]
     plan = [(0, long_clips[0], 0, 300), (1, long_clips[1], 0, 120), (2, long_clips[2], 0, 120),
             (0, long_clips[3], 300, FRAMES)]
-    return [(who, solve_track(clip.positions[begin:begin + frames], builds[who], 0.5 + who,
-                              4.0 + 0.5 * who)) for who, clip, begin, frames in plan]
+    return [(who, solve_track(clip.positions[begin:begin + frames], people_builds[who],
+                              0.5 + who, 4.0 + 0.5 * who)) for who, clip, begin, frames in plan]
 
 
 @pytest.fixture(scope='module')
