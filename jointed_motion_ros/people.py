@@ -25,6 +25,7 @@ from jointed_motion_ros.build_match import RetiredPerson
 from jointed_motion_ros.camera import CameraInfoData
 from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.pipeline import FrameResult, Log, Pipeline, PipelineConfig
+from jointed_motion_ros.solvers.base import uncertainty_of
 from jointed_motion_ros.state import load_state, save_state, set_aside
 import numpy as np
 
@@ -112,10 +113,8 @@ class People:
         if person is None:
             return []
         self._check_identical(person_id, stamp_ns, pixels)
-        results = person.pipeline.on_keypoints(stamp_ns, frame_id, pixels, confidences, now_ns)
-        if results and person.matcher is not None:
-            self._recognise(person)
-        return results
+        return self._recognise(person, person.pipeline.on_keypoints(
+            stamp_ns, frame_id, pixels, confidences, now_ns))
 
     def on_depth(self, person_id: str, stamp_ns: int, depth: float,
                  now_ns: Optional[int] = None) -> List[FrameResult]:
@@ -123,22 +122,17 @@ class People:
         person = self._person(person_id, now_ns)
         if person is None:
             return []
-        results = person.pipeline.on_depth(stamp_ns, depth, now_ns)
-        if results and person.matcher is not None:
-            self._recognise(person)
-        return results
+        return self._recognise(person, person.pipeline.on_depth(stamp_ns, depth, now_ns))
 
     def on_depth_image(self, stamp_ns: int, frame_id: str, now_ns: Optional[int] = None,
                        **fields: Any) -> Dict[str, List[FrameResult]]:
         """Offer a shared depth image (Image fields) to everyone; return the solved frames."""
         solved = {}
         for person in list(self.people.values()):
-            results = person.pipeline.on_depth_image(stamp_ns, frame_id, **fields,
-                                                     now_ns=now_ns)
+            results = self._recognise(person, person.pipeline.on_depth_image(
+                stamp_ns, frame_id, **fields, now_ns=now_ns))
             if results:
                 solved[person.person_id] = results
-                if person.matcher is not None:
-                    self._recognise(person)
         return solved
 
     def on_camera_info(self, info: CameraInfoData) -> None:
@@ -175,9 +169,7 @@ class People:
             return []
         pipeline = person.pipeline
         due = pipeline.sequence_results() if self.whole_sequence else pipeline.flush()
-        for name, count in pipeline.counters.items():
-            if name.startswith('dropped_') or name == 'frames_solved':
-                self._retired_counters[name] = self._retired_counters.get(name, 0) + count
+        _add_totals(self._retired_counters, pipeline.counters)
         self._counters['people_retired'] += 1
         remembered = self._remember(person, now_ns)
         self._log('info', f'person {person_id!r} retired after {person.frames_solved} frames '
@@ -221,9 +213,7 @@ class People:
         merged['people_remembered'] = len(self.memory)
         totals = dict(self._retired_counters)
         for person in self.people.values():
-            for name, count in person.pipeline.counters.items():
-                if name.startswith('dropped_') or name == 'frames_solved':
-                    totals[name] = totals.get(name, 0) + count
+            _add_totals(totals, person.pipeline.counters)
         for name, count in totals.items():
             merged[name] = merged.get(name, 0) + count
         return merged
@@ -297,11 +287,17 @@ class People:
             pipeline.on_depth_camera_info(self._depth_camera_info)
         return pipeline
 
-    def _recognise(self, person: Person) -> None:
+    def _recognise(self, person: Person, results: List[FrameResult]) -> List[FrameResult]:
+        """After frames were solved, let a new track's matcher look; pass ``results`` on."""
+        if results and person.matcher is not None:
+            self._match(person)
+        return results
+
+    def _match(self, person: Person) -> None:
         """Let a new track's matcher look at its lengths; warm-start from a match."""
         solver = person.pipeline.solver
         match = person.matcher.observe(np.asarray(solver.lengths, dtype=float),
-                                       _uncertainty(solver), person.frames_solved)
+                                       uncertainty_of(solver), person.frames_solved)
         if match is not None and self.memory.take(match.person_id) is not None:
             self._warm_start(person, match, f'recognised as {match.person_id!r}')
             self._counters['people_recognised'] += 1
@@ -392,16 +388,15 @@ class People:
             self._log('info', f'state {self.state_status}')
 
 
-def _uncertainty(solver: Any) -> np.ndarray:
-    """Return the solver's one-sigma length uncertainties (NaN where it has none)."""
-    sigma = getattr(solver, 'uncertainty', None)
-    if sigma is None:
-        return np.full(len(solver.lengths), np.nan)
-    return np.asarray(sigma, dtype=float)
+def _add_totals(totals: Dict[str, int], counters: Dict[str, int]) -> None:
+    """Add a pipeline's drops and solved frames (the counts summed over people) to totals."""
+    for name, count in counters.items():
+        if name.startswith('dropped_') or name == 'frames_solved':
+            totals[name] = totals.get(name, 0) + count
 
 
 def _retired(person: Person, now_ns: int) -> RetiredPerson:
     solver = person.pipeline.solver
     return RetiredPerson(person.person_id, np.asarray(solver.lengths, dtype=float).copy(),
-                         _uncertainty(solver).copy(), person.frames_known, solver.to_state(),
+                         uncertainty_of(solver), person.frames_known, solver.to_state(),
                          int(now_ns))

@@ -17,6 +17,7 @@ from geometry_msgs.msg import PointStamped, PoseArray
 from jointed_motion_ros import conversions, visuals
 from jointed_motion_ros.people import People
 from jointed_motion_ros.pipeline import FrameResult, PipelineConfig
+from jointed_motion_ros.solvers.base import uncertainty_of
 
 KEYPOINTS_TYPE = 'geometry_msgs/msg/PoseArray'
 
@@ -170,18 +171,13 @@ class PeopleShell:
                                           self.people.state_status, warnings)]
         part_names = self.people.skeleton.part_names
         for person_id, person in sorted(self.people.people.items()):
-            person_counters = person.pipeline.counters
-            drops = sum(count for key, count in person_counters.items()
-                        if key.startswith('dropped_'))
+            drops = person.pipeline.frames_dropped
             in_period = drops - self._drops_at_diagnostics.get(person_id, 0)
             self._drops_at_diagnostics[person_id] = drops
             solver = person.pipeline.solver
-            uncertainty = getattr(solver, 'uncertainty', None)
-            if uncertainty is None:
-                uncertainty = [float('nan')] * len(part_names)
             statuses.append(visuals.person_status(
-                name, person_id, person_counters, part_names, solver.lengths, uncertainty,
-                person.origin, in_period))
+                name, person_id, person.pipeline.counters, part_names, solver.lengths,
+                uncertainty_of(solver), person.origin, in_period))
         return statuses
 
     def close(self) -> bool:

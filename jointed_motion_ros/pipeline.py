@@ -34,7 +34,7 @@ from jointed_motion_ros.pairing import Pair, StampPairer
 from jointed_motion_ros.reference_depth import DepthContext, k_of, ReferenceDepth
 from jointed_motion_ros.skeleton import load_skeleton, Skeleton
 from jointed_motion_ros.solvers import make_solver
-from jointed_motion_ros.solvers.base import FrameObservation, FrameSolution
+from jointed_motion_ros.solvers.base import FrameObservation, FrameSolution, uncertainty_of
 from jointed_motion_ros.solvers.depth_evidence import joint_radii
 from jointed_motion_ros.solvers.pose_prior import load_prior
 from jointed_motion_ros.state import load_state, save_state, set_aside
@@ -564,8 +564,7 @@ class Pipeline:
                 depth = self.reference_depth.depth(keypoints.pixels, keypoints.frame_id,
                                                    present, depth_input, None)
             else:
-                context = DepthContext(self.camera, self._camera_info, self._depth_camera_info,
-                                       self.solver.lower_bounds, self._last_joints)
+                context = self._depth_context()
                 depth = self.reference_depth.depth(keypoints.pixels, keypoints.frame_id,
                                                    present, depth_input, context)
                 if self.depth_source == 'depth_image' and \
@@ -628,8 +627,7 @@ class Pipeline:
                 and self._lagged is None and self.camera.projection == 'perspective'):
             drop()
             return None
-        context = DepthContext(self.camera, self._camera_info, self._depth_camera_info,
-                               self.solver.lower_bounds, self._last_joints)
+        context = self._depth_context()
         try:
             samples = self.reference_depth.joint_depths(keypoints.pixels, present,
                                                         depth_input, context)
@@ -648,11 +646,16 @@ class Pipeline:
         ends = np.isfinite(joints[self.skeleton.part_end, 0])
         result = FrameResult(stamp_ns, keypoints.frame_id, joints, self._orientations(joints),
                              solver.lengths.copy(), solver.lower_bounds.copy(),
-                             _uncertainty_of(solver),
+                             uncertainty_of(solver),
                              ends & np.isfinite(joints[self.skeleton.part_start, 0]))
         if self._recorder is not None:
             self._depth_only_results.append(result)
         return result
+
+    def _depth_context(self) -> DepthContext:
+        """Return what a depth source needs of this frame beyond its pixels and depth input."""
+        return DepthContext(self.camera, self._camera_info, self._depth_camera_info,
+                            self.solver.lower_bounds, self._last_joints)
 
     def _drop_reference_missing(self) -> None:
         self._drop('reference_missing',
@@ -756,14 +759,6 @@ class _Orientations:
             size = sqrt(dz * dz + dy * dy + w * w)
             rows[end] = (0.0, -dz / size, dy / size, w / size)
         return np.fromiter(chain.from_iterable(rows), float, 4 * self.joints).reshape(-1, 4)
-
-
-def _uncertainty_of(solver: Any) -> np.ndarray:
-    """Return a copy of the solver's one-sigma length uncertainties (NaN where none)."""
-    sigma = getattr(solver, 'uncertainty', None)
-    if sigma is None:
-        return np.full(len(solver.lengths), np.nan)
-    return np.array(sigma, dtype=float)
 
 
 def _state_is_sane(solution: FrameSolution) -> bool:

@@ -123,6 +123,14 @@ class Solver(Protocol):
         """Restore from ``to_state`` data; raise StateFileError if it does not fit."""
 
 
+def uncertainty_of(solver: Solver) -> np.ndarray:
+    """Return a copy of a solver's (P,) one-sigma length uncertainties; NaN if it has none."""
+    sigma = getattr(solver, 'uncertainty', None)
+    if sigma is None:
+        return np.full(len(solver.lengths), np.nan)
+    return np.array(sigma, dtype=float)
+
+
 def ray_sphere(origin: np.ndarray, direction: np.ndarray, center: np.ndarray,
                radius: float) -> tuple[float, float, float]:
     """
