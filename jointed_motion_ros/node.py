@@ -162,7 +162,7 @@ class JointedMotionNode(Node):
         self._keypoints_sub = self._depth_sub = self._depth_camera_info_sub = None
         self._inputs = {'camera_info': 0}
         if values['people']:
-            self._people = PeopleShell(self, config, values, SENSOR_QOS, OUTPUT_QOS)
+            self._people = PeopleShell(self, config, values, SENSOR_QOS)
             self.pipeline = None
             skeleton = self._people.people.skeleton
         else:
@@ -175,24 +175,7 @@ class JointedMotionNode(Node):
         self._markers_pub = self._publisher(visuals.MarkerArray, 'skeleton_markers')
         self._diagnostics_pub = self._publisher(visuals.DiagnosticArray, '/diagnostics')
 
-        source = config.reference_depth_source
-        if self._people is None:
-            self._inputs['keypoints'] = 0
-            self._keypoints_sub = self._subscription(PoseArray, 'keypoints', SENSOR_QOS,
-                                                     self._on_keypoints, raw=True)
-        if source == 'topic' and self._people is None:
-            self._inputs['reference_depth'] = 0
-            self._depth_sub = self._subscription(PointStamped, 'reference_depth', SENSOR_QOS,
-                                                 self._on_depth, raw=True)
-        elif source == 'depth_image':
-            self._inputs.update(depth_image=0, depth_camera_info=0)
-            self._depth_sub = self._subscription(Image, 'depth_image', SENSOR_QOS,
-                                                 self._on_depth_image)
-            self._depth_camera_info_sub = self._subscription(
-                CameraInfo, 'depth_camera_info', DEPTH_CAMERA_INFO_QOS,
-                self._on_depth_camera_info)
-        self._camera_info_sub = self._subscription(CameraInfo, 'camera_info', CAMERA_INFO_QOS,
-                                                   self._on_camera_info)
+        self._subscribe_inputs(config.reference_depth_source)
         self._reset_srv = self.create_service(Trigger, '~/reset', self._guard(self._on_reset))
 
         backward_ns = max(1, int(round(config.time_jump_threshold * 1e9)))
@@ -224,6 +207,26 @@ class JointedMotionNode(Node):
                                f'{config.method!r} built before subscribing)')
 
     # ------------------------------------------------------------------------- set-up helpers
+
+    def _subscribe_inputs(self, source: str) -> None:
+        """Subscribe keypoints and reference_depth (one person), depth images, camera_info."""
+        if self._people is None:  # with people, PeopleShell subscribes each person's topics
+            self._inputs['keypoints'] = 0
+            self._keypoints_sub = self._subscription(PoseArray, 'keypoints', SENSOR_QOS,
+                                                     self._on_keypoints, raw=True)
+            if source == 'topic':
+                self._inputs['reference_depth'] = 0
+                self._depth_sub = self._subscription(PointStamped, 'reference_depth',
+                                                     SENSOR_QOS, self._on_depth, raw=True)
+        if source == 'depth_image':
+            self._inputs.update(depth_image=0, depth_camera_info=0)
+            self._depth_sub = self._subscription(Image, 'depth_image', SENSOR_QOS,
+                                                 self._on_depth_image)
+            self._depth_camera_info_sub = self._subscription(
+                CameraInfo, 'depth_camera_info', DEPTH_CAMERA_INFO_QOS,
+                self._on_depth_camera_info)
+        self._camera_info_sub = self._subscription(CameraInfo, 'camera_info', CAMERA_INFO_QOS,
+                                                   self._on_camera_info)
 
     def _publisher(self, msg_type: Any, topic: str):
         try:

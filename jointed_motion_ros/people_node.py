@@ -26,13 +26,13 @@ class PeopleShell:
     """Discovery, per-person subscriptions and publishers, diagnostics of many people."""
 
     def __init__(self, node: Any, config: PipelineConfig, values: Dict[str, Any],
-                 sensor_qos: tuple, output_qos: tuple) -> None:
+                 sensor_qos: tuple) -> None:
         """Build the People core and start looking for people (``node`` is the rclpy node)."""
         self.node = node
         self.people = People(config, int(values['people_memory']),
                              float(values['person_timeout']), log=node._pipeline_log)
-        self.namespace = node.resolve_topic_name(values['people_namespace'])
-        self._pattern = re.compile('^' + re.escape(self.namespace.rstrip('/'))
+        self.namespace = node.resolve_topic_name(values['people_namespace']).rstrip('/')
+        self._pattern = re.compile('^' + re.escape(self.namespace)
                                    + r'/([A-Za-z0-9_]+)/keypoints$')
         self._sensor_qos = sensor_qos
         self._subscriptions: Dict[str, List[Any]] = {}
@@ -42,7 +42,6 @@ class PeopleShell:
         self.inputs = {'keypoints': 0}
         if self.people.depth_source == 'topic':
             self.inputs['reference_depth'] = 0
-        self._output_qos = output_qos
 
     # ----------------------------------------------------------------------------- graph
 
@@ -70,7 +69,7 @@ class PeopleShell:
             self._free_outputs(person_id, now_ns)
 
     def _subscribe(self, person_id: str) -> None:
-        base = f'{self.namespace.rstrip("/")}/{person_id}'
+        base = f'{self.namespace}/{person_id}'
         subscriptions = [self.node._subscription(
             PoseArray, f'{base}/keypoints', self._sensor_qos,
             self._keypoints_handler(person_id), raw=True)]
@@ -143,7 +142,7 @@ class PeopleShell:
             return
         publishers = self._publishers.get(person_id)
         if publishers is None:
-            base = f'{self.namespace.rstrip("/")}/{person_id}'
+            base = f'{self.namespace}/{person_id}'
             publishers = (self.node._publisher(self.node._types.PoseArray, f'{base}/joints_3d'),
                           self.node._publisher(self.node._types.Float64MultiArray,
                                                f'{base}/part_lengths'))

@@ -626,11 +626,7 @@ def _run(reader: Any, roles: Dict[int, str], typestore: Any, pipeline: Any,
     out_joints = writer.writer.add_connection(JOINTS_TOPIC, JOINTS_TYPE, typestore=typestore)
     out_lengths = writer.writer.add_connection(LENGTHS_TOPIC, LENGTHS_TYPE, typestore=typestore)
     deserialize = typestore.deserialize_cdr
-    read = {'keypoints': 0, 'camera_info': 0}
-    if pipeline.depth_source == 'topic':
-        read['depth'] = 0
-    elif pipeline.depth_source == 'depth_image':
-        read.update(depth_image=0, depth_camera_info=0)
+    read = messages_read(pipeline.depth_source)
     summary.messages_read = read
     done = 0
     lengths = None
@@ -693,6 +689,16 @@ def _run(reader: Any, roles: Dict[int, str], typestore: Any, pipeline: Any,
                                  writer, summary)
     summary.lengths = np.array(lengths if lengths is not None else pipeline.solver.lengths,
                                dtype=float)
+
+
+def messages_read(depth_source: str) -> Dict[str, int]:
+    """Return the zeroed per-role message counts of a replay with this depth source."""
+    read = {'keypoints': 0, 'camera_info': 0}
+    if depth_source == 'topic':
+        read['depth'] = 0
+    elif depth_source == 'depth_image':
+        read.update(depth_image=0, depth_camera_info=0)
+    return read
 
 
 def _write_results(results: list, write: Callable, out_joints: Any, out_lengths: Any,

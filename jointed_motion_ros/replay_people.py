@@ -13,11 +13,9 @@ a track's frames solved again when the track ends, with ``--causal`` as they are
 import re
 from typing import Any, Dict, List, Tuple
 
-from jointed_motion_ros.conversions import (camera_info_to_data, depth_from_cdr,
-                                            image_to_depth_fields, joints_to_pose_array_cdr,
-                                            keypoints_from_cdr, lengths_to_multiarray_cdr,
-                                            point_stamped_to_depth, pose_array_to_keypoints,
-                                            read_cdr_or_message)
+from jointed_motion_ros.conversions import (depth_from_cdr, image_to_depth_fields,
+                                            keypoints_from_cdr, point_stamped_to_depth,
+                                            pose_array_to_keypoints, read_cdr_or_message)
 from jointed_motion_ros.people import People
 import numpy as np
 
@@ -64,37 +62,33 @@ def people_roles(connections: List[Any], namespace: str, shared: Dict[str, Tuple
 
 
 class PeopleWriter:
-    """Per-person output connections, made on first use, and the frames written."""
+    """Per-person output connections, made on first use; each person's last lengths."""
 
-    def __init__(self, writer: Any, typestore: Any, namespace: str, write: Any) -> None:
-        """``write(connection, timestamp, data)`` writes one message."""
+    def __init__(self, writer: Any, typestore: Any, namespace: str, summary: Any) -> None:
+        """``writer``: the replay's ``_AtomicBagWriter``; ``summary`` counts frames written."""
         self.writer = writer
         self.typestore = typestore
         self.namespace = namespace
-        self.write = write
+        self.summary = summary
         self.connections: Dict[str, Tuple[Any, Any]] = {}
-        self.frames_written = 0
         self.lengths: Dict[str, np.ndarray] = {}
 
     def results(self, person_id: str, results: list) -> None:
-        """Write one person's solved frames."""
+        """Write one person's solved frames (as the single-person replay writes its own)."""
+        from jointed_motion_ros.replay import _write_results
         if not results:
             return
         pair = self.connections.get(person_id)
         if pair is None:
             base = f'{self.namespace}/{person_id}'
-            pair = (self.writer.add_connection(f'{base}/joints_3d', JOINTS_TYPE,
-                                               typestore=self.typestore),
-                    self.writer.add_connection(f'{base}/part_lengths', LENGTHS_TYPE,
-                                               typestore=self.typestore))
+            pair = (self.writer.writer.add_connection(f'{base}/joints_3d', JOINTS_TYPE,
+                                                      typestore=self.typestore),
+                    self.writer.writer.add_connection(f'{base}/part_lengths', LENGTHS_TYPE,
+                                                      typestore=self.typestore))
             self.connections[person_id] = pair
-        joints, lengths = pair
-        for result in results:
-            self.write(joints, result.stamp_ns, joints_to_pose_array_cdr(
-                result.stamp_ns, result.frame_id, result.joints, result.orientations))
-            self.write(lengths, result.stamp_ns, lengths_to_multiarray_cdr(result.lengths))
-            self.frames_written += 1
-        self.lengths[person_id] = np.array(results[-1].lengths, dtype=float)
+        lengths = _write_results(results, self.writer.add, pair[0], pair[1], self.writer,
+                                 self.summary)
+        self.lengths[person_id] = np.array(lengths, dtype=float)
 
     def due(self, solved: Dict[str, list]) -> None:
         """Write the frames of several people, in person order."""
@@ -104,7 +98,11 @@ class PeopleWriter:
 
 def feed(people: People, role: str, person_id: str, raw: bytes, bag_time: int,
          deserialize: Any, msgtype: str, camera_info: Any) -> Dict[str, list]:
-    """Hand one message to ``people``; return the frames it solved, per person."""
+    """
+    Hand one message to ``people``; return the frames it solved, per person.
+
+    ``camera_info(make)`` returns a camera_info's data, ``make()`` deserialising it.
+    """
     if role == 'keypoints':
         stamp, frame_id, pixels, confidences = read_cdr_or_message(
             raw, keypoints_from_cdr, deserialize, msgtype, pose_array_to_keypoints)
@@ -117,8 +115,7 @@ def feed(people: People, role: str, person_id: str, raw: bytes, bag_time: int,
     if role == 'depth_image':
         stamp, frame_id, fields = image_to_depth_fields(deserialize(raw, msgtype))
         return people.on_depth_image(stamp, frame_id, now_ns=bag_time, **fields)
-    info = camera_info(lambda: deserialize(raw, msgtype)) if camera_info else \
-        camera_info_to_data(deserialize(raw, msgtype))
+    info = camera_info(lambda: deserialize(raw, msgtype))
     if role == 'camera_info':
         people.on_camera_info(info)
     else:
@@ -130,14 +127,11 @@ def run_people(reader: Any, roles: Dict[int, Tuple[str, str]], typestore: Any, p
                writer: Any, summary: Any, source: Any, progress: Any, namespace: str) -> None:
     """Feed the people's messages in bag order; write each person's frames; close."""
     from jointed_motion_ros.replay import (_bag_order_messages, _camera_info, _first_line,
-                                           EXIT_INPUT, ReplayError)
+                                           EXIT_INPUT, messages_read, ReplayError)
     conns = [c for c in reader.connections if c.id in roles]
-    read = {'keypoints': 0, 'camera_info': 0}
-    read.update({'depth': 0} if people.depth_source == 'topic' else
-                {'depth_image': 0, 'depth_camera_info': 0}
-                if people.depth_source == 'depth_image' else {})
+    read = messages_read(people.depth_source)
     summary.messages_read = read
-    out = PeopleWriter(writer.writer, typestore, namespace, writer.add)
+    out = PeopleWriter(writer, typestore, namespace, summary)
     rows, conn_by_id = _bag_order_messages(reader, conns)
     lookup = {cid: roles[conn.id] + (conn,) for cid, conn in conn_by_id.items()}
     last_info: Dict[str, tuple] = {}
@@ -159,19 +153,20 @@ def run_people(reader: Any, roles: Dict[int, Tuple[str, str]], typestore: Any, p
         if not people.whole_sequence:
             _write(out.due, solved, writer)
         if role == 'keypoints':
-            progress.tick(done, read['keypoints'], out.frames_written)
+            progress.tick(done, read['keypoints'], summary.frames_written)
     _write(out.due, people.close(bag_time)[0], writer)
-    summary.frames_written = out.frames_written
     summary.people_lengths = out.lengths
 
 
 def _write(write: Any, solved: Dict[str, list], writer: Any) -> None:
-    """Write frames; an error of the output bag becomes the replay's output error."""
+    """Write frames; an error of the output bag (a new connection too) is an output error."""
     from jointed_motion_ros.replay import _first_line, EXIT_OUTPUT, ReplayError
     if not solved:
         return
     try:
         write(solved)
+    except ReplayError:  # already said (the messages themselves)
+        raise
     except Exception as error:  # noqa: B902 (rosbags/sqlite3/OS errors)
         raise ReplayError(EXIT_OUTPUT, f'cannot write output bag {writer.output}: '
                                        f'{_first_line(error)}') from None
