@@ -53,7 +53,8 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.qos_overriding_options import InvalidQosOverridesError, QoSOverridingOptions
+from rclpy.qos_overriding_options import _declare_qos_parameters, InvalidQosOverridesError
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
@@ -162,7 +163,7 @@ class JointedMotionNode(Node):
         self._keypoints_sub = self._depth_sub = self._depth_camera_info_sub = None
         self._inputs = {'camera_info': 0}
         if values['people']:
-            self._people = PeopleShell(self, config, values, SENSOR_QOS)
+            self._people = PeopleShell(self, config, values, SENSOR_QOS, OUTPUT_QOS)
             self.pipeline = None
             skeleton = self._people.people.skeleton
         else:
@@ -228,27 +229,52 @@ class JointedMotionNode(Node):
         self._camera_info_sub = self._subscription(CameraInfo, 'camera_info', CAMERA_INFO_QOS,
                                                    self._on_camera_info)
 
-    def _publisher(self, msg_type: Any, topic: str):
+    def _publisher(self, msg_type: Any, topic: str, profile: Optional[QoSProfile] = None):
+        """Advertise ``topic``: its own QoS overrides, or a ``profile`` already overridden."""
         try:
             return self.create_publisher(
-                msg_type, topic, _profile(OUTPUT_QOS),
-                qos_overriding_options=QoSOverridingOptions.with_default_policies())
+                msg_type, topic, profile or _profile(OUTPUT_QOS),
+                qos_overriding_options=None if profile else
+                QoSOverridingOptions.with_default_policies())
         except (InvalidQosOverridesError, RuntimeError, InvalidParameterTypeException) as error:
             raise ParameterError(f'QoS override for {topic} refused: {error}') from None
 
     def _subscription(self, msg_type: Any, topic: str, qos: tuple,
-                      callback: Callable[[Any], None], raw: bool = False):
-        """Subscribe with a guarded ``callback``; a ``raw`` one also drains its queue."""
+                      callback: Callable[[Any], None], raw: bool = False,
+                      profile: Optional[QoSProfile] = None):
+        """
+        Subscribe with a guarded ``callback``; a ``raw`` one also drains its queue.
+
+        ``qos`` are the defaults the topic's own ``qos_overrides`` parameters change, unless a
+        ``profile`` (already overridden, see ``_overridden_profile``) is given.
+        """
         handle = self._guard(callback)
         try:
             subscription = self.create_subscription(
-                msg_type, topic, self._then_drain(handle) if raw else handle, _profile(qos),
-                qos_overriding_options=QoSOverridingOptions.with_default_policies(), raw=raw)
+                msg_type, topic, self._then_drain(handle) if raw else handle,
+                profile or _profile(qos),
+                qos_overriding_options=None if profile else
+                QoSOverridingOptions.with_default_policies(), raw=raw)
         except (InvalidQosOverridesError, RuntimeError, InvalidParameterTypeException) as error:
             raise ParameterError(f'QoS override for {topic} refused: {error}') from None
         if raw:
             self._drained.append((subscription, handle))
         return subscription
+
+    def _overridden_profile(self, entity: type, name: str, defaults: tuple) -> QoSProfile:
+        """
+        Return ``defaults`` as changed by ``qos_overrides.<name>.<publisher|subscription>.*``.
+
+        For topics made at run time (one per person): their QoS parameters are declared once,
+        under a name of their own (the people namespace), not once per topic.
+        """
+        profile = _profile(defaults)
+        try:
+            _declare_qos_parameters(entity, self, name, profile,
+                                    QoSOverridingOptions.with_default_policies())
+        except (InvalidQosOverridesError, InvalidParameterTypeException) as error:
+            raise ParameterError(f'QoS override for {name} refused: {error}') from None
+        return profile
 
     def _parameter_values(self) -> Dict[str, Any]:
         return {spec.name: self.get_parameter(spec.name).value for spec in PARAMETERS}

@@ -18,6 +18,8 @@ from jointed_motion_ros import conversions, visuals
 from jointed_motion_ros.people import People
 from jointed_motion_ros.pipeline import FrameResult, PipelineConfig
 from jointed_motion_ros.solvers.base import uncertainty_of
+from rclpy.publisher import Publisher
+from rclpy.subscription import Subscription
 
 KEYPOINTS_TYPE = 'geometry_msgs/msg/PoseArray'
 
@@ -26,15 +28,23 @@ class PeopleShell:
     """Discovery, per-person subscriptions and publishers, diagnostics of many people."""
 
     def __init__(self, node: Any, config: PipelineConfig, values: Dict[str, Any],
-                 sensor_qos: tuple) -> None:
-        """Build the People core and start looking for people (``node`` is the rclpy node)."""
+                 sensor_qos: tuple, output_qos: tuple) -> None:
+        """
+        Build the People core and start looking for people (``node`` is the rclpy node).
+
+        Every person's inputs get ``sensor_qos`` and outputs ``output_qos``, as changed by
+        ``qos_overrides.<people_namespace>.subscription.*`` and ``.publisher.*``: declared
+        once, not once per id (ids come and go; their parameters would pile up).
+        """
         self.node = node
         self.people = People(config, int(values['people_memory']),
                              float(values['person_timeout']), log=node._pipeline_log)
         self.namespace = node.resolve_topic_name(values['people_namespace']).rstrip('/')
         self._pattern = re.compile('^' + re.escape(self.namespace)
                                    + r'/([A-Za-z0-9_]+)/keypoints$')
-        self._sensor_qos = sensor_qos
+        self._input_profile = node._overridden_profile(Subscription, self.namespace,
+                                                       sensor_qos)
+        self._output_profile = node._overridden_profile(Publisher, self.namespace, output_qos)
         self._subscriptions: Dict[str, List[Any]] = {}
         self._publishers: Dict[str, Tuple[Any, Any]] = {}
         self._frame_ids: Dict[str, str] = {}
@@ -50,7 +60,10 @@ class PeopleShell:
         advertised = set()
         for name, types in self.node.get_topic_names_and_types():
             match = self._pattern.match(name)
-            if match is not None and KEYPOINTS_TYPE in types:
+            # The graph lists a topic while anyone is on it, this node's own subscription
+            # too: an id is advertised while somebody publishes its keypoints.
+            if (match is not None and KEYPOINTS_TYPE in types
+                    and self.node.count_publishers(name) > 0):
                 advertised.add(match.group(1))
         for person_id in sorted(advertised - set(self._subscriptions)):
             self._subscribe(person_id)
@@ -71,12 +84,12 @@ class PeopleShell:
     def _subscribe(self, person_id: str) -> None:
         base = f'{self.namespace}/{person_id}'
         subscriptions = [self.node._subscription(
-            PoseArray, f'{base}/keypoints', self._sensor_qos,
-            self._keypoints_handler(person_id), raw=True)]
+            PoseArray, f'{base}/keypoints', (), self._keypoints_handler(person_id), raw=True,
+            profile=self._input_profile)]
         if self.people.depth_source == 'topic':
             subscriptions.append(self.node._subscription(
-                PointStamped, f'{base}/reference_depth', self._sensor_qos,
-                self._depth_handler(person_id), raw=True))
+                PointStamped, f'{base}/reference_depth', (), self._depth_handler(person_id),
+                raw=True, profile=self._input_profile))
         self._subscriptions[person_id] = subscriptions
         self.node.get_logger().info(f'following person {person_id!r} on {base}/keypoints')
 
@@ -143,9 +156,11 @@ class PeopleShell:
         publishers = self._publishers.get(person_id)
         if publishers is None:
             base = f'{self.namespace}/{person_id}'
-            publishers = (self.node._publisher(self.node._types.PoseArray, f'{base}/joints_3d'),
-                          self.node._publisher(self.node._types.Float64MultiArray,
-                                               f'{base}/part_lengths'))
+            publishers = tuple(self.node._publisher(msg_type, f'{base}/{name}',
+                                                    self._output_profile)
+                               for msg_type, name in ((self.node._types.PoseArray, 'joints_3d'),
+                                                      (self.node._types.Float64MultiArray,
+                                                       'part_lengths')))
             self._publishers[person_id] = publishers
         joints_pub, lengths_pub = publishers
         skeleton = self.people.skeleton

@@ -191,3 +191,41 @@ def test_people_parameters_are_checked(ros):
         ros.start(connect=False, camera_info=False, people=True,
                   people_namespace='bad namespace!')
     time.sleep(0.1)
+
+
+def _held_by(node) -> dict:
+    """Return what the node holds that could grow with the ids it has seen."""
+    return {'parameters': len(node._parameters), 'subscriptions': len(list(node.subscriptions)),
+            'publishers': len(list(node.publishers)), 'waitables': len(list(node.waitables)),
+            'drained': len(node._drained)}
+
+
+def test_ids_coming_and_going_leave_the_node_flat(ros):
+    """Waves of short tracks: no parameter, entity or handler piles up per id seen."""
+    overrides = {f'qos_overrides.{NAMESPACE}.subscription.depth': 40,
+                 f'qos_overrides.{NAMESPACE}.publisher.depth': 30}
+    node = ros.start(connect=False, camera_info=False, method='seed', people=True,
+                     person_timeout=0.2, people_discovery_period=0.05, state_file='',
+                     **overrides)
+    peer = ros.peer
+    assert peer.spin_until(lambda: peer.camera_info_pub.get_subscription_count() > 0, 10.0)
+    peer.camera_info_pub.publish(camera_info_msg())
+    held = []
+    for wave in range(4):
+        people = [Person(peer.node, f'w{wave}p{k}', 1.0, k) for k in range(4)]
+        assert peer.spin_until(lambda: all(p.connected() for p in people), 30.0)
+        assert _while_walking(peer, people, lambda: all(len(p.joints) >= 2 for p in people))
+        shell = node._people  # every person's topics: the people namespace's QoS overrides
+        depths = {s.qos_profile.depth for p in people for s in shell._subscriptions[p.person_id]}
+        assert depths == {40}
+        depths = {q.qos_profile.depth for p in people for q in shell._publishers[p.person_id]}
+        assert depths == {30}
+        for person in people:
+            person.leave()
+            for subscription in person.subscriptions:
+                peer.node.destroy_subscription(subscription)
+        assert peer.spin_until(lambda: not node._people.people.people
+                               and not node._people._subscriptions, 10.0)
+        held.append(_held_by(node))
+    assert node._people.people.counters['people_started'] == 16
+    assert held[-1] == held[0], held
