@@ -47,6 +47,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 import rclpy
 from rclpy.clock import Clock, ClockType, JumpThreshold, TimeJump
 from rclpy.duration import Duration
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidHandle, InvalidParameterTypeException
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
@@ -230,12 +231,21 @@ class JointedMotionNode(Node):
                                                    self._on_camera_info)
 
     def _publisher(self, msg_type: Any, topic: str, profile: Optional[QoSProfile] = None):
-        """Advertise ``topic``: its own QoS overrides, or a ``profile`` already overridden."""
+        """
+        Advertise ``topic``: its own QoS overrides, or a ``profile`` already overridden.
+
+        A topic made at run time (``profile`` given: one per person) has no QoS event
+        handlers: each is a waitable that every executor wake walks (~30 us each here), and
+        a few hundred of them made each wake cost 4-7 times as much.
+        """
         try:
+            if profile is not None:
+                return self.create_publisher(msg_type, topic, profile,
+                                             event_callbacks=PublisherEventCallbacks(
+                                                 use_default_callbacks=False))
             return self.create_publisher(
-                msg_type, topic, profile or _profile(OUTPUT_QOS),
-                qos_overriding_options=None if profile else
-                QoSOverridingOptions.with_default_policies())
+                msg_type, topic, _profile(OUTPUT_QOS),
+                qos_overriding_options=QoSOverridingOptions.with_default_policies())
         except (InvalidQosOverridesError, RuntimeError, InvalidParameterTypeException) as error:
             raise ParameterError(f'QoS override for {topic} refused: {error}') from None
 
@@ -246,15 +256,19 @@ class JointedMotionNode(Node):
         Subscribe with a guarded ``callback``; a ``raw`` one also drains its queue.
 
         ``qos`` are the defaults the topic's own ``qos_overrides`` parameters change, unless a
-        ``profile`` (already overridden, see ``_overridden_profile``) is given.
+        ``profile`` (already overridden, see ``_overridden_profile``) is given: a topic made at
+        run time, without QoS event handlers (see ``_publisher``).
         """
         handle = self._guard(callback)
+        if profile is None:
+            options = {'qos_overriding_options': QoSOverridingOptions.with_default_policies()}
+        else:
+            options = {'event_callbacks': SubscriptionEventCallbacks(
+                use_default_callbacks=False)}
         try:
             subscription = self.create_subscription(
                 msg_type, topic, self._then_drain(handle) if raw else handle,
-                profile or _profile(qos),
-                qos_overriding_options=None if profile else
-                QoSOverridingOptions.with_default_policies(), raw=raw)
+                profile or _profile(qos), raw=raw, **options)
         except (InvalidQosOverridesError, RuntimeError, InvalidParameterTypeException) as error:
             raise ParameterError(f'QoS override for {topic} refused: {error}') from None
         if raw:

@@ -19,6 +19,7 @@ from jointed_motion_ros.people import People
 from jointed_motion_ros.pipeline import FrameResult, PipelineConfig
 from jointed_motion_ros.solvers.base import uncertainty_of
 from rclpy.publisher import Publisher
+from rclpy.qos import qos_check_compatible, QoSCompatibility
 from rclpy.subscription import Subscription
 
 KEYPOINTS_TYPE = 'geometry_msgs/msg/PoseArray'
@@ -92,6 +93,18 @@ class PeopleShell:
                 raw=True, profile=self._input_profile))
         self._subscriptions[person_id] = subscriptions
         self.node.get_logger().info(f'following person {person_id!r} on {base}/keypoints')
+        for subscription in subscriptions:
+            self._check_offered_qos(subscription.topic_name)
+
+    def _check_offered_qos(self, topic: str) -> None:
+        """Warn when a publisher of a person's input can never connect (its QoS offer)."""
+        for info in self.node.get_publishers_info_by_topic(topic):
+            compatibility, reason = qos_check_compatible(info.qos_profile, self._input_profile)
+            if compatibility == QoSCompatibility.ERROR:
+                self.node.get_logger().warning(
+                    f'{topic}: a publisher ({info.node_name}) offers QoS this node cannot '
+                    f'take ({reason}); change it, or set qos_overrides.{self.namespace}.'
+                    'subscription.reliability')
 
     def _unsubscribe(self, person_id: str) -> None:
         for subscription in self._subscriptions.pop(person_id, []):

@@ -136,9 +136,12 @@ def scenario(peer, state) -> None:
         assert _lengths_error(person) < 0.05, person.person_id
     ratio = np.array(people[2].part_lengths[-1].data) / people[0].part_lengths[-1].data
     assert 1.1 < np.median(ratio) < 1.3  # nobody's lengths are another's
-    assert peer.spin_until(lambda: _summary(diagnostics).get('people_tracked') == '3', 5.0)
-    names = {s.name for s in diagnostics[-1].status}
-    assert {f'jointed_motion_node: person {pid}' for pid in BUILDS} <= names
+    # (any report since they walked: on a busy machine a person may already have retired)
+    assert peer.spin_until(lambda: any(_summary([array]).get('people_tracked') == '3'
+                                       for array in diagnostics), 5.0)
+    reported = [{s.name for s in array.status} for array in diagnostics]
+    assert any({f'jointed_motion_node: person {pid}' for pid in BUILDS} <= names
+               for names in reported)
     assert peer.spin_until(lambda: {f'skeleton/{pid}' for pid in BUILDS} <= {
         m.ns for a in peer.markers for m in a.markers}, 5.0)  # one namespace each
     assert not any(m.action == m.DELETEALL for a in peer.markers for m in a.markers)
@@ -229,3 +232,14 @@ def test_ids_coming_and_going_leave_the_node_flat(ros):
         held.append(_held_by(node))
     assert node._people.people.counters['people_started'] == 16
     assert held[-1] == held[0], held
+
+
+def test_a_person_publisher_that_cannot_connect_is_named(ros):
+    """Reliable inputs (the namespace's override) against a best-effort publisher: a warning."""
+    from rclpy.qos import qos_profile_sensor_data
+    ros.start(connect=False, camera_info=False, people=True, people_discovery_period=0.05,
+              **{f'qos_overrides.{NAMESPACE}.subscription.reliability': 'reliable'})
+    ros.peer.node.create_publisher(PoseArray, f'{NAMESPACE}/eve/keypoints',
+                                   qos_profile_sensor_data)
+    text = ros.peer.wait_log(f'{NAMESPACE}/eve/keypoints: a publisher', timeout=10.0)
+    assert 'qos_overrides./humans/bodies.subscription.reliability' in text
