@@ -470,7 +470,7 @@ class LengthEstimator:
     def __init__(self, num_parts: int, grid_min: float = 0.02, grid_max: float = 3.0,
                  grid_size: int = 768, outlier_rate: float = 0.02,
                  outlier_range: float = 4.0, window: int = 0,
-                 window_after: float = 60.0, batch: int = 1) -> None:
+                 window_after: float = 20.0, batch: int = 1) -> None:
         """
         Prepare an empty (flat) log-likelihood for each of ``num_parts`` parts.
 
@@ -571,8 +571,10 @@ class LengthEstimator:
         log-likelihood only on the ``2 window + 1`` grid columns around its peak; the columns
         outside get the window's smallest value (so they stay at least as far below the peak
         as they were, and never become it: the peak's neighbourhood is all that is read).
-        Such rows of parts ``settled`` (P,) marks are held and added ``batch`` frames at a time
-        (``flush``): their estimates lag by as much.
+        With ``batch`` > 1, only the rows of parts ``settled`` (P,) marks are windowed; they
+        are held and added ``batch`` frames at a time (``flush``): their estimates lag by as
+        much. Without batching a still-moving length is windowed too: its window (+-84 % at
+        the default 128 columns) holds wherever its estimate moves from one frame to the next.
         """
         if len(parts) == 0:
             return False
@@ -620,7 +622,7 @@ class LengthEstimator:
                 or 2 * self.window + 1 >= self.grid.size):
             return None
         narrow = self.count[parts] >= self.window_after
-        if settled is not None:
+        if settled is not None and self.batch > 1:
             narrow &= settled[parts]
         if not narrow.any() or (len(part_list) > 1 and len(set(part_list)) != len(part_list)):
             return None
