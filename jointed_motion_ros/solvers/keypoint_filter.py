@@ -26,6 +26,9 @@ import numpy as np
 
 HUBER_K = 3.0
 """Innovations beyond this many sigmas (2D Mahalanobis) are down-weighted (Huber)."""
+HUBER_K2 = HUBER_K * HUBER_K
+GATE = 6.0
+"""Keypoint innovations beyond this many sigmas are taken for detector errors (once)."""
 LEAN = 1.0
 """A pair swaps with its limb or body when it prefers the exchange by this much (nats)."""
 LIMB_WORDS = {'arm': ('shoulder', 'elbow', 'wrist'),
@@ -227,3 +230,252 @@ def predictions(m: np.ndarray, mv: np.ndarray, mc: np.ndarray, dt: float, q00: f
     c = mc.reshape(-1, 4)
     variance = c[:, 0] + dt * (c[:, 1] + c[:, 2]) + dt * dt * c[:, 3] + q00 + r
     return m + dt * mv, variance
+
+
+class KeypointTracker:
+    """
+    The keypoint filter: a constant-velocity Kalman filter per joint, in angular units.
+
+    Positions are the keypoints' rays at the reference depth divided by it. x and y share the
+    covariance; single-frame jumps beyond ``GATE`` sigmas are ignored once; heavy tails are
+    Huber-weighted; a missing joint coasts for up to ``max_coast`` frames. The keypoint noise
+    level is estimated online from third differences of the raw keypoints (or given), and
+    left/right label swaps are undone against the predictions (``LabelSwaps``).
+    """
+
+    def __init__(self, joint_names: Sequence[str], ray_noise: float, initial_ray_noise: float,
+                 motion_accel: float, max_coast: int, robust_update: bool, label_swaps: bool,
+                 exact: bool) -> None:
+        """Set up the filters of ``joint_names`` (options as ``RobustSolver``'s)."""
+        num_joints = len(joint_names)
+        self.ray_noise = float(ray_noise)
+        self.initial_ray_noise = float(initial_ray_noise)
+        self.motion_accel = float(motion_accel)
+        self.max_coast = int(max_coast)
+        self.robust_update = bool(robust_update)
+        self.exact = bool(exact)
+        self.swaps = LabelSwaps(tuple(joint_names)) if label_swaps else None
+        self.noise_sq = 0.0
+        self.noise_frames = 0.0
+        self.m = np.full((num_joints, 2), np.nan)      # filtered angular position
+        self.mv = np.zeros((num_joints, 2))            # its velocity
+        self.mc = np.zeros((num_joints, 2, 2))          # covariance (same for x and y)
+        self.coast = np.zeros(num_joints, dtype=np.intp)
+        self.gated = np.zeros(num_joints, dtype=bool)
+        self.age = np.zeros(num_joints, dtype=np.intp)   # updates since the filter started
+        self.suspect = np.zeros(num_joints, dtype=bool)  # maybe swapped: no length learns
+        self.raw_history = np.full((3, num_joints, 2), np.nan)
+
+    def reset_noise(self) -> None:
+        """Forget the online noise estimate."""
+        self.noise_sq = 0.0
+        self.noise_frames = 0.0
+
+    def reset(self) -> None:
+        """Forget the tracks (time jumped, or a long gap); the noise level stays."""
+        self.m[:] = np.nan
+        self.mv[:] = 0.0
+        self.mc[:] = 0.0
+        self.coast[:] = 0
+        self.gated[:] = False
+        self.age[:] = 0
+        self.suspect[:] = False
+        if self.swaps is not None:
+            self.swaps.reset()
+        self.raw_history[:] = np.nan
+
+    def noise(self) -> float:
+        """Return the keypoint noise in use, in radians."""
+        if self.ray_noise >= 0.0:
+            return self.ray_noise
+        if self.noise_frames < 5.0:
+            return self.initial_ray_noise
+        return max(math.sqrt(self.noise_sq), 1e-5)
+
+    def process_noise(self, dt: float, z_ref: float) -> Tuple[float, float, float]:
+        """Return the filters' process noise (q00, q01, q11) for a time step."""
+        accel = self.motion_accel / max(z_ref, 0.1)
+        q = accel * accel * 0.1
+        return q * (dt ** 3 / 3.0), q * (dt ** 2 / 2.0), q * dt
+
+    def undo_swaps(self, raw_m: np.ndarray, valid: np.ndarray, weights: np.ndarray,
+                   dt: float, z_ref: float) -> Optional[np.ndarray]:
+        """Return the joint order undoing this frame's left/right label swaps, or None."""
+        self.suspect = np.zeros(valid.shape[0], dtype=bool)
+        if self.swaps is None or self.exact or not self.swaps.enabled:
+            return None
+        noise = self.noise()
+        q00 = self.process_noise(dt, z_ref)[0]
+        predicted, variance = predictions(self.m, self.mv, self.mc, dt, q00,
+                                          (noise * noise + 1e-12) / weights)
+        usable = np.isfinite(self.m[:, 0]) & (self.age >= self.swaps.min_age)
+        order, self.suspect = self.swaps.permutation(raw_m, valid, predicted, variance, usable)
+        return order
+
+    def update_noise(self, raw_m: np.ndarray) -> None:
+        """Update the online keypoint noise estimate from third differences (robust median)."""
+        history = self.raw_history
+        if self.ray_noise < 0.0:
+            third = raw_m - 3.0 * history[0] + 3.0 * history[1] - history[2]
+            values = third[np.isfinite(third).all(axis=1)].ravel()
+            if values.size >= 4:
+                # Var of a third difference of white noise is 20 sigma^2; median of chi2_1.
+                estimate = median((values * values).tolist()) / (20.0 * 0.4549)
+                self.noise_frames += 1.0
+                rate = max(1.0 / self.noise_frames, 0.01)
+                self.noise_sq += rate * (estimate - self.noise_sq)
+        history[2] = history[1]
+        history[1] = history[0]
+        history[0] = raw_m
+
+    def step(self, raw_m: np.ndarray, valid: np.ndarray, weights: np.ndarray, noise: float,
+               dt: float, z_ref: float) -> Tuple[np.ndarray, np.ndarray]:
+        """Run each joint's filter one step; return the positions (J, 2) and a usable mask."""
+        q00, q01, q11 = self.process_noise(dt, z_ref)
+        m = self.m.tolist()
+        mv = self.mv.tolist()
+        mc = self.mc.reshape(-1, 4).tolist()
+        coast = self.coast.tolist()
+        gated = self.gated.tolist()
+        age = self.age.tolist()
+        live = _predict_lists(m, mv, mc, coast, dt, q00, q01, q11)
+        _update_lists(self, m, mv, mc, coast, gated, age, live, raw_m.tolist(), valid.tolist(),
+                      weights.tolist(), noise * noise + 1e-12, (0.5 / max(z_ref, 0.1)) ** 2)
+        self.m = np.array(m)
+        self.mv = np.array(mv)
+        self.mc = np.array(mc).reshape(-1, 2, 2)
+        self.coast = np.array(coast, dtype=np.intp)
+        self.gated = np.array(gated, dtype=bool)
+        self.age = np.array(age, dtype=np.intp)
+        usable = np.isfinite(self.m[:, 0])
+        return self.m, usable  # a new array each frame, only read by the caller
+
+
+def _predict_lists(m: list, mv: list, mc: list, coast: list, dt: float, q00: float,
+                   q01: float, q11: float) -> list:
+    """Predict every live filter (plain floats, in place); return which were live."""
+    live = []
+    for mj, vj, cj, j in zip(m, mv, mc, range(len(m))):
+        if math.isfinite(mj[0]):
+            mj[0] = mj[0] + dt * vj[0]
+            mj[1] = mj[1] + dt * vj[1]
+            c00, c01, c10, c11 = cj
+            a00 = c00 + dt * c10
+            a01 = c01 + dt * c11
+            cj[0] = a00 + a01 * dt + q00
+            cj[1] = a01 + q01
+            cj[2] = c10 + c11 * dt + q01
+            cj[3] = c11 + q11
+            coast[j] += 1
+            live.append(True)
+        else:
+            live.append(False)
+    return live
+
+
+def _update_lists(tracker: KeypointTracker, m: list, mv: list, mc: list, coast: list,
+                  gated: list, age: list, live: list, raw: list, valid: list, weight: list,
+                  base_r: float, rate_var: float) -> None:
+    """
+    Update every filter with its measurement (plain floats, in place).
+
+    Gross detector errors (a keypoint jumping to another limb for a frame): an innovation
+    beyond GATE sigmas is ignored once; a second one in a row is believed (the joint really
+    moved fast) and restarts the joint's velocity.
+    """
+    gate = GATE * GATE
+    exact = tracker.exact
+    max_coast = tracker.max_coast
+    robust = tracker.robust_update and not exact
+    nan = math.nan
+    for j, seen in enumerate(valid):
+        mj, vj, cj = m[j], mv[j], mc[j]
+        was_gated = gated[j]
+        gated[j] = False
+        if seen:
+            r = base_r / weight[j]
+            x, y = raw[j]
+            restart = not live[j]
+            if live[j]:
+                i0, i1 = x - mj[0], y - mj[1]
+                s_all = cj[0] + r
+                chi2 = (i0 * i0 + i1 * i1) / s_all
+                if chi2 > gate and not exact:
+                    if was_gated:
+                        restart = True
+                    else:
+                        gated[j] = True
+                else:
+                    if robust and chi2 > HUBER_K2:
+                        # Heavy tails: a large innovation counts as a noisier measurement.
+                        s_all = cj[0] + r / huber_weight(chi2)
+                    age[j] += 1
+                    g0 = cj[0] / s_all
+                    g1 = cj[2] / s_all
+                    mj[0] = mj[0] + g0 * i0
+                    mj[1] = mj[1] + g0 * i1
+                    vj[0] = vj[0] + g1 * i0
+                    vj[1] = vj[1] + g1 * i1
+                    c00, c01, c10, c11 = cj
+                    cj[0] = c00 - g0 * c00
+                    cj[1] = c01 - g0 * c01
+                    cj[2] = c10 - g1 * c00
+                    cj[3] = c11 - g1 * c01
+            if restart:
+                age[j] = 0
+                mj[0], mj[1] = x, y
+                vj[0] = vj[1] = 0.0
+                cj[0], cj[1], cj[2], cj[3] = r, 0.0, 0.0, rate_var
+            if not gated[j]:
+                coast[j] = 0
+        elif coast[j] > max_coast:
+            mj[0] = mj[1] = nan
+            vj[0] = vj[1] = 0.0
+
+
+def angular(origins: np.ndarray, directions: np.ndarray, z_ref: float) -> np.ndarray:
+    """Return (J, 2) ray positions at the reference depth divided by it (angular units)."""
+    with np.errstate(invalid='ignore'):
+        scale = (z_ref - origins[:, 2]) / directions[:, 2]
+        points = origins[:, :2] + scale[:, None] * directions[:, :2]
+    return points / z_ref
+
+
+def shift_rays(origins: np.ndarray, directions: np.ndarray, raw_m: np.ndarray,
+               fil_m: np.ndarray, valid: np.ndarray, usable: np.ndarray,
+               z_ref: float) -> Tuple[np.ndarray, np.ndarray]:
+    """Return rays through the filtered positions (same projection family as the input)."""
+    out_o = []
+    out_d = []
+    nan3 = [math.nan] * 3
+    for o, d, raw, fil, seen, ok in zip(origins.tolist(), directions.tolist(),
+                                        raw_m.tolist(), fil_m.tolist(), valid.tolist(),
+                                        usable.tolist()):
+        if not ok:
+            out_o.append(nan3)
+            out_d.append(nan3)
+            continue
+        if seen:
+            sx, sy = fil[0] - raw[0], fil[1] - raw[1]
+        else:
+            o, d = [0.0, 0.0, 0.0], [0.0, 0.0, 1.0]
+            sx, sy = fil
+        sx = 0.0 if math.isnan(sx) else sx
+        sy = 0.0 if math.isnan(sy) else sy
+        if seen and abs(d[0]) + abs(d[1]) == 0.0:
+            # Parallel rays translate; perspective (and unseen joints') rays turn.
+            out_o.append([o[0] + z_ref * sx, o[1] + z_ref * sy, o[2]])
+            out_d.append(d)
+        else:
+            out_o.append(o)
+            out_d.append([d[0] + sx, d[1] + sy, d[2]])
+    return np.array(out_o), np.array(out_d)
+
+
+def median(values: list) -> float:
+    """Return the middle value of a non-empty list of floats (as ``np.median``)."""
+    values = sorted(values)
+    middle = len(values) // 2
+    if len(values) % 2:
+        return float(values[middle])
+    return float((values[middle - 1] + values[middle]) / 2.0)

@@ -1,0 +1,139 @@
+"""
+The robust solver's reported lengths: the estimator fed, bounds, uncertainty, settling.
+
+Each frame the raw ray distances of the parts whose two joints were seen go to the
+``robust_lengths.LengthEstimator`` (exact keypoints: the largest distance seen, the paper's
+bound). Around it this keeps what the solver reports and what its side tracking weighs by:
+the lower bounds (the largest distance less three noise sigmas, never above the estimate), an
+honest one-sigma uncertainty (the statistics plus model error), and how fast each length
+still moves (``unsettled``); parts whose ancestors still settle forget old evidence.
+"""
+
+from typing import Optional
+
+from jointed_motion_ros.solvers.mirror_plan import MirrorPlan
+from jointed_motion_ros.solvers.robust_lengths import LengthEstimator
+import numpy as np
+
+
+class LengthTracker:
+    """Lengths, lower bounds and uncertainties of one skeleton's parts, frame by frame."""
+
+    def __init__(self, plan: MirrorPlan, estimator: LengthEstimator, exact: bool,
+                 pairs: tuple, prior: Optional[np.ndarray]) -> None:
+        """Track ``plan``'s parts; ``pairs`` are pooled, ``prior`` (or None) proportions."""
+        num_parts = plan.skeleton.num_parts
+        self.plan = plan
+        self.estimator = estimator
+        self.exact = bool(exact)
+        self.pairs = pairs
+        self.prior = prior
+        self.bounds = np.zeros(num_parts)
+        self.exact_lengths = np.zeros(num_parts)
+        self.lengths = np.zeros(num_parts)
+        self.uncertainty = np.full(num_parts, np.nan)
+        self.uncertainty_stat = np.full(num_parts, np.nan)
+        self.length_rate = np.ones(num_parts)
+        self.sigma_mean = np.zeros(num_parts)
+        self.unsettled_now: Optional[np.ndarray] = None
+
+    def reset(self) -> None:
+        """Forget all learned lengths and bounds."""
+        self.estimator.reset()
+        self.bounds[:] = 0.0
+        self.exact_lengths[:] = 0.0
+        self.lengths[:] = 0.0
+        self.uncertainty[:] = np.nan
+        self.uncertainty_stat[:] = np.nan
+        self.length_rate[:] = 1.0
+        self.sigma_mean[:] = 0.0
+
+    def unsettled(self) -> np.ndarray:
+        """Return (P,) in [0, 1]: 1 where a length still moves fast against its uncertainty."""
+        if self.unsettled_now is not None:
+            return self.unsettled_now  # this frame's, the lengths have not changed since
+        lengths = self.lengths
+        if (lengths > 0.0).all():
+            relative = _nan_to_num(self.uncertainty / lengths, 1.0)
+        else:
+            with np.errstate(invalid='ignore', divide='ignore'):
+                relative = np.nan_to_num(self.uncertainty / lengths, nan=1.0)
+        limit = np.maximum(0.1 * relative, 0.01)
+        value = np.clip(self.length_rate / limit - 1.0, 0.0, 1.0)
+        value[self.lengths <= 0.0] = 1.0
+        self.unsettled_now = value
+        return value
+
+    def update(self, seen: np.ndarray, raw_distances: np.ndarray, start_depth: np.ndarray,
+               weights: np.ndarray, noise: float) -> np.ndarray:
+        """Feed this frame's distances to the estimator; return the parts whose bound rose."""
+        num_parts = self.plan.skeleton.num_parts
+        raised = np.zeros(num_parts, dtype=bool)
+        parts = seen.nonzero()[0]
+        if parts.size == 0:
+            return raised
+        distance = raw_distances[parts]
+        depth = np.maximum(start_depth[parts], 0.1)
+        w_s = weights[self.plan.start[parts]]
+        w_e = weights[self.plan.end[parts]]
+        # The per-axis noise (m) of a start-to-ray offset from both joints' noise.
+        sigma = noise * np.sqrt(depth ** 2 / w_s + depth ** 2 / w_e)
+        if self.exact:
+            return self._update_exact(parts, distance, raised)
+        # Parts whose ancestors are still settling forget old evidence (measured from a start
+        # joint that has since moved): a bounded, exponentially weighted history.
+        unsettled = self.unsettled()
+        forget = np.maximum.reduce(np.where(self.plan.ancestor_matrix, unsettled, 0.0), axis=1)
+        if (forget > 0.0).any():
+            self.estimator.discount(np.arange(num_parts), 1.0 - 0.05 * forget)
+        changed = self.estimator.update(parts, distance, np.maximum(sigma, 1e-6),
+                                        settled=unsettled <= 0.0)
+        bound = np.maximum(distance - 3.0 * sigma, 0.0)
+        rise = bound > self.bounds[parts]
+        raised[parts[rise]] = True
+        self.bounds[parts[rise]] = bound[rise]
+        self.sigma_mean[parts] += 0.05 * (sigma - self.sigma_mean[parts])
+        if not changed:  # settled lengths held for a batch: the estimates stand
+            self.length_rate *= 0.9
+            self.bounds = np.minimum(self.bounds, np.where(self.lengths > 0, self.lengths,
+                                                           np.inf))
+            return raised
+        self._estimate()
+        return raised
+
+    def _update_exact(self, parts: np.ndarray, distance: np.ndarray,
+                      raised: np.ndarray) -> np.ndarray:
+        """Exact keypoints: each length is the largest distance seen (the paper's bound)."""
+        below_of = self.plan.skeleton.below
+        for part, value in zip(parts, distance):
+            if value > self.exact_lengths[part] * (1.0 + 1e-12):
+                self.exact_lengths[part] = value
+                raised[part] = True
+                for below in below_of[part]:
+                    self.exact_lengths[below] = 0.0
+        self.lengths = self.exact_lengths.copy()
+        self.bounds = self.exact_lengths.copy()
+        self.uncertainty = np.where(self.lengths > 0.0, 0.0, np.nan)
+        return raised
+
+    def _estimate(self) -> None:
+        """Take the estimator's lengths; update their rate of change and uncertainty."""
+        lengths, uncertainty = self.estimator.estimate(self.pairs, prior=self.prior)
+        change = np.abs(lengths - self.lengths) / np.maximum(lengths, 1e-9)
+        self.length_rate += 0.1 * (_nan_to_num(change, 0.0) - self.length_rate)
+        self.lengths = lengths
+        self.uncertainty_stat = uncertainty
+        # Honest one sigma: the statistics, plus model error (the sine prior, the start
+        # joint's depth) that grows with the noise: 1 % and half a measurement sigma.
+        self.uncertainty = np.where(np.isfinite(uncertainty),
+                                    np.sqrt(uncertainty ** 2 + (0.01 * lengths) ** 2
+                                            + (0.5 * self.sigma_mean) ** 2),
+                                    np.nan)
+        self.bounds = np.minimum(self.bounds, np.where(lengths > 0, lengths, np.inf))
+
+
+def _nan_to_num(values: np.ndarray, nan: float) -> np.ndarray:
+    """Return ``np.nan_to_num(values, nan=nan)``, without its cost when all are finite."""
+    if np.isfinite(values).all():
+        return values
+    return np.nan_to_num(values, nan=nan)
