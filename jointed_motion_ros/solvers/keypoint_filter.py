@@ -329,7 +329,7 @@ class KeypointTracker:
         history[0] = raw_m
 
     def step(self, raw_m: np.ndarray, valid: np.ndarray, weights: np.ndarray, noise: float,
-               dt: float, z_ref: float) -> Tuple[np.ndarray, np.ndarray]:
+             dt: float, z_ref: float) -> Tuple[np.ndarray, np.ndarray]:
         """Run each joint's filter one step; return the positions (J, 2) and a usable mask."""
         q00, q01, q11 = self.process_noise(dt, z_ref)
         m = self.m.tolist()

@@ -101,6 +101,12 @@ class MirrorPlan:
         self.flip_order = self.flip_signs[:, self.order]
         self.flipped_order = self.flip_neg[:, self.order]
 
+    def walk(self, usable: list) -> list:
+        """Return pass 1's levels for this frame's usable joints (a list of bools)."""
+        if self.fast_levels is not None and all(usable):
+            return self.fast_levels
+        return self.picked_levels(usable)
+
     def picked_levels(self, usable: list) -> list:
         """Return pass 1's levels restricted to the parts it can place (``fast_levels``)."""
         placed = [False] * self.skeleton.num_joints

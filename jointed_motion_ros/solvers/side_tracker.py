@@ -242,16 +242,7 @@ class SideTracker:
         plan = self.plan
         ray_o, ray_d, dd_all, alpha, beta, coef_a, coef_b, coef_c, length_o = rays
         length_sq = length_o * length_o
-        rows = plan.flip_signs.shape[0]
-        order_len = len(plan.order)
-        dist_all = np.zeros((rows, order_len))
-        h_all = np.zeros((rows, order_len))
-        coef = [0.0] * order_len
-        const = [0.0] * order_len
-        scale = [0.0] * order_len
-        t = np.empty((rows, self.skeleton.num_joints))
-        t.fill(np.nan)
-        t[:, self.skeleton.reference] = 0.0
+        t, dist_all, h_all, coef, const, scale = self._buffers()
         origin_z = ray_o[:, 2].tolist()
         direction_z = ray_d[:, 2].tolist()
         dd_l = dd_all.tolist()
@@ -263,11 +254,7 @@ class SideTracker:
         peak_rule_limit = self.peak_rule_limit
         first_prior = self.first_prior
         c00 = work.c00
-        if plan.fast_levels is not None and all(usable_l):
-            levels = plan.fast_levels
-        else:
-            levels = plan.picked_levels(usable_l)
-        for cols, level_starts, level_ends, level_parts, level_items in levels:
+        for cols, level_starts, level_ends, level_parts, level_items in plan.walk(usable_l):
             t_s = t[:, level_starts]
             t_c = alpha[cols] + beta[cols] * t_s
             dist_sq = coef_a[cols] + t_s * (coef_b[cols] + coef_c[cols] * t_s)
@@ -314,12 +301,19 @@ class SideTracker:
             sign = plan.flip_order[:, cols] * np.array([pred_sign[p] for p in level_parts])
             t[:, level_ends] = t_c + sign * h
         if work.episodes is not None:
-            peaks, entry, fits, times = work.episodes
-            self.peak = np.array(peaks)
-            self.entry_sign = np.array(entry)
-            self.fit = np.array(fits)
-            self.episode_time = np.array(times)
+            self._store_episodes(work.episodes)
         return t, dist_all, h_all, coef, const, scale
+
+    def _buffers(self) -> tuple:
+        """Return pass 1's buffers: t (H, J), distances and offsets (H, P), three lists."""
+        rows = self.plan.flip_signs.shape[0]
+        order_len = len(self.plan.order)
+        dist_all = np.zeros((rows, order_len))
+        h_all = np.zeros((rows, order_len))
+        t = np.empty((rows, self.skeleton.num_joints))
+        t.fill(np.nan)
+        t[:, self.skeleton.reference] = 0.0
+        return t, dist_all, h_all, [0.0] * order_len, [0.0] * order_len, [0.0] * order_len
 
     def _side_on(self, work: _Frame, part: int, band: float, near: bool, noisy: bool,
                  h_0: float, dist_0: float, depth: float, dt: float) -> Optional[float]:
@@ -389,6 +383,14 @@ class SideTracker:
                         8.0)
         work.opened[part] = min(exit_cost, self.exit_prior)
         return min(exit_cost, self.exit_cap)
+
+    def _store_episodes(self, episodes: tuple) -> None:
+        """Write the side-on episodes' lists back to the arrays."""
+        peaks, entry, fits, times = episodes
+        self.peak = np.array(peaks)
+        self.entry_sign = np.array(entry)
+        self.fit = np.array(fits)
+        self.episode_time = np.array(times)
 
     def _episode_lists(self) -> tuple:
         """Return the side-on episodes (peaks, entry signs, sums, times) as float lists."""
@@ -516,8 +518,8 @@ class SideTracker:
         """
         Update the depth filters with the chosen signs; place the joints with their estimates.
 
-        One part's filter update: restart on a first sighting or a crossing, the distance
-        itself near side-on (``_tangent_update``), the offset's magnitude elsewhere.
+        A filter restarts on a first sighting or a crossing, is fed the distance itself near
+        side-on (``_tangent_update``) and the offset's magnitude elsewhere.
         """
         x0, x1, c00, c01, c10, c11 = work.x0, work.x1, work.c00, work.c01, work.c10, work.c11
         live, last_h, length_l, active = work.live, work.last_h, work.length, work.active
@@ -525,9 +527,7 @@ class SideTracker:
                                                  work.sigma_d)
         joints = [None] * self.skeleton.num_joints
         joints[self.skeleton.reference] = reference.tolist()
-        exact = self.exact
-        near_rule = self.near_rule
-        step = max(dt, 1e-6)
+        exact, near_rule, step = self.exact, self.near_rule, max(dt, 1e-6)
         for part, start, end in self.plan.topdown_joints:
             s = joints[start]
             if not active[part] or s is None:
@@ -546,10 +546,9 @@ class SideTracker:
             magnitude = length * length - distance * distance
             magnitude = math.sqrt((0.0 if 0.0 > magnitude else magnitude) / dd)
             last_h[part] = magnitude
-            if length <= 0.0:
+            if length <= 0.0:  # nothing learnt yet: the closest point
                 live[part] = False
-                x0[part] = 0.0
-                x1[part] = 0.0
+                x0[part] = x1[part] = 0.0
                 t_e = t_c + 0.0
                 joints[end] = [o0 + t_e * d0, o1 + t_e * d1, o2 + t_e * d2]
                 continue
@@ -560,21 +559,12 @@ class SideTracker:
             limit = length / math.sqrt(dd)
             var = _measurement_var(distance, length, sigma, sigma_length, magnitude, dd)
             if not live[part]:
-                a = x0[part] = sign * magnitude
-                x1[part] = 0.0
-                c00[part] = var + (0.1 * length) ** 2
-                c01[part] = 0.0
-                c10[part] = 0.0
-                c11[part] = (2.0 * length) ** 2
-                live[part] = True
+                a = _start_filter(work, part, sign * magnitude, var, length)
             else:
                 a, b = x0[part], x1[part]
                 if measured and crossed[part]:
-                    # Leaving a side-on episode: restart on the decided side, moving away
-                    # from it.
-                    a = sign * magnitude
-                    if near_rule:
-                        b = sign * abs(b)
+                    # Leaving a side-on episode: restart on the decided side, moving away.
+                    a, b = sign * magnitude, (sign * abs(b) if near_rule else b)
                     c00[part] = max(c00[part], var)
                 elif measured and not exact and magnitude < 0.5 * band_l[part]:
                     a, b = _tangent_update(work, part, a, b, sign, distance, length, sigma,
@@ -602,6 +592,18 @@ class SideTracker:
             joints[end] = [o0 + t_e * d0, o1 + t_e * d1, o2 + t_e * d2]
         nan3 = [math.nan] * 3
         return np.array([nan3 if j is None else j for j in joints])
+
+
+def _start_filter(work: _Frame, part: int, offset: float, var: float, length: float) -> float:
+    """Start a part's depth filter at ``offset`` (a first sighting); return the offset."""
+    work.x0[part] = offset
+    work.x1[part] = 0.0
+    work.c00[part] = var + (0.1 * length) ** 2
+    work.c01[part] = 0.0
+    work.c10[part] = 0.0
+    work.c11[part] = (2.0 * length) ** 2
+    work.live[part] = True
+    return offset
 
 
 def _tangent_update(work: _Frame, part: int, a: float, b: float, sign: float,
