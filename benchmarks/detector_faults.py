@@ -71,7 +71,7 @@ def run(skeleton, info, pixels, conf, depths, options=None):
             joints[t] = result.joints
             lengths[t] = result.lengths
     counters = dict(pipeline.counters)
-    counters['noise_px'] = pipeline.solver._noise() * camera_focal(info)
+    counters['noise_px'] = pipeline.solver.ray_noise_estimate * camera_focal(info)
     return joints, lengths, counters
 
 

@@ -30,7 +30,7 @@ doing what robust does needs every frame, on the frames of the throughput scene
    column against a row costs ~3 x a same-shape operation here).
    The distances are the real ray distances from the start joints the seed solver placed.
 5. Reflections: the 33 hypotheses robust scores (its current reflections and its 32 mirror
-   moves, ``RobustSolver._flip_signs``), placed for all 16 parts level by level of the tree
+   moves, ``MirrorPlan.flip_signs``), placed for all 16 parts level by level of the tree
    (5 levels), each step one array operation over every hypothesis and part of the level,
    with a trivial child-consistency score (how far each ray misses its sphere) and the
    argmin. The placement uses that perspective rays pass through the camera centre: the
@@ -315,8 +315,8 @@ class HypothesisPlan:
 
     def __init__(self, skeleton, robust, lengths: np.ndarray) -> None:
         """Lay out every hypothesis's ray parameters, one row per joint."""
-        order = robust._order
-        self.flips = np.ascontiguousarray(robust._flip_order.T)    # (P, H), level order
+        order = robust._plan.order
+        self.flips = np.ascontiguousarray(robust._plan.flip_order.T)    # (P, H), level order
         parts, rows = self.flips.shape
         joints = skeleton.num_joints
         start = np.asarray(skeleton.part_start)[order]
@@ -340,7 +340,7 @@ class HypothesisPlan:
         self.t = np.empty((joints, rows))
         self.levels = []
         beta, a, b = self.columns
-        for first, last, _, starts, _ in robust._levels:
+        for first, last, _, starts, _ in robust._plan.levels:
             block = slice(first, last)
             self.levels.append((row_of[starts], np.empty((last - first, rows)),
                                 np.empty((last - first, rows)), a[block], b[block],
@@ -450,7 +450,7 @@ def run(args: argparse.Namespace) -> int:
     assert np.array_equal(camera.rays(pixels[-1])[1], obs[-1].directions), 'not the same scene'
     assert all(not ob.origins.any() for ob in obs), 'perspective rays through the centre'
     robust = make_solver('robust', skeleton)
-    grid = robust._estimator.grid
+    grid = robust._track.estimator.grid
     lengths = np.asarray(HUMAN_LENGTHS_H36M, dtype=float)
     assert lengths.size == skeleton.num_parts
 

@@ -181,7 +181,7 @@ def fault_vs_clean(name: str, fault: str, seed: int = 0):
     for px, cf in ((faulty, conf_f), (clean, conf)):
         joints, got, solver = solve(skeleton, camera, px, cf, depths)
         out.append((length_error(got, lengths), float(np.mean(frame_mpjpe(truth, joints))),
-                    solver._noise() * focal))
+                    solver.ray_noise_estimate * focal))
     return out
 
 
@@ -206,8 +206,9 @@ def test_the_state_keeps_the_swap_runs_and_old_states_load():
     assert 'label_swaps' in state['tracking'] and 'age' in state['tracking']
     restored = RobustSolver(skeleton)
     restored.from_state(state)
-    np.testing.assert_array_equal(restored._age, solver._age)
+    np.testing.assert_array_equal(restored._keypoints.age, solver._keypoints.age)
     del state['tracking']['label_swaps'], state['tracking']['age']
     older = RobustSolver(skeleton)
     older.from_state(state)
-    assert (older._age[np.isfinite(older._m[:, 0])] >= older._swaps.min_age).all()
+    keypoints = older._keypoints
+    assert (keypoints.age[np.isfinite(keypoints.m[:, 0])] >= keypoints.swaps.min_age).all()

@@ -5,9 +5,10 @@ import math
 from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.skeleton import load_skeleton, skeleton_from_dict
 from jointed_motion_ros.solvers.base import FrameObservation
-from jointed_motion_ros.solvers.robust import _with_episode_sample, RobustSolver
+from jointed_motion_ros.solvers.robust import RobustSolver
 from jointed_motion_ros.solvers.robust_lengths import LengthEstimator
 from jointed_motion_ros.solvers.seed import SeedSolver
+from jointed_motion_ros.solvers.side_tracker import _with_episode_sample, SideTracker
 from jointed_motion_ros.tools import synthetic
 import numpy as np
 import pytest
@@ -246,10 +247,10 @@ def test_exit_test_lets_the_body_choose_the_continuation(human):
     joints = synthetic.make_motion(skeleton, lengths, 120, motion='turn', distance=4.0,
                                    seed=4)
     shares = []
-    for window in (RobustSolver._pending_time, 0.0):
+    for window in (SideTracker.pending_time, 0.0):
         # the exit test alone: the pose prior would decide most of these frames itself
         solver = RobustSolver(skeleton, pose_prior=False, length_prior=True)
-        solver._pending_time = window
+        solver._sides.pending_time = window
         solved = np.array([solver.solve(obs).joints for obs in observations(camera, joints)])
         shares.append(_wrong_share(skeleton, joints, solved))
     with_test, without = shares
@@ -268,13 +269,13 @@ def test_open_exit_tests_persist_and_older_states_still_load(human):
     assert len(state['tracking']['pending']) == skeleton.num_parts
     restored = RobustSolver(skeleton)
     restored.from_state(state)
-    np.testing.assert_allclose(restored._pending, solver._pending)
-    np.testing.assert_allclose(restored._pending_ev, solver._pending_ev)
+    np.testing.assert_allclose(restored._sides.pending, solver._sides.pending)
+    np.testing.assert_allclose(restored._sides.pending_ev, solver._sides.pending_ev)
     del state['tracking']['pending']
     older = RobustSolver(skeleton)
     older.from_state(state)
-    assert np.all(older._pending == 0.0)
-    np.testing.assert_allclose(older._delta, solver._delta)
+    assert np.all(older._sides.pending == 0.0)
+    np.testing.assert_allclose(older._sides.delta, solver._sides.delta)
 
 
 def test_a_hostile_distance_leaves_the_side_on_episode_sums_finite():

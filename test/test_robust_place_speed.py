@@ -1,5 +1,5 @@
 """
-Guards of the speed-ups in ``robust._place`` and ``robust_anatomy._Plan.cost``: same bits.
+Guards of the speed-ups in ``side_tracker``'s pass 1 and ``robust_anatomy._Plan.cost``: same bits.
 
 The joint-limit cost gathers with np.take in the memory layout fancy indexing gives, because
 the sums inside einsum and np.sum depend on the layout; it is compared bit for bit with the
@@ -98,7 +98,7 @@ def _solutions(skeleton, general: bool):
                                              reference=skeleton)
     solver = RobustSolver(skeleton)
     if general:
-        solver._fast_levels = None
+        solver._plan.fast_levels = None
     out = []
     for t in range(len(depths)):
         origins, directions = camera.rays(pixels[t], float(depths[t]))
@@ -112,5 +112,5 @@ def _solutions(skeleton, general: bool):
 @pytest.mark.parametrize('name', ['h36m17', 'coco17'])
 def test_precomputed_walk_equals_the_general_one(name):
     skeleton = load_skeleton(name)
-    assert RobustSolver(skeleton)._fast_levels is not None
+    assert RobustSolver(skeleton)._plan.fast_levels is not None
     assert _solutions(skeleton, general=False) == _solutions(skeleton, general=True)

@@ -1,5 +1,10 @@
 """
-Detector realism for the robust solver's keypoint filter: label swaps and heavy tails.
+The robust solver's keypoint filter, with the detector realism: label swaps, heavy tails.
+
+``KeypointTracker`` runs a constant-velocity Kalman filter per joint on the keypoints' rays
+at the reference depth (angular units): single-frame jumps are gated out, a missing joint
+coasts, the noise level is estimated online from third differences; ``shift_rays`` turns the
+filtered positions back into rays.
 
 A 2D detector swaps the labels of left and right joints for a few frames (one joint pair, a
 limb, or the whole body). ``LabelSwaps`` compares, per left/right pair, how well the labels
