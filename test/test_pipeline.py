@@ -268,7 +268,7 @@ def test_a_solver_producing_nan_cannot_poison_the_state():
 
     def poisoned(observation):
         solution = real_solve(observation)
-        pipeline.solver._track.bounds[:] = np.nan
+        pipeline.solver._bounds[:] = np.nan
         solution.lengths = np.full_like(solution.lengths, np.nan)
         return solution
 
