@@ -503,9 +503,6 @@ def replay(input_bag: str, output_bag: str, values: Dict[str, Any],
     """
     from rosbags.typesys import get_typestore, Stores
     from jointed_motion_ros.parameters import config_from_values
-    from jointed_motion_ros.people import People
-    from jointed_motion_ros.pipeline import Pipeline
-    from jointed_motion_ros.replay_people import people_namespace, run_people
 
     started = time.monotonic()
     topics = topics or Topics()
@@ -526,35 +523,21 @@ def replay(input_bag: str, output_bag: str, values: Dict[str, Any],
             notes.append('params file entries that are not parameters of the node, ignored: '
                          + ', '.join(ignored))
         people = people or bool(values.get('people', False))
-        storage = output_storage or input_storage(source)
-        typestore = get_typestore(Stores.ROS2_JAZZY)
-        log = _warning_printer(warnings, verbose)
-        if people:
-            namespace = people_namespace(str(values.get('people_namespace', 'humans/bodies')))
-            roles = _people_connections(reader, topics, source, namespace, config)
-            pipeline = People(config, int(values.get('people_memory', 20)),
-                              float(values.get('person_timeout', 3.0)), log=log,
-                              whole_sequence=not causal)
-        else:
-            roles = _select_connections(reader, topics, source, notes,
-                                        config.reference_depth_source)
-            pipeline = Pipeline(config, log=log)
-            if not causal:
-                pipeline.record_sequence()
+        roles, pipeline, run = _set_up(reader, topics, source, notes, config, values,
+                                       _warning_printer(warnings, verbose), causal, people)
         summary = ReplaySummary(
-            input_bag=str(source), output_bag=str(target), output_storage=storage,
-            method=config.method, part_names=tuple(pipeline.skeleton.part_names),
-            notes=notes)
+            input_bag=str(source), output_bag=str(target),
+            output_storage=output_storage or input_storage(source), method=config.method,
+            part_names=tuple(pipeline.skeleton.part_names), notes=notes)
         provenance = {'jointed_motion_ros.input_bag': str(source.resolve()),
                       'jointed_motion_ros.parameters': yaml.safe_dump(
                           dict(values), default_flow_style=True).strip()}
-        writer = _AtomicBagWriter(target, storage, provenance)
+        writer = _AtomicBagWriter(target, summary.output_storage, provenance)
         try:
-            run = partial(run_people, namespace=namespace) if people else _run
             try:
-                run(reader, roles, typestore, pipeline, writer, summary, source,
-                    _Progress(progress, sum(c.msgcount for c in reader.connections
-                                            if c.id in roles)))
+                run(reader, roles, get_typestore(Stores.ROS2_JAZZY), pipeline, writer, summary,
+                    source, _Progress(progress, sum(c.msgcount for c in reader.connections
+                                                    if c.id in roles)))
             finally:
                 if people:
                     pipeline.save_state()
@@ -562,15 +545,7 @@ def replay(input_bag: str, output_bag: str, values: Dict[str, Any],
                     pipeline.close()
                 summary.counters = pipeline.counters
                 summary.state_status = pipeline.state_status
-            if summary.frames_solved == 0 or summary.frames_written == 0:
-                raise ReplayError(EXIT_NOTHING_SOLVED, _nothing_solved(summary, topics))
-            try:
-                writer.commit()
-            except ReplayError:
-                raise
-            except Exception as error:  # noqa: B902 (rosbags/apsw/OS errors on close)
-                raise ReplayError(EXIT_OUTPUT, f'cannot write output bag {target}: '
-                                               f'{_first_line(error)}') from None
+            _commit(writer, summary, topics, target)
         except BaseException:
             writer.discard()
             raise
@@ -581,6 +556,39 @@ def replay(input_bag: str, output_bag: str, values: Dict[str, Any],
             pass
     summary.wall_time_s = time.monotonic() - started
     return summary
+
+
+def _set_up(reader: Any, topics: Topics, source: Path, notes: List[str], config: Any,
+            values: Dict[str, Any], log: Any, causal: bool, people: bool) -> tuple:
+    """Return the input connections by role, the Pipeline (or People) and its run loop."""
+    from jointed_motion_ros.people import People
+    from jointed_motion_ros.pipeline import Pipeline
+    from jointed_motion_ros.replay_people import people_namespace, run_people
+    if people:
+        namespace = people_namespace(str(values.get('people_namespace', 'humans/bodies')))
+        roles = _people_connections(reader, topics, source, namespace, config)
+        pipeline = People(config, int(values.get('people_memory', 20)),
+                          float(values.get('person_timeout', 3.0)), log=log,
+                          whole_sequence=not causal)
+        return roles, pipeline, partial(run_people, namespace=namespace)
+    roles = _select_connections(reader, topics, source, notes, config.reference_depth_source)
+    pipeline = Pipeline(config, log=log)
+    if not causal:
+        pipeline.record_sequence()
+    return roles, pipeline, _run
+
+
+def _commit(writer: Any, summary: 'ReplaySummary', topics: Topics, target: Path) -> None:
+    """Finish the output bag, or refuse one in which nothing was solved."""
+    if summary.frames_solved == 0 or summary.frames_written == 0:
+        raise ReplayError(EXIT_NOTHING_SOLVED, _nothing_solved(summary, topics))
+    try:
+        writer.commit()
+    except ReplayError:
+        raise
+    except Exception as error:  # noqa: B902 (rosbags/apsw/OS errors on close)
+        raise ReplayError(EXIT_OUTPUT, f'cannot write output bag {target}: '
+                                       f'{_first_line(error)}') from None
 
 
 def _bag_order_messages(reader: Any, conns: List[Any]) -> tuple:

@@ -192,32 +192,41 @@ class _Plan:
 
     def __init__(self, limits: HumanLimits, num_joints: int) -> None:
         """Lay out the vectors, dot products and hinges for ``limits`` (J joints)."""
-        vectors: list[tuple[int, int]] = []
+        self._vectors: list[tuple[int, int]] = []
+        # Stage 1: dots of two unit vectors, hinged as a * dot + b (abs where flagged).
+        self._pairs: list[tuple[int, int]] = []
+        self._first_rules: list[tuple[float, float, float, bool]] = []
+        # Stage 2: a unit vector against the body's forward axis, hinged the same way.
+        self._forward: list[tuple[int, float, float, float]] = []
+        self.mids: list[tuple[int, int]] = []
+        self.cross_a: list[int] = []
+        self.cross_b: list[int] = []
+        self.knees: list[int] = []
+        uppers, fores = self._torso_and_limbs(limits, num_joints)
+        self._lay_out(uppers, fores)
 
-        def vector(a: int, b: int) -> int:
-            vectors.append((a, b))
-            return len(vectors) - 1
+    def _vector(self, a: int, b: int) -> int:
+        self._vectors.append((a, b))
+        return len(self._vectors) - 1
 
-        hips_mid = num_joints
-        shoulders_mid = num_joints + 1
-        self.mids = []
+    def _rule(self, first: int, second: int, a: float, b: float, w: float,
+              use_abs: bool = False) -> None:
+        self._pairs.append((first, second))
+        self._first_rules.append((a, b, w, use_abs))
+
+    def _forward_rule(self, index: int, a: float, b: float, w: float) -> None:
+        self._forward.append((index, a, b, w))
+
+    def _torso_and_limbs(self, limits: HumanLimits, num_joints: int) -> tuple:
+        """Add the torso's rules, then the limbs'; return the arms' (upper, cross) indices."""
+        vector, rule = self._vector, self._rule
+        hips_mid, shoulders_mid = num_joints, num_joints + 1
         shoulders = limits.r_shoulder is not None and limits.l_shoulder is not None
         right = vector(limits.r_hip, limits.l_hip)
         base = limits.pelvis
         if base is None:
             base = hips_mid
             self.mids.append((limits.r_hip, limits.l_hip))
-        # Stage 1: dots of two unit vectors, hinged as a * dot + b (abs where flagged).
-        pairs, scale, offset, width, absolute = [], [], [], [], []
-
-        def rule(first: int, second: int, a: float, b: float, w: float,
-                 use_abs: bool = False) -> None:
-            pairs.append((first, second))
-            scale.append(a)
-            offset.append(b)
-            width.append(w)
-            absolute.append(use_abs)
-
         if limits.pelvis is not None:
             rule(vector(limits.r_hip, base), vector(limits.l_hip, base), 1.0, 0.8, 0.15)
         top = None
@@ -236,74 +245,80 @@ class _Plan:
             if not self.mids:
                 self.mids.append((limits.r_hip, limits.l_hip))  # keeps the slot numbering
             self.mids.append((limits.r_shoulder, limits.l_shoulder))
-        self.cross_a: list[int] = []
-        self.cross_b: list[int] = []
-        forward_rules, forward_scale, forward_offset, forward_width = [], [], [], []
-        self.knees: list[int] = []
-        uppers, fores = [], []
-        if self.enabled:
-            up = vector(top, base)
-            rule(up, right, 1.0, -0.35, 0.2, use_abs=True)
-            self.cross_a.append(up)
-            self.cross_b.append(right)
-
-            def forward_rule(index: int, a: float, b: float, w: float) -> None:
-                forward_rules.append(index)
-                forward_scale.append(a)
-                forward_offset.append(b)
-                forward_width.append(w)
-
-            for hip, knee, ankle in ((limits.r_hip, limits.r_knee, limits.r_ankle),
-                                     (limits.l_hip, limits.l_knee, limits.l_ankle)):
-                if knee is None:
-                    continue
-                thigh = vector(knee, hip)
-                forward_rule(thigh, -1.0, -0.4, 0.15)
-                if ankle is None:
-                    continue
-                self.knees.append(len(self.cross_a))
-                self.cross_a.append(thigh)
-                self.cross_b.append(vector(ankle, knee))
-            for shoulder, elbow, wrist in ((limits.r_shoulder, limits.r_elbow, limits.r_wrist),
-                                           (limits.l_shoulder, limits.l_elbow, limits.l_wrist)):
-                if shoulder is None or elbow is None:
-                    continue
-                upper = vector(elbow, shoulder)
-                forward_rule(upper, -1.0, -0.85, 0.15)
-                if wrist is None:
-                    continue
-                uppers.append(upper)
-                fores.append(len(self.cross_a))
-                self.cross_a.append(upper)
-                self.cross_b.append(vector(wrist, elbow))
-            if limits.neck is not None and limits.thorax is not None:
-                forward_rule(vector(limits.neck, limits.thorax), -1.0, 0.0, 0.15)
-                if limits.head is not None:
-                    forward_rule(vector(limits.head, limits.neck), 1.0, -0.15, 0.15)
-            if (limits.head is not None and limits.thorax is not None
-                    and limits.head != limits.thorax):
-                forward_rule(vector(limits.head, limits.thorax), -1.0, -0.3, 0.2)
         self.right = right
         self.shoulder_right = line if shoulders else right
+        if not self.enabled:
+            return [], []
+        up = vector(top, base)
+        rule(up, right, 1.0, -0.35, 0.2, use_abs=True)
+        self.cross_a.append(up)
+        self.cross_b.append(right)
+        self._legs(limits)
+        uppers, fores = self._arms(limits)
+        self._head(limits)
+        return uppers, fores
+
+    def _legs(self, limits: HumanLimits) -> None:
+        for hip, knee, ankle in ((limits.r_hip, limits.r_knee, limits.r_ankle),
+                                 (limits.l_hip, limits.l_knee, limits.l_ankle)):
+            if knee is None:
+                continue
+            thigh = self._vector(knee, hip)
+            self._forward_rule(thigh, -1.0, -0.4, 0.15)
+            if ankle is None:
+                continue
+            self.knees.append(len(self.cross_a))
+            self.cross_a.append(thigh)
+            self.cross_b.append(self._vector(ankle, knee))
+
+    def _arms(self, limits: HumanLimits) -> tuple:
+        uppers, fores = [], []
+        for shoulder, elbow, wrist in ((limits.r_shoulder, limits.r_elbow, limits.r_wrist),
+                                       (limits.l_shoulder, limits.l_elbow, limits.l_wrist)):
+            if shoulder is None or elbow is None:
+                continue
+            upper = self._vector(elbow, shoulder)
+            self._forward_rule(upper, -1.0, -0.85, 0.15)
+            if wrist is None:
+                continue
+            uppers.append(upper)
+            fores.append(len(self.cross_a))
+            self.cross_a.append(upper)
+            self.cross_b.append(self._vector(wrist, elbow))
+        return uppers, fores
+
+    def _head(self, limits: HumanLimits) -> None:
+        if limits.neck is not None and limits.thorax is not None:
+            self._forward_rule(self._vector(limits.neck, limits.thorax), -1.0, 0.0, 0.15)
+            if limits.head is not None:
+                self._forward_rule(self._vector(limits.head, limits.neck), 1.0, -0.15, 0.15)
+        if (limits.head is not None and limits.thorax is not None
+                and limits.head != limits.thorax):
+            self._forward_rule(self._vector(limits.head, limits.thorax), -1.0, -0.3, 0.2)
+
+    def _lay_out(self, uppers: list, fores: list) -> None:
+        """Turn the rule lists into the index and coefficient arrays ``cost`` reads."""
+        vectors, pairs, first = self._vectors, self._pairs, self._first_rules
         self.va = np.array([a for a, _ in vectors], dtype=np.intp)
         self.vb = np.array([b for _, b in vectors], dtype=np.intp)
         self.pa = np.array([a for a, _ in pairs], dtype=np.intp)
         self.pb = np.array([b for _, b in pairs], dtype=np.intp)
-        self.abs_cols = np.flatnonzero(absolute)
+        self.abs_cols = np.flatnonzero([rule[3] for rule in first])
         self.abs_list = [int(col) for col in self.abs_cols]
-        self.forward_rules = np.array(forward_rules, dtype=np.intp)
+        self.forward_rules = np.array([rule[0] for rule in self._forward], dtype=np.intp)
+        n_knee = len(self.knees)
         self.knees = np.array(self.knees, dtype=np.intp)
         self.uppers = np.array(uppers, dtype=np.intp)
         self.elbows = np.array(fores, dtype=np.intp)
         self.cross_a = np.array(self.cross_a, dtype=np.intp)
         self.cross_b = np.array(self.cross_b, dtype=np.intp)
-        n_first = len(pairs)
-        n_forward = len(forward_rules)
-        n_knee = len(self.knees)
-        self.n_first, self.n_forward = n_first, n_forward
-        self.scale = np.array(scale + forward_scale + [1.0] * n_knee)
-        self.offset = np.array(offset + forward_offset + [-0.1] * n_knee)
-        self.width = np.array(width + forward_width + [0.15] * n_knee)
+        self.n_first, self.n_forward = len(pairs), len(self._forward)
+        self.scale = np.array([r[0] for r in first] + [r[1] for r in self._forward]
+                              + [1.0] * n_knee)
+        self.offset = np.array([r[1] for r in first] + [r[2] for r in self._forward]
+                               + [-0.1] * n_knee)
+        self.width = np.array([r[2] for r in first] + [r[3] for r in self._forward]
+                              + [0.15] * n_knee)
         # The cross products' operands as rows of the (3 V, H) axis-major units: row
         # axis * V + vector of component axis (rolled once, twice) of each product's vector.
         num_vectors = len(vectors)
