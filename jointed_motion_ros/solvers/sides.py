@@ -28,6 +28,7 @@ from typing import List, Optional, Sequence
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.pose_prior import body_frames, PosePrior
 from jointed_motion_ros.solvers.robust_anatomy import HumanLimits
+from jointed_motion_ros.solvers.side_viterbi import Group, viterbi_paths
 import numpy as np
 
 MAX_GROUP = 5
@@ -309,16 +310,16 @@ class SideSmoother:
         frames = np.arange(len(cand))
         reference = cand.reference[:, None, None, :]
         ends = self._end[self.torso] if self.torso else []
-        torso = self._viterbi(cand.torso_joints[..., ends, :] - reference,
-                              cand.torso_var[..., ends], cand.torso_cost, cand.stamps)
+        torso, = self._viterbi([(cand.torso_joints[..., ends, :] - reference,
+                                 cand.torso_var[..., ends], cand.torso_cost)], cand.stamps)
         joints = cand.torso_joints[frames, torso].copy()
         variance = cand.torso_var[frames, torso]                         # (T, J)
-        for chain, points, costs, var in zip(self.chains, cand.chain_points, cand.chain_cost,
-                                             cand.chain_var):
-            pts = points[frames, torso].astype(float)                     # (T, Kc, G, 3)
-            chain_var = var[frames, torso]
-            choice = self._viterbi(pts - reference, chain_var, costs[frames, torso],
-                                   cand.stamps)
+        chains = [(points[frames, torso].astype(float), var[frames, torso], costs[frames, torso])
+                  for points, costs, var in zip(cand.chain_points, cand.chain_cost,
+                                                cand.chain_var)]        # (T, Kc, G, 3), ...
+        choices = self._viterbi([(pts - reference, var, costs) for pts, var, costs in chains],
+                                cand.stamps)
+        for chain, (pts, chain_var, _), choice in zip(self.chains, chains, choices):
             joints[:, self._end[chain]] = pts[frames, choice]
             variance[:, self._end[chain]] = chain_var[frames, choice]
         for tail in self.tails:  # parts beyond MAX_GROUP of a long chain, decided last
@@ -326,7 +327,7 @@ class SideSmoother:
             cost = self._cost(seq, placed, tail, lengths, noise)
             kept, kept_cost = _keep(placed[..., self._end[tail], :], cost, KEEP)
             tail_var = self._chain_var(tail, joints, variance, kept, lengths, noise)
-            choice = self._viterbi(kept - reference, tail_var, kept_cost, cand.stamps)
+            choice, = self._viterbi([(kept - reference, tail_var, kept_cost)], cand.stamps)
             joints[:, self._end[tail]] = kept[frames, choice]
             variance[:, self._end[tail]] = tail_var[frames, choice]
         return joints
@@ -360,64 +361,11 @@ class SideSmoother:
             out[..., i] = v + _placement_var(s, points[..., i, :], lengths[part], noise)
         return out
 
-    def _viterbi(self, points: np.ndarray, variances: np.ndarray, costs: np.ndarray,
-                 stamps: np.ndarray) -> np.ndarray:
-        """
-        Return (T,) the candidate per frame minimising evidence plus acceleration.
-
-        ``points`` (T, K, G, 3) are the candidates' end joints (relative to the reference
-        joint), ``variances`` (T, K, G) their position variances, ``costs`` (T, K) their
-        per-frame evidence (inf: not a candidate).
-        """
-        num_frames, keep = costs.shape
-        if num_frames < 3 or self.settings.motion_weight <= 0.0 or points.shape[2] == 0:
-            return np.argmin(costs, axis=1)
-        motion = self._motion_costs(points, variances, stamps)  # (T, K, K, K)
-        total = costs[0][:, None] + costs[1][None, :]          # (K, K): states (t-1, t)
-        back = np.zeros((num_frames, keep, keep), dtype=np.intp)
-        for t in range(2, num_frames):
-            candidate = total[:, :, None] + motion[t]               # (i, j, k)
-            back[t] = np.argmin(candidate, axis=0)                  # best i for (j, k)
-            total = np.min(candidate, axis=0) + costs[t][None, :]
-        path = np.zeros(num_frames, dtype=np.intp)
-        j, k = np.unravel_index(int(np.argmin(total)), total.shape)
-        path[-1], path[-2] = k, j
-        for t in range(num_frames - 1, 1, -1):
-            path[t - 2] = back[t, path[t - 1], path[t]]
-        return path
-
-    def _motion_costs(self, points: np.ndarray, variances: np.ndarray,
-                      stamps: np.ndarray) -> np.ndarray:
-        """
-        Return (T, K, K, K) robust acceleration costs of every triple of candidates.
-
-        Entry [t, i, j, k] charges candidate i at t-2, j at t-1 and k at t (0 for t < 2,
-        and across a pause longer than ``max_gap``); each joint's second difference is
-        weighed by the motion it may have plus the noise of its three positions.
-        """
+    def _viterbi(self, groups: Sequence[Group], stamps: np.ndarray) -> List[np.ndarray]:
+        """Return per group of candidates (``side_viterbi.Group``) its path over the frames."""
         settings = self.settings
-        num_frames, keep = points.shape[:2]
-        out = np.zeros((num_frames, keep, keep, keep))
-        dt1 = np.diff(stamps)[1:]
-        dt0 = np.diff(stamps)[:-1]
-        linked = (dt0 > 0.0) & (dt1 > 0.0) & (dt0 <= settings.max_gap) & \
-            (dt1 <= settings.max_gap)
-        dt0 = np.where(linked, dt0, 1.0)[:, None, None, None, None]
-        dt1 = np.where(linked, dt1, 1.0)[:, None, None, None, None]
-        now = points[2:, None, None, :]
-        last = points[1:-1, None, :, None]
-        before = points[:-2, :, None, None]
-        acc = (now * dt0[..., None] - last * (dt0 + dt1)[..., None] + before * dt1[..., None])
-        # = the second difference x dt0 dt1; its variance from the three positions' noise
-        noise = (variances[2:, None, None, :] * dt0 * dt0
-                 + variances[1:-1, None, :, None] * (dt0 + dt1) ** 2
-                 + variances[:-2, :, None, None] * dt1 * dt1)
-        scale = settings.accel * dt0 * dt1 * 0.5 * (dt0 + dt1)
-        var = scale * scale + noise
-        energy = np.nan_to_num(np.sum(acc * acc, axis=-1) / var, nan=0.0)
-        cost = settings.motion_weight * np.sum(np.log1p(0.5 * energy), axis=-1)
-        out[2:] = np.where(linked[:, None, None, None], cost, 0.0)
-        return out
+        return viterbi_paths(groups, stamps, settings.accel, settings.motion_weight,
+                             settings.max_gap)
 
 
 def _placement_var(start: np.ndarray, end: np.ndarray, length: float,

@@ -1,0 +1,95 @@
+"""
+The side smoother's motion pass: a second-order Viterbi over each frame's kept candidates.
+
+The state of a frame is the pair (previous frame's candidate, this frame's); a transition
+charges each joint's acceleration over the three frames (robust, Cauchy). Groups with the
+same number of candidates per frame (the limb chains of one skeleton) share one pass over the
+frames, and the acceleration costs are worked out BLOCK frames at a time as the pass needs
+them (every triple of candidates of a long bag at once is hundreds of MB, and memory-bound).
+"""
+
+from typing import List, Sequence, Tuple
+
+import numpy as np
+
+BLOCK = 64
+"""Frames whose acceleration costs are worked out together (8 candidates, 6 joints: 5 MB)."""
+
+Group = Tuple[np.ndarray, np.ndarray, np.ndarray]
+"""A group's (T, K, G, 3) candidate joints, (T, K, G) their variances, (T, K) evidence."""
+
+
+def viterbi_paths(groups: Sequence[Group], stamps: np.ndarray, accel: float,
+                  motion_weight: float, max_gap: float) -> List[np.ndarray]:
+    """
+    Return per group (T,) the candidate per frame minimising evidence plus acceleration.
+
+    A group's points are its candidates' end joints (relative to the reference joint), the
+    variances their position variances, the costs their per-frame evidence. ``accel``,
+    ``motion_weight`` and ``max_gap`` are the ``SideSettings`` of the motion cost.
+    """
+    paths: List[np.ndarray] = [np.empty(0, dtype=np.intp)] * len(groups)
+    by_keep: dict = {}
+    for index, (points, _, costs) in enumerate(groups):
+        if costs.shape[0] < 3 or motion_weight <= 0.0 or points.shape[2] == 0:
+            paths[index] = np.argmin(costs, axis=1)
+        else:
+            by_keep.setdefault(costs.shape[1], []).append(index)
+    for indices in by_keep.values():
+        chosen = _pass([groups[i] for i in indices], stamps, (accel, motion_weight, max_gap))
+        for index, path in zip(indices, chosen):
+            paths[index] = path
+    return paths
+
+
+def _pass(groups: Sequence[Group], stamps: np.ndarray, motion: tuple) -> np.ndarray:
+    """Return (B, T) the best paths of B groups with the same K, in one pass over frames."""
+    costs = np.stack([group[2] for group in groups])                # (B, T, K)
+    count, num_frames, keep = costs.shape
+    total = costs[:, 0, :, None] + costs[:, 1, None, :]             # (B, K, K): (t-1, t)
+    back = np.zeros((count, num_frames, keep, keep), dtype=np.intp)
+    for first in range(2, num_frames, BLOCK):
+        last = min(first + BLOCK, num_frames)
+        block = np.stack([motion_costs(points[first - 2:last], variances[first - 2:last],
+                                       stamps[first - 2:last], *motion)
+                          for points, variances, _ in groups])      # (B, n, K, K, K)
+        for t in range(first, last):
+            candidate = total[:, :, :, None] + block[:, t - first]  # (B, i, j, k)
+            back[:, t] = np.argmin(candidate, axis=1)               # best i for (j, k)
+            total = np.min(candidate, axis=1) + costs[:, t, None, :]
+    paths = np.zeros((count, num_frames), dtype=np.intp)
+    flat = np.argmin(total.reshape(count, -1), axis=1)
+    paths[:, -2], paths[:, -1] = flat // keep, flat % keep
+    rows = np.arange(count)
+    for t in range(num_frames - 1, 1, -1):
+        paths[:, t - 2] = back[rows, t, paths[:, t - 1], paths[:, t]]
+    return paths
+
+
+def motion_costs(points: np.ndarray, variances: np.ndarray, stamps: np.ndarray,
+                 accel: float, motion_weight: float, max_gap: float) -> np.ndarray:
+    """
+    Return (T - 2, K, K, K) robust acceleration costs of every triple of candidates.
+
+    Entry [t - 2, i, j, k] charges candidate i at t-2, j at t-1 and k at t (0 across a pause
+    longer than ``max_gap``); each joint's second difference is weighed by the motion it may
+    have plus the noise of its three positions.
+    """
+    dt1 = np.diff(stamps)[1:]
+    dt0 = np.diff(stamps)[:-1]
+    linked = (dt0 > 0.0) & (dt1 > 0.0) & (dt0 <= max_gap) & (dt1 <= max_gap)
+    dt0 = np.where(linked, dt0, 1.0)[:, None, None, None, None]
+    dt1 = np.where(linked, dt1, 1.0)[:, None, None, None, None]
+    now = points[2:, None, None, :]
+    last = points[1:-1, None, :, None]
+    before = points[:-2, :, None, None]
+    acc = (now * dt0[..., None] - last * (dt0 + dt1)[..., None] + before * dt1[..., None])
+    # = the second difference x dt0 dt1; its variance from the three positions' noise
+    noise = (variances[2:, None, None, :] * dt0 * dt0
+             + variances[1:-1, None, :, None] * (dt0 + dt1) ** 2
+             + variances[:-2, :, None, None] * dt1 * dt1)
+    scale = accel * dt0 * dt1 * 0.5 * (dt0 + dt1)
+    var = scale * scale + noise
+    energy = np.nan_to_num(np.sum(acc * acc, axis=-1) / var, nan=0.0)
+    cost = motion_weight * np.sum(np.log1p(0.5 * energy), axis=-1)
+    return np.where(linked[:, None, None, None], cost, 0.0)
