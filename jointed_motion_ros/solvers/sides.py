@@ -23,7 +23,7 @@ and the lagged node (a window ending at the newest frame).
 
 from dataclasses import dataclass
 import math
-from typing import List, Optional, Sequence
+from typing import Callable, List, Optional, Sequence
 
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.pose_prior import body_frames, PosePrior
@@ -39,6 +39,8 @@ CHUNK = 1024
 """Frames whose candidates are worked out together (64 torso combinations each: ~27 MB)."""
 KEEP_TORSO = 8
 """Torso combinations kept per frame, their chains weighed on each (best evidence first)."""
+PRIOR_ROWS = 512
+"""Hypotheses per part the prior weighs in one call: its matrix product stays one thread."""
 
 
 @dataclass
@@ -261,7 +263,7 @@ class SideSmoother:
         with np.errstate(invalid='ignore'):
             u = np.einsum('tkij,tkcnj->tkcni', frames, np.stack(own, axis=-2))
             v = np.einsum('tkij,tkcnj->tkcni', frames, np.stack(above, axis=-2))
-        density = self.prior.density(u, v, chain)
+        density = _in_pieces(self.prior.density, (u, v), chain)
         cost = cost - self.settings.prior_weight * density.sum(axis=-1)
         return points, np.nan_to_num(cost, nan=0.0)
 
@@ -284,7 +286,7 @@ class SideSmoother:
         settings = self.settings
         cost = settings.miss_weight * self._miss_cost(seq, placed, group, lengths, noise)
         if self.prior is not None:
-            density = self.prior.part_log_density(placed, group)
+            density = _in_pieces(self.prior.part_log_density, (placed,), group)
             cost = cost - settings.prior_weight * density.sum(axis=-1)
         return np.nan_to_num(cost, nan=0.0)
 
@@ -389,6 +391,23 @@ def _placement_var(start: np.ndarray, end: np.ndarray, length: float,
         var = lateral * lateral + distance_sq * sigma_d * sigma_d / (
             offset_sq + 2.0 * length * sigma_d)
     return np.nan_to_num(var, nan=0.0)
+
+
+def _in_pieces(density: Callable[..., np.ndarray], arrays: Sequence[np.ndarray],
+               parts: List[int]) -> np.ndarray:
+    """
+    Return ``density(*arrays, parts)`` of (T, ..., n, 3) arrays, a few frames at a time.
+
+    Rows are independent, so the pieces give the same numbers; small pieces stay in cache,
+    and the prior's matrix product below OpenBLAS's threshold runs on one thread (a second
+    thread on a busy machine costs more than it saves).
+    """
+    per_frame = max(int(np.prod(arrays[0].shape[1:-2])), 1)
+    step = max(PRIOR_ROWS // per_frame, 1)
+    if len(arrays[0]) <= step:
+        return density(*arrays, parts)
+    return np.concatenate([density(*(array[t:t + step] for array in arrays), parts)
+                           for t in range(0, len(arrays[0]), step)])
 
 
 def _keep(placed: np.ndarray, cost: np.ndarray, keep: int) -> tuple:
