@@ -26,7 +26,9 @@ commands also need ``AMENT_PREFIX_PATH=$PWD/.venv``). Every command has ``--help
 ``ab OLD NEW``
     Two source trees' replays alternated in fresh processes on one cached bag: medians of
     frames per wall and per CPU second, and their ratio (e.g. ``OLD`` from
-    ``git archive HEAD | tar -x -C /tmp/old``).
+    ``git archive HEAD | tar -x -C /tmp/old``). ``--whole-bag``: ``robust --causal`` and the
+    whole-bag default on the real-motion bag of ``modes`` instead, and the whole-bag stage's
+    own ms per frame (the two modes' difference).
 """
 
 import argparse
@@ -49,7 +51,8 @@ import jointed_motion_ros
 from jointed_motion_ros.replay import replay
 with tempfile.TemporaryDirectory() as directory:
     started, cpu = time.perf_counter(), time.process_time()
-    summary = replay(sys.argv[1], directory + '/out', {'method': 'seed', 'state_file': ''})
+    summary = replay(sys.argv[1], directory + '/out',
+                     {'method': sys.argv[3], 'state_file': ''}, causal=sys.argv[4] == 'causal')
     elapsed, cpu = time.perf_counter() - started, time.process_time() - cpu
 assert summary.frames_solved == int(sys.argv[2]), summary.text()
 print(jointed_motion_ros.__file__, int(sys.argv[2]) / elapsed, int(sys.argv[2]) / cpu)
@@ -150,14 +153,16 @@ def run_pipeline(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------------- ab
 
-def replay_rates(tree: str, bag: Path, frames: int) -> Tuple[float, float]:
+def replay_rates(tree: str, bag: Path, frames: int, method: str = 'seed',
+                 mode: str = 'causal') -> Tuple[float, float]:
     """Return the frames per wall and per CPU second of one replay with ``tree`` imported."""
     root = str(Path(tree).resolve())
     env = dict(os.environ, PYTHONPATH=root)
     # -P: no current directory first on sys.path, where this repository's own package
     # would shadow the tree's (the child prints which one it imported)
-    out = subprocess.run([sys.executable, '-P', '-c', AB_CHILD, str(bag), str(frames)],
-                         env=env, check=True, capture_output=True, text=True).stdout.split()
+    out = subprocess.run([sys.executable, '-P', '-c', AB_CHILD, str(bag), str(frames), method,
+                          mode], env=env, check=True, capture_output=True, text=True
+                         ).stdout.split()
     if not out[-3].startswith(root):
         raise SystemExit(f'the child imported {out[-3]}, not the tree {tree}')
     return float(out[-2]), float(out[-1])
@@ -165,6 +170,10 @@ def replay_rates(tree: str, bag: Path, frames: int) -> Tuple[float, float]:
 
 def run_ab(args: argparse.Namespace) -> int:
     """Alternate the two trees and print the medians and the ratio."""
+    if args.whole_bag:
+        args.frames = args.frames or 3000
+        return run_ab_whole_bag(args)
+    args.frames = args.frames or 100_000
     bag = throughput.cached_bag(args.frames)
     rates: Dict[str, List[Tuple[float, float]]] = {'old': [], 'new': []}
     for _ in range(args.rounds):
@@ -176,6 +185,29 @@ def run_ab(args: argparse.Namespace) -> int:
         old = statistics.median(r[index] for r in rates['old'])
         new = statistics.median(r[index] for r in rates['new'])
         print(f'median old {old:.0f}, new {new:.0f} {unit}, new/old {new / old:.3f}')
+    return 0
+
+
+def run_ab_whole_bag(args: argparse.Namespace) -> int:
+    """Alternate the trees' causal and whole-bag replays of real motion; print the medians."""
+    import tempfile
+    runs = [(name, tree, mode) for name, tree in (('old', args.old), ('new', args.new))
+            for mode in ('causal', 'whole')]
+    rates: Dict[tuple, List[float]] = {(name, mode): [] for name, _, mode in runs}
+    with tempfile.TemporaryDirectory() as directory:
+        bag = Path(directory) / 'in'
+        frames = real_motion_bag(bag, args.frames)
+        for _ in range(args.rounds):
+            for name, tree, mode in runs:
+                wall, _ = replay_rates(tree, bag, frames, 'robust', mode)
+                rates[name, mode].append(wall)
+                print(f'{name} {mode:6s} {wall:8.0f} frames/s', flush=True)
+    for name in ('old', 'new'):
+        causal = statistics.median(rates[name, 'causal'])
+        whole = statistics.median(rates[name, 'whole'])
+        print(f'median {name}: causal {causal:.0f} frames/s, whole bag {whole:.0f} frames/s '
+              f'(causal/whole {causal / whole:.2f}), whole-bag stage '
+              f'{1e3 / whole - 1e3 / causal:.2f} ms/frame ({frames} frames)')
     return 0
 
 
@@ -280,8 +312,11 @@ def parser() -> argparse.ArgumentParser:
     ab = commands.add_parser('ab', help="two source trees' replays alternated")
     ab.add_argument('old')
     ab.add_argument('new')
-    ab.add_argument('--frames', type=int, default=100_000)
+    ab.add_argument('--frames', type=int, default=0,
+                    help='frames (default 100 000, with --whole-bag 3000)')
     ab.add_argument('--rounds', type=int, default=3)
+    ab.add_argument('--whole-bag', action='store_true',
+                    help='robust causal vs whole bag on real motion (default 3000 frames)')
     ab.set_defaults(run=run_ab)
     return main_parser
 

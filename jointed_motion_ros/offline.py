@@ -17,7 +17,7 @@ has this mode; the paper's method stays as published.
 
 from dataclasses import dataclass, replace
 import math
-from typing import Callable, List
+from typing import Callable, List, Optional
 
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.base import FrameObservation
@@ -75,13 +75,15 @@ class SequenceRecorder:
         stretches = [(stretch, self._rays(stretch, noise)) for stretch in self._stretches
                      if stretch]
         lengths = np.asarray(lengths, dtype=float)
-        solved = [self._solve(smoother, seq, seen, lengths, noise)
-                  for _, (seq, seen) in stretches]
+        first = [self._solve(smoother, seq, seen, lengths, noise, None)
+                 for _, (seq, seen) in stretches]
+        solved = [joints for joints, _ in first]
         reached = self._reached_lengths(stretches, solved, lengths, noise)
         if np.any(reached > lengths):  # some rays reached past their lengths: solve again
-            lengths = reached
-            solved = [self._solve(smoother, seq, seen, lengths, noise)
-                      for _, (seq, seen) in stretches]
+            lengths = reached          # (what the raised lengths leave alone is reused)
+            solved = [self._solve(smoother, seq, seen, lengths, noise, previous)[0]
+                      for (_, (seq, seen)), (_, previous) in zip(stretches, first)]
+        del first
         out = []
         last = stretches[-1][0][-1].result if stretches else None
         for (stretch, _), joints in zip(stretches, solved):
@@ -109,12 +111,17 @@ class SequenceRecorder:
         return Sequence3D(origins, directions, reference, stamps), seen
 
     def _solve(self, smoother: SideSmoother, seq: Sequence3D, seen: np.ndarray,
-               lengths: np.ndarray, noise: float) -> np.ndarray:
-        """Return (T, J, 3) joints of one stretch (NaN where a joint was not seen)."""
-        joints = smoother.solve(seq, lengths, noise)
+               lengths: np.ndarray, noise: float, previous: Optional[list]) -> tuple:
+        """
+        Return (T, J, 3) joints of one stretch and its chunks' candidates.
+
+        Joints are NaN where not seen; ``previous`` are the candidates of a solve with other
+        lengths (``SideSmoother.solve_reusing``).
+        """
+        joints, candidates = smoother.solve_reusing(seq, lengths, noise, previous)
         joints[~seen] = np.nan
         joints[:, self.skeleton.reference] = seq.reference
-        return joints
+        return joints, candidates
 
     def _reached_lengths(self, stretches: list, solved: List[np.ndarray], lengths: np.ndarray,
                          noise: float) -> np.ndarray:

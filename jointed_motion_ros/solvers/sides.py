@@ -108,7 +108,10 @@ class Candidates:
     per chain, ``chain_points`` (T, Kt, Kc, G, 3) its end joints for its kept combinations
     on each torso candidate and ``chain_cost`` (T, Kt, Kc); ``torso_var`` (T, Kt, J) and
     ``chain_var`` (T, Kt, Kc, G) the positions' noise variances. Frames concatenate
-    (``join``).
+    (``join``, which leaves out the rest). Where the torso was weighed here, ``torso_order``
+    (T, Kt) holds the kept combinations, ``torso_evidence`` (2, T, C) every combination's
+    prior and rules (what depends on the torso's lengths alone) and ``lengths`` the lengths
+    used: what a solve again with other lengths reuses (``SideSmoother.solve_reusing``).
     """
 
     torso_joints: np.ndarray
@@ -119,6 +122,9 @@ class Candidates:
     chain_var: List[np.ndarray]
     stamps: np.ndarray
     reference: np.ndarray
+    torso_order: Optional[np.ndarray] = None
+    torso_evidence: Optional[np.ndarray] = None
+    lengths: Optional[np.ndarray] = None
 
     def __len__(self) -> int:
         """Return the number of frames."""
@@ -170,60 +176,138 @@ class SideSmoother:
         The candidates (each frame's own) are worked out CHUNK frames at a time, so a long
         bag never holds every torso combination of every frame at once.
         """
+        return self.solve_reusing(seq, lengths, noise)[0]
+
+    def solve_reusing(self, seq: Sequence3D, lengths: np.ndarray, noise: float,
+                      previous: Optional[List[Candidates]] = None) -> tuple:
+        """
+        Return ``solve``'s joints and its chunks' candidates, reusing ``previous``'s.
+
+        ``previous`` are the chunks' candidates of a solve of the same ``seq`` and ``noise``
+        with other lengths: what only unchanged lengths decide is taken from them (the same
+        numbers as worked out afresh).
+        """
         parts = []
-        for first in range(0, len(seq.stamps), CHUNK):
+        for index, first in enumerate(range(0, len(seq.stamps), CHUNK)):
             cut = slice(first, first + CHUNK)
             piece = Sequence3D(seq.origins[cut], seq.directions[cut], seq.reference[cut],
                                seq.stamps[cut])
-            parts.append(self.candidates(piece, lengths, noise))
-        return self.decode(Candidates.join(parts), seq, lengths, noise)
+            parts.append(self.candidates(piece, lengths, noise, previous=None if previous is None
+                                         else previous[index]))
+        return self.decode(Candidates.join(parts), seq, lengths, noise), parts
 
     # ------------------------------------------------------------------------- candidates
     def candidates(self, seq: Sequence3D, lengths: np.ndarray, noise: float,
-                   torso: Optional[np.ndarray] = None) -> Candidates:
+                   torso: Optional[np.ndarray] = None,
+                   previous: Optional[Candidates] = None) -> Candidates:
         """
         Return every frame's kept candidates and evidence (see ``Candidates``).
 
         ``torso`` (T, J, 3), if given, fixes the torso's joints (one candidate per frame: a
-        tracker's own torso); only the chains are weighed then.
+        tracker's own torso); only the chains are weighed then. ``previous``: the same
+        frames' candidates with other lengths, reused where those did not change.
         """
         num_frames = seq.origins.shape[0]
         base = np.full((num_frames, 1, self.skeleton.num_joints, 3), np.nan)
         base[:, 0, self.skeleton.reference] = seq.reference
+        order = evidence = None
         if torso is not None:
             ends = self._end[self.torso] if self.torso else []
             base[:, 0, ends] = torso[:, ends]
             torso_joints, torso_cost = base, np.zeros((num_frames, 1))
         elif self.torso:
-            placed = self._place(seq, base[:, 0], self.torso, self._combos(len(self.torso)),
-                                 lengths)                                   # (T, C, J, 3)
-            cost = self._cost(seq, placed, self.torso, lengths, noise)
-            if self._limits is not None:  # the torso's rules: hips apart, shoulders level...
-                flat = placed.reshape((-1,) + placed.shape[-2:])
-                cost = cost + self.settings.limits_weight * np.nan_to_num(
-                    self._limits.cost(flat)).reshape(cost.shape)
-            torso_joints, torso_cost = _keep(placed, cost, KEEP_TORSO)
+            torso_joints, torso_cost, order, evidence = self._torso_candidates(
+                seq, base[:, 0], lengths, noise, previous)
         else:
             torso_joints, torso_cost = base, np.zeros((num_frames, 1))
         torso_var = self._torso_var(torso_joints, lengths, noise)
-        points, costs, variances = [], [], []
         frames = None
         if self.prior is not None and self.chains:
             with np.errstate(invalid='ignore', divide='ignore'):
                 frames = body_frames(torso_joints, self.prior.body)     # (T, Kt, 3, 3)
-        for chain in self.chains:
-            placed, cost = self._chain_candidates(seq, torso_joints, frames, chain, lengths,
-                                                  noise)                # (T, Kt, C, G, 3)
-            kept, kept_cost = _keep(placed, cost, KEEP)
-            points.append(kept.astype(np.float32))
-            costs.append(kept_cost)
-            variances.append(self._chain_var(chain, torso_joints, torso_var, kept, lengths,
-                                             noise))
-            torso_cost = torso_cost + np.where(np.isfinite(kept_cost[..., 0]),
-                                               kept_cost[..., 0], 0.0)
+        same_torso = self._same_torso(previous, order, lengths)
+        chains = []
+        for index, chain in enumerate(self.chains):
+            if same_torso is not None and np.array_equal(previous.lengths[chain],
+                                                         lengths[chain]):
+                kept = [array[index] for array in (previous.chain_points, previous.chain_cost,
+                                                   previous.chain_var)]
+                chains.append(self._chain_redone(seq, torso_joints, frames, torso_var, chain,
+                                                 lengths, noise, kept, ~same_torso))
+            else:
+                chains.append(self._chain_kept(seq, torso_joints, frames, torso_var, chain,
+                                               lengths, noise))
+            torso_cost = torso_cost + np.where(np.isfinite(chains[-1][1][..., 0]),
+                                               chains[-1][1][..., 0], 0.0)
+        points, costs, variances = ([chain[i] for chain in chains] for i in range(3))
         return Candidates(torso_joints, torso_cost, torso_var, points, costs, variances,
-                          np.asarray(seq.stamps),
-                          np.asarray(seq.reference))
+                          np.asarray(seq.stamps), np.asarray(seq.reference), order, evidence,
+                          np.array(lengths, dtype=float))
+
+    def _torso_candidates(self, seq: Sequence3D, base: np.ndarray, lengths: np.ndarray,
+                          noise: float, previous: Optional[Candidates]) -> tuple:
+        """
+        Return the kept torso joints (T, Kt, J, 3), costs, combinations and evidence.
+
+        The evidence (2, T, C), the prior and the torso's rules (hips apart, shoulders
+        level...) of every combination, is ``previous``'s if the torso's lengths are its.
+        """
+        placed = self._place(seq, base, self.torso, self._combos(len(self.torso)),
+                             lengths)                                       # (T, C, J, 3)
+        if previous is not None and previous.torso_evidence is not None and \
+                np.array_equal(previous.lengths[self.torso], lengths[self.torso]):
+            evidence = previous.torso_evidence
+        else:
+            evidence = np.zeros((2,) + placed.shape[:2])
+            if self.prior is not None:
+                evidence[0] = _in_pieces(self.prior.part_log_density, (placed,),
+                                         self.torso).sum(axis=-1)
+            if self._limits is not None:
+                flat = placed.reshape((-1,) + placed.shape[-2:])
+                evidence[1] = np.nan_to_num(self._limits.cost(flat)).reshape(placed.shape[:2])
+        settings = self.settings
+        cost = settings.miss_weight * self._miss_cost(seq, placed, self.torso, lengths, noise)
+        if self.prior is not None:
+            cost = cost - settings.prior_weight * evidence[0]
+        cost = np.nan_to_num(cost, nan=0.0)
+        if self._limits is not None:
+            cost = cost + settings.limits_weight * evidence[1]
+        order = _cheapest(cost, KEEP_TORSO)
+        torso_joints, torso_cost = _keep(placed, cost, KEEP_TORSO, order)
+        return torso_joints, torso_cost, order, evidence
+
+    def _same_torso(self, previous: Optional[Candidates], order: Optional[np.ndarray],
+                    lengths: np.ndarray) -> Optional[np.ndarray]:
+        """Return (T,) the frames whose kept torso candidates are ``previous``'s, or None."""
+        if previous is None or previous.torso_order is None or order is None or \
+                not np.array_equal(previous.lengths[self.torso], lengths[self.torso]):
+            return None
+        return np.all(order == previous.torso_order, axis=1)
+
+    def _chain_kept(self, seq: Sequence3D, torso: np.ndarray, frames: Optional[np.ndarray],
+                    torso_var: np.ndarray, chain: List[int], lengths: np.ndarray,
+                    noise: float) -> tuple:
+        """Return a chain's kept end joints (T, Kt, Kc, G, 3) (float32), costs, variances."""
+        placed, cost = self._chain_candidates(seq, torso, frames, chain, lengths, noise)
+        kept, kept_cost = _keep(placed, cost, KEEP)
+        return (kept.astype(np.float32), kept_cost,
+                self._chain_var(chain, torso, torso_var, kept, lengths, noise))
+
+    def _chain_redone(self, seq: Sequence3D, torso: np.ndarray, frames: Optional[np.ndarray],
+                      torso_var: np.ndarray, chain: List[int], lengths: np.ndarray,
+                      noise: float, kept: list, redo: np.ndarray) -> tuple:
+        """Return ``_chain_kept``: ``kept`` (points, costs, variances), ``redo`` frames anew."""
+        rows = np.nonzero(redo)[0]
+        if rows.size == 0:
+            return tuple(kept)
+        out = [array.copy() for array in kept]
+        sub = Sequence3D(seq.origins[rows], seq.directions[rows], seq.reference[rows],
+                         np.asarray(seq.stamps)[rows])
+        fresh = self._chain_kept(sub, torso[rows], None if frames is None else frames[rows],
+                                 torso_var[rows], chain, lengths, noise)
+        for array, values in zip(out, fresh):
+            array[rows] = values
+        return tuple(out)
 
     def _chain_candidates(self, seq: Sequence3D, torso: np.ndarray,
                           frames: Optional[np.ndarray], chain: List[int], lengths: np.ndarray,
@@ -410,10 +494,15 @@ def _in_pieces(density: Callable[..., np.ndarray], arrays: Sequence[np.ndarray],
                            for t in range(0, len(arrays[0]), step)])
 
 
-def _keep(placed: np.ndarray, cost: np.ndarray, keep: int) -> tuple:
+def _cheapest(cost: np.ndarray, keep: int) -> np.ndarray:
+    """Return the indices of the ``keep`` cheapest candidates (last axis), cheapest first."""
+    return np.argsort(cost, axis=-1, kind='stable')[..., :min(keep, cost.shape[-1])]
+
+
+def _keep(placed: np.ndarray, cost: np.ndarray, keep: int,
+          order: Optional[np.ndarray] = None) -> tuple:
     """Return the ``keep`` cheapest candidates (last axis of ``cost``) and their costs."""
-    keep = min(keep, cost.shape[-1])
-    order = np.argsort(cost, axis=-1, kind='stable')[..., :keep]
+    order = _cheapest(cost, keep) if order is None else order
     kept_cost = np.take_along_axis(cost, order, axis=-1)
     index = order.reshape(order.shape + (1,) * (placed.ndim - cost.ndim))
     kept = np.take_along_axis(placed, index, axis=cost.ndim - 1)
