@@ -16,6 +16,7 @@ has this mode; the paper's method stays as published.
 """
 
 from dataclasses import dataclass, replace
+from functools import lru_cache
 import math
 from typing import Callable, List, Optional
 
@@ -177,9 +178,7 @@ def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarr
     r = noise * noise
     for t in range(num_frames):
         dt = stamps[t] - stamps[t - 1] if t else 0.0
-        dt = dt if 0.0 < dt < 1.0 else 1.0 / 30.0
-        f = np.array([[1.0, dt], [0.0, 1.0]])
-        q = accel * accel * np.array([[dt ** 4 / 4, dt ** 3 / 2], [dt ** 3 / 2, dt * dt]])
+        f, q = _motion_model(dt if 0.0 < dt < 1.0 else 1.0 / 30.0, accel)
         if t:
             m = m @ f.T
             c = f @ c @ f.T + q
@@ -198,18 +197,30 @@ def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarr
     return out
 
 
+@lru_cache(maxsize=64)
+def _motion_model(dt: float, accel: float) -> tuple:
+    """Return the constant-velocity transition (2, 2) over ``dt`` and its process noise."""
+    f = np.array([[1.0, dt], [0.0, 1.0]])
+    q = accel * accel * np.array([[dt ** 4 / 4, dt ** 3 / 2], [dt ** 3 / 2, dt * dt]])
+    f.flags.writeable = False
+    q.flags.writeable = False
+    return f, q
+
+
 def _rts(mean: np.ndarray, cov: np.ndarray, pred_mean: np.ndarray, pred_cov: np.ndarray,
          stamps: np.ndarray) -> np.ndarray:
     """Return the Rauch-Tung-Striebel smoothed means (T, D, 2) of a filtered sequence."""
     out = mean.copy()
-    smooth_m, smooth_c = mean[-1], cov[-1]
+    if len(mean) < 2:
+        return out
+    # the gains depend on the covariances alone: every frame's at once
+    inverse = np.linalg.inv(pred_cov[1:])
+    smooth_m = mean[-1]
     for t in range(len(mean) - 2, -1, -1):
         dt = stamps[t + 1] - stamps[t]
-        dt = dt if 0.0 < dt < 1.0 else 1.0 / 30.0
-        f = np.array([[1.0, dt], [0.0, 1.0]])
-        gain = cov[t] @ f.T @ np.linalg.inv(pred_cov[t + 1])
+        f, _ = _motion_model(dt if 0.0 < dt < 1.0 else 1.0 / 30.0, 0.0)
+        gain = cov[t] @ f.T @ inverse[t]
         smooth_m = mean[t] + np.einsum('dij,dj->di', gain, smooth_m - pred_mean[t + 1])
-        smooth_c = cov[t] + gain @ (smooth_c - pred_cov[t + 1]) @ gain.transpose(0, 2, 1)
         out[t] = smooth_m
     return out
 
