@@ -41,6 +41,8 @@ KEEP_TORSO = 8
 """Torso combinations kept per frame, their chains weighed on each (best evidence first)."""
 PRIOR_ROWS = 512
 """Hypotheses per part the prior weighs in one call: its matrix product stays one thread."""
+LIMITS_ROWS = 4096
+"""Torso hypotheses the human joint limits weigh in one call (64 frames' combinations)."""
 
 
 @dataclass
@@ -264,7 +266,10 @@ class SideSmoother:
                                          self.torso).sum(axis=-1)
             if self._limits is not None:
                 flat = placed.reshape((-1,) + placed.shape[-2:])
-                evidence[1] = np.nan_to_num(self._limits.cost(flat)).reshape(placed.shape[:2])
+                step = LIMITS_ROWS  # rows are independent; pieces stay in cache
+                rules = [self._limits.cost(flat[row:row + step])
+                         for row in range(0, len(flat), step)]
+                evidence[1] = np.nan_to_num(np.concatenate(rules)).reshape(placed.shape[:2])
         settings = self.settings
         cost = settings.miss_weight * self._miss_cost(seq, placed, self.torso, lengths, noise)
         if self.prior is not None:
