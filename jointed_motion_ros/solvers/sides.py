@@ -161,6 +161,7 @@ class SideSmoother:
         self._end = np.asarray(skeleton.part_end, dtype=np.intp)
         limits = HumanLimits(tuple(skeleton.joint_names))
         self._limits = limits if limits.enabled and self.settings.limits_weight > 0.0 else None
+        self._distinct_cache: dict = {}
         self._children = [[c for c in range(skeleton.num_parts)
                            if int(skeleton.parent_part[c]) == part]
                           for part in range(skeleton.num_parts)]
@@ -358,16 +359,46 @@ class SideSmoother:
 
     def _place(self, seq: Sequence3D, joints: np.ndarray, group: List[int],
                combos: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-        """Return (T, ..., C, J, 3): (T, ..., J, 3) ``joints`` with the group placed per combo."""
+        """
+        Return (T, ..., C, J, 3): (T, ..., J, 3) ``joints`` with the group placed per combo.
+
+        A part's end is placed once per combination of the signs it depends on (its own and
+        those above it in the group), then copied to every combination sharing them.
+        """
         placed = np.repeat(joints[..., None, :, :], len(combos), axis=-3)
         lead = (slice(None),) + (None,) * (placed.ndim - 3)
+        distinct = self._distinct(tuple(group))
         for column, part in enumerate(group):
             start, end = self._start[part], self._end[part]
             o = seq.origins[lead + (end,)]
             d = seq.directions[lead + (end,)]
-            placed[..., end, :] = _on_sphere(placed[..., start, :], o, d, lengths[part],
-                                             combos[:, column])
+            firsts, copies = distinct[end]
+            placed[..., end, :] = _on_sphere(placed[..., firsts, start, :], o, d,
+                                             lengths[part], combos[firsts, column]
+                                             )[..., copies, :]
         return placed
+
+    def _distinct(self, group: tuple) -> dict:
+        """
+        Return per joint (first combos, copies): the combos its place differs in, and each one's.
+
+        A joint placed by the group depends on the signs of the parts on its path from the
+        group's start; ``firsts`` are the combos with the other signs all -1, ``copies`` (C,)
+        the index in ``firsts`` of every combo's. Joints the group leaves depend on none.
+        """
+        cached = self._distinct_cache.get(group)
+        if cached is not None:
+            return cached
+        combos = np.arange(2 ** len(group))
+        masks: dict = {}
+        for column, part in enumerate(group):
+            masks[int(self._end[part])] = masks.get(int(self._start[part]), 0) | (1 << column)
+        out = {}
+        for joint in range(self.skeleton.num_joints):
+            firsts, copies = np.unique(combos & masks.get(joint, 0), return_inverse=True)
+            out[joint] = (firsts, copies)
+        self._distinct_cache[group] = out
+        return out
 
     def _cost(self, seq: Sequence3D, placed: np.ndarray, group: List[int],
               lengths: np.ndarray, noise: float) -> np.ndarray:
@@ -387,11 +418,13 @@ class SideSmoother:
         for part in group:
             parts.update(self._children[part])
         lead = (slice(None),) + (None,) * (placed.ndim - 3)
-        for part in sorted(parts):
+        distinct = self._distinct(tuple(group))
+        for part in sorted(parts):  # once per distinct start, then copied
             start, end = self._start[part], self._end[part]
-            s = placed[..., start, :]
+            firsts, copies = distinct[start]
+            s = placed[..., firsts, start, :]
             distance = ray_distance(s, seq.origins[lead + (end,)], seq.directions[lead + (end,)])
-            cost += _miss(distance, s, lengths[part], noise)
+            cost += _miss(distance, s, lengths[part], noise)[..., copies]
         return cost
 
     # ----------------------------------------------------------------------------- decode
