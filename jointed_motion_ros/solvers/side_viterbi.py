@@ -80,16 +80,36 @@ def motion_costs(points: np.ndarray, variances: np.ndarray, stamps: np.ndarray,
     linked = (dt0 > 0.0) & (dt1 > 0.0) & (dt0 <= max_gap) & (dt1 <= max_gap)
     dt0 = np.where(linked, dt0, 1.0)[:, None, None, None, None]
     dt1 = np.where(linked, dt1, 1.0)[:, None, None, None, None]
-    now = points[2:, None, None, :]
-    last = points[1:-1, None, :, None]
-    before = points[:-2, :, None, None]
-    acc = (now * dt0[..., None] - last * (dt0 + dt1)[..., None] + before * dt1[..., None])
-    # = the second difference x dt0 dt1; its variance from the three positions' noise
+    # the second difference x dt0 dt1, one axis at a time (no (T, K, K, K, G, 3) array)
+    square = None
+    for axis in range(points.shape[-1]):
+        now = points[2:, None, None, :, :, axis]
+        last = points[1:-1, None, :, None, :, axis]
+        before = points[:-2, :, None, None, :, axis]
+        acc = now * dt0 - last * (dt0 + dt1) + before * dt1
+        acc *= acc
+        if square is None:
+            square = acc
+        else:
+            square += acc
+    # its variance from the three positions' noise
     noise = (variances[2:, None, None, :] * dt0 * dt0
              + variances[1:-1, None, :, None] * (dt0 + dt1) ** 2
              + variances[:-2, :, None, None] * dt1 * dt1)
     scale = accel * dt0 * dt1 * 0.5 * (dt0 + dt1)
     var = scale * scale + noise
-    energy = np.nan_to_num(np.sum(acc * acc, axis=-1) / var, nan=0.0)
-    cost = motion_weight * np.sum(np.log1p(0.5 * energy), axis=-1)
+    energy = np.nan_to_num(square / var, copy=False, nan=0.0)
+    energy *= 0.5
+    cost = motion_weight * _sum_last(np.log1p(energy, out=energy))
     return np.where(linked[:, None, None, None], cost, 0.0)
+
+
+def _sum_last(values: np.ndarray) -> np.ndarray:
+    """Return ``np.sum(values, axis=-1)``: for a short axis, as its left-to-right adds."""
+    count = values.shape[-1]
+    if count == 0 or count >= 8:  # numpy sums 8 and more pairwise
+        return np.sum(values, axis=-1)
+    total = values[..., 0].copy()
+    for index in range(1, count):
+        total += values[..., index]
+    return total
