@@ -100,12 +100,17 @@ def motion_costs(points: np.ndarray, variances: np.ndarray, stamps: np.ndarray,
     var = scale * scale + noise
     energy = np.nan_to_num(square / var, copy=False, nan=0.0)
     energy *= 0.5
-    cost = motion_weight * _sum_last(np.log1p(energy, out=energy))
+    cost = motion_weight * sum_last(np.log1p(energy, out=energy))
     return np.where(linked[:, None, None, None], cost, 0.0)
 
 
-def _sum_last(values: np.ndarray) -> np.ndarray:
-    """Return ``np.sum(values, axis=-1)``: for a short axis, as its left-to-right adds."""
+def sum_last(values: np.ndarray) -> np.ndarray:
+    """
+    Return ``np.sum(values, axis=-1)``, for a short axis as its left-to-right adds.
+
+    The same numbers (numpy adds fewer than 8 in order) at a fraction of the cost of a
+    reduction over a 3-axis; the smoother's vector lengths and dot products use it too.
+    """
     count = values.shape[-1]
     if count == 0 or count >= 8:  # numpy sums 8 and more pairwise
         return np.sum(values, axis=-1)

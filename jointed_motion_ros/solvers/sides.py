@@ -28,7 +28,7 @@ from typing import Callable, List, Optional, Sequence
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.pose_prior import body_frames, PosePrior
 from jointed_motion_ros.solvers.robust_anatomy import HumanLimits
-from jointed_motion_ros.solvers.side_viterbi import Group, viterbi_paths
+from jointed_motion_ros.solvers.side_viterbi import Group, sum_last, viterbi_paths
 import numpy as np
 
 MAX_GROUP = 5
@@ -504,10 +504,10 @@ def _placement_var(start: np.ndarray, end: np.ndarray, length: float,
     if noise <= 0.0:
         return np.zeros(end.shape[:-1])
     with np.errstate(invalid='ignore', divide='ignore'):
-        ray = end / np.linalg.norm(end, axis=-1, keepdims=True)
-        closest = np.sum(start * ray, axis=-1, keepdims=True) * ray
-        offset_sq = np.sum((end - closest) ** 2, axis=-1)
-        distance_sq = np.sum((closest - start) ** 2, axis=-1)
+        ray = end / np.sqrt(sum_last(end * end))[..., None]
+        closest = sum_last(start * ray)[..., None] * ray
+        offset_sq = sum_last((end - closest) ** 2)
+        distance_sq = sum_last((closest - start) ** 2)
         lateral = noise * np.abs(end[..., 2])
         sigma_d = math.sqrt(2.0) * lateral
         var = lateral * lateral + distance_sq * sigma_d * sigma_d / (
@@ -550,15 +550,15 @@ def _keep(placed: np.ndarray, cost: np.ndarray, keep: int,
 def _unit(vectors: np.ndarray) -> np.ndarray:
     """Return vectors scaled to length 1 along the last axis (NaN for zero length)."""
     with np.errstate(invalid='ignore', divide='ignore'):
-        return vectors / np.linalg.norm(vectors, axis=-1, keepdims=True)
+        return vectors / np.sqrt(sum_last(vectors * vectors))[..., None]
 
 
 def _closest(s: np.ndarray, o: np.ndarray, d: np.ndarray) -> tuple:
     """Return (t, d.d, squared distance) of rays o + t d's points closest to points ``s``."""
-    dd = np.sum(d * d, axis=-1)
-    t_c = np.sum((s - o) * d, axis=-1) / dd
+    dd = sum_last(d * d)
+    t_c = sum_last((s - o) * d) / dd
     gap = o + t_c[..., None] * d - s
-    return t_c, dd, np.sum(gap * gap, axis=-1)
+    return t_c, dd, sum_last(gap * gap)
 
 
 def ray_distance(s: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarray:
