@@ -193,21 +193,23 @@ def run_ab_whole_bag(args: argparse.Namespace) -> int:
     import tempfile
     runs = [(name, tree, mode) for name, tree in (('old', args.old), ('new', args.new))
             for mode in ('causal', 'whole')]
-    rates: Dict[tuple, List[float]] = {(name, mode): [] for name, _, mode in runs}
+    rates: Dict[tuple, List[Tuple[float, float]]] = {(name, mode): [] for name, _, mode in runs}
     with tempfile.TemporaryDirectory() as directory:
         bag = Path(directory) / 'in'
         frames = real_motion_bag(bag, args.frames)
         for _ in range(args.rounds):
             for name, tree, mode in runs:
-                wall, _ = replay_rates(tree, bag, frames, 'robust', mode)
-                rates[name, mode].append(wall)
-                print(f'{name} {mode:6s} {wall:8.0f} frames/s', flush=True)
-    for name in ('old', 'new'):
-        causal = statistics.median(rates[name, 'causal'])
-        whole = statistics.median(rates[name, 'whole'])
-        print(f'median {name}: causal {causal:.0f} frames/s, whole bag {whole:.0f} frames/s '
-              f'(causal/whole {causal / whole:.2f}), whole-bag stage '
-              f'{1e3 / whole - 1e3 / causal:.2f} ms/frame ({frames} frames)')
+                rates[name, mode].append(replay_rates(tree, bag, frames, 'robust', mode))
+                wall, cpu = rates[name, mode][-1]
+                print(f'{name} {mode:6s} {wall:8.0f} frames/s, {cpu:8.0f} frames/CPU s',
+                      flush=True)
+    for index, unit in ((0, 'frames/s'), (1, 'frames/CPU s')):
+        for name in ('old', 'new'):
+            causal = statistics.median(r[index] for r in rates[name, 'causal'])
+            whole = statistics.median(r[index] for r in rates[name, 'whole'])
+            print(f'median {name}: causal {causal:.0f} {unit}, whole bag {whole:.0f} '
+                  f'(causal/whole {causal / whole:.2f}), whole-bag stage '
+                  f'{1e3 / whole - 1e3 / causal:.2f} ms/frame ({frames} frames)')
     return 0
 
 

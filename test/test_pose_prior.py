@@ -88,6 +88,12 @@ def test_mixture_fit_recovers_two_clusters():
 
 
 def _smooth(skeleton, truth, prior, noise_px=0.0):
+    seq, lengths, noise = _sequence(skeleton, truth, noise_px)
+    return SideSmoother(skeleton, prior).solve(seq, lengths, noise)
+
+
+def _sequence(skeleton, truth, noise_px):
+    """Return the rays of ``truth`` seen at ``noise_px``, its mean lengths and the noise."""
     pixels = CAMERA.project(truth.reshape(-1, 3)).reshape(truth.shape[0], -1, 2)
     pixels = pixels + np.random.default_rng(1).normal(0.0, noise_px, pixels.shape)
     depth = truth[:, skeleton.reference, 2]
@@ -98,7 +104,7 @@ def _smooth(skeleton, truth, prior, noise_px=0.0):
     lengths = np.linalg.norm(truth[:, skeleton.part_end] - truth[:, skeleton.part_start],
                              axis=2).mean(axis=0)
     seq = Sequence3D(origins, directions, reference, np.arange(len(pixels)) / 30.0)
-    return SideSmoother(skeleton, prior).solve(seq, lengths, max(noise_px, 0.3) / 1145.0)
+    return seq, lengths, max(noise_px, 0.3) / 1145.0
 
 
 def _wrong(skeleton, truth, joints):
@@ -129,3 +135,21 @@ def test_side_smoother_gives_the_same_answer_in_chunks(clips, monkeypatch):
     monkeypatch.setattr(sides, 'CHUNK', 32)
     chunked = _smooth(skeleton, truth, load_prior(skeleton), noise_px=2.0)
     assert np.array_equal(whole, chunked, equal_nan=True)
+
+
+@pytest.mark.parametrize('raised', [[1, 12], [0, 2]])
+def test_side_smoother_solved_again_with_other_lengths_gives_a_fresh_answer(
+        clips, raised, monkeypatch):
+    """A solve reusing one with shorter parts gives what a fresh solve gives, exactly."""
+    from jointed_motion_ros.solvers import sides
+    monkeypatch.setattr(sides, 'CHUNK', 32)
+    skeleton = load_skeleton('h36m17')
+    truth = _view(clips[1], skeleton, azimuth=1.1, frames=100)
+    seq, lengths, noise = _sequence(skeleton, truth, 2.0)
+    smoother = SideSmoother(skeleton, load_prior(skeleton))
+    shorter = lengths.copy()
+    shorter[raised] *= 0.8  # a thigh and a forearm (chains), or a hip too (the torso)
+    _, previous = smoother.solve_reusing(seq, shorter, noise)
+    again, _ = smoother.solve_reusing(seq, lengths, noise, previous)
+    fresh = SideSmoother(skeleton, load_prior(skeleton)).solve(seq, lengths, noise)
+    assert np.array_equal(again, fresh, equal_nan=True)
