@@ -166,6 +166,7 @@ def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarr
     num_frames, num_joints = seen.shape
     xy = np.where(seen[..., None], directions[..., :2], 0.0).reshape(num_frames, -1)
     mask = np.repeat(seen, 2, axis=1)
+    every = mask.all(axis=1).tolist()
     dims = xy.shape[1]
     mean = np.zeros((num_frames, dims, 2))
     cov = np.zeros((num_frames, dims, 2, 2))
@@ -184,8 +185,10 @@ def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarr
             c = f @ c @ f.T + q
         pred_mean[t], pred_cov[t] = m, c
         gain = c[:, :, 0] / (c[:, 0, 0] + r)[:, None]
-        innovation = np.where(mask[t], xy[t] - m[:, 0], 0.0)
-        gain = np.where(mask[t][:, None], gain, 0.0)
+        innovation = xy[t] - m[:, 0]
+        if not every[t]:  # a joint unseen: its track only predicted
+            innovation = np.where(mask[t], innovation, 0.0)
+            gain = np.where(mask[t][:, None], gain, 0.0)
         m = m + gain * innovation[:, None]
         c = c - gain[:, :, None] * c[:, None, 0, :]
         mean[t], cov[t] = m, c
