@@ -16,8 +16,9 @@ has this mode; the paper's method stays as published.
 """
 
 from dataclasses import dataclass, replace
+from functools import lru_cache
 import math
-from typing import Callable, List
+from typing import Callable, List, Optional
 
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.base import FrameObservation
@@ -75,13 +76,15 @@ class SequenceRecorder:
         stretches = [(stretch, self._rays(stretch, noise)) for stretch in self._stretches
                      if stretch]
         lengths = np.asarray(lengths, dtype=float)
-        solved = [self._solve(smoother, seq, seen, lengths, noise)
-                  for _, (seq, seen) in stretches]
+        first = [self._solve(smoother, seq, seen, lengths, noise, None)
+                 for _, (seq, seen) in stretches]
+        solved = [joints for joints, _ in first]
         reached = self._reached_lengths(stretches, solved, lengths, noise)
         if np.any(reached > lengths):  # some rays reached past their lengths: solve again
-            lengths = reached
-            solved = [self._solve(smoother, seq, seen, lengths, noise)
-                      for _, (seq, seen) in stretches]
+            lengths = reached          # (what the raised lengths leave alone is reused)
+            solved = [self._solve(smoother, seq, seen, lengths, noise, previous)[0]
+                      for (_, (seq, seen)), (_, previous) in zip(stretches, first)]
+        del first
         out = []
         last = stretches[-1][0][-1].result if stretches else None
         for (stretch, _), joints in zip(stretches, solved):
@@ -109,12 +112,17 @@ class SequenceRecorder:
         return Sequence3D(origins, directions, reference, stamps), seen
 
     def _solve(self, smoother: SideSmoother, seq: Sequence3D, seen: np.ndarray,
-               lengths: np.ndarray, noise: float) -> np.ndarray:
-        """Return (T, J, 3) joints of one stretch (NaN where a joint was not seen)."""
-        joints = smoother.solve(seq, lengths, noise)
+               lengths: np.ndarray, noise: float, previous: Optional[list]) -> tuple:
+        """
+        Return (T, J, 3) joints of one stretch and its chunks' candidates.
+
+        Joints are NaN where not seen; ``previous`` are the candidates of a solve with other
+        lengths (``SideSmoother.solve_reusing``).
+        """
+        joints, candidates = smoother.solve_reusing(seq, lengths, noise, previous)
         joints[~seen] = np.nan
         joints[:, self.skeleton.reference] = seq.reference
-        return joints
+        return joints, candidates
 
     def _reached_lengths(self, stretches: list, solved: List[np.ndarray], lengths: np.ndarray,
                          noise: float) -> np.ndarray:
@@ -158,6 +166,7 @@ def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarr
     num_frames, num_joints = seen.shape
     xy = np.where(seen[..., None], directions[..., :2], 0.0).reshape(num_frames, -1)
     mask = np.repeat(seen, 2, axis=1)
+    every = mask.all(axis=1).tolist()
     dims = xy.shape[1]
     mean = np.zeros((num_frames, dims, 2))
     cov = np.zeros((num_frames, dims, 2, 2))
@@ -170,16 +179,16 @@ def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarr
     r = noise * noise
     for t in range(num_frames):
         dt = stamps[t] - stamps[t - 1] if t else 0.0
-        dt = dt if 0.0 < dt < 1.0 else 1.0 / 30.0
-        f = np.array([[1.0, dt], [0.0, 1.0]])
-        q = accel * accel * np.array([[dt ** 4 / 4, dt ** 3 / 2], [dt ** 3 / 2, dt * dt]])
+        f, q = _motion_model(dt if 0.0 < dt < 1.0 else 1.0 / 30.0, accel)
         if t:
             m = m @ f.T
             c = f @ c @ f.T + q
         pred_mean[t], pred_cov[t] = m, c
         gain = c[:, :, 0] / (c[:, 0, 0] + r)[:, None]
-        innovation = np.where(mask[t], xy[t] - m[:, 0], 0.0)
-        gain = np.where(mask[t][:, None], gain, 0.0)
+        innovation = xy[t] - m[:, 0]
+        if not every[t]:  # a joint unseen: its track only predicted
+            innovation = np.where(mask[t], innovation, 0.0)
+            gain = np.where(mask[t][:, None], gain, 0.0)
         m = m + gain * innovation[:, None]
         c = c - gain[:, :, None] * c[:, None, 0, :]
         mean[t], cov[t] = m, c
@@ -191,18 +200,30 @@ def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarr
     return out
 
 
+@lru_cache(maxsize=64)
+def _motion_model(dt: float, accel: float) -> tuple:
+    """Return the constant-velocity transition (2, 2) over ``dt`` and its process noise."""
+    f = np.array([[1.0, dt], [0.0, 1.0]])
+    q = accel * accel * np.array([[dt ** 4 / 4, dt ** 3 / 2], [dt ** 3 / 2, dt * dt]])
+    f.flags.writeable = False
+    q.flags.writeable = False
+    return f, q
+
+
 def _rts(mean: np.ndarray, cov: np.ndarray, pred_mean: np.ndarray, pred_cov: np.ndarray,
          stamps: np.ndarray) -> np.ndarray:
     """Return the Rauch-Tung-Striebel smoothed means (T, D, 2) of a filtered sequence."""
     out = mean.copy()
-    smooth_m, smooth_c = mean[-1], cov[-1]
+    if len(mean) < 2:
+        return out
+    # the gains depend on the covariances alone: every frame's at once
+    inverse = np.linalg.inv(pred_cov[1:])
+    smooth_m = mean[-1]
     for t in range(len(mean) - 2, -1, -1):
         dt = stamps[t + 1] - stamps[t]
-        dt = dt if 0.0 < dt < 1.0 else 1.0 / 30.0
-        f = np.array([[1.0, dt], [0.0, 1.0]])
-        gain = cov[t] @ f.T @ np.linalg.inv(pred_cov[t + 1])
+        f, _ = _motion_model(dt if 0.0 < dt < 1.0 else 1.0 / 30.0, 0.0)
+        gain = cov[t] @ f.T @ inverse[t]
         smooth_m = mean[t] + np.einsum('dij,dj->di', gain, smooth_m - pred_mean[t + 1])
-        smooth_c = cov[t] + gain @ (smooth_c - pred_cov[t + 1]) @ gain.transpose(0, 2, 1)
         out[t] = smooth_m
     return out
 

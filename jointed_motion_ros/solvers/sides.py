@@ -23,11 +23,12 @@ and the lagged node (a window ending at the newest frame).
 
 from dataclasses import dataclass
 import math
-from typing import List, Optional, Sequence
+from typing import Callable, List, Optional, Sequence
 
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.pose_prior import body_frames, PosePrior
 from jointed_motion_ros.solvers.robust_anatomy import HumanLimits
+from jointed_motion_ros.solvers.side_viterbi import Group, sum_last, viterbi_paths
 import numpy as np
 
 MAX_GROUP = 5
@@ -38,6 +39,10 @@ CHUNK = 1024
 """Frames whose candidates are worked out together (64 torso combinations each: ~27 MB)."""
 KEEP_TORSO = 8
 """Torso combinations kept per frame, their chains weighed on each (best evidence first)."""
+PRIOR_ROWS = 512
+"""Hypotheses per part the prior weighs in one call: its matrix product stays one thread."""
+LIMITS_ROWS = 4096
+"""Torso hypotheses the human joint limits weigh in one call (64 frames' combinations)."""
 
 
 @dataclass
@@ -105,7 +110,10 @@ class Candidates:
     per chain, ``chain_points`` (T, Kt, Kc, G, 3) its end joints for its kept combinations
     on each torso candidate and ``chain_cost`` (T, Kt, Kc); ``torso_var`` (T, Kt, J) and
     ``chain_var`` (T, Kt, Kc, G) the positions' noise variances. Frames concatenate
-    (``join``).
+    (``join``, which leaves out the rest). Where the torso was weighed here, ``torso_order``
+    (T, Kt) holds the kept combinations, ``torso_evidence`` (2, T, C) every combination's
+    prior and rules (what depends on the torso's lengths alone) and ``lengths`` the lengths
+    used: what a solve again with other lengths reuses (``SideSmoother.solve_reusing``).
     """
 
     torso_joints: np.ndarray
@@ -116,6 +124,9 @@ class Candidates:
     chain_var: List[np.ndarray]
     stamps: np.ndarray
     reference: np.ndarray
+    torso_order: Optional[np.ndarray] = None
+    torso_evidence: Optional[np.ndarray] = None
+    lengths: Optional[np.ndarray] = None
 
     def __len__(self) -> int:
         """Return the number of frames."""
@@ -150,6 +161,7 @@ class SideSmoother:
         self._end = np.asarray(skeleton.part_end, dtype=np.intp)
         limits = HumanLimits(tuple(skeleton.joint_names))
         self._limits = limits if limits.enabled and self.settings.limits_weight > 0.0 else None
+        self._distinct_cache: dict = {}
         self._children = [[c for c in range(skeleton.num_parts)
                            if int(skeleton.parent_part[c]) == part]
                           for part in range(skeleton.num_parts)]
@@ -167,60 +179,141 @@ class SideSmoother:
         The candidates (each frame's own) are worked out CHUNK frames at a time, so a long
         bag never holds every torso combination of every frame at once.
         """
+        return self.solve_reusing(seq, lengths, noise)[0]
+
+    def solve_reusing(self, seq: Sequence3D, lengths: np.ndarray, noise: float,
+                      previous: Optional[List[Candidates]] = None) -> tuple:
+        """
+        Return ``solve``'s joints and its chunks' candidates, reusing ``previous``'s.
+
+        ``previous`` are the chunks' candidates of a solve of the same ``seq`` and ``noise``
+        with other lengths: what only unchanged lengths decide is taken from them (the same
+        numbers as worked out afresh).
+        """
         parts = []
-        for first in range(0, len(seq.stamps), CHUNK):
+        for index, first in enumerate(range(0, len(seq.stamps), CHUNK)):
             cut = slice(first, first + CHUNK)
             piece = Sequence3D(seq.origins[cut], seq.directions[cut], seq.reference[cut],
                                seq.stamps[cut])
-            parts.append(self.candidates(piece, lengths, noise))
-        return self.decode(Candidates.join(parts), seq, lengths, noise)
+            parts.append(self.candidates(piece, lengths, noise, previous=None if previous is None
+                                         else previous[index]))
+        return self.decode(Candidates.join(parts), seq, lengths, noise), parts
 
     # ------------------------------------------------------------------------- candidates
     def candidates(self, seq: Sequence3D, lengths: np.ndarray, noise: float,
-                   torso: Optional[np.ndarray] = None) -> Candidates:
+                   torso: Optional[np.ndarray] = None,
+                   previous: Optional[Candidates] = None) -> Candidates:
         """
         Return every frame's kept candidates and evidence (see ``Candidates``).
 
         ``torso`` (T, J, 3), if given, fixes the torso's joints (one candidate per frame: a
-        tracker's own torso); only the chains are weighed then.
+        tracker's own torso); only the chains are weighed then. ``previous``: the same
+        frames' candidates with other lengths, reused where those did not change.
         """
         num_frames = seq.origins.shape[0]
         base = np.full((num_frames, 1, self.skeleton.num_joints, 3), np.nan)
         base[:, 0, self.skeleton.reference] = seq.reference
+        order = evidence = None
         if torso is not None:
             ends = self._end[self.torso] if self.torso else []
             base[:, 0, ends] = torso[:, ends]
             torso_joints, torso_cost = base, np.zeros((num_frames, 1))
         elif self.torso:
-            placed = self._place(seq, base[:, 0], self.torso, self._combos(len(self.torso)),
-                                 lengths)                                   # (T, C, J, 3)
-            cost = self._cost(seq, placed, self.torso, lengths, noise)
-            if self._limits is not None:  # the torso's rules: hips apart, shoulders level...
-                flat = placed.reshape((-1,) + placed.shape[-2:])
-                cost = cost + self.settings.limits_weight * np.nan_to_num(
-                    self._limits.cost(flat)).reshape(cost.shape)
-            torso_joints, torso_cost = _keep(placed, cost, KEEP_TORSO)
+            torso_joints, torso_cost, order, evidence = self._torso_candidates(
+                seq, base[:, 0], lengths, noise, previous)
         else:
             torso_joints, torso_cost = base, np.zeros((num_frames, 1))
         torso_var = self._torso_var(torso_joints, lengths, noise)
-        points, costs, variances = [], [], []
         frames = None
         if self.prior is not None and self.chains:
             with np.errstate(invalid='ignore', divide='ignore'):
                 frames = body_frames(torso_joints, self.prior.body)     # (T, Kt, 3, 3)
-        for chain in self.chains:
-            placed, cost = self._chain_candidates(seq, torso_joints, frames, chain, lengths,
-                                                  noise)                # (T, Kt, C, G, 3)
-            kept, kept_cost = _keep(placed, cost, KEEP)
-            points.append(kept.astype(np.float32))
-            costs.append(kept_cost)
-            variances.append(self._chain_var(chain, torso_joints, torso_var, kept, lengths,
-                                             noise))
-            torso_cost = torso_cost + np.where(np.isfinite(kept_cost[..., 0]),
-                                               kept_cost[..., 0], 0.0)
+        same_torso = self._same_torso(previous, order, lengths)
+        chains = []
+        for index, chain in enumerate(self.chains):
+            if same_torso is not None and np.array_equal(previous.lengths[chain],
+                                                         lengths[chain]):
+                kept = [array[index] for array in (previous.chain_points, previous.chain_cost,
+                                                   previous.chain_var)]
+                chains.append(self._chain_redone(seq, torso_joints, frames, torso_var, chain,
+                                                 lengths, noise, kept, ~same_torso))
+            else:
+                chains.append(self._chain_kept(seq, torso_joints, frames, torso_var, chain,
+                                               lengths, noise))
+            torso_cost = torso_cost + np.where(np.isfinite(chains[-1][1][..., 0]),
+                                               chains[-1][1][..., 0], 0.0)
+        points, costs, variances = ([chain[i] for chain in chains] for i in range(3))
         return Candidates(torso_joints, torso_cost, torso_var, points, costs, variances,
-                          np.asarray(seq.stamps),
-                          np.asarray(seq.reference))
+                          np.asarray(seq.stamps), np.asarray(seq.reference), order, evidence,
+                          np.array(lengths, dtype=float))
+
+    def _torso_candidates(self, seq: Sequence3D, base: np.ndarray, lengths: np.ndarray,
+                          noise: float, previous: Optional[Candidates]) -> tuple:
+        """
+        Return the kept torso joints (T, Kt, J, 3), costs, combinations and evidence.
+
+        The evidence (2, T, C), the prior and the torso's rules (hips apart, shoulders
+        level...) of every combination, is ``previous``'s if the torso's lengths are its.
+        """
+        placed = self._place(seq, base, self.torso, self._combos(len(self.torso)),
+                             lengths)                                       # (T, C, J, 3)
+        if previous is not None and previous.torso_evidence is not None and \
+                np.array_equal(previous.lengths[self.torso], lengths[self.torso]):
+            evidence = previous.torso_evidence
+        else:
+            evidence = np.zeros((2,) + placed.shape[:2])
+            if self.prior is not None:
+                evidence[0] = _in_pieces(self.prior.part_log_density, (placed,),
+                                         self.torso).sum(axis=-1)
+            if self._limits is not None:
+                flat = placed.reshape((-1,) + placed.shape[-2:])
+                step = LIMITS_ROWS  # rows are independent; pieces stay in cache
+                rules = [self._limits.cost(flat[row:row + step])
+                         for row in range(0, len(flat), step)]
+                evidence[1] = np.nan_to_num(np.concatenate(rules)).reshape(placed.shape[:2])
+        settings = self.settings
+        cost = settings.miss_weight * self._miss_cost(seq, placed, self.torso, lengths, noise)
+        if self.prior is not None:
+            cost = cost - settings.prior_weight * evidence[0]
+        cost = np.nan_to_num(cost, nan=0.0)
+        if self._limits is not None:
+            cost = cost + settings.limits_weight * evidence[1]
+        order = _cheapest(cost, KEEP_TORSO)
+        torso_joints, torso_cost = _keep(placed, cost, KEEP_TORSO, order)
+        return torso_joints, torso_cost, order, evidence
+
+    def _same_torso(self, previous: Optional[Candidates], order: Optional[np.ndarray],
+                    lengths: np.ndarray) -> Optional[np.ndarray]:
+        """Return (T,) the frames whose kept torso candidates are ``previous``'s, or None."""
+        if previous is None or previous.torso_order is None or order is None or \
+                not np.array_equal(previous.lengths[self.torso], lengths[self.torso]):
+            return None
+        return np.all(order == previous.torso_order, axis=1)
+
+    def _chain_kept(self, seq: Sequence3D, torso: np.ndarray, frames: Optional[np.ndarray],
+                    torso_var: np.ndarray, chain: List[int], lengths: np.ndarray,
+                    noise: float) -> tuple:
+        """Return a chain's kept end joints (T, Kt, Kc, G, 3) (float32), costs, variances."""
+        placed, cost = self._chain_candidates(seq, torso, frames, chain, lengths, noise)
+        kept, kept_cost = _keep(placed, cost, KEEP)
+        return (kept.astype(np.float32), kept_cost,
+                self._chain_var(chain, torso, torso_var, kept, lengths, noise))
+
+    def _chain_redone(self, seq: Sequence3D, torso: np.ndarray, frames: Optional[np.ndarray],
+                      torso_var: np.ndarray, chain: List[int], lengths: np.ndarray,
+                      noise: float, kept: list, redo: np.ndarray) -> tuple:
+        """Return ``_chain_kept``: ``kept`` (points, costs, variances), ``redo`` frames anew."""
+        rows = np.nonzero(redo)[0]
+        if rows.size == 0:
+            return tuple(kept)
+        out = [array.copy() for array in kept]
+        sub = Sequence3D(seq.origins[rows], seq.directions[rows], seq.reference[rows],
+                         np.asarray(seq.stamps)[rows])
+        fresh = self._chain_kept(sub, torso[rows], None if frames is None else frames[rows],
+                                 torso_var[rows], chain, lengths, noise)
+        for array, values in zip(out, fresh):
+            array[rows] = values
+        return tuple(out)
 
     def _chain_candidates(self, seq: Sequence3D, torso: np.ndarray,
                           frames: Optional[np.ndarray], chain: List[int], lengths: np.ndarray,
@@ -260,22 +353,52 @@ class SideSmoother:
         with np.errstate(invalid='ignore'):
             u = np.einsum('tkij,tkcnj->tkcni', frames, np.stack(own, axis=-2))
             v = np.einsum('tkij,tkcnj->tkcni', frames, np.stack(above, axis=-2))
-        density = self.prior.density(u, v, chain)
+        density = _in_pieces(self.prior.density, (u, v), chain)
         cost = cost - self.settings.prior_weight * density.sum(axis=-1)
         return points, np.nan_to_num(cost, nan=0.0)
 
     def _place(self, seq: Sequence3D, joints: np.ndarray, group: List[int],
                combos: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-        """Return (T, ..., C, J, 3): (T, ..., J, 3) ``joints`` with the group placed per combo."""
+        """
+        Return (T, ..., C, J, 3): (T, ..., J, 3) ``joints`` with the group placed per combo.
+
+        A part's end is placed once per combination of the signs it depends on (its own and
+        those above it in the group), then copied to every combination sharing them.
+        """
         placed = np.repeat(joints[..., None, :, :], len(combos), axis=-3)
         lead = (slice(None),) + (None,) * (placed.ndim - 3)
+        distinct = self._distinct(tuple(group))
         for column, part in enumerate(group):
             start, end = self._start[part], self._end[part]
             o = seq.origins[lead + (end,)]
             d = seq.directions[lead + (end,)]
-            placed[..., end, :] = _on_sphere(placed[..., start, :], o, d, lengths[part],
-                                             combos[:, column])
+            firsts, copies = distinct[end]
+            placed[..., end, :] = _on_sphere(placed[..., firsts, start, :], o, d,
+                                             lengths[part], combos[firsts, column]
+                                             )[..., copies, :]
         return placed
+
+    def _distinct(self, group: tuple) -> dict:
+        """
+        Return per joint (first combos, copies): the combos its place differs in, and each one's.
+
+        A joint placed by the group depends on the signs of the parts on its path from the
+        group's start; ``firsts`` are the combos with the other signs all -1, ``copies`` (C,)
+        the index in ``firsts`` of every combo's. Joints the group leaves depend on none.
+        """
+        cached = self._distinct_cache.get(group)
+        if cached is not None:
+            return cached
+        combos = np.arange(2 ** len(group))
+        masks: dict = {}
+        for column, part in enumerate(group):
+            masks[int(self._end[part])] = masks.get(int(self._start[part]), 0) | (1 << column)
+        out = {}
+        for joint in range(self.skeleton.num_joints):
+            firsts, copies = np.unique(combos & masks.get(joint, 0), return_inverse=True)
+            out[joint] = (firsts, copies)
+        self._distinct_cache[group] = out
+        return out
 
     def _cost(self, seq: Sequence3D, placed: np.ndarray, group: List[int],
               lengths: np.ndarray, noise: float) -> np.ndarray:
@@ -283,7 +406,7 @@ class SideSmoother:
         settings = self.settings
         cost = settings.miss_weight * self._miss_cost(seq, placed, group, lengths, noise)
         if self.prior is not None:
-            density = self.prior.part_log_density(placed, group)
+            density = _in_pieces(self.prior.part_log_density, (placed,), group)
             cost = cost - settings.prior_weight * density.sum(axis=-1)
         return np.nan_to_num(cost, nan=0.0)
 
@@ -295,11 +418,13 @@ class SideSmoother:
         for part in group:
             parts.update(self._children[part])
         lead = (slice(None),) + (None,) * (placed.ndim - 3)
-        for part in sorted(parts):
+        distinct = self._distinct(tuple(group))
+        for part in sorted(parts):  # once per distinct start, then copied
             start, end = self._start[part], self._end[part]
-            s = placed[..., start, :]
+            firsts, copies = distinct[start]
+            s = placed[..., firsts, start, :]
             distance = ray_distance(s, seq.origins[lead + (end,)], seq.directions[lead + (end,)])
-            cost += _miss(distance, s, lengths[part], noise)
+            cost += _miss(distance, s, lengths[part], noise)[..., copies]
         return cost
 
     # ----------------------------------------------------------------------------- decode
@@ -309,16 +434,16 @@ class SideSmoother:
         frames = np.arange(len(cand))
         reference = cand.reference[:, None, None, :]
         ends = self._end[self.torso] if self.torso else []
-        torso = self._viterbi(cand.torso_joints[..., ends, :] - reference,
-                              cand.torso_var[..., ends], cand.torso_cost, cand.stamps)
+        torso, = self._viterbi([(cand.torso_joints[..., ends, :] - reference,
+                                 cand.torso_var[..., ends], cand.torso_cost)], cand.stamps)
         joints = cand.torso_joints[frames, torso].copy()
         variance = cand.torso_var[frames, torso]                         # (T, J)
-        for chain, points, costs, var in zip(self.chains, cand.chain_points, cand.chain_cost,
-                                             cand.chain_var):
-            pts = points[frames, torso].astype(float)                     # (T, Kc, G, 3)
-            chain_var = var[frames, torso]
-            choice = self._viterbi(pts - reference, chain_var, costs[frames, torso],
-                                   cand.stamps)
+        chains = [(points[frames, torso].astype(float), var[frames, torso], costs[frames, torso])
+                  for points, costs, var in zip(cand.chain_points, cand.chain_cost,
+                                                cand.chain_var)]        # (T, Kc, G, 3), ...
+        choices = self._viterbi([(pts - reference, var, costs) for pts, var, costs in chains],
+                                cand.stamps)
+        for chain, (pts, chain_var, _), choice in zip(self.chains, chains, choices):
             joints[:, self._end[chain]] = pts[frames, choice]
             variance[:, self._end[chain]] = chain_var[frames, choice]
         for tail in self.tails:  # parts beyond MAX_GROUP of a long chain, decided last
@@ -326,7 +451,7 @@ class SideSmoother:
             cost = self._cost(seq, placed, tail, lengths, noise)
             kept, kept_cost = _keep(placed[..., self._end[tail], :], cost, KEEP)
             tail_var = self._chain_var(tail, joints, variance, kept, lengths, noise)
-            choice = self._viterbi(kept - reference, tail_var, kept_cost, cand.stamps)
+            choice, = self._viterbi([(kept - reference, tail_var, kept_cost)], cand.stamps)
             joints[:, self._end[tail]] = kept[frames, choice]
             variance[:, self._end[tail]] = tail_var[frames, choice]
         return joints
@@ -360,64 +485,11 @@ class SideSmoother:
             out[..., i] = v + _placement_var(s, points[..., i, :], lengths[part], noise)
         return out
 
-    def _viterbi(self, points: np.ndarray, variances: np.ndarray, costs: np.ndarray,
-                 stamps: np.ndarray) -> np.ndarray:
-        """
-        Return (T,) the candidate per frame minimising evidence plus acceleration.
-
-        ``points`` (T, K, G, 3) are the candidates' end joints (relative to the reference
-        joint), ``variances`` (T, K, G) their position variances, ``costs`` (T, K) their
-        per-frame evidence (inf: not a candidate).
-        """
-        num_frames, keep = costs.shape
-        if num_frames < 3 or self.settings.motion_weight <= 0.0 or points.shape[2] == 0:
-            return np.argmin(costs, axis=1)
-        motion = self._motion_costs(points, variances, stamps)  # (T, K, K, K)
-        total = costs[0][:, None] + costs[1][None, :]          # (K, K): states (t-1, t)
-        back = np.zeros((num_frames, keep, keep), dtype=np.intp)
-        for t in range(2, num_frames):
-            candidate = total[:, :, None] + motion[t]               # (i, j, k)
-            back[t] = np.argmin(candidate, axis=0)                  # best i for (j, k)
-            total = np.min(candidate, axis=0) + costs[t][None, :]
-        path = np.zeros(num_frames, dtype=np.intp)
-        j, k = np.unravel_index(int(np.argmin(total)), total.shape)
-        path[-1], path[-2] = k, j
-        for t in range(num_frames - 1, 1, -1):
-            path[t - 2] = back[t, path[t - 1], path[t]]
-        return path
-
-    def _motion_costs(self, points: np.ndarray, variances: np.ndarray,
-                      stamps: np.ndarray) -> np.ndarray:
-        """
-        Return (T, K, K, K) robust acceleration costs of every triple of candidates.
-
-        Entry [t, i, j, k] charges candidate i at t-2, j at t-1 and k at t (0 for t < 2,
-        and across a pause longer than ``max_gap``); each joint's second difference is
-        weighed by the motion it may have plus the noise of its three positions.
-        """
+    def _viterbi(self, groups: Sequence[Group], stamps: np.ndarray) -> List[np.ndarray]:
+        """Return per group of candidates (``side_viterbi.Group``) its path over the frames."""
         settings = self.settings
-        num_frames, keep = points.shape[:2]
-        out = np.zeros((num_frames, keep, keep, keep))
-        dt1 = np.diff(stamps)[1:]
-        dt0 = np.diff(stamps)[:-1]
-        linked = (dt0 > 0.0) & (dt1 > 0.0) & (dt0 <= settings.max_gap) & \
-            (dt1 <= settings.max_gap)
-        dt0 = np.where(linked, dt0, 1.0)[:, None, None, None, None]
-        dt1 = np.where(linked, dt1, 1.0)[:, None, None, None, None]
-        now = points[2:, None, None, :]
-        last = points[1:-1, None, :, None]
-        before = points[:-2, :, None, None]
-        acc = (now * dt0[..., None] - last * (dt0 + dt1)[..., None] + before * dt1[..., None])
-        # = the second difference x dt0 dt1; its variance from the three positions' noise
-        noise = (variances[2:, None, None, :] * dt0 * dt0
-                 + variances[1:-1, None, :, None] * (dt0 + dt1) ** 2
-                 + variances[:-2, :, None, None] * dt1 * dt1)
-        scale = settings.accel * dt0 * dt1 * 0.5 * (dt0 + dt1)
-        var = scale * scale + noise
-        energy = np.nan_to_num(np.sum(acc * acc, axis=-1) / var, nan=0.0)
-        cost = settings.motion_weight * np.sum(np.log1p(0.5 * energy), axis=-1)
-        out[2:] = np.where(linked[:, None, None, None], cost, 0.0)
-        return out
+        return viterbi_paths(groups, stamps, settings.accel, settings.motion_weight,
+                             settings.max_gap)
 
 
 def _placement_var(start: np.ndarray, end: np.ndarray, length: float,
@@ -432,10 +504,10 @@ def _placement_var(start: np.ndarray, end: np.ndarray, length: float,
     if noise <= 0.0:
         return np.zeros(end.shape[:-1])
     with np.errstate(invalid='ignore', divide='ignore'):
-        ray = end / np.linalg.norm(end, axis=-1, keepdims=True)
-        closest = np.sum(start * ray, axis=-1, keepdims=True) * ray
-        offset_sq = np.sum((end - closest) ** 2, axis=-1)
-        distance_sq = np.sum((closest - start) ** 2, axis=-1)
+        ray = end / np.sqrt(sum_last(end * end))[..., None]
+        closest = sum_last(start * ray)[..., None] * ray
+        offset_sq = sum_last((end - closest) ** 2)
+        distance_sq = sum_last((closest - start) ** 2)
         lateral = noise * np.abs(end[..., 2])
         sigma_d = math.sqrt(2.0) * lateral
         var = lateral * lateral + distance_sq * sigma_d * sigma_d / (
@@ -443,10 +515,32 @@ def _placement_var(start: np.ndarray, end: np.ndarray, length: float,
     return np.nan_to_num(var, nan=0.0)
 
 
-def _keep(placed: np.ndarray, cost: np.ndarray, keep: int) -> tuple:
+def _in_pieces(density: Callable[..., np.ndarray], arrays: Sequence[np.ndarray],
+               parts: List[int]) -> np.ndarray:
+    """
+    Return ``density(*arrays, parts)`` of (T, ..., n, 3) arrays, a few frames at a time.
+
+    Rows are independent, so the pieces give the same numbers; small pieces stay in cache,
+    and the prior's matrix product below OpenBLAS's threshold runs on one thread (a second
+    thread on a busy machine costs more than it saves).
+    """
+    per_frame = max(int(np.prod(arrays[0].shape[1:-2])), 1)
+    step = max(PRIOR_ROWS // per_frame, 1)
+    if len(arrays[0]) <= step:
+        return density(*arrays, parts)
+    return np.concatenate([density(*(array[t:t + step] for array in arrays), parts)
+                           for t in range(0, len(arrays[0]), step)])
+
+
+def _cheapest(cost: np.ndarray, keep: int) -> np.ndarray:
+    """Return the indices of the ``keep`` cheapest candidates (last axis), cheapest first."""
+    return np.argsort(cost, axis=-1, kind='stable')[..., :min(keep, cost.shape[-1])]
+
+
+def _keep(placed: np.ndarray, cost: np.ndarray, keep: int,
+          order: Optional[np.ndarray] = None) -> tuple:
     """Return the ``keep`` cheapest candidates (last axis of ``cost``) and their costs."""
-    keep = min(keep, cost.shape[-1])
-    order = np.argsort(cost, axis=-1, kind='stable')[..., :keep]
+    order = _cheapest(cost, keep) if order is None else order
     kept_cost = np.take_along_axis(cost, order, axis=-1)
     index = order.reshape(order.shape + (1,) * (placed.ndim - cost.ndim))
     kept = np.take_along_axis(placed, index, axis=cost.ndim - 1)
@@ -456,15 +550,15 @@ def _keep(placed: np.ndarray, cost: np.ndarray, keep: int) -> tuple:
 def _unit(vectors: np.ndarray) -> np.ndarray:
     """Return vectors scaled to length 1 along the last axis (NaN for zero length)."""
     with np.errstate(invalid='ignore', divide='ignore'):
-        return vectors / np.linalg.norm(vectors, axis=-1, keepdims=True)
+        return vectors / np.sqrt(sum_last(vectors * vectors))[..., None]
 
 
 def _closest(s: np.ndarray, o: np.ndarray, d: np.ndarray) -> tuple:
     """Return (t, d.d, squared distance) of rays o + t d's points closest to points ``s``."""
-    dd = np.sum(d * d, axis=-1)
-    t_c = np.sum((s - o) * d, axis=-1) / dd
+    dd = sum_last(d * d)
+    t_c = sum_last((s - o) * d) / dd
     gap = o + t_c[..., None] * d - s
-    return t_c, dd, np.sum(gap * gap, axis=-1)
+    return t_c, dd, sum_last(gap * gap)
 
 
 def ray_distance(s: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarray:
