@@ -54,9 +54,10 @@ MIN_WEIGHT = 0.05
 LENGTH_WINDOW = 128
 """Grid columns (0.65 % apart, so +-84 %) either side of a settled length's estimate a frame
 updates (64 missed a second mode 55 % away overtaking the first, a real clip at 0 px)."""
-LENGTH_BATCH = 1
-"""Frames of settled lengths added to their grids at a time (their estimates lag as much; 8
-frames cost ~0.15 points of final length error on the accuracy benchmark, so 1: off)."""
+LENGTH_BATCH = 4
+"""Frames of settled lengths added to their grids at a time (their estimates lag as much).
+4 frames: 12 % less CPU per frame, real benchmark clips within noise (sigma 0/2/5/10 length
+2.59/4.39/6.62/11.39 % against 2.55/4.42/6.65/11.33 % unbatched); 8 cost ~0.15 points."""
 
 
 class RobustSolver:
