@@ -14,7 +14,7 @@ deliver).
 """
 
 from pathlib import Path
-from typing import Any, Optional, Sequence, TYPE_CHECKING, Union
+from typing import Any, List, Optional, Sequence, TYPE_CHECKING, Union
 
 from jointed_motion_ros.conversions import camera_info_from_data, depth_image_message
 from jointed_motion_ros.conversions import depth_to_point_stamped
@@ -93,19 +93,11 @@ def write_input_bag(path: Union[str, Path], camera_info: Optional['CameraInfoDat
         raise ValueError('stamps, pixels, confidences, depths, depth images and offsets differ '
                          'in length')
     typestore = jazzy_typestore()
-    events = []
-    for t, stamp in enumerate(stamps):
-        if camera_info_every_frame or t == 0:
-            if camera_info is not None:
-                events.append((stamp, 'camera_info', t))
-            if depth_camera_info is not None:
-                events.append((stamp, 'depth_camera_info', t))
-        if depths is not None:
-            events.append((stamp + offsets[t], 'depth', t))
-        if depth_images is not None:
-            events.append((stamp + offsets[t], 'depth_image', t))
-        events.append((stamp, 'keypoints', t))
-    events.sort(key=lambda event: (event[0], _TIE_RANK[event[1]]))
+    roles = [role for role, present in (('camera_info', camera_info is not None),
+                                        ('depth_camera_info', depth_camera_info is not None),
+                                        ('depth', depths is not None),
+                                        ('depth_image', depth_images is not None)) if present]
+    events = _input_events(stamps, offsets, roles, camera_info_every_frame)
     plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
     with Writer(Path(path), version=Writer.VERSION_LATEST, storage_plugin=plugin) as writer:
         keypoints_topic, depth_topic, camera_topic = topics[:3]
@@ -143,6 +135,21 @@ def write_input_bag(path: Union[str, Path], camera_info: Optional['CameraInfoDat
                 msg = camera_info_message(typestore, camera_info, bag_time, frame_id)
                 msgtype = CAMERA_INFO_TYPE
             writer.write(conns[role], bag_time, typestore.serialize_cdr(msg, msgtype))
+
+
+def _input_events(stamps: List[int], offsets: List[int], roles: List[str],
+                  camera_info_every_frame: bool) -> List[tuple]:
+    """Return (bag time, role, frame) of every message, in the order the bag records them."""
+    events = []
+    for t, stamp in enumerate(stamps):
+        if camera_info_every_frame or t == 0:
+            events += [(stamp, role, t) for role in ('camera_info', 'depth_camera_info')
+                       if role in roles]
+        events += [(stamp + offsets[t], role, t) for role in ('depth', 'depth_image')
+                   if role in roles]
+        events.append((stamp, 'keypoints', t))
+    events.sort(key=lambda event: (event[0], _TIE_RANK[event[1]]))
+    return events
 
 
 def write_people_bag(path: Union[str, Path], camera_info: 'CameraInfoData',
