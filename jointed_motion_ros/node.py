@@ -32,7 +32,7 @@ exists, so the first frames of a burst do not wait for it; the node then logs th
 
 import math
 import time
-from typing import Any, Callable, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Optional, Union
 
 from geometry_msgs.msg import PointStamped, PoseArray
 from jointed_motion_ros import conversions, visuals
@@ -249,26 +249,27 @@ class JointedMotionNode(Node):
         except (InvalidQosOverridesError, RuntimeError, InvalidParameterTypeException) as error:
             raise ParameterError(f'QoS override for {topic} refused: {error}') from None
 
-    def _subscription(self, msg_type: Any, topic: str, qos: tuple,
-                      callback: Callable[[Any], None], raw: bool = False,
-                      profile: Optional[QoSProfile] = None):
+    def _subscription(self, msg_type: Any, topic: str, qos: Union[tuple, QoSProfile],
+                      callback: Callable[[Any], None], raw: bool = False):
         """
         Subscribe with a guarded ``callback``; a ``raw`` one also drains its queue.
 
-        ``qos`` are the defaults the topic's own ``qos_overrides`` parameters change, unless a
-        ``profile`` (already overridden, see ``_overridden_profile``) is given: a topic made at
-        run time, without QoS event handlers (see ``_publisher``).
+        ``qos``: (reliability, depth) defaults that the topic's own ``qos_overrides``
+        parameters change, or a QoSProfile already overridden (``_overridden_profile``) for a
+        topic made at run time, which gets no QoS event handlers (see ``_publisher``).
         """
         handle = self._guard(callback)
-        if profile is None:
-            options = {'qos_overriding_options': QoSOverridingOptions.with_default_policies()}
-        else:
+        if isinstance(qos, QoSProfile):
+            profile = qos
             options = {'event_callbacks': SubscriptionEventCallbacks(
                 use_default_callbacks=False)}
+        else:
+            profile = _profile(qos)
+            options = {'qos_overriding_options': QoSOverridingOptions.with_default_policies()}
         try:
             subscription = self.create_subscription(
-                msg_type, topic, self._then_drain(handle) if raw else handle,
-                profile or _profile(qos), raw=raw, **options)
+                msg_type, topic, self._then_drain(handle) if raw else handle, profile,
+                raw=raw, **options)
         except (InvalidQosOverridesError, RuntimeError, InvalidParameterTypeException) as error:
             raise ParameterError(f'QoS override for {topic} refused: {error}') from None
         if raw:

@@ -85,12 +85,12 @@ class PeopleShell:
     def _subscribe(self, person_id: str) -> None:
         base = f'{self.namespace}/{person_id}'
         subscriptions = [self.node._subscription(
-            PoseArray, f'{base}/keypoints', (), self._keypoints_handler(person_id), raw=True,
-            profile=self._input_profile)]
+            PoseArray, f'{base}/keypoints', self._input_profile,
+            self._keypoints_handler(person_id), raw=True)]
         if self.people.depth_source == 'topic':
             subscriptions.append(self.node._subscription(
-                PointStamped, f'{base}/reference_depth', (), self._depth_handler(person_id),
-                raw=True, profile=self._input_profile))
+                PointStamped, f'{base}/reference_depth', self._input_profile,
+                self._depth_handler(person_id), raw=True))
         self._subscriptions[person_id] = subscriptions
         self.node.get_logger().info(f'following person {person_id!r} on {base}/keypoints')
         for subscription in subscriptions:
