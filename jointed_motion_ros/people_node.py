@@ -92,6 +92,7 @@ class PeopleShell:
                 PointStamped, f'{base}/reference_depth', self._input_profile,
                 self._depth_handler(person_id), raw=True))
         self._subscriptions[person_id] = subscriptions
+        self._outputs(person_id)  # now, so subscribers match before the first frame is out
         self.node.get_logger().info(f'following person {person_id!r} on {base}/keypoints')
         for subscription in subscriptions:
             self._check_offered_qos(subscription.topic_name)
@@ -111,6 +112,8 @@ class PeopleShell:
             self.node._drained[:] = [entry for entry in self.node._drained
                                      if entry[0] is not subscription]
             self.node.destroy_subscription(subscription)
+        for publisher in self._publishers.pop(person_id, ()):  # an id that never spoke
+            self.node.destroy_publisher(publisher)
 
     def _free_outputs(self, person_id: str, now_ns: int) -> None:
         publishers = self._publishers.pop(person_id, None)
@@ -162,10 +165,8 @@ class PeopleShell:
 
     # ----------------------------------------------------------------------------- outputs
 
-    def publish(self, person_id: str, results: List[FrameResult]) -> None:
-        """Publish one person's solved frames on its own topics (made on first use)."""
-        if not results:
-            return
+    def _outputs(self, person_id: str) -> Tuple[Any, Any]:
+        """Return a person's joints_3d and part_lengths publishers, made on first use."""
         publishers = self._publishers.get(person_id)
         if publishers is None:
             base = f'{self.namespace}/{person_id}'
@@ -175,7 +176,13 @@ class PeopleShell:
                                                       (self.node._types.Float64MultiArray,
                                                        'part_lengths')))
             self._publishers[person_id] = publishers
-        joints_pub, lengths_pub = publishers
+        return publishers
+
+    def publish(self, person_id: str, results: List[FrameResult]) -> None:
+        """Publish one person's solved frames on its own topics (made on first use)."""
+        if not results:
+            return
+        joints_pub, lengths_pub = self._outputs(person_id)
         skeleton = self.people.skeleton
         markers = self.node._publish_markers and \
             self.node._markers_pub.get_subscription_count() > 0

@@ -156,6 +156,9 @@ def scenario(peer, state) -> None:
 
     bob.appear()  # the same id again: its lengths come back with its first frame
     assert peer.spin_until(bob.connected, 30.0)
+    # (its outputs are advertised when the id is found: wait until the peer sees them)
+    assert peer.spin_until(lambda: all(peer.node.count_publishers(
+        f'{NAMESPACE}/bob/{name}') > 0 for name in ('joints_3d', 'part_lengths')), 10.0)
     before = len(bob.part_lengths)
     _walk(peer, [bob], 3)
     first_back = np.array(bob.part_lengths[before].data)
