@@ -26,7 +26,7 @@ from jointed_motion_ros.camera import CameraInfoData
 from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.pipeline import FrameResult, Log, Pipeline, PipelineConfig
 from jointed_motion_ros.solvers.base import uncertainty_of
-from jointed_motion_ros.state import load_state, save_state, set_aside
+from jointed_motion_ros.state import load_into, LoadedState, save_state
 import numpy as np
 
 PERSON_ID = re.compile(r'^[A-Za-z0-9_]+$')
@@ -363,29 +363,20 @@ class People:
         self._log('warn', message)
 
     def _load_state(self) -> None:
-        try:
-            loaded = load_state(self.state_path, self.skeleton)
-            if loaded is not None and loaded.set_aside_as is None:
-                state = loaded.solver_state
-                if state.get('format') != PEOPLE_FORMAT or \
-                        state.get('version') != PEOPLE_VERSION:
-                    loaded = set_aside(self.state_path, 'it is not a people state (people is '
-                                                        'on): a single-person state?')
-        except StateFileError as error:
-            self.state_status = f'not loaded: {error}'
-            self._log('warn', f'{error}; starting with nobody remembered')
-            return
+        def take(loaded: LoadedState) -> None:
+            state = loaded.solver_state
+            if state.get('format') != PEOPLE_FORMAT or state.get('version') != PEOPLE_VERSION:
+                raise StateFileError('it is not a people state (people is on): a single-person '
+                                     'state?')
+
+        loaded, self.state_status = load_into(self.state_path, self.skeleton, take,
+                                              self._log, 'nobody remembered')
         if loaded is None:
-            self.state_status = f'no state file yet at {self.state_path}'
-        elif loaded.set_aside_as is not None:
-            self.state_status = f'set aside as {loaded.set_aside_as}'
-            self._log('warn', f'state file {self.state_path} not used because '
-                              f'{loaded.problem}; set aside as {loaded.set_aside_as}')
-        else:
-            count = self.memory.from_list(loaded.solver_state.get('people') or [])
-            self.state_status = f'{count} people loaded from {self.state_path} ' \
-                f'(saved {loaded.saved_at})'
-            self._log('info', f'state {self.state_status}')
+            return
+        count = self.memory.from_list(loaded.solver_state.get('people') or [])
+        self.state_status = f'{count} people loaded from {self.state_path} ' \
+            f'(saved {loaded.saved_at})'
+        self._log('info', f'state {self.state_status}')
 
 
 def _add_totals(totals: Dict[str, int], counters: Dict[str, int]) -> None:

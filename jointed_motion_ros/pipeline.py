@@ -37,7 +37,7 @@ from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import FrameObservation, FrameSolution, uncertainty_of
 from jointed_motion_ros.solvers.depth_evidence import joint_radii
 from jointed_motion_ros.solvers.pose_prior import load_prior
-from jointed_motion_ros.state import load_state, save_state, set_aside
+from jointed_motion_ros.state import load_into, LoadedState, save_state
 import numpy as np
 
 Log = Callable[[str, str], None]
@@ -422,25 +422,16 @@ class Pipeline:
     # ----------------------------------------------------------------------------- internals
 
     def _load_state(self) -> None:
-        try:
-            loaded = load_state(self.state_path, self.skeleton)
-        except StateFileError as error:
-            self.state_status = f'not loaded: {error}'
-            self._log('warn', f'{error}; starting with nothing learned')
-            return
-        if loaded is None:
-            self.state_status = f'no state file yet at {self.state_path}'
-            return
-        if loaded.set_aside_as is None:
+        def take(loaded: LoadedState) -> None:
             try:
                 self.solver.from_state(loaded.solver_state)
             except StateFileError as error:
-                loaded = set_aside(self.state_path, f'its solver state does not fit: {error}')
                 self.solver.reset()
-        if loaded.set_aside_as is not None:
-            self.state_status = f'set aside as {loaded.set_aside_as}'
-            self._log('warn', f'state file {self.state_path} not used because '
-                              f'{loaded.problem}; set aside as {loaded.set_aside_as}')
+                raise StateFileError(f'its solver state does not fit: {error}') from None
+
+        loaded, self.state_status = load_into(self.state_path, self.skeleton, take,
+                                              self._log, 'nothing learned')
+        if loaded is None:
             return
         self._good_state = loaded.solver_state
         self.state_status = f'loaded from {self.state_path} (saved {loaded.saved_at})'

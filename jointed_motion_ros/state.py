@@ -16,7 +16,7 @@ import os
 from pathlib import Path
 import tempfile
 import time
-from typing import Optional, Union
+from typing import Callable, Optional, Tuple, Union
 
 from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.skeleton import Skeleton
@@ -144,6 +144,35 @@ def set_aside(path: Union[str, Path], problem: str) -> LoadedState:
         raise StateFileError(f'state file {path} cannot be used ({problem}) and cannot be '
                              f'set aside: {error.strerror or error}') from None
     return LoadedState(set_aside_as=target, problem=problem)
+
+
+def load_into(path: Union[str, Path], skeleton: Skeleton,
+              take: Callable[[LoadedState], None], log: Callable[[str, str], None],
+              nothing: str) -> Tuple[Optional[LoadedState], str]:
+    """
+    Load ``path`` and hand it to ``take``; return (the state taken, else None, and a status).
+
+    ``take`` refuses a state by raising StateFileError (its message says why): the file is
+    then set aside. Problems are logged (``log(level, message)``) as warnings; ``nothing``
+    says what a run starts with when the file cannot be read ('nothing learned').
+    """
+    try:
+        loaded = load_state(path, skeleton)
+        if loaded is not None and loaded.set_aside_as is None:
+            try:
+                take(loaded)
+            except StateFileError as error:
+                loaded = set_aside(path, str(error))
+    except StateFileError as error:
+        log('warn', f'{error}; starting with {nothing}')
+        return None, f'not loaded: {error}'
+    if loaded is None:
+        return None, f'no state file yet at {path}'
+    if loaded.set_aside_as is not None:
+        log('warn', f'state file {path} not used because {loaded.problem}; set aside as '
+                    f'{loaded.set_aside_as}')
+        return None, f'set aside as {loaded.set_aside_as}'
+    return loaded, ''
 
 
 def remove_stale_temporaries(path: Union[str, Path],
