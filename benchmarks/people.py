@@ -24,7 +24,6 @@ import argparse
 import json
 import os
 from pathlib import Path
-import signal
 import struct
 import subprocess
 import sys
@@ -32,6 +31,7 @@ import time
 from typing import Dict, List
 
 from benchmarks.accuracy import metrics, OUTPUT
+from benchmarks.throughput import interrupt
 from jointed_motion_ros.people import People
 from jointed_motion_ros.pipeline import Pipeline, PipelineConfig
 from jointed_motion_ros.skeleton import load_skeleton
@@ -260,11 +260,7 @@ def _run_target(name: str, command: List[str], count: int, seconds: float, env: 
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.01)
     finally:
-        target.send_signal(signal.SIGINT)
-        try:
-            target.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            target.kill()
+        interrupt(target)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)

@@ -232,6 +232,16 @@ def ros_env(domain: int) -> Dict[str, str]:
     return env
 
 
+def interrupt(process: subprocess.Popen, timeout: float = 10.0) -> None:
+    """Stop a target with SIGINT, as a user would; kill it if it is not gone in ``timeout``."""
+    process.send_signal(signal.SIGINT)
+    try:
+        process.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
+
+
 def bench_target(name: str, command: List[str], receiver: Receiver, frames_file: Path,
                  rates: tuple, seconds: float, env: Dict[str, str],
                  log_dir: Path) -> List[Dict[str, float]]:
@@ -255,12 +265,7 @@ def bench_target(name: str, command: List[str], receiver: Receiver, frames_file:
     finally:
         cpu.stop()
         signalled = time.monotonic()
-        target.send_signal(signal.SIGINT)
-        try:
-            target.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            target.kill()
-            target.wait()
+        interrupt(target)
         shutdown_s = time.monotonic() - signalled
         log.close()
     steps = [json.loads(line) for line in publisher.stdout.splitlines() if line.startswith('{')]
