@@ -6,8 +6,8 @@ The node finds the people from the ROS graph: every ``<people_namespace>/<id>/ke
 when ``reference_depth_source`` is ``topic``; ``camera_info`` and a ``depth_image`` are shared
 by everyone. Each person's frames go out on ``<id>/joints_3d`` and ``<id>/part_lengths``, its
 skeleton on ``skeleton_markers`` in the marker namespace ``skeleton/<id>``. A person silent
-for ``person_timeout`` seconds (node clock) is retired: its pipeline and publishers are
-freed; the subscriptions of an id stay only while its topic is advertised.
+for ``person_timeout`` seconds (node clock) is retired: its pipeline is freed; the
+subscriptions and publishers of an id stay only while its keypoints topic is advertised.
 """
 
 import re
@@ -112,16 +112,14 @@ class PeopleShell:
             self.node._drained[:] = [entry for entry in self.node._drained
                                      if entry[0] is not subscription]
             self.node.destroy_subscription(subscription)
-        for publisher in self._publishers.pop(person_id, ()):  # an id that never spoke
+        for publisher in self._publishers.pop(person_id, ()):
             self.node.destroy_publisher(publisher)
 
     def _free_outputs(self, person_id: str, now_ns: int) -> None:
-        publishers = self._publishers.pop(person_id, None)
+        # (its publishers go with its subscriptions, in _unsubscribe: an id silent on a topic
+        # still advertised keeps them, so its subscribers stay matched for its return)
         frame_id = self._frame_ids.pop(person_id, None)
         self._drops_at_diagnostics.pop(person_id, None)
-        if publishers is not None:
-            for publisher in publishers:
-                self.node.destroy_publisher(publisher)
         if frame_id is not None and self.node._publish_markers:
             self.node._markers_pub.publish(visuals.person_markers_deleted(
                 now_ns, frame_id, f'skeleton/{person_id}'))

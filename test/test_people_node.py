@@ -246,3 +246,21 @@ def test_a_person_publisher_that_cannot_connect_is_named(ros):
                                    qos_profile_sensor_data)
     text = ros.peer.wait_log(f'{NAMESPACE}/eve/keypoints: a publisher', timeout=10.0)
     assert 'qos_overrides./humans/bodies.subscription.reliability' in text
+
+
+def test_a_silent_id_still_advertised_keeps_its_topics_for_its_return(ros):
+    """Retired, but its tracker still advertises it: its outputs stay matched; it comes back."""
+    node = ros.start(connect=False, camera_info=False, method='seed', people=True,
+                     person_timeout=0.2, people_discovery_period=0.05)
+    peer = ros.peer
+    assert peer.spin_until(lambda: peer.camera_info_pub.get_subscription_count() > 0, 10.0)
+    peer.camera_info_pub.publish(camera_info_msg())
+    dana = Person(peer.node, 'dana', 1.0, 0)
+    assert peer.spin_until(dana.connected, 30.0)
+    assert _while_walking(peer, [dana], lambda: len(dana.part_lengths) >= 3)
+    shell = node._people
+    assert peer.spin_until(lambda: 'dana' not in shell.people.people, 5.0)  # silent: retired
+    assert 'dana' in shell._publishers and 'dana' in shell._subscriptions
+    before = len(dana.part_lengths)
+    dana.send(_now_ns(peer.node))  # its very first frame back is answered
+    assert peer.spin_until(lambda: len(dana.part_lengths) > before, 5.0)
