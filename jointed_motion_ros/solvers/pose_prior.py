@@ -71,13 +71,18 @@ def body_frames(joints: np.ndarray, body: Sequence[int]) -> np.ndarray:
     Left is the mean of the hip and shoulder lines, up the hips' midpoint to the shoulders'
     made perpendicular to it, forward = left x up (right-handed). NaN where a joint is NaN.
     """
-    l_hip, r_hip, l_sh, r_sh = (joints[..., index, :] for index in body)
+    return frames_of(*(joints[..., index, :] for index in body))
+
+
+def frames_of(l_hip: np.ndarray, r_hip: np.ndarray, l_sh: np.ndarray,
+              r_sh: np.ndarray) -> np.ndarray:
+    """Return (..., 3, 3) body frames (``body_frames``) of the four joints' (..., 3) places."""
     left = (l_hip - r_hip) + (l_sh - r_sh)
-    left /= np.sqrt(np.sum(left * left, axis=-1, keepdims=True))
+    left /= np.sqrt(np.einsum('...i,...i->...', left, left))[..., None]
     up = (l_sh + r_sh) - (l_hip + r_hip)
     up *= 0.5
-    up -= np.sum(up * left, axis=-1, keepdims=True) * left
-    up /= np.sqrt(np.sum(up * up, axis=-1, keepdims=True))
+    up -= np.einsum('...i,...i->...', up, left)[..., None] * left
+    up /= np.sqrt(np.einsum('...i,...i->...', up, up))[..., None]
     # left x up, written out (np.cross costs several times as much at these sizes)
     forward = left[..., _NEXT] * up[..., _AFTER]
     forward -= left[..., _AFTER] * up[..., _NEXT]
@@ -152,7 +157,7 @@ class PosePrior:
         """
         Stack every part's tables over the 28 quadratic features of (parent, own) 6-vectors.
 
-        ``_tables[row]`` (28, 2K): the first K columns give the joint (or own) density's
+        ``_tables[row]`` (2K, 28): the first K rows give the joint (or own) density's
         terms, the last K the parent marginal's (one zero term where there is none), so
         ``log p(own | parent)`` is one matrix product and two log-sum-exps.
         """
@@ -171,7 +176,8 @@ class PosePrior:
                 joint = _lifted(_padded(_Mixture(w, m, c).table, components), 3)
                 marginal = empty
             tables.append(np.concatenate([joint, marginal], axis=1))
-        self._tables = np.stack(tables) if tables else np.zeros((0, 28, 2 * components))
+        stacked = np.stack(tables) if tables else np.zeros((0, 28, 2 * components))
+        self._tables = np.ascontiguousarray(stacked.transpose(0, 2, 1))
         self._components = components
         self._stacked: Dict[tuple, np.ndarray] = {}  # the tables of a list of rows, stacked
         self._parent_of = np.array(self.parents, dtype=np.intp)
@@ -239,41 +245,62 @@ class PosePrior:
             return np.zeros(joints.shape[:-2])
         if self._cost_parts is None:
             above = [p if p >= 0 else q for p, q in zip(self.parents, self.parts)]
-            every = list(range(len(self._start)))
-            self._cost_parts = (every, self.parts, above, self._tables)
-        every, own, above, tables = self._cost_parts
+            self._cost_parts = (np.array(self.parts, dtype=np.intp),
+                                np.array(above, dtype=np.intp))
+        own, above = self._cost_parts
+        flat = joints.reshape((-1,) + joints.shape[-2:])
         with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
-            u = self.directions(joints, every)
-            value = self._log_conditional(u[..., own, :], u[..., above, :], tables)
-        return -self.weight * np.sum(value, axis=-1)
+            directions = self._directions_by_part(flat)
+            x = np.concatenate([np.take(directions, above, axis=0),
+                                np.take(directions, own, axis=0)], axis=1)
+            value = self._log_density_rows(x, self._tables)
+        return (-self.weight * np.add.reduce(value, axis=0)).reshape(joints.shape[:-2])
+
+    def _directions_by_part(self, flat: np.ndarray) -> np.ndarray:
+        """
+        Return (P, 3, R) every part's body-frame unit direction in (R, J, 3) hypotheses.
+
+        Worked out joint-major, (J, R, 3): the layout the side tracker's hypotheses have.
+        """
+        by_joint = flat.transpose(1, 0, 2)
+        frames = frames_of(*(by_joint[index] for index in self.body))
+        vectors = np.take(by_joint, self._end, axis=0) - np.take(by_joint, self._start, axis=0)
+        vectors /= np.sqrt(np.einsum('prk,prk->pr', vectors, vectors))[..., None]
+        return np.matmul(frames, vectors.transpose(1, 2, 0)).transpose(2, 1, 0)
 
     def _log_conditional(self, own: np.ndarray, above: np.ndarray,
                          tables: np.ndarray) -> np.ndarray:
-        """
-        Return (..., n) the floored log densities of ``own`` given ``above`` (..., n, 3).
-
-        Worked out model-major, (n, ..., features), so each model's rows are one matrix
-        product; the two log-sum-exps (joint and parent marginal) are one.
-        """
+        """Return (..., n) the floored log densities of ``own`` given ``above`` (..., n, 3)."""
         lead = own.shape[:-2]
         n = own.shape[-2]
-        x = np.ascontiguousarray(
-            np.concatenate([above, own], axis=-1).reshape(-1, n, 6).transpose(1, 0, 2))
-        features = np.empty(x.shape[:2] + (28,))
-        np.multiply(x[..., _ROWS6], x[..., _COLS6], out=features[..., :21])
-        features[..., 21:27] = x
-        features[..., 27] = 1.0
-        terms = np.matmul(features, tables)
-        terms = terms.reshape(terms.shape[:2] + (2, self._components))
-        top = np.max(terms, axis=-1, keepdims=True)
-        terms -= top
-        np.exp(terms, out=terms)
-        sums = np.log(np.sum(terms, axis=-1))
-        sums += top[..., 0]
-        value = sums[..., 0] - sums[..., 1]
+        x = np.concatenate([above, own], axis=-1).reshape(-1, n, 6)
+        x = np.ascontiguousarray(x.transpose(1, 2, 0))
+        return self._log_density_rows(x, tables).T.reshape(lead + (n,))
+
+    def _log_density_rows(self, x: np.ndarray, tables: np.ndarray) -> np.ndarray:
+        """
+        Return (n, R) the floored log densities of (n, 6, R) (parent, own) directions.
+
+        Model-major and feature-major, so each model's rows are one matrix product and the
+        log-sum-exps over the components reduce whole rows; the exponentials are taken in
+        single precision (their terms are at most 0 there).
+        """
+        n, rows = x.shape[0], x.shape[2]
+        features = np.empty((n, 28, rows))
+        np.multiply(x[:, _ROWS6], x[:, _COLS6], out=features[:, :21])
+        features[:, 21:27] = x
+        features[:, 27] = 1.0
+        terms = np.matmul(tables, features).reshape(n, 2, self._components, rows)
+        top = np.maximum.reduce(terms, axis=2)
+        terms -= top[:, :, None]
+        powers = terms.astype(np.float32)
+        np.exp(powers, out=powers)
+        sums = np.log(np.add.reduce(powers, axis=2), dtype=np.float64)
+        sums += top
+        value = sums[:, 0] - sums[:, 1]
         value[~np.isfinite(value)] = 0.0
         np.maximum(value, FLOOR, out=value)
-        return value.T.reshape(lead + (n,))
+        return value
 
 
 def _lifted(table: np.ndarray, offset: int) -> np.ndarray:
