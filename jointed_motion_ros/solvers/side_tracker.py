@@ -413,8 +413,11 @@ class SideTracker:
             # which _choose never adopts (a NaN compares false), so no warning is printed
             motion_cost = np.add.reduce(
                 self.plan.flipped_order * (np.array(const) + np.array(coef) * h_all), axis=1)
-        # Laid out joint-major in memory (J, H, 3): HumanLimits.cost gathers along joints.
-        hyp = (ray_o[:, None, :] + t.T[:, :, None] * ray_d[:, None, :]).transpose(1, 0, 2)
+        # Laid out joint-major in memory (J, H, 3): the prior and the limits gather joints.
+        by_joint = np.multiply(t.T[:, :, None], ray_d[:, None, :],
+                               out=np.empty((t.shape[1], t.shape[0], 3)))
+        by_joint += ray_o[:, None, :]
+        hyp = by_joint.transpose(1, 0, 2)
         return hyp, child_cost, motion_cost
 
     def _raw_distances(self, work: _Frame, hyp: np.ndarray, raw_origins: np.ndarray,
