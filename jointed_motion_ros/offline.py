@@ -24,6 +24,7 @@ from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.pose_prior import load_prior
 from jointed_motion_ros.solvers.sides import ray_distance, Sequence3D, SideSmoother
+from jointed_motion_ros.solvers.torso_widths import widened
 import numpy as np
 
 MAX_BRIDGE = 15
@@ -75,7 +76,7 @@ class SequenceRecorder:
         smoother = SideSmoother(self.skeleton, self.prior)
         stretches = [(stretch, self._rays(stretch, noise)) for stretch in self._stretches
                      if stretch]
-        lengths = np.asarray(lengths, dtype=float)
+        lengths = widened(smoother, [seq for _, (seq, _) in stretches], lengths, noise)
         first = [self._solve(smoother, seq, seen, lengths, noise, None)
                  for _, (seq, seen) in stretches]
         solved = [joints for joints, _ in first]

@@ -1,0 +1,178 @@
+"""
+Torso widths from the pose prior: the lengths a camera seeing a body from the side never shows.
+
+A part's length is learned from how far its end joint's ray passes from its start joint: the
+length shows when the part is seen side-on. The hip and shoulder lines of somebody walking
+across the view point at the camera all the time, so their lower bounds stay at a third to a
+half of the truth, and a hip placed that close to the pelvis puts the whole leg at the wrong
+depth. Which widths make the poses of a stretch of frames likely is what the learned prior
+(``pose_prior``) knows: with too narrow hips the legs' swing across the image reads as a
+sideways kick of a person facing the camera, with the right ones as the walk it is.
+
+``widened`` scales the torso's widths (a symmetric pair together) by the factors whose frames'
+evidence (``SideSmoother.candidates``: the prior, the rules and the misses of the best pose of
+every frame) is least on a sample of frames, and takes them if they beat the measured widths
+decisively (``MIN_GAIN``). Widths only ever grow: narrower, the rays would miss their spheres.
+"""
+
+import itertools
+import math
+from typing import Callable, Dict, List, Optional, Sequence
+
+from jointed_motion_ros.skeleton import Skeleton
+from jointed_motion_ros.solvers.pose_prior import mirror_name
+from jointed_motion_ros.solvers.robust_anatomy import canonical
+from jointed_motion_ros.solvers.sides import Sequence3D, SideSmoother
+import numpy as np
+
+COARSE = (1.0, 1.25, 1.5, 2.0, 2.5, 3.0)
+"""The factors of the first search (a side view leaves a third of a width at the least)."""
+FINE = 1.07
+"""The step of the second search around the first's result."""
+SAMPLE_FRAMES = 24
+"""Frames, evenly spread over the recording, whose evidence is weighed."""
+WIDTH_RATIOS = {'hip': 0.26, 'shoulder': 0.70}
+"""A half width over the limb hanging off its end (pelvis-hip over the thigh, thorax-shoulder
+over the upper arm): geometric means of the motion capture training subjects (0.32 and 0.21,
+0.66 and 0.74). A width across (hip to hip) is twice its half."""
+RATIO_SIGMA = 0.2
+"""Width of the log-normal prior on those ratios. It holds the search off the absurdly wide
+torsos that explain a very noisy stretch best (at 10 px: hips 2.3 times the truth)."""
+MIN_GAIN = 3.5
+"""Evidence (nats per frame) by which the widened torso must beat the measured one. Where a
+side view hid a width the poses gain 4 to 100 nats a frame; where the widths were seen the
+prior's own leaning (a few per cent wider) is worth 0.1 to 3, and the measurements stand."""
+
+
+def width_groups(skeleton: Skeleton, torso: Sequence[int]) -> List[List[int]]:
+    """
+    Return the torso's widths in groups: each symmetric pair together, the others alone.
+
+    A width joins a joint to its mirror (left hip to right hip) or a middle joint to a sided
+    one (pelvis to hip, thorax to shoulder); the spine and a body's sides are none.
+    """
+    names = [canonical(name) for name in skeleton.joint_names]
+    mirror = {}
+    for first, second in getattr(skeleton, 'symmetric_parts', ()):
+        mirror[int(first)], mirror[int(second)] = int(second), int(first)
+    groups: List[List[int]] = []
+    done: set = set()
+    for part in torso:
+        start = names[int(skeleton.part_start[part])]
+        end = names[int(skeleton.part_end[part])]
+        across = mirror_name(start) == end != start
+        outwards = mirror_name(start) == start and mirror_name(end) != end
+        if part in done or not (across or outwards):
+            continue
+        group = [part] + ([mirror[part]] if mirror.get(part) in torso else [])
+        done.update(group)
+        groups.append(group)
+    return groups
+
+
+def width_prior(skeleton: Skeleton, group: Sequence[int],
+                torso: Sequence[int]) -> Optional[tuple]:
+    """Return (typical ratio, the limb parts it is a ratio to) of a width group, or None."""
+    names = [canonical(name) for name in skeleton.joint_names]
+    part = int(group[0])
+    start, end = int(skeleton.part_start[part]), int(skeleton.part_end[part])
+    ratio = WIDTH_RATIOS.get(names[end][1:]) if mirror_name(names[end]) != names[end] else None
+    across = mirror_name(names[start]) == names[end]
+    sided = {start, end} if across else {int(skeleton.part_end[p]) for p in group}
+    limbs = [p for p in range(skeleton.num_parts)
+             if int(skeleton.part_start[p]) in sided and p not in torso]
+    if ratio is None or not limbs:
+        return None
+    return (2.0 * ratio if across else ratio), limbs
+
+
+def sample(sequences: Sequence[Sequence3D], count: int) -> Sequence3D:
+    """Return ``count`` frames evenly spread over the stretches, as one (motionless) sequence."""
+    origins = np.concatenate([seq.origins for seq in sequences])
+    pick = np.unique(np.linspace(0, len(origins) - 1, min(count, len(origins))).astype(int))
+    directions = np.concatenate([seq.directions for seq in sequences])[pick]
+    reference = np.concatenate([seq.reference for seq in sequences])[pick]
+    return Sequence3D(origins[pick], directions, reference, np.arange(len(pick), dtype=float))
+
+
+def widened(smoother: SideSmoother, sequences: Sequence[Sequence3D], lengths: np.ndarray,
+            noise: float) -> np.ndarray:
+    """
+    Return ``lengths`` with the torso's widths widened to where the poses are likeliest.
+
+    Two greedy descents from the measured widths, each step to the best neighbour: on the
+    COARSE factors, only ever up, then up or down in steps of FINE.
+    The nearest such minimum is taken, not the farthest: at a large noise absurdly wide
+    torsos explain anything a little better.
+    """
+    base = np.array(lengths, dtype=float)
+    if smoother.prior is None or not smoother.torso or not sequences:
+        return base
+    groups = [group for group in width_groups(smoother.skeleton, smoother.torso)
+              if np.all(base[group] > 0.0)]
+    frames = sample(sequences, SAMPLE_FRAMES)
+    if not groups or len(frames.stamps) == 0:
+        return base
+    costs: Dict[tuple, float] = {}
+    priors = [width_prior(smoother.skeleton, group, smoother.torso) for group in groups]
+    count = len(frames.stamps)
+
+    def cost(factors: tuple) -> float:
+        if factors not in costs:
+            candidate = base.copy()
+            for group, factor in zip(groups, factors):
+                candidate[group] = base[group] * factor
+            torso_cost = smoother.candidates(frames, candidate, noise).torso_cost
+            best = np.min(np.where(np.isfinite(torso_cost), torso_cost, np.inf), axis=1)
+            costs[factors] = float(np.sum(best[np.isfinite(best)])) + count * sum(
+                _ratio_cost(candidate, group, prior) for group, prior in zip(groups, priors))
+        return costs[factors]
+
+    coarse = _descend(lambda index: cost(tuple(COARSE[i] for i in index)),
+                      (0,) * len(groups), len(COARSE) - 1, outwards=True)
+    middle = tuple(COARSE[i] for i in coarse)
+    top = 2 * len(COARSE)
+    fine = _descend(lambda index: cost(_fine(middle, index, len(COARSE))),
+                    (len(COARSE),) * len(groups), top)
+    chosen = _fine(middle, fine, len(COARSE))
+    if cost((1.0,) * len(groups)) - cost(chosen) < MIN_GAIN * count:
+        return base  # not decisively better than what was measured
+    out = base.copy()
+    for group, factor in zip(groups, chosen):
+        out[group] = base[group] * factor
+    return out
+
+
+def _ratio_cost(lengths: np.ndarray, group: Sequence[int], prior: Optional[tuple]) -> float:
+    """Return the negative log prior (per frame) of a width against its limbs' length."""
+    if prior is None:
+        return 0.0
+    ratio, limbs = prior
+    limb = float(np.mean(lengths[limbs]))
+    width = float(np.mean(lengths[list(group)]))
+    if not (limb > 0.0 and width > 0.0):
+        return 0.0
+    return 0.5 * (math.log(width / (ratio * limb)) / RATIO_SIGMA) ** 2
+
+
+def _fine(middle: tuple, index: tuple, centre: int) -> tuple:
+    """Return the factors ``FINE ** (index - centre)`` times ``middle``, never below 1."""
+    return tuple(max(m * FINE ** (i - centre), 1.0) for m, i in zip(middle, index))
+
+
+def _descend(cost: Callable[[tuple], float], start: tuple, top: int,
+             outwards: bool = False) -> tuple:
+    """
+    Return the lattice point (indices 0..top) a greedy descent from ``start`` ends on.
+
+    ``outwards``: every step raises some indices and lowers none (the nearest minimum above).
+    """
+    point, value = start, cost(start)
+    while True:
+        steps = itertools.product((0, 1) if outwards else (-1, 0, 1), repeat=len(point))
+        neighbours = [tuple(p + d for p, d in zip(point, step)) for step in steps]
+        neighbours = [n for n in neighbours if n != point and all(0 <= i <= top for i in n)]
+        best = min(neighbours, key=cost, default=None)
+        if best is None or cost(best) >= value:
+            return point
+        point, value = best, cost(best)

@@ -1,0 +1,98 @@
+"""Torso widths the camera never shows (a body seen from the side), from the pose prior."""
+
+from jointed_motion_ros import offline
+from jointed_motion_ros.pipeline import Pipeline, PipelineConfig
+from jointed_motion_ros.skeleton import load_skeleton
+from jointed_motion_ros.solvers import torso_widths
+from jointed_motion_ros.solvers.pose_prior import load_prior
+from jointed_motion_ros.solvers.sides import groups_of, SideSmoother
+from jointed_motion_ros.tools import mocap, synthetic
+import numpy as np
+import pytest
+
+FPS = 30.0
+
+
+def _names(skeleton, groups):
+    return [[skeleton.part_names[p] for p in group] for group in groups]
+
+
+def test_widths_of_the_presets():
+    """Hips and shoulders (pairs), or coco's hip to hip; never the spine or a body's side."""
+    expected = {'h36m17': [['pelvis-r_hip', 'pelvis-l_hip'],
+                           ['thorax-l_shoulder', 'thorax-r_shoulder']],
+                'coco17': [['l_hip-r_hip']],
+                'body25': [['MidHip-RHip', 'MidHip-LHip'],
+                           ['Neck-RShoulder', 'Neck-LShoulder']]}
+    for preset, groups in expected.items():
+        skeleton = load_skeleton(preset)
+        torso = groups_of(skeleton, load_prior(skeleton).body)[0]
+        found = torso_widths.width_groups(skeleton, torso)
+        assert _names(skeleton, found) == groups
+        ratios = [torso_widths.width_prior(skeleton, group, torso)[0] for group in found]
+        assert all(0.2 < ratio < 1.0 for ratio in ratios)
+
+
+def _whole_bag(clip_name, azimuth, distance, monkeypatch=None):
+    """Return (truth, offline joints, offline lengths, true lengths) of a clip, 0 px noise."""
+    skeleton = load_skeleton('h36m17')
+    clip = next(c for c in mocap.load_clips(split='train') if c.name == clip_name)
+    truth = mocap.in_view(clip.positions[:300], skeleton, azimuth, distance=distance)
+    true_lengths = np.linalg.norm(truth[:, skeleton.part_end] - truth[:, skeleton.part_start],
+                                  axis=2).mean(axis=0)
+    info, camera = synthetic.default_camera()
+    pixels, confidences, depths = synthetic.observe(camera, truth, noise_px=0.0, seed=3,
+                                                    reference=skeleton)
+    pipeline = Pipeline(PipelineConfig(skeleton='h36m17', method='robust', state_file=None))
+    pipeline.record_sequence()
+    pipeline.on_camera_info(info)
+    for t in range(len(truth)):
+        stamp = int(round(t * 1e9 / FPS))
+        pipeline.on_keypoints(stamp, 'camera', pixels[t], confidences[t])
+        pipeline.on_depth(stamp, float(depths[t]))
+    results = pipeline.sequence_results()
+    joints = np.stack([result.joints for result in results])
+    return skeleton, truth, joints, results[-1].lengths, true_lengths
+
+
+@pytest.fixture(scope='module')
+def side_view():
+    """Return a walk seen from the side: the hip and shoulder lines point at the camera."""
+    return _whole_bag('06_08', 0.0, 5.9)
+
+
+def test_side_view_widths_come_from_the_poses(side_view, monkeypatch):
+    skeleton, truth, joints, lengths, true_lengths = side_view
+    widths = [skeleton.part_names.index(name) for name in
+              ('pelvis-r_hip', 'pelvis-l_hip', 'thorax-l_shoulder', 'thorax-r_shoulder')]
+    error = np.abs(lengths[widths] - true_lengths[widths]) / true_lengths[widths]
+    assert np.all(error < 0.25), error  # unseen: how people hold themselves tells them
+    monkeypatch.setattr(offline, 'widened', lambda smoother, seqs, measured, noise: measured)
+    _, _, narrow_joints, narrow_lengths, _ = _whole_bag('06_08', 0.0, 5.9)
+    narrow_error = np.abs(narrow_lengths[widths] - true_lengths[widths]) / true_lengths[widths]
+    assert np.all(narrow_error > 0.3), narrow_error  # what the rays alone show: under a half
+    mpjpe = np.nanmean(np.linalg.norm(joints - truth, axis=2)[:, 1:])
+    narrow_mpjpe = np.nanmean(np.linalg.norm(narrow_joints - truth, axis=2)[:, 1:])
+    assert mpjpe < 0.6 * narrow_mpjpe, (mpjpe, narrow_mpjpe)
+
+
+def test_widths_seen_side_on_stay_as_measured():
+    """Somebody facing the camera shows the widths: the measured lengths stand, unchanged."""
+    skeleton = load_skeleton('h36m17')
+    prior = load_prior(skeleton)
+    smoother = SideSmoother(skeleton, prior)
+    clip = next(c for c in mocap.load_clips(split='train') if c.name == '01_05')
+    truth = mocap.in_view(clip.positions[:200], skeleton, 0.5 * np.pi, distance=4.0)
+    info, camera = synthetic.default_camera()
+    pixels, _, depths = synthetic.observe(camera, truth, noise_px=0.0, seed=1,
+                                          reference=skeleton)
+    origins, directions = camera.rays(pixels.reshape(-1, 2), 1.0)
+    seq = offline.Sequence3D(origins.reshape(truth.shape), directions.reshape(truth.shape),
+                             truth[:, skeleton.reference], np.arange(len(truth)) / FPS)
+    measured = np.linalg.norm(truth[:, skeleton.part_end] - truth[:, skeleton.part_start],
+                              axis=2).max(axis=0)
+    out = torso_widths.widened(smoother, [seq], measured, 1e-4)
+    assert np.array_equal(out, measured)
+    assert out is not measured
+    assert np.array_equal(torso_widths.widened(SideSmoother(skeleton, None), [seq], measured,
+                                               1e-4), measured)
