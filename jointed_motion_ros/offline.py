@@ -246,3 +246,9 @@ def noise_of(solver: object) -> float:
     """Return a solver's keypoint noise estimate (radians), or 0 if it keeps none."""
     value = getattr(solver, 'ray_noise_estimate', None)
     return float(value) if value is not None and math.isfinite(value) else 0.0
+
+
+def measured_of(solver: object) -> np.ndarray:
+    """Return the lengths a solver's rays showed (before live torso widths), else its lengths."""
+    value = getattr(solver, 'measured_lengths', None)
+    return np.asarray(solver.lengths if value is None else value, dtype=float)

@@ -29,7 +29,7 @@ from jointed_motion_ros.depth_source import DepthImage, map_pixels
 from jointed_motion_ros.errors import CameraError, FrameError, JointedMotionError
 from jointed_motion_ros.errors import StateFileError
 from jointed_motion_ros.lagged import LaggedSides
-from jointed_motion_ros.offline import noise_of, SequenceRecorder
+from jointed_motion_ros.offline import measured_of, noise_of, SequenceRecorder
 from jointed_motion_ros.pairing import Pair, StampPairer
 from jointed_motion_ros.reference_depth import DepthContext, k_of, ReferenceDepth
 from jointed_motion_ros.skeleton import load_skeleton, Skeleton
@@ -331,7 +331,7 @@ class Pipeline:
         """Return every recorded frame re-solved with all frames known (see ``offline``)."""
         if self._recorder is None:
             return []
-        results = self._recorder.results(self.solver.lengths, noise_of(self.solver),
+        results = self._recorder.results(measured_of(self.solver), noise_of(self.solver),
                                          self._orientations)
         if self._depth_only_results:  # frames without the reference joint, in stamp order
             results = sorted(results + self._depth_only_results, key=lambda r: r.stamp_ns)

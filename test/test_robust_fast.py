@@ -284,6 +284,8 @@ def test_windowed_lengths_are_as_accurate_as_the_whole_grid(motion, noise, monke
     runs = {}
     default = robust.LENGTH_WINDOW
     assert default > 0
+    # the live torso widths would turn the forms' rounding into different steps of theirs
+    monkeypatch.setattr(robust, '_width_tracker', lambda *args: None)
     for window in (default, 0):
         monkeypatch.setattr(robust, 'LENGTH_WINDOW', window)
         solver = RobustSolver(skeleton)

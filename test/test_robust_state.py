@@ -14,7 +14,7 @@ TRACKING_KEYS = {'last_stamp_ns', 'keypoints', 'coast', 'gated', 'age', 'label_s
                  'episode', 'last_offset', 'dt', 'evidence', 'pending', 'held_lengths'}
 TOP_KEYS = {'format', 'version', 'lengths', 'lower_bounds', 'uncertainty', 'uncertainty_stat',
             'grid', 'loglik', 'count', 'moments', 'exact_lengths', 'length_rate',
-            'sigma_mean', 'noise', 'tracking'}
+            'sigma_mean', 'noise', 'tracking', 'widths'}
 
 
 def _observations(truth: np.ndarray, noise_px: float, seed: int) -> list:
@@ -49,7 +49,8 @@ def test_a_restart_mid_sequence_continues_as_the_uninterrupted_run(source, noise
         first, second = original.solve(obs), restarted.solve(obs)
         # not to the bit: the state stores each log-likelihood relative to its peak
         np.testing.assert_allclose(second.lengths, first.lengths, rtol=1e-9, atol=0.0)
-        np.testing.assert_allclose(second.joints, first.joints, rtol=0.0, atol=1e-6)
+        # lengths equal to ~1e-14 still leave ~4 um near side-on, where sqrt(L^2 - D^2) amplifies
+        np.testing.assert_allclose(second.joints, first.joints, rtol=0.0, atol=1e-5)
         np.testing.assert_array_equal(second.placed, first.placed)
     np.testing.assert_allclose(restarted.uncertainty, original.uncertainty, rtol=1e-6)
 

@@ -13,6 +13,7 @@ from typing import Optional
 
 from jointed_motion_ros.solvers.mirror_plan import MirrorPlan
 from jointed_motion_ros.solvers.robust_lengths import LengthEstimator
+from jointed_motion_ros.solvers.torso_widths import WidthTracker
 import numpy as np
 
 
@@ -36,6 +37,9 @@ class LengthTracker:
         self.length_rate = np.ones(num_parts)
         self.sigma_mean = np.zeros(num_parts)
         self.unsettled_now: Optional[np.ndarray] = None
+        self.measured = np.zeros(num_parts)
+        """The estimator's lengths, before ``widths`` widens what a side view hid."""
+        self.widths: Optional[WidthTracker] = None
 
     def reset(self) -> None:
         """Forget all learned lengths and bounds."""
@@ -47,6 +51,9 @@ class LengthTracker:
         self.uncertainty_stat[:] = np.nan
         self.length_rate[:] = 1.0
         self.sigma_mean[:] = 0.0
+        self.measured = np.zeros(self.plan.skeleton.num_parts)
+        if self.widths is not None:
+            self.widths.reset()
 
     def unsettled(self) -> np.ndarray:
         """Return (P,) in [0, 1]: 1 where a length still moves fast against its uncertainty."""
@@ -118,7 +125,9 @@ class LengthTracker:
 
     def _estimate(self) -> None:
         """Take the estimator's lengths; update their rate of change and uncertainty."""
-        lengths, uncertainty = self.estimator.estimate(self.pairs, prior=self.prior)
+        measured, uncertainty = self.estimator.estimate(self.pairs, prior=self.prior)
+        self.measured = measured
+        lengths = measured if self.widths is None else self.widths.apply(measured)
         change = np.abs(lengths - self.lengths) / np.maximum(lengths, 1e-9)
         self.length_rate += 0.1 * (_nan_to_num(change, 0.0) - self.length_rate)
         self.lengths = lengths
@@ -130,6 +139,11 @@ class LengthTracker:
                                             + (0.5 * self.sigma_mean) ** 2),
                                     np.nan)
         self.bounds = np.minimum(self.bounds, np.where(lengths > 0, lengths, np.inf))
+
+    def rewiden(self) -> None:
+        """Take the widths' new values: the lengths are the measured ones widened again."""
+        self.lengths = self.widths.apply(self.measured)
+        self.unsettled_now = None
 
 
 def _nan_to_num(values: np.ndarray, nan: float) -> np.ndarray:

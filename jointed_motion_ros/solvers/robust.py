@@ -46,6 +46,8 @@ from jointed_motion_ros.solvers.pose_prior import load_prior
 from jointed_motion_ros.solvers.robust_anatomy import HumanLimits, typical_lengths
 from jointed_motion_ros.solvers.robust_lengths import LengthEstimator
 from jointed_motion_ros.solvers.side_tracker import SideTracker
+from jointed_motion_ros.solvers.sides import groups_of
+from jointed_motion_ros.solvers.torso_widths import WidthTracker
 import numpy as np
 
 NOMINAL_DT = robust_state.NOMINAL_DT
@@ -135,6 +137,7 @@ class RobustSolver:
                                     window=LENGTH_WINDOW, batch=LENGTH_BATCH)
         self._track = LengthTracker(self._plan, estimator, self._exact,
                                     self._plan.pairs if self.symmetry else (), prior)
+        self._track.widths = _width_tracker(skeleton, self._sides, self._exact)
         self._last_stamp: Optional[int] = None
         self._dt = NOMINAL_DT
 
@@ -143,6 +146,11 @@ class RobustSolver:
     def lengths(self) -> np.ndarray:
         """Return the (P,) current length estimates (m); 0 where nothing was seen yet."""
         return self._track.lengths.copy()
+
+    @property
+    def measured_lengths(self) -> np.ndarray:
+        """Return the (P,) lengths the rays show, before the torso widths a side view hid."""
+        return self._track.measured.copy() if self._track.widths is not None else self.lengths
 
     @property
     def lower_bounds(self) -> np.ndarray:
@@ -206,6 +214,10 @@ class RobustSolver:
         plan = self._plan
         seen = trusted[plan.start] & trusted[plan.end] & np.isfinite(raw_distances)
         raised = track.update(seen, raw_distances, start_depth, weights, noise)
+        widths = track.widths
+        if widths is not None and widths.observe(f_origins, f_directions, joints,
+                                                 track.measured, noise * z_ref):
+            track.rewiden()  # a side view hid a width: the poses tell it (torso_widths)
         placed = np.isfinite(joints[plan.end, 0]) & valid[plan.end]
         out = joints.copy()
         out[~valid] = np.nan
@@ -279,3 +291,15 @@ class RobustSolver:
         Raises StateFileError if the data do not fit this skeleton.
         """
         robust_state.from_state(self, state)
+
+
+def _width_tracker(skeleton: Skeleton, sides: SideTracker,
+                   exact: bool) -> Optional[WidthTracker]:
+    """Return the torso widths' tracker of a human skeleton with the prior on, else None."""
+    prior, limits = sides.pose_prior, sides.limits
+    if prior is None or exact:
+        return None
+    torso = groups_of(skeleton, prior.body)[0]
+    if limits is None:
+        return WidthTracker(skeleton, torso, prior.cost)
+    return WidthTracker(skeleton, torso, lambda poses: prior.cost(poses) + limits.cost(poses))

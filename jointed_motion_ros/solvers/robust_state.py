@@ -47,7 +47,37 @@ def to_state(solver) -> dict:
         'sigma_mean': _floats(track.sigma_mean),
         'noise': {'squared': float(keypoints.noise_sq), 'frames': float(keypoints.noise_frames)},
         'tracking': _tracking_state(solver),
+        'widths': _widths_state(track),
     }
+
+
+def _widths_state(track) -> Optional[dict]:
+    """Return the learned torso widths (``torso_widths.WidthTracker``), or None."""
+    widths = track.widths
+    if widths is None:
+        return None
+    return {'measured': _floats(track.measured), 'widths': _floats(widths.widths),
+            'evidence': _floats(widths.evidence), 'weight': float(widths.weight),
+            'frame': int(widths.frame)}
+
+
+def _restore_widths(track, state: dict, num_parts: int) -> None:
+    """Restore the learned torso widths (an older state, or none: the measured lengths)."""
+    widths = track.widths
+    track.measured = track.lengths.copy()
+    saved = state.get('widths')
+    if widths is None or not isinstance(saved, dict):
+        return
+    try:
+        measured = _read(saved, 'measured', (num_parts,), nonnegative=True)
+        learned = _read(saved, 'widths', widths.widths.shape, nonnegative=True)
+        evidence = _read(saved, 'evidence', widths.evidence.shape)
+        weight, frame = float(saved.get('weight', 0.0)), int(saved.get('frame', 0))
+    except (StateFileError, TypeError, ValueError):
+        return  # the widths are learned again
+    track.measured = measured
+    widths.widths, widths.evidence = learned, evidence
+    widths.weight, widths.frame = max(weight, 0.0), max(frame, 0)
 
 
 def _tracking_state(solver) -> dict:
@@ -120,6 +150,7 @@ def from_state(solver, state: dict) -> None:
         keypoints.noise_frames = max(float(noise.get('frames', 0.0)), 0.0)
     except (TypeError, ValueError, AttributeError):
         raise StateFileError('solver state field noise is malformed') from None
+    _restore_widths(track, state, num_parts)
     tracking = state.get('tracking')
     if isinstance(tracking, dict):
         _restore_tracking(solver, tracking)
@@ -138,6 +169,7 @@ def _seed(track, lengths: np.ndarray, bounds: np.ndarray) -> None:
     track.lengths = np.where(known, seedlings, 0.0)
     track.uncertainty = np.where(known, 0.05 * seedlings, np.nan)
     track.length_rate[:] = 0.0
+    track.measured = track.lengths.copy()  # seeded widths are the measured ones
 
 
 def _read_tracks(solver, tracking: dict) -> Optional[dict]:

@@ -176,3 +176,137 @@ def _descend(cost: Callable[[tuple], float], start: tuple, top: int,
         if best is None or cost(best) >= value:
             return point
         point, value = best, cost(best)
+
+
+class WidthTracker:
+    """
+    The live solver's torso widths: ``widened``'s search one step at a time, causally.
+
+    Every EVERY-th frame whose joints are all placed, the chosen pose is placed again with
+    the widths one STEP wider, the same or narrower (every combination over the groups;
+    never below the measured widths), the widths' own sides free and every other part on its
+    chosen side, and each row's best prior, rules and ratio cost, against the row of the
+    current widths, is added to a decaying sum. A row ahead by ``MIN_GAIN`` (leaving the
+    measured widths) or ``STEP_GAIN`` (later) nats per sampled frame, over at least
+    MIN_SAMPLES, becomes the learned widths. A width is the larger of its learned and its
+    measured length, so a body that turns to face the camera takes what it shows.
+    """
+
+    EVERY = 3
+    """Frames between two samples (a sample costs about 0.3 ms)."""
+    STEP = 1.2
+    """The factor between neighbouring widths."""
+    DECAY = 0.85
+    """Weight of a sample one sample later (a memory of about 7 samples, 20 frames)."""
+    MIN_SAMPLES = 4.0
+    STEP_GAIN = 2.0
+    LEAVE_GAIN = 6.0
+    """Nats per sampled frame the first step away from the measured widths needs."""
+    """Nats per sampled frame a step needs once the widths left the measured ones."""
+    MAX_FACTOR = COARSE[-1]
+    NOISE_SCALE = 0.01
+    """Keypoint noise (m, at the reference depth) at which a step needs twice the gain: at 5 px
+    and more the evidence is noise's as much as the widths', and the widths grew too much."""
+
+    def __init__(self, skeleton: Skeleton, torso: Sequence[int], cost: Callable) -> None:
+        """Track ``skeleton``'s widths; ``cost`` maps (M, J, 3) poses to (M,) evidence."""
+        self.skeleton = skeleton
+        self.groups = width_groups(skeleton, torso)
+        self.priors = [width_prior(skeleton, group, torso) for group in self.groups]
+        self._cost = cost
+        size = len(self.groups)
+        self.steps = np.array(list(itertools.product((-1, 0, 1), repeat=size)), dtype=float)
+        self.centre = int(np.flatnonzero(~self.steps.any(axis=1))[0]) if size else 0
+        self._topdown = [(int(part), int(skeleton.part_start[part]),
+                          int(skeleton.part_end[part])) for part in skeleton.topdown]
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the widths learned: back to the measured ones."""
+        self.widths = np.zeros(len(self.groups))
+        self.evidence = np.zeros(len(self.steps))
+        self.weight = 0.0
+        self.frame = 0
+
+    def apply(self, measured: np.ndarray) -> np.ndarray:
+        """Return ``measured`` lengths with each width at least its learned one."""
+        out = np.array(measured, dtype=float)
+        for group, width in zip(self.groups, self.widths.tolist()):
+            out[group] = np.maximum(out[group], width)
+        return out
+
+    def observe(self, origins: np.ndarray, directions: np.ndarray, joints: np.ndarray,
+                measured: np.ndarray, noise: float) -> bool:
+        """
+        Weigh this frame (if it is a sample); return whether the widths changed.
+
+        ``noise`` is the keypoints' noise in metres at the reference joint's depth.
+        """
+        if not self.groups:
+            return False
+        self.frame += 1
+        if self.frame % self.EVERY or not np.isfinite(joints).all() or \
+                not all(np.all(measured[group] > 0.0) for group in self.groups):
+            return False
+        seen = np.array([float(np.mean(measured[group])) for group in self.groups])
+        current = np.maximum(self.widths, seen)
+        rows = np.clip(current * self.STEP ** self.steps, seen, self.MAX_FACTOR * seen)
+        lengths = np.repeat(np.asarray(measured, dtype=float)[None], len(rows), axis=0)
+        for column, group in enumerate(self.groups):
+            lengths[:, group] = rows[:, column:column + 1]
+        signs = self._signs(origins, directions, joints)
+        flips = self._flips(len(signs))
+        placed = self._placed(origins, directions, joints,
+                              np.repeat(lengths, len(flips), axis=0),
+                              np.tile(signs * flips, (len(lengths), 1)))
+        cost = np.nan_to_num(self._cost(placed)).reshape(len(lengths), len(flips)).min(axis=1)
+        for group, prior in zip(self.groups, self.priors):
+            cost += [_ratio_cost(row, group, prior) for row in lengths]
+        self.evidence = self.DECAY * self.evidence + (cost - cost[self.centre])
+        self.weight = self.DECAY * self.weight + 1.0
+        best = int(np.argmin(self.evidence))
+        gain = self.LEAVE_GAIN if np.all(current <= seen) else self.STEP_GAIN
+        gain *= 1.0 + (noise / self.NOISE_SCALE) ** 2
+        if self.weight < self.MIN_SAMPLES or self.evidence[best] >= -gain * self.weight or \
+                np.array_equal(rows[best], current):
+            return False
+        self.widths = np.where(rows[best] > seen, rows[best], 0.0)
+        self.evidence[:] = 0.0
+        self.weight = 0.0
+        return True
+
+    def _flips(self, num_parts: int) -> np.ndarray:
+        """Return (C, P) sign factors: every side combination of the width parts (1: kept)."""
+        if getattr(self, '_flip_rows', None) is None:
+            parts = [part for group in self.groups for part in group]
+            rows = np.ones((2 ** len(parts), num_parts))
+            for index, combo in enumerate(itertools.product((1.0, -1.0), repeat=len(parts))):
+                rows[index, parts] = combo
+            self._flip_rows = rows
+        return self._flip_rows
+
+    def _signs(self, origins: np.ndarray, directions: np.ndarray,
+               joints: np.ndarray) -> np.ndarray:
+        """Return (P,) each part's chosen side: +1 beyond its ray's closest point, else -1."""
+        signs = np.ones(self.skeleton.num_parts)
+        for part, start, end in self._topdown:
+            o, d = origins[end], directions[end]
+            closest = float((joints[start] - o) @ d)
+            if float((joints[end] - o) @ d) < closest:
+                signs[part] = -1.0
+        return signs
+
+    def _placed(self, origins: np.ndarray, directions: np.ndarray, joints: np.ndarray,
+                lengths: np.ndarray, signs: np.ndarray) -> np.ndarray:
+        """Return (R, J, 3): ``joints`` placed again top-down with (R, P) lengths and sides."""
+        out = np.repeat(joints[None], len(lengths), axis=0)
+        for part, start, end in self._topdown:
+            o, d = origins[end], directions[end]
+            dd = float(d @ d)
+            s = out[:, start]
+            t = (s - o) @ d / dd
+            gap = o + t[:, None] * d - s
+            offset = np.sqrt(np.maximum(lengths[:, part] ** 2 - np.einsum('mk,mk->m', gap, gap),
+                                        0.0) / dd)
+            out[:, end] = o + (t + signs[:, part] * offset)[:, None] * d
+        return out
