@@ -52,23 +52,25 @@ CLEAR_DEPTH = 0.05
 """A part is clearly out of the image plane when its ends differ in depth by more (m)."""
 
 
-def real_suite(quick: bool) -> list[dict]:
-    """Return real motion capture cases: the mocap benchmark split (never trained on)."""
+def real_suite(quick: bool, split: str = 'benchmark') -> list[dict]:
+    """Return real motion capture cases of a mocap split (default the benchmark one)."""
     from jointed_motion_ros.tools import mocap
-    clips = mocap.load_clips(split='benchmark')
+    clips = mocap.load_clips(split=split)
     if quick:
         clips = clips[::3]
     return [{'source': 'real', 'motion': clip.name, 'seed': index,
              'distance': 3.5 + 2.5 * ((index * 0.618) % 1.0),
              'azimuth': 2.0 * math.pi * ((index * 0.381) % 1.0),
-             'camera': 'wide' if index % 3 == 2 else 'standard', 'occlusion': 0.0}
+             'camera': 'wide' if index % 3 == 2 else 'standard', 'occlusion': 0.0,
+             'split': split}
             for index, clip in enumerate(clips)]
 
 
 def real_truth(case: dict, skeleton, frames: int) -> tuple:
     """Return (truth (T, J, 3) in the optical frame, per-part mean lengths) of a real case."""
     from jointed_motion_ros.tools import mocap
-    clip = next(c for c in mocap.load_clips(split='benchmark') if c.name == case['motion'])
+    clips = mocap.load_clips(split=case.get('split', 'benchmark'))
+    clip = next(c for c in clips if c.name == case['motion'])
     truth = mocap.in_view(clip.positions[:frames], skeleton, case['azimuth'],
                           distance=case['distance'])
     lengths = np.linalg.norm(truth[:, skeleton.part_end] - truth[:, skeleton.part_start],
@@ -338,10 +340,12 @@ def main(argv=None) -> int:
     parser.add_argument('--frames', type=int, default=0, help='frames per sequence')
     parser.add_argument('--real-only', action='store_true',
                         help='only the real motion capture clips')
+    parser.add_argument('--split', choices=('train', 'benchmark'), default='benchmark',
+                        help='the mocap split of the real clips (tune on train only)')
     args = parser.parse_args(argv)
     frames = args.frames or (150 if args.quick else 300)
     OUTPUT.mkdir(parents=True, exist_ok=True)
-    cases = real_suite(args.quick) + ([] if args.real_only else suite(args.quick))
+    cases = real_suite(args.quick, args.split) + ([] if args.real_only else suite(args.quick))
     tasks = [(case, sigma, frames) for sigma in SIGMAS for case in cases]
     started = time.perf_counter()
     if args.jobs > 1:
