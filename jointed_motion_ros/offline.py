@@ -4,12 +4,17 @@ Whole-sequence mode (the replay's default): every recorded frame re-solved at th
 The live pipeline solves frame by frame. Offline the whole bag is known, so once it has been
 read the recorded frames are solved again with what only the end knows:
 
-* the lengths learned from every frame (the solver's final estimates) for every frame;
+* the lengths learned from every frame (the solver's final estimates, raised where the
+  smoothed rays reach past them) for every frame;
 * each joint's keypoint track smoothed forwards and backwards (a constant-velocity
   Rauch-Tung-Striebel smoother at the measured noise level), a gap of a few frames bridged so
   the parts below a briefly missing joint stay placed;
 * each part's side chosen over the whole stretch (``solvers.sides``: pose prior, misses and a
-  second-order motion cost in one Viterbi pass).
+  second-order motion cost in one Viterbi pass), weighed at the smoothed rays' noise
+  (``smoothed_noise``) and with each end joint at its expected offset from side-on under that
+  noise (``SideSettings.soft_tangent``): a short part (a hip, a shoulder) whose ray passes
+  near or just beyond its sphere stays out of the image plane, on its chosen side, instead of
+  collapsing onto the ray's closest point.
 
 Stretches are split where time jumps back or the solver was reset. Only ``method: robust``
 has this mode; the paper's method stays as published.
@@ -18,12 +23,12 @@ has this mode; the paper's method stays as published.
 from dataclasses import dataclass, replace
 from functools import lru_cache
 import math
-from typing import Callable, List, Optional
+from typing import Callable, List
 
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.pose_prior import load_prior
-from jointed_motion_ros.solvers.sides import ray_distance, Sequence3D, SideSmoother
+from jointed_motion_ros.solvers.sides import ray_distance, Sequence3D, SideSettings, SideSmoother
 import numpy as np
 
 MAX_BRIDGE = 15
@@ -72,19 +77,12 @@ class SequenceRecorder:
         ``orientations`` the pipeline's joints -> quaternions. Lengths (raised where rays
         reach past them), lower bounds and uncertainties of every result become the final ones.
         """
-        smoother = SideSmoother(self.skeleton, self.prior)
+        smoother = SideSmoother(self.skeleton, self.prior, SideSettings(soft_tangent=True))
         stretches = [(stretch, self._rays(stretch, noise)) for stretch in self._stretches
                      if stretch]
-        lengths = np.asarray(lengths, dtype=float)
-        first = [self._solve(smoother, seq, seen, lengths, noise, None)
-                 for _, (seq, seen) in stretches]
-        solved = [joints for joints, _ in first]
-        reached = self._reached_lengths(stretches, solved, lengths, noise)
-        if np.any(reached > lengths):  # some rays reached past their lengths: solve again
-            lengths = reached          # (what the raised lengths leave alone is reused)
-            solved = [self._solve(smoother, seq, seen, lengths, noise, previous)[0]
-                      for (_, (seq, seen)), (_, previous) in zip(stretches, first)]
-        del first
+        lengths = self._reached_lengths(stretches, np.asarray(lengths, dtype=float))
+        solved = [self._solve(smoother, seq, seen, lengths, ray_noise)
+                  for _, (seq, seen, ray_noise) in stretches]
         out = []
         last = stretches[-1][0][-1].result if stretches else None
         for (stretch, _), joints in zip(stretches, solved):
@@ -103,51 +101,59 @@ class SequenceRecorder:
         directions = np.stack([frame.directions for frame in stretch])
         seen = np.isfinite(directions).all(axis=2) & np.isfinite(origins).all(axis=2)
         depth = np.array([frame.reference_depth for frame in stretch])
-        directions = smooth_directions(directions, seen, stamps, noise,
-                                       self.motion_accel / max(float(np.median(depth)), 0.1))
+        accel = self.motion_accel / max(float(np.median(depth)), 0.1)
+        directions = smooth_directions(directions, seen, stamps, noise, accel)
         ref = self.skeleton.reference
         o, d = origins[:, ref], directions[:, ref]
         reference = o + ((depth - o[:, 2]) / d[:, 2])[:, None] * d
         origins = np.where(np.isfinite(directions), np.nan_to_num(origins), np.nan)
-        return Sequence3D(origins, directions, reference, stamps), seen
+        return (Sequence3D(origins, directions, reference, stamps), seen,
+                smoothed_noise(stamps, noise, accel))
 
     def _solve(self, smoother: SideSmoother, seq: Sequence3D, seen: np.ndarray,
-               lengths: np.ndarray, noise: float, previous: Optional[list]) -> tuple:
-        """
-        Return (T, J, 3) joints of one stretch and its chunks' candidates.
-
-        Joints are NaN where not seen; ``previous`` are the candidates of a solve with other
-        lengths (``SideSmoother.solve_reusing``).
-        """
-        joints, candidates = smoother.solve_reusing(seq, lengths, noise, previous)
+               lengths: np.ndarray, noise: float) -> np.ndarray:
+        """Return (T, J, 3) joints of one stretch (NaN where not seen), rays of ``noise``."""
+        joints = smoother.solve(seq, lengths, noise)
         joints[~seen] = np.nan
         joints[:, self.skeleton.reference] = seq.reference
-        return joints, candidates
+        return joints
 
-    def _reached_lengths(self, stretches: list, solved: List[np.ndarray], lengths: np.ndarray,
-                         noise: float) -> np.ndarray:
+    def _reached_lengths(self, stretches: list, lengths: np.ndarray) -> np.ndarray:
         """
-        Return the lengths raised to what the rays reach from their placed start joints.
+        Return the lengths raised to what the rays reach from their start joints.
 
         A part's ray that passes farther from its start than the part is long proves it
         longer (the paper's bound); with noise, the 95th percentile of those distances less
-        two noise sigmas. Where the estimate already reaches that, it stays.
+        two sigmas of the smoothed rays' noise. The start joints are on their smoothed rays
+        at the causal pass's depths (a start's depth hardly moves its distance to the
+        child's ray). Where the estimate already reaches that, it stays.
         """
         out = lengths.copy()
         skeleton = self.skeleton
+        starts = [self._starts(stretch, seq) for stretch, (seq, _, _) in stretches]
         for part in range(skeleton.num_parts):
             start, end = int(skeleton.part_start[part]), int(skeleton.part_end[part])
             distances, sigmas = [], []
-            for (_, (seq, _)), joints in zip(stretches, solved):
-                s = joints[:, start]
+            for (_, (seq, _, ray_noise)), s in zip(stretches, starts):
+                s = s[:, start]
                 distances.append(ray_distance(s, seq.origins[:, end], seq.directions[:, end]))
-                sigmas.append(np.sqrt(2.0) * noise * np.abs(s[:, 2]))
+                sigmas.append(np.sqrt(2.0) * ray_noise * np.abs(s[:, 2]))
             distance = np.concatenate(distances)
             sigma = np.concatenate(sigmas)
             usable = np.isfinite(distance) & np.isfinite(sigma)
             if np.count_nonzero(usable) >= 10:
                 reach = np.quantile(distance[usable], 0.95) - 2.0 * np.median(sigma[usable])
                 out[part] = max(out[part], reach)
+        return out
+
+    def _starts(self, stretch: List[_Frame], seq: Sequence3D) -> np.ndarray:
+        """Return (T, J, 3) the joints on their smoothed rays at the causal pass's depths."""
+        depth = np.stack([np.asarray(frame.result.joints, dtype=float)[:, 2]
+                          for frame in stretch])
+        with np.errstate(invalid='ignore', divide='ignore'):
+            along = (depth - seq.origins[..., 2]) / seq.directions[..., 2]
+        out = seq.origins + along[..., None] * seq.directions
+        out[:, self.skeleton.reference] = seq.reference
         return out
 
 
@@ -179,7 +185,7 @@ def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarr
     r = noise * noise
     for t in range(num_frames):
         dt = stamps[t] - stamps[t - 1] if t else 0.0
-        f, q = _motion_model(dt if 0.0 < dt < 1.0 else 1.0 / 30.0, accel)
+        f, q = _motion_model(_step(dt), accel)
         if t:
             m = m @ f.T
             c = f @ c @ f.T + q
@@ -198,6 +204,51 @@ def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarr
     out[..., 2] = 1.0
     out[~_bridged(seen, MAX_BRIDGE)] = np.nan
     return out
+
+
+def smoothed_noise(stamps: np.ndarray, noise: float, accel: float) -> float:
+    """
+    Return the median noise (radians) of ``smooth_directions``'s rays of a joint always seen.
+
+    The position variance of the same model's Kalman filter and Rauch-Tung-Striebel pass:
+    what is left of the keypoints' noise ``noise`` once smoothed (the offline rays' noise).
+    """
+    if noise <= 0.0 or len(stamps) < 2:
+        return max(noise, 0.0)
+    r = noise * noise
+    p00, p01, p11 = r, 0.0, 1.0
+    filtered, predicted = [], []
+    for t in range(len(stamps)):
+        if t:
+            f, q = _motion_model(_step(stamps[t] - stamps[t - 1]), accel)
+            dt = f[0, 1]
+            p00, p01, p11 = (p00 + 2.0 * dt * p01 + dt * dt * p11 + q[0, 0],
+                             p01 + dt * p11 + q[0, 1], p11 + q[1, 1])
+        predicted.append((p00, p01, p11))
+        k0, k1 = p00 / (p00 + r), p01 / (p00 + r)
+        p00, p01, p11 = (1.0 - k0) * p00, (1.0 - k0) * p01, p11 - k1 * p01
+        filtered.append((p00, p01, p11))
+    s00, s01, s11 = filtered[-1]
+    out = [s00]
+    for t in range(len(stamps) - 2, -1, -1):
+        dt = _step(stamps[t + 1] - stamps[t])
+        f00, f01, f11 = filtered[t]
+        n00, n01, n11 = predicted[t + 1]
+        det = n00 * n11 - n01 * n01
+        a00, a01, a10, a11 = f00 + dt * f01, f01, f01 + dt * f11, f11  # P F^T
+        g00, g01 = (a00 * n11 - a01 * n01) / det, (a01 * n00 - a00 * n01) / det
+        g10, g11 = (a10 * n11 - a11 * n01) / det, (a11 * n00 - a10 * n01) / det
+        d00, d01, d11 = s00 - n00, s01 - n01, s11 - n11  # P_s = P + G (S - N) G^T
+        s00 = f00 + g00 * (g00 * d00 + g01 * d01) + g01 * (g00 * d01 + g01 * d11)
+        s01 = f01 + g10 * (g00 * d00 + g01 * d01) + g11 * (g00 * d01 + g01 * d11)
+        s11 = f11 + g10 * (g10 * d00 + g11 * d01) + g11 * (g10 * d01 + g11 * d11)
+        out.append(s00)
+    return math.sqrt(max(float(np.median(out)), 0.0))
+
+
+def _step(dt: float) -> float:
+    """Return a frame step (s) the motion model uses: 1/30 s for a jump or a pause."""
+    return dt if 0.0 < dt < 1.0 else 1.0 / 30.0
 
 
 @lru_cache(maxsize=64)
@@ -221,7 +272,7 @@ def _rts(mean: np.ndarray, cov: np.ndarray, pred_mean: np.ndarray, pred_cov: np.
     smooth_m = mean[-1]
     for t in range(len(mean) - 2, -1, -1):
         dt = stamps[t + 1] - stamps[t]
-        f, _ = _motion_model(dt if 0.0 < dt < 1.0 else 1.0 / 30.0, 0.0)
+        f, _ = _motion_model(_step(dt), 0.0)
         gain = cov[t] @ f.T @ inverse[t]
         smooth_m = mean[t] + np.einsum('dij,dj->di', gain, smooth_m - pred_mean[t + 1])
         out[t] = smooth_m

@@ -135,21 +135,3 @@ def test_side_smoother_gives_the_same_answer_in_chunks(clips, monkeypatch):
     monkeypatch.setattr(sides, 'CHUNK', 32)
     chunked = _smooth(skeleton, truth, load_prior(skeleton), noise_px=2.0)
     assert np.array_equal(whole, chunked, equal_nan=True)
-
-
-@pytest.mark.parametrize('raised', [[1, 12], [0, 2]])
-def test_side_smoother_solved_again_with_other_lengths_gives_a_fresh_answer(
-        clips, raised, monkeypatch):
-    """A solve reusing one with shorter parts gives what a fresh solve gives, exactly."""
-    from jointed_motion_ros.solvers import sides
-    monkeypatch.setattr(sides, 'CHUNK', 32)
-    skeleton = load_skeleton('h36m17')
-    truth = _view(clips[1], skeleton, azimuth=1.1, frames=100)
-    seq, lengths, noise = _sequence(skeleton, truth, 2.0)
-    smoother = SideSmoother(skeleton, load_prior(skeleton))
-    shorter = lengths.copy()
-    shorter[raised] *= 0.8  # a thigh and a forearm (chains), or a hip too (the torso)
-    _, previous = smoother.solve_reusing(seq, shorter, noise)
-    again, _ = smoother.solve_reusing(seq, lengths, noise, previous)
-    fresh = SideSmoother(skeleton, load_prior(skeleton)).solve(seq, lengths, noise)
-    assert np.array_equal(again, fresh, equal_nan=True)

@@ -17,6 +17,11 @@ smoother picks the signs that best explain the whole stretch:
   and the current frame's) charges each joint's acceleration (robust, Cauchy), so a limb that
   swings through side-on crosses with constant velocity instead of bouncing back.
 
+With ``SideSettings.soft_tangent`` (the whole-bag replay) an end joint is placed at its
+expected offset along the ray given the rays' noise, not at the exact sphere: where the ray
+passes near or just beyond the sphere (noise, or a length estimated short) the two sides stay
+apart instead of meeting at the ray's closest point.
+
 Everything is plain numpy over arrays of frames; the same code serves the whole-bag replay
 and the lagged node (a window ending at the newest frame).
 """
@@ -55,6 +60,7 @@ class SideSettings:
     miss_weight: float = 1.0
     limits_weight: float = 1.0   # the human joint limits' torso rules (robust_anatomy)
     max_gap: float = 0.5         # s: a longer pause breaks the motion links
+    soft_tangent: bool = False   # place ends allowing for the rays' noise (``_on_sphere``)
 
 
 @dataclass
@@ -110,10 +116,7 @@ class Candidates:
     per chain, ``chain_points`` (T, Kt, Kc, G, 3) its end joints for its kept combinations
     on each torso candidate and ``chain_cost`` (T, Kt, Kc); ``torso_var`` (T, Kt, J) and
     ``chain_var`` (T, Kt, Kc, G) the positions' noise variances. Frames concatenate
-    (``join``, which leaves out the rest). Where the torso was weighed here, ``torso_order``
-    (T, Kt) holds the kept combinations, ``torso_evidence`` (2, T, C) every combination's
-    prior and rules (what depends on the torso's lengths alone) and ``lengths`` the lengths
-    used: what a solve again with other lengths reuses (``SideSmoother.solve_reusing``).
+    (``join``).
     """
 
     torso_joints: np.ndarray
@@ -124,9 +127,6 @@ class Candidates:
     chain_var: List[np.ndarray]
     stamps: np.ndarray
     reference: np.ndarray
-    torso_order: Optional[np.ndarray] = None
-    torso_evidence: Optional[np.ndarray] = None
-    lengths: Optional[np.ndarray] = None
 
     def __len__(self) -> int:
         """Return the number of frames."""
@@ -179,48 +179,32 @@ class SideSmoother:
         The candidates (each frame's own) are worked out CHUNK frames at a time, so a long
         bag never holds every torso combination of every frame at once.
         """
-        return self.solve_reusing(seq, lengths, noise)[0]
-
-    def solve_reusing(self, seq: Sequence3D, lengths: np.ndarray, noise: float,
-                      previous: Optional[List[Candidates]] = None) -> tuple:
-        """
-        Return ``solve``'s joints and its chunks' candidates, reusing ``previous``'s.
-
-        ``previous`` are the chunks' candidates of a solve of the same ``seq`` and ``noise``
-        with other lengths: what only unchanged lengths decide is taken from them (the same
-        numbers as worked out afresh).
-        """
         parts = []
-        for index, first in enumerate(range(0, len(seq.stamps), CHUNK)):
+        for first in range(0, len(seq.stamps), CHUNK):
             cut = slice(first, first + CHUNK)
             piece = Sequence3D(seq.origins[cut], seq.directions[cut], seq.reference[cut],
                                seq.stamps[cut])
-            parts.append(self.candidates(piece, lengths, noise, previous=None if previous is None
-                                         else previous[index]))
-        return self.decode(Candidates.join(parts), seq, lengths, noise), parts
+            parts.append(self.candidates(piece, lengths, noise))
+        return self.decode(Candidates.join(parts), seq, lengths, noise)
 
     # ------------------------------------------------------------------------- candidates
     def candidates(self, seq: Sequence3D, lengths: np.ndarray, noise: float,
-                   torso: Optional[np.ndarray] = None,
-                   previous: Optional[Candidates] = None) -> Candidates:
+                   torso: Optional[np.ndarray] = None) -> Candidates:
         """
         Return every frame's kept candidates and evidence (see ``Candidates``).
 
         ``torso`` (T, J, 3), if given, fixes the torso's joints (one candidate per frame: a
-        tracker's own torso); only the chains are weighed then. ``previous``: the same
-        frames' candidates with other lengths, reused where those did not change.
+        tracker's own torso); only the chains are weighed then.
         """
         num_frames = seq.origins.shape[0]
         base = np.full((num_frames, 1, self.skeleton.num_joints, 3), np.nan)
         base[:, 0, self.skeleton.reference] = seq.reference
-        order = evidence = None
         if torso is not None:
             ends = self._end[self.torso] if self.torso else []
             base[:, 0, ends] = torso[:, ends]
             torso_joints, torso_cost = base, np.zeros((num_frames, 1))
         elif self.torso:
-            torso_joints, torso_cost, order, evidence = self._torso_candidates(
-                seq, base[:, 0], lengths, noise, previous)
+            torso_joints, torso_cost = self._torso_candidates(seq, base[:, 0], lengths, noise)
         else:
             torso_joints, torso_cost = base, np.zeros((num_frames, 1))
         torso_var = self._torso_var(torso_joints, lengths, noise)
@@ -228,67 +212,40 @@ class SideSmoother:
         if self.prior is not None and self.chains:
             with np.errstate(invalid='ignore', divide='ignore'):
                 frames = body_frames(torso_joints, self.prior.body)     # (T, Kt, 3, 3)
-        same_torso = self._same_torso(previous, order, lengths)
         chains = []
-        for index, chain in enumerate(self.chains):
-            if same_torso is not None and np.array_equal(previous.lengths[chain],
-                                                         lengths[chain]):
-                kept = [array[index] for array in (previous.chain_points, previous.chain_cost,
-                                                   previous.chain_var)]
-                chains.append(self._chain_redone(seq, torso_joints, frames, torso_var, chain,
-                                                 lengths, noise, kept, ~same_torso))
-            else:
-                chains.append(self._chain_kept(seq, torso_joints, frames, torso_var, chain,
-                                               lengths, noise))
+        for chain in self.chains:
+            chains.append(self._chain_kept(seq, torso_joints, frames, torso_var, chain,
+                                           lengths, noise))
             torso_cost = torso_cost + np.where(np.isfinite(chains[-1][1][..., 0]),
                                                chains[-1][1][..., 0], 0.0)
         points, costs, variances = ([chain[i] for chain in chains] for i in range(3))
         return Candidates(torso_joints, torso_cost, torso_var, points, costs, variances,
-                          np.asarray(seq.stamps), np.asarray(seq.reference), order, evidence,
-                          np.array(lengths, dtype=float))
+                          np.asarray(seq.stamps), np.asarray(seq.reference))
 
     def _torso_candidates(self, seq: Sequence3D, base: np.ndarray, lengths: np.ndarray,
-                          noise: float, previous: Optional[Candidates]) -> tuple:
+                          noise: float) -> tuple:
         """
-        Return the kept torso joints (T, Kt, J, 3), costs, combinations and evidence.
+        Return the kept torso joints (T, Kt, J, 3) and their costs.
 
-        The evidence (2, T, C), the prior and the torso's rules (hips apart, shoulders
-        level...) of every combination, is ``previous``'s if the torso's lengths are its.
+        The evidence of every combination: the rays that miss their spheres, the prior and the
+        torso's rules (hips apart, shoulders level...).
         """
         placed = self._place(seq, base, self.torso, self._combos(len(self.torso)),
-                             lengths)                                       # (T, C, J, 3)
-        if previous is not None and previous.torso_evidence is not None and \
-                np.array_equal(previous.lengths[self.torso], lengths[self.torso]):
-            evidence = previous.torso_evidence
-        else:
-            evidence = np.zeros((2,) + placed.shape[:2])
-            if self.prior is not None:
-                evidence[0] = _in_pieces(self.prior.part_log_density, (placed,),
-                                         self.torso).sum(axis=-1)
-            if self._limits is not None:
-                flat = placed.reshape((-1,) + placed.shape[-2:])
-                step = LIMITS_ROWS  # rows are independent; pieces stay in cache
-                rules = [self._limits.cost(flat[row:row + step])
-                         for row in range(0, len(flat), step)]
-                evidence[1] = np.nan_to_num(np.concatenate(rules)).reshape(placed.shape[:2])
+                             lengths, noise)                                # (T, C, J, 3)
         settings = self.settings
         cost = settings.miss_weight * self._miss_cost(seq, placed, self.torso, lengths, noise)
         if self.prior is not None:
-            cost = cost - settings.prior_weight * evidence[0]
+            cost = cost - settings.prior_weight * _in_pieces(
+                self.prior.part_log_density, (placed,), self.torso).sum(axis=-1)
         cost = np.nan_to_num(cost, nan=0.0)
         if self._limits is not None:
-            cost = cost + settings.limits_weight * evidence[1]
-        order = _cheapest(cost, KEEP_TORSO)
-        torso_joints, torso_cost = _keep(placed, cost, KEEP_TORSO, order)
-        return torso_joints, torso_cost, order, evidence
-
-    def _same_torso(self, previous: Optional[Candidates], order: Optional[np.ndarray],
-                    lengths: np.ndarray) -> Optional[np.ndarray]:
-        """Return (T,) the frames whose kept torso candidates are ``previous``'s, or None."""
-        if previous is None or previous.torso_order is None or order is None or \
-                not np.array_equal(previous.lengths[self.torso], lengths[self.torso]):
-            return None
-        return np.all(order == previous.torso_order, axis=1)
+            flat = placed.reshape((-1,) + placed.shape[-2:])
+            step = LIMITS_ROWS  # rows are independent; pieces stay in cache
+            rules = [self._limits.cost(flat[row:row + step])
+                     for row in range(0, len(flat), step)]
+            cost = cost + settings.limits_weight * np.nan_to_num(
+                np.concatenate(rules)).reshape(placed.shape[:2])
+        return _keep(placed, cost, KEEP_TORSO)
 
     def _chain_kept(self, seq: Sequence3D, torso: np.ndarray, frames: Optional[np.ndarray],
                     torso_var: np.ndarray, chain: List[int], lengths: np.ndarray,
@@ -298,22 +255,6 @@ class SideSmoother:
         kept, kept_cost = _keep(placed, cost, KEEP)
         return (kept.astype(np.float32), kept_cost,
                 self._chain_var(chain, torso, torso_var, kept, lengths, noise))
-
-    def _chain_redone(self, seq: Sequence3D, torso: np.ndarray, frames: Optional[np.ndarray],
-                      torso_var: np.ndarray, chain: List[int], lengths: np.ndarray,
-                      noise: float, kept: list, redo: np.ndarray) -> tuple:
-        """Return ``_chain_kept``: ``kept`` (points, costs, variances), ``redo`` frames anew."""
-        rows = np.nonzero(redo)[0]
-        if rows.size == 0:
-            return tuple(kept)
-        out = [array.copy() for array in kept]
-        sub = Sequence3D(seq.origins[rows], seq.directions[rows], seq.reference[rows],
-                         np.asarray(seq.stamps)[rows])
-        fresh = self._chain_kept(sub, torso[rows], None if frames is None else frames[rows],
-                                 torso_var[rows], chain, lengths, noise)
-        for array, values in zip(out, fresh):
-            array[rows] = values
-        return tuple(out)
 
     def _chain_candidates(self, seq: Sequence3D, torso: np.ndarray,
                           frames: Optional[np.ndarray], chain: List[int], lengths: np.ndarray,
@@ -336,7 +277,8 @@ class SideSmoother:
             d = seq.directions[:, None, None, end]
             cost = cost + self.settings.miss_weight * _miss(ray_distance(s, o, d), s,
                                                             lengths[part], noise)
-            positions[end] = _on_sphere(s, o, d, lengths[part], combos[:, column])
+            positions[end] = _on_sphere(s, o, d, lengths[part], combos[:, column],
+                                        self._spread(noise))
             own.append(_unit(positions[end] - s))
         points = np.stack([positions[int(self._end[p])] for p in chain], axis=-2)
         if frames is None:
@@ -357,8 +299,12 @@ class SideSmoother:
         cost = cost - self.settings.prior_weight * density.sum(axis=-1)
         return points, np.nan_to_num(cost, nan=0.0)
 
+    def _spread(self, noise: float) -> float:
+        """Return the ray noise (radians) the placement allows for (0: exact spheres)."""
+        return noise if self.settings.soft_tangent else 0.0
+
     def _place(self, seq: Sequence3D, joints: np.ndarray, group: List[int],
-               combos: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+               combos: np.ndarray, lengths: np.ndarray, noise: float = 0.0) -> np.ndarray:
         """
         Return (T, ..., C, J, 3): (T, ..., J, 3) ``joints`` with the group placed per combo.
 
@@ -374,8 +320,8 @@ class SideSmoother:
             d = seq.directions[lead + (end,)]
             firsts, copies = distinct[end]
             placed[..., end, :] = _on_sphere(placed[..., firsts, start, :], o, d,
-                                             lengths[part], combos[firsts, column]
-                                             )[..., copies, :]
+                                             lengths[part], combos[firsts, column],
+                                             self._spread(noise))[..., copies, :]
         return placed
 
     def _distinct(self, group: tuple) -> dict:
@@ -447,7 +393,7 @@ class SideSmoother:
             joints[:, self._end[chain]] = pts[frames, choice]
             variance[:, self._end[chain]] = chain_var[frames, choice]
         for tail in self.tails:  # parts beyond MAX_GROUP of a long chain, decided last
-            placed = self._place(seq, joints, tail, self._combos(len(tail)), lengths)
+            placed = self._place(seq, joints, tail, self._combos(len(tail)), lengths, noise)
             cost = self._cost(seq, placed, tail, lengths, noise)
             kept, kept_cost = _keep(placed[..., self._end[tail], :], cost, KEEP)
             tail_var = self._chain_var(tail, joints, variance, kept, lengths, noise)
@@ -574,8 +520,41 @@ def _miss(distance: np.ndarray, start: np.ndarray, length: float, noise: float) 
 
 
 def _on_sphere(s: np.ndarray, o: np.ndarray, d: np.ndarray, length: float,
-               sign: np.ndarray) -> np.ndarray:
-    """Return the ray point o + t d at ``length`` from ``s`` on the side ``sign`` (+ = far)."""
+               sign: np.ndarray, spread: float = 0.0) -> np.ndarray:
+    """
+    Return the ray point o + t d at ``length`` from ``s`` on the side ``sign`` (+ = far).
+
+    ``spread`` > 0, the rays' noise (radians): the ray's distance D from ``s`` is uncertain
+    by sigma = sqrt(2) spread z, so the offset along the ray is the expected one,
+    E[sqrt((L + D) (L - x))] over x ~ N(D, sigma^2) with L > x. Far from side-on that is
+    sqrt(L^2 - D^2); where the ray passes near or just beyond the sphere it is not 0 (the
+    two sides stay apart, as the part most likely is out of the image plane).
+    """
     t_c, dd, dist_sq = _closest(s, o, d)
-    h = np.sqrt(np.maximum(length * length - dist_sq, 0.0) / dd)
+    if spread > 0.0:
+        distance = np.sqrt(dist_sq)
+        sigma = spread * math.sqrt(2.0) * np.maximum(s[..., 2], 0.1)
+        h = np.sqrt((length + distance) * sigma / dd) * _root_mean((length - distance) / sigma)
+    else:
+        h = np.sqrt(np.maximum(length * length - dist_sq, 0.0) / dd)
     return o + (t_c + sign * h)[..., None] * d
+
+
+def _root_table(last: float = 12.0) -> tuple:
+    """Return (a, E[sqrt(max(a + z, 0))]) for a in [-6, ``last``] (z standard normal)."""
+    z = np.linspace(-12.0, 12.0, 4801)
+    weight = np.exp(-0.5 * z * z)
+    weight /= weight.sum()
+    a = np.linspace(-6.0, last, 1801)
+    return a, np.sqrt(np.maximum(a[:, None] + z, 0.0)) @ weight
+
+
+ROOT_TABLE = _root_table()
+"""E[sqrt(max(a + z, 0))] of standard normal z on a grid of a (``_root_mean``)."""
+
+
+def _root_mean(a: np.ndarray) -> np.ndarray:
+    """Return E[sqrt(max(a + z, 0))] of standard normal z (sqrt(a) past the table)."""
+    grid, values = ROOT_TABLE
+    with np.errstate(invalid='ignore'):
+        return np.where(a > grid[-1], np.sqrt(a), np.interp(a, grid, values))

@@ -1,0 +1,75 @@
+"""The whole-bag mode's side smoother: its rays' noise and parts placed near side-on."""
+
+from jointed_motion_ros.offline import smooth_directions, smoothed_noise
+from jointed_motion_ros.skeleton import load_skeleton
+from jointed_motion_ros.solvers.pose_prior import load_prior
+from jointed_motion_ros.solvers.sides import Sequence3D, SideSettings, SideSmoother
+from jointed_motion_ros.tools import synthetic
+import numpy as np
+import pytest
+
+SKELETON = load_skeleton('h36m17')
+SHORT = ('pelvis-r_hip', 'pelvis-l_hip', 'thorax-l_shoulder', 'thorax-r_shoulder')
+"""The short torso parts, whose sides a few pixels of noise make hard to tell."""
+
+
+@pytest.mark.parametrize('noise', [0.002, 0.005, 0.013])
+def test_smoothed_noise_is_the_smoothed_tracks_error(noise):
+    """Tracks moved by the model's own accelerations come out of the smoother that far off."""
+    rng = np.random.default_rng(1)
+    frames, tracks, accel = 300, 40, 2.0
+    stamps = np.arange(frames) / 30.0
+    velocity = np.cumsum(rng.normal(0.0, accel, (frames, tracks, 2)) / 30.0, axis=0)
+    xy = np.cumsum(velocity / 30.0, axis=0) + 0.1
+    seen = xy + rng.normal(0.0, noise, xy.shape)
+    directions = np.concatenate([seen, np.ones((frames, tracks, 1))], axis=2)
+    smoothed = smooth_directions(directions, np.ones((frames, tracks), bool), stamps, noise,
+                                 accel)
+    error = float(np.std(smoothed[..., :2] - xy))
+    assert error < 0.8 * noise  # the smoothing helps ...
+    assert smoothed_noise(stamps, noise, accel) == pytest.approx(error, rel=0.15)  # that much
+    assert smoothed_noise(stamps, 0.0, accel) == 0.0
+
+
+def _solve(truth, lengths, noise_px, soft):
+    """Return the smoother's joints of ``truth`` seen at ``noise_px`` with ``lengths``."""
+    _, camera = synthetic.default_camera()
+    frames = len(truth)
+    pixels = camera.project(truth.reshape(-1, 3)).reshape(frames, -1, 2)
+    pixels = pixels + np.random.default_rng(2).normal(0.0, noise_px, pixels.shape)
+    depth = truth[:, SKELETON.reference, 2]
+    rays = [camera.rays(pixels[t], depth[t]) for t in range(frames)]
+    origins = np.array([r[0] for r in rays])
+    directions = np.array([r[1] for r in rays])
+    seq = Sequence3D(origins, directions, directions[:, SKELETON.reference] * depth[:, None],
+                     np.arange(frames) / 30.0)
+    smoother = SideSmoother(SKELETON, load_prior(SKELETON), SideSettings(soft_tangent=soft))
+    return smoother.solve(seq, lengths, noise_px / 1100.0)
+
+
+@pytest.mark.parametrize('motion', ['turn', 'walk'])
+@pytest.mark.parametrize('scale', [1.0, 0.85], ids=['true_lengths', 'short_torso'])
+def test_short_parts_near_side_on_keep_their_side(motion, scale):
+    """
+    Ends placed allowing for the rays' noise: fewer wrong sides of the short torso parts.
+
+    A hip or a shoulder whose ray passes near or just beyond its sphere (noise, or a length
+    estimated short) stays on its side instead of collapsing onto the ray's closest point;
+    the 3D gets no worse.
+    """
+    lengths = np.array(synthetic.HUMAN_LENGTHS_H36M)
+    truth = synthetic.make_motion(SKELETON, lengths, 150, motion=motion, distance=4.0, seed=3)
+    short = [list(SKELETON.part_names).index(name) for name in SHORT]
+    used = lengths.copy()
+    used[short] *= scale
+    clear = np.abs(truth[:, SKELETON.part_end, 2] - truth[:, SKELETON.part_start, 2]) > 0.05
+    true_sides = synthetic.true_reflections(SKELETON, truth)
+    wrong, error = {}, {}
+    for soft in (False, True):
+        joints = _solve(truth, used, 3.0, soft)
+        sides = synthetic.true_reflections(SKELETON, joints)
+        wrong[soft] = float(np.mean((sides != true_sides)[:, short][clear[:, short]]))
+        error[soft] = float(np.nanmean(np.linalg.norm(joints - truth, axis=2)[:, 1:]))
+    assert wrong[True] < 0.7 * wrong[False]
+    assert wrong[True] < 0.12
+    assert error[True] < error[False] + 0.002
