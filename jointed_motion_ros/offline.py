@@ -28,7 +28,8 @@ from typing import Callable, List
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.pose_prior import load_prior
-from jointed_motion_ros.solvers.sides import ray_distance, Sequence3D, SideSettings, SideSmoother
+from jointed_motion_ros.solvers.sides import (on_sphere, ray_distance, Sequence3D, SideSettings,
+                                              SideSmoother)
 import numpy as np
 
 MAX_BRIDGE = 15
@@ -124,20 +125,18 @@ class SequenceRecorder:
 
         A part's ray that passes farther from its start than the part is long proves it
         longer (the paper's bound); with noise, the 95th percentile of those distances less
-        two sigmas of the smoothed rays' noise. The start joints are on their smoothed rays
-        at the causal pass's depths (a start's depth hardly moves its distance to the
-        child's ray). Where the estimate already reaches that, it stays.
+        two sigmas of the smoothed rays' noise. Where the estimate already reaches that, it
+        stays. The distances are from the start joints of ``_start_distance``.
         """
         out = lengths.copy()
         skeleton = self.skeleton
         starts = [self._starts(stretch, seq) for stretch, (seq, _, _) in stretches]
         for part in range(skeleton.num_parts):
-            start, end = int(skeleton.part_start[part]), int(skeleton.part_end[part])
+            start = int(skeleton.part_start[part])
             distances, sigmas = [], []
-            for (_, (seq, _, ray_noise)), s in zip(stretches, starts):
-                s = s[:, start]
-                distances.append(ray_distance(s, seq.origins[:, end], seq.directions[:, end]))
-                sigmas.append(np.sqrt(2.0) * ray_noise * np.abs(s[:, 2]))
+            for (_, (seq, _, ray_noise)), joints in zip(stretches, starts):
+                distances.append(self._start_distance(seq, joints, part, lengths))
+                sigmas.append(np.sqrt(2.0) * ray_noise * np.abs(joints[:, start, 2]))
             distance = np.concatenate(distances)
             sigma = np.concatenate(sigmas)
             usable = np.isfinite(distance) & np.isfinite(sigma)
@@ -145,6 +144,28 @@ class SequenceRecorder:
                 reach = np.quantile(distance[usable], 0.95) - 2.0 * np.median(sigma[usable])
                 out[part] = max(out[part], reach)
         return out
+
+    def _start_distance(self, seq: Sequence3D, joints: np.ndarray, part: int,
+                        lengths: np.ndarray) -> np.ndarray:
+        """
+        Return (T,) the distances of a part's end ray from its start joint, at the least.
+
+        The start joint on its smoothed ray at the causal pass's depth, or at either side of
+        its own part (from that part's start there): a start on the wrong side would move
+        the ray's distance past the part's length.
+        """
+        skeleton = self.skeleton
+        start, end = int(skeleton.part_start[part]), int(skeleton.part_end[part])
+        o, d = seq.origins[:, end], seq.directions[:, end]
+        distance = ray_distance(joints[:, start], o, d)
+        parent = int(skeleton.parent_part[part])
+        if parent >= 0:
+            above = joints[:, int(skeleton.part_start[parent])]
+            for sign in (-1.0, 1.0):
+                mirror = on_sphere(above, seq.origins[:, start], seq.directions[:, start],
+                                   lengths[parent], np.full(len(above), sign))
+                distance = np.fmin(distance, ray_distance(mirror, o, d))
+        return distance
 
     def _starts(self, stretch: List[_Frame], seq: Sequence3D) -> np.ndarray:
         """Return (T, J, 3) the joints on their smoothed rays at the causal pass's depths."""

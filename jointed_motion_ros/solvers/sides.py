@@ -60,7 +60,7 @@ class SideSettings:
     miss_weight: float = 1.0
     limits_weight: float = 1.0   # the human joint limits' torso rules (robust_anatomy)
     max_gap: float = 0.5         # s: a longer pause breaks the motion links
-    soft_tangent: bool = False   # place ends allowing for the rays' noise (``_on_sphere``)
+    soft_tangent: bool = False   # place ends allowing for the rays' noise (``on_sphere``)
 
 
 @dataclass
@@ -277,8 +277,8 @@ class SideSmoother:
             d = seq.directions[:, None, None, end]
             cost = cost + self.settings.miss_weight * _miss(ray_distance(s, o, d), s,
                                                             lengths[part], noise)
-            positions[end] = _on_sphere(s, o, d, lengths[part], combos[:, column],
-                                        self._spread(noise))
+            positions[end] = on_sphere(s, o, d, lengths[part], combos[:, column],
+                                       self._spread(noise))
             own.append(_unit(positions[end] - s))
         points = np.stack([positions[int(self._end[p])] for p in chain], axis=-2)
         if frames is None:
@@ -319,9 +319,9 @@ class SideSmoother:
             o = seq.origins[lead + (end,)]
             d = seq.directions[lead + (end,)]
             firsts, copies = distinct[end]
-            placed[..., end, :] = _on_sphere(placed[..., firsts, start, :], o, d,
-                                             lengths[part], combos[firsts, column],
-                                             self._spread(noise))[..., copies, :]
+            placed[..., end, :] = on_sphere(placed[..., firsts, start, :], o, d,
+                                            lengths[part], combos[firsts, column],
+                                            self._spread(noise))[..., copies, :]
         return placed
 
     def _distinct(self, group: tuple) -> dict:
@@ -519,8 +519,8 @@ def _miss(distance: np.ndarray, start: np.ndarray, length: float, noise: float) 
     return np.nan_to_num(0.5 * np.minimum(miss * miss, 9.0), nan=0.0)
 
 
-def _on_sphere(s: np.ndarray, o: np.ndarray, d: np.ndarray, length: float,
-               sign: np.ndarray, spread: float = 0.0) -> np.ndarray:
+def on_sphere(s: np.ndarray, o: np.ndarray, d: np.ndarray, length: float,
+              sign: np.ndarray, spread: float = 0.0) -> np.ndarray:
     """
     Return the ray point o + t d at ``length`` from ``s`` on the side ``sign`` (+ = far).
 
