@@ -526,9 +526,9 @@ def on_sphere(s: np.ndarray, o: np.ndarray, d: np.ndarray, length: float,
 
     ``spread`` > 0, the rays' noise (radians): the ray's distance D from ``s`` is uncertain
     by sigma = sqrt(2) spread z, so the offset along the ray is the expected one,
-    E[sqrt((L + D) (L - x))] over x ~ N(D, sigma^2) with L > x. Far from side-on that is
-    sqrt(L^2 - D^2); where the ray passes near or just beyond the sphere it is not 0 (the
-    two sides stay apart, as the part most likely is out of the image plane).
+    sqrt(L + D) E[sqrt(max(L - x, 0))] over the true distance x ~ N(D, sigma^2). Far from
+    side-on that is sqrt(L^2 - D^2); where the ray passes near or just beyond the sphere it
+    is not 0, so the two sides stay apart (the part is most likely out of the image plane).
     """
     t_c, dd, dist_sq = _closest(s, o, d)
     if spread > 0.0:
@@ -542,10 +542,10 @@ def on_sphere(s: np.ndarray, o: np.ndarray, d: np.ndarray, length: float,
 
 def _root_table(last: float = 12.0) -> tuple:
     """Return (a, E[sqrt(max(a + z, 0))]) for a in [-6, ``last``] (z standard normal)."""
-    z = np.linspace(-12.0, 12.0, 4801)
+    z = np.linspace(-8.0, 8.0, 801)
     weight = np.exp(-0.5 * z * z)
     weight /= weight.sum()
-    a = np.linspace(-6.0, last, 1801)
+    a = np.linspace(-6.0, last, 721)  # steps of 0.025: interpolated to 2e-4
     return a, np.sqrt(np.maximum(a[:, None] + z, 0.0)) @ weight
 
 
