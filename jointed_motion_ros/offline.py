@@ -4,7 +4,8 @@ Whole-sequence mode (the replay's default): every recorded frame re-solved at th
 The live pipeline solves frame by frame. Offline the whole bag is known, so once it has been
 read the recorded frames are solved again with what only the end knows:
 
-* the lengths learned from every frame (the solver's final estimates, raised where the
+* the lengths learned from every frame (the solver's final measured estimates, the torso
+  widths a side view hid widened by the poses, ``solvers.torso_widths``, and raised where the
   smoothed rays reach past them) for every frame;
 * each joint's keypoint track smoothed forwards and backwards (a constant-velocity
   Rauch-Tung-Striebel smoother at the measured noise level), a gap of a few frames bridged so
