@@ -33,16 +33,23 @@ def test_widths_of_the_presets():
         assert all(0.2 < ratio < 1.0 for ratio in ratios)
 
 
-def _whole_bag(clip_name, azimuth, distance, monkeypatch=None):
-    """Return (truth, offline joints, offline lengths, true lengths) of a clip, 0 px noise."""
+def _seen(clip_name, azimuth, distance, noise_px):
+    """Return a training clip seen by the default camera and its truth."""
     skeleton = load_skeleton('h36m17')
     clip = next(c for c in mocap.load_clips(split='train') if c.name == clip_name)
     truth = mocap.in_view(clip.positions[:300], skeleton, azimuth, distance=distance)
     true_lengths = np.linalg.norm(truth[:, skeleton.part_end] - truth[:, skeleton.part_start],
                                   axis=2).mean(axis=0)
     info, camera = synthetic.default_camera()
-    pixels, confidences, depths = synthetic.observe(camera, truth, noise_px=0.0, seed=3,
+    pixels, confidences, depths = synthetic.observe(camera, truth, noise_px=noise_px, seed=3,
                                                     reference=skeleton)
+    return skeleton, truth, true_lengths, info, camera, pixels, confidences, depths
+
+
+def _whole_bag(clip_name, azimuth, distance):
+    """Return (skeleton, truth, offline joints, lengths, true lengths) of a clip, 0 px."""
+    skeleton, truth, true_lengths, info, _, pixels, confidences, depths = _seen(
+        clip_name, azimuth, distance, 0.0)
     pipeline = Pipeline(PipelineConfig(skeleton='h36m17', method='robust', state_file=None))
     pipeline.record_sequence()
     pipeline.on_camera_info(info)
@@ -102,14 +109,8 @@ def _live(clip_name, azimuth, distance, noise_px):
     """Return (skeleton, truth, joints, final lengths, true lengths) of the causal solver."""
     from jointed_motion_ros.solvers.base import FrameObservation
     from jointed_motion_ros.solvers.robust import RobustSolver
-    skeleton = load_skeleton('h36m17')
-    clip = next(c for c in mocap.load_clips(split='train') if c.name == clip_name)
-    truth = mocap.in_view(clip.positions[:300], skeleton, azimuth, distance=distance)
-    true_lengths = np.linalg.norm(truth[:, skeleton.part_end] - truth[:, skeleton.part_start],
-                                  axis=2).mean(axis=0)
-    _, camera = synthetic.default_camera()
-    pixels, confidences, depths = synthetic.observe(camera, truth, noise_px=noise_px, seed=3,
-                                                    reference=skeleton)
+    skeleton, truth, true_lengths, _, camera, pixels, confidences, depths = _seen(
+        clip_name, azimuth, distance, noise_px)
     solver = RobustSolver(skeleton)
     joints = np.stack([solver.solve(FrameObservation(
         *camera.rays(pixels[t], float(depths[t])), float(depths[t]), confidences[t],
