@@ -16,7 +16,6 @@ decisively (``MIN_GAIN``). Widths only ever grow: narrower, the rays would miss 
 """
 
 import itertools
-import math
 from typing import Callable, Dict, List, Optional, Sequence
 
 from jointed_motion_ros.skeleton import Skeleton
@@ -143,16 +142,22 @@ def widened(smoother: SideSmoother, sequences: Sequence[Sequence3D], lengths: np
     return out
 
 
-def _ratio_cost(lengths: np.ndarray, group: Sequence[int], prior: Optional[tuple]) -> float:
-    """Return the negative log prior (per frame) of a width against its limbs' length."""
+def _ratio_cost(lengths: np.ndarray, group: Sequence[int], prior: Optional[tuple]):
+    """
+    Return the negative log prior (per frame) of a width against its limbs' length.
+
+    ``lengths`` (P,) gives a float, (R, P) an (R,) array; 0 where either length is unknown.
+    """
     if prior is None:
-        return 0.0
+        return np.zeros(lengths.shape[:-1]) if lengths.ndim > 1 else 0.0
     ratio, limbs = prior
-    limb = float(np.mean(lengths[limbs]))
-    width = float(np.mean(lengths[list(group)]))
-    if not (limb > 0.0 and width > 0.0):
-        return 0.0
-    return 0.5 * (math.log(width / (ratio * limb)) / RATIO_SIGMA) ** 2
+    limb = np.mean(lengths[..., limbs], axis=-1)
+    width = np.mean(lengths[..., list(group)], axis=-1)
+    known = (limb > 0.0) & (width > 0.0)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        cost = 0.5 * (np.log(width / (ratio * limb)) / RATIO_SIGMA) ** 2
+    cost = np.where(known, cost, 0.0)
+    return cost if lengths.ndim > 1 else float(cost)
 
 
 def _fine(middle: tuple, index: tuple, centre: int) -> tuple:
@@ -184,16 +189,17 @@ class WidthTracker:
 
     Every EVERY-th frame whose joints are all placed, the chosen pose is placed again with
     the widths one STEP wider, the same or narrower (every combination over the groups;
-    never below the measured widths), the widths' own sides free and every other part on its
-    chosen side, and each row's best prior, rules and ratio cost, against the row of the
-    current widths, is added to a decaying sum. A row ahead by ``MIN_GAIN`` (leaving the
-    measured widths) or ``STEP_GAIN`` (later) nats per sampled frame, over at least
-    MIN_SAMPLES, becomes the learned widths. A width is the larger of its learned and its
+    never below the measured widths), each width pair on its chosen side or mirrored and
+    every part below on its chosen side, and each row's best prior, rules and ratio cost,
+    against the row of the current widths, is added to a decaying sum. A row ahead by
+    LEAVE_GAIN (leaving the measured widths) or STEP_GAIN (later) nats per sampled frame,
+    more at a larger keypoint noise, over at least MIN_SAMPLES, becomes the learned widths. A width is the larger of its learned and its
     measured length, so a body that turns to face the camera takes what it shows.
     """
 
     EVERY = 3
-    """Frames between two samples (a sample costs about 0.3 ms)."""
+    """Frames between two samples (a sample costs about 1.2 ms: 0.4 ms a frame; every 5th
+    frame costs 2 mm more MPJPE at 0 and 2 px on the training clips)."""
     STEP = 1.2
     """The factor between neighbouring widths."""
     DECAY = 0.85
@@ -217,8 +223,11 @@ class WidthTracker:
         size = len(self.groups)
         self.steps = np.array(list(itertools.product((-1, 0, 1), repeat=size)), dtype=float)
         self.centre = int(np.flatnonzero(~self.steps.any(axis=1))[0]) if size else 0
+        moved = {int(part) for group in self.groups for part in group}
+        moved |= {int(below) for part in set(moved) for below in skeleton.below[part]}
         self._topdown = [(int(part), int(skeleton.part_start[part]),
-                          int(skeleton.part_end[part])) for part in skeleton.topdown]
+                          int(skeleton.part_end[part])) for part in skeleton.topdown
+                         if int(part) in moved]  # the parts a width moves: the rest stay
         self.reset()
 
     def reset(self) -> None:
@@ -261,7 +270,7 @@ class WidthTracker:
                               np.tile(signs * flips, (len(lengths), 1)))
         cost = np.nan_to_num(self._cost(placed)).reshape(len(lengths), len(flips)).min(axis=1)
         for group, prior in zip(self.groups, self.priors):
-            cost += [_ratio_cost(row, group, prior) for row in lengths]
+            cost += _ratio_cost(lengths, group, prior)
         self.evidence = self.DECAY * self.evidence + (cost - cost[self.centre])
         self.weight = self.DECAY * self.weight + 1.0
         best = int(np.argmin(self.evidence))
@@ -276,12 +285,13 @@ class WidthTracker:
         return True
 
     def _flips(self, num_parts: int) -> np.ndarray:
-        """Return (C, P) sign factors: every side combination of the width parts (1: kept)."""
+        """Return (C, P) sign factors: each width group kept or mirrored, every combination."""
         if getattr(self, '_flip_rows', None) is None:
-            parts = [part for group in self.groups for part in group]
-            rows = np.ones((2 ** len(parts), num_parts))
-            for index, combo in enumerate(itertools.product((1.0, -1.0), repeat=len(parts))):
-                rows[index, parts] = combo
+            rows = np.ones((2 ** len(self.groups), num_parts))
+            for index, combo in enumerate(itertools.product((1.0, -1.0),
+                                                            repeat=len(self.groups))):
+                for group, sign in zip(self.groups, combo):
+                    rows[index, group] = sign
             self._flip_rows = rows
         return self._flip_rows
 
