@@ -193,8 +193,9 @@ class WidthTracker:
     every part below on its chosen side, and each row's best prior, rules and ratio cost,
     against the row of the current widths, is added to a decaying sum. A row ahead by
     LEAVE_GAIN (leaving the measured widths) or STEP_GAIN (later) nats per sampled frame,
-    more at a larger keypoint noise, over at least MIN_SAMPLES, becomes the learned widths. A width is the larger of its learned and its
-    measured length, so a body that turns to face the camera takes what it shows.
+    more at a larger keypoint noise, over at least MIN_SAMPLES, becomes the learned widths.
+    A width is the larger of its learned and its measured length, so a body that turns to
+    face the camera takes what it shows.
     """
 
     EVERY = 3
