@@ -392,8 +392,8 @@ def merge_robust_states(retired_state: dict, current_state: dict,
     lengths and one-sigma uncertainties are read off the sum (symmetric pairs pooled as the
     solver pools them; the solver re-reads them at its next frame anyway), the lower bounds
     are the larger of the two (never above the lengths). The keypoint and reflection tracks,
-    the noise level and the measurement-sigma means are the new track's: it is the one being
-    tracked now. Raise ValueError when the two are not full robust states on the same grid
+    the noise level, the measurement-sigma means and the learned torso widths are the new
+    track's: it is the one being tracked now. Raise ValueError when the two are not full robust states on the same grid
     (then warm-start from the retired state alone).
     """
     for name, state in (('retired', retired_state), ('current', current_state)):
@@ -453,6 +453,8 @@ def merge_robust_states(retired_state: dict, current_state: dict,
         'loglik': [_plain(row) for row in total],
         'count': _plain(count), 'moments': [_plain(row) for row in moments],
         'exact_lengths': _plain(exact), 'length_rate': _plain(rate)})
+    if isinstance(current_state.get('widths'), dict):  # the new track's learned torso widths
+        merged['widths'] = {**current_state['widths'], 'measured': _plain(lengths)}
     return merged
 
 

@@ -270,7 +270,8 @@ def test_merge_robust_states_adds_the_evidence_and_keeps_the_new_tracks(real_tra
     assert np.all(stat[2] <= np.maximum(stat[1] * 1.05, (step - 1.0) * lengths))  # grid step
     solver = make_solver('robust', SKELETON)
     solver.from_state(merged)  # the solver takes it, tracks and all, and solves on
-    np.testing.assert_allclose(solver.lengths, lengths)
+    np.testing.assert_allclose(solver.measured_lengths, lengths)
+    assert np.all(solver.lengths >= lengths)  # and the new track's learned torso widths
     assert solver.to_state()['tracking'] == current['tracking']
     with pytest.raises(ValueError):
         merge_robust_states({'lengths': [0.1]}, current)

@@ -78,6 +78,7 @@ def _restore_widths(track, state: dict, num_parts: int) -> None:
     track.measured = measured
     widths.widths, widths.evidence = learned, evidence
     widths.weight, widths.frame = max(weight, 0.0), max(frame, 0)
+    track.lengths = widths.apply(measured)  # what the measured lengths and widths make
 
 
 def _tracking_state(solver) -> dict:
