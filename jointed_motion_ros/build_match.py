@@ -393,8 +393,8 @@ def merge_robust_states(retired_state: dict, current_state: dict,
     solver pools them; the solver re-reads them at its next frame anyway), the lower bounds
     are the larger of the two (never above the lengths). The keypoint and reflection tracks,
     the noise level, the measurement-sigma means and the learned torso widths are the new
-    track's: it is the one being tracked now. Raise ValueError when the two are not full robust states on the same grid
-    (then warm-start from the retired state alone).
+    track's: it is the one being tracked now. Raise ValueError when the two are not full
+    robust states on the same grid (then warm-start from the retired state alone).
     """
     for name, state in (('retired', retired_state), ('current', current_state)):
         if not isinstance(state, dict) or state.get('format') != 'robust':
