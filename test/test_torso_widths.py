@@ -132,3 +132,23 @@ def test_the_live_solver_learns_hidden_widths_too(noise_px, monkeypatch):
     mpjpe = np.nanmean(np.linalg.norm(joints - truth, axis=2)[:, 1:])
     narrow_mpjpe = np.nanmean(np.linalg.norm(narrow_joints - truth, axis=2)[:, 1:])
     assert mpjpe < 0.9 * narrow_mpjpe, (mpjpe, narrow_mpjpe)
+
+
+def test_the_live_widths_never_move_on_bad_input():
+    """Unplaced joints, unknown widths or a non-finite noise: no sample, nothing learned."""
+    skeleton = load_skeleton('h36m17')
+    torso = groups_of(skeleton, load_prior(skeleton).body)[0]
+    tracker = torso_widths.WidthTracker(skeleton, torso, lambda poses: -np.arange(len(poses)))
+    joints = np.zeros((skeleton.num_joints, 3))
+    rays = np.tile([0.0, 0.0, 1.0], (skeleton.num_joints, 1))
+    measured = np.full(skeleton.num_parts, 0.2)
+    unknown = measured.copy()
+    unknown[tracker.groups[0]] = 0.0
+    broken = joints.copy()
+    broken[3] = np.nan
+    for _ in range(60):
+        assert not tracker.observe(np.zeros_like(rays), rays, broken, measured, 0.01)
+        assert not tracker.observe(np.zeros_like(rays), rays, joints, unknown, 0.01)
+        assert not tracker.observe(np.zeros_like(rays), rays, joints, measured, np.nan)
+    assert np.all(tracker.widths == 0.0) and tracker.weight == 0.0
+    assert np.array_equal(tracker.apply(measured), measured)

@@ -224,6 +224,7 @@ class WidthTracker:
         size = len(self.groups)
         self.steps = np.array(list(itertools.product((-1, 0, 1), repeat=size)), dtype=float)
         self.centre = int(np.flatnonzero(~self.steps.any(axis=1))[0]) if size else 0
+        self._flip_rows: Optional[np.ndarray] = None
         moved = {int(part) for group in self.groups for part in group}
         moved |= {int(below) for part in set(moved) for below in skeleton.below[part]}
         self._topdown = [(int(part), int(skeleton.part_start[part]),
@@ -256,6 +257,7 @@ class WidthTracker:
             return False
         self.frame += 1
         if self.frame % self.EVERY or not np.isfinite(joints).all() or \
+                not np.isfinite(noise) or \
                 not all(np.all(measured[group] > 0.0) for group in self.groups):
             return False
         seen = np.array([float(np.mean(measured[group])) for group in self.groups])
@@ -287,7 +289,7 @@ class WidthTracker:
 
     def _flips(self, num_parts: int) -> np.ndarray:
         """Return (C, P) sign factors: each width group kept or mirrored, every combination."""
-        if getattr(self, '_flip_rows', None) is None:
+        if self._flip_rows is None:
             rows = np.ones((2 ** len(self.groups), num_parts))
             for index, combo in enumerate(itertools.product((1.0, -1.0),
                                                             repeat=len(self.groups))):
