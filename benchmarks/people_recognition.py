@@ -45,6 +45,7 @@ from typing import Optional
 from jointed_motion_ros.build_match import (build_difference, BuildMatcher,
                                             merge_robust_states, part_units, PeopleMemory,
                                             RetiredPerson, TEMPER, unit_values)
+from jointed_motion_ros.offline import measured_of
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.solvers import make_solver
 from jointed_motion_ros.solvers.base import FrameObservation
@@ -233,7 +234,7 @@ def run_track(args) -> dict:
         origins, directions = camera.rays(pixels[t], float(depths[t]))
         solution = solver.solve(FrameObservation(origins, directions, float(depths[t]),
                                                  conf[t], int(round(t * 1e9 / FPS))))
-        lengths[t] = solution.lengths
+        lengths[t] = measured_of(solver)  # what the matcher compares (people.People)
         uncertainty[t] = solution.uncertainty
         if t + 1 in CURVE_FRAMES:
             window, centre = curve_window(solver.to_state())

@@ -24,6 +24,7 @@ from jointed_motion_ros.build_match import BuildMatcher, merge_robust_states, Pe
 from jointed_motion_ros.build_match import RetiredPerson
 from jointed_motion_ros.camera import CameraInfoData
 from jointed_motion_ros.errors import StateFileError
+from jointed_motion_ros.offline import measured_of
 from jointed_motion_ros.pipeline import FrameResult, Log, Pipeline, PipelineConfig
 from jointed_motion_ros.solvers.base import uncertainty_of
 from jointed_motion_ros.state import load_into, LoadedState, save_state
@@ -296,8 +297,8 @@ class People:
     def _match(self, person: Person) -> None:
         """Let a new track's matcher look at its lengths; warm-start from a match."""
         solver = person.pipeline.solver
-        match = person.matcher.observe(np.asarray(solver.lengths, dtype=float),
-                                       uncertainty_of(solver), person.frames_solved)
+        match = person.matcher.observe(measured_of(solver), uncertainty_of(solver),
+                                       person.frames_solved)
         if match is not None and self.memory.take(match.person_id) is not None:
             self._warm_start(person, match, f'recognised as {match.person_id!r}')
             self._counters['people_recognised'] += 1
@@ -388,6 +389,6 @@ def _add_totals(totals: Dict[str, int], counters: Dict[str, int]) -> None:
 
 def _retired(person: Person, now_ns: int) -> RetiredPerson:
     solver = person.pipeline.solver
-    return RetiredPerson(person.person_id, np.asarray(solver.lengths, dtype=float).copy(),
+    return RetiredPerson(person.person_id, measured_of(solver).copy(),
                          uncertainty_of(solver), person.frames_known, solver.to_state(),
                          int(now_ns))
