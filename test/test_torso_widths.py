@@ -152,3 +152,22 @@ def test_the_live_widths_never_move_on_bad_input():
         assert not tracker.observe(np.zeros_like(rays), rays, joints, measured, np.nan)
     assert np.all(tracker.widths == 0.0) and tracker.weight == 0.0
     assert np.array_equal(tracker.apply(measured), measured)
+
+
+def test_the_live_widths_sample_less_once_learned():
+    """Every 3rd frame over a track's first 10 s, every 12th after: the cost stays small."""
+    skeleton = load_skeleton('h36m17')
+    torso = groups_of(skeleton, load_prior(skeleton).body)[0]
+    calls = []
+    tracker = torso_widths.WidthTracker(
+        skeleton, torso, lambda poses: calls.append(len(poses)) or np.zeros(len(poses)))
+    joints = np.zeros((skeleton.num_joints, 3))
+    rays = np.tile([0.0, 0.0, 1.0], (skeleton.num_joints, 1))
+    measured = np.full(skeleton.num_parts, 0.2)
+    for _ in range(tracker.LEARNING):
+        tracker.observe(np.zeros_like(rays), rays, joints, measured, 0.01)
+    early = len(calls)
+    for _ in range(tracker.LEARNING):
+        tracker.observe(np.zeros_like(rays), rays, joints, measured, 0.01)
+    assert early == tracker.LEARNING // tracker.EVERY
+    assert len(calls) - early == tracker.LEARNING // tracker.EVERY_LATER

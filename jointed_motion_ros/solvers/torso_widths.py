@@ -199,8 +199,12 @@ class WidthTracker:
     """
 
     EVERY = 3
-    """Frames between two samples (a sample costs about 1.2 ms: 0.4 ms a frame; every 5th
-    frame costs 2 mm more MPJPE at 0 and 2 px on the training clips)."""
+    """Frames between two samples over a track's first LEARNING frames (a sample costs about
+    1.2 ms: 0.4 ms a frame; every 5th frame cost 2 mm more MPJPE at 0 and 2 px on the
+    training clips), and EVERY_LATER after them (0.1 ms a frame; the widths move slowly then,
+    and a turn to face the camera shows them anyway)."""
+    LEARNING = 300
+    EVERY_LATER = 12
     STEP = 1.2
     """The factor between neighbouring widths."""
     DECAY = 0.85
@@ -256,7 +260,8 @@ class WidthTracker:
         if not self.groups:
             return False
         self.frame += 1
-        if self.frame % self.EVERY or not np.isfinite(joints).all() or \
+        every = self.EVERY if self.frame <= self.LEARNING else self.EVERY_LATER
+        if self.frame % every or not np.isfinite(joints).all() or \
                 not np.isfinite(noise) or \
                 not all(np.all(measured[group] > 0.0) for group in self.groups):
             return False
