@@ -84,9 +84,9 @@ class SequenceRecorder:
         stretches = [(stretch, self._rays(stretch, noise)) for stretch in self._stretches
                      if stretch]
         if stretches:
-            ray_noise = float(np.mean([rays[2] for _, rays in stretches]))
+            mean_noise = float(np.mean([rays[2] for _, rays in stretches]))
             lengths = widened(smoother, [seq for _, (seq, _, _) in stretches], lengths,
-                              ray_noise)
+                              mean_noise)
         lengths = self._reached_lengths(stretches, np.asarray(lengths, dtype=float))
         solved = [self._solve(smoother, seq, seen, lengths, ray_noise)
                   for _, (seq, seen, ray_noise) in stretches]

@@ -21,7 +21,7 @@ from typing import Callable, Dict, List, Optional, Sequence
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.pose_prior import mirror_name
 from jointed_motion_ros.solvers.robust_anatomy import canonical
-from jointed_motion_ros.solvers.sides import Sequence3D, SideSmoother
+from jointed_motion_ros.solvers.sides import on_sphere, Sequence3D, SideSmoother
 import numpy as np
 
 COARSE = (1.0, 1.25, 1.5, 2.0, 2.5, 3.0)
@@ -211,9 +211,9 @@ class WidthTracker:
     """Weight of a sample one sample later (a memory of about 7 samples, 20 frames)."""
     MIN_SAMPLES = 4.0
     STEP_GAIN = 2.0
+    """Nats per sampled frame a step needs once the widths left the measured ones."""
     LEAVE_GAIN = 6.0
     """Nats per sampled frame the first step away from the measured widths needs."""
-    """Nats per sampled frame a step needs once the widths left the measured ones."""
     MAX_FACTOR = COARSE[-1]
     NOISE_SCALE = 0.01
     """Keypoint noise (m, at the reference depth) at which a step needs twice the gain: at 5 px
@@ -228,7 +228,11 @@ class WidthTracker:
         size = len(self.groups)
         self.steps = np.array(list(itertools.product((-1, 0, 1), repeat=size)), dtype=float)
         self.centre = int(np.flatnonzero(~self.steps.any(axis=1))[0]) if size else 0
-        self._flip_rows: Optional[np.ndarray] = None
+        self._flips = np.ones((2 ** size, skeleton.num_parts))
+        """Sign factors: each width group kept or mirrored, every combination."""
+        for index, combo in enumerate(itertools.product((1.0, -1.0), repeat=size)):
+            for group, sign in zip(self.groups, combo):
+                self._flips[index, group] = sign
         moved = {int(part) for group in self.groups for part in group}
         moved |= {int(below) for part in set(moved) for below in skeleton.below[part]}
         self._topdown = [(int(part), int(skeleton.part_start[part]),
@@ -271,11 +275,11 @@ class WidthTracker:
         lengths = np.repeat(np.asarray(measured, dtype=float)[None], len(rows), axis=0)
         for column, group in enumerate(self.groups):
             lengths[:, group] = rows[:, column:column + 1]
-        signs = self._signs(origins, directions, joints)
-        flips = self._flips(len(signs))
+        flips = self._flips
         placed = self._placed(origins, directions, joints,
                               np.repeat(lengths, len(flips), axis=0),
-                              np.tile(signs * flips, (len(lengths), 1)))
+                              np.tile(self._signs(origins, directions, joints) * flips,
+                                      (len(lengths), 1)))
         cost = np.nan_to_num(self._cost(placed)).reshape(len(lengths), len(flips)).min(axis=1)
         for group, prior in zip(self.groups, self.priors):
             cost += _ratio_cost(lengths, group, prior)
@@ -291,17 +295,6 @@ class WidthTracker:
         self.evidence[:] = 0.0
         self.weight = 0.0
         return True
-
-    def _flips(self, num_parts: int) -> np.ndarray:
-        """Return (C, P) sign factors: each width group kept or mirrored, every combination."""
-        if self._flip_rows is None:
-            rows = np.ones((2 ** len(self.groups), num_parts))
-            for index, combo in enumerate(itertools.product((1.0, -1.0),
-                                                            repeat=len(self.groups))):
-                for group, sign in zip(self.groups, combo):
-                    rows[index, group] = sign
-            self._flip_rows = rows
-        return self._flip_rows
 
     def _signs(self, origins: np.ndarray, directions: np.ndarray,
                joints: np.ndarray) -> np.ndarray:
@@ -319,12 +312,6 @@ class WidthTracker:
         """Return (R, J, 3): ``joints`` placed again top-down with (R, P) lengths and sides."""
         out = np.repeat(joints[None], len(lengths), axis=0)
         for part, start, end in self._topdown:
-            o, d = origins[end], directions[end]
-            dd = float(d @ d)
-            s = out[:, start]
-            t = (s - o) @ d / dd
-            gap = o + t[:, None] * d - s
-            offset = np.sqrt(np.maximum(lengths[:, part] ** 2 - np.einsum('mk,mk->m', gap, gap),
-                                        0.0) / dd)
-            out[:, end] = o + (t + signs[:, part] * offset)[:, None] * d
+            out[:, end] = on_sphere(out[:, start], origins[end], directions[end],
+                                    lengths[:, part], signs[:, part])
         return out
