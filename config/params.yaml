@@ -81,8 +81,8 @@ jointed_motion_node:
       initial_ray_noise: 0.002
       # Keypoint filter acceleration (m/s^2): smaller smooths more but lags fast motion.
       motion_accel: 10.0
-      # Filter acceleration (m/s^2) of each part's depth offset (its reflection track).
-      offset_accel: 40.0
+      # Depth-offset filter acceleration (m/s^2) per part: smaller smooths more, lags more.
+      offset_accel: 5.0
       # Seconds of evidence weighed before a part switches to its mirror-image track.
       branch_memory: 1.0
       # Evidence margin a mirror-image track needs to be adopted.

@@ -237,8 +237,8 @@ PARAMETERS: list = [
         'Keypoint filter acceleration (m/s^2): smaller smooths more but lags fast motion.',
         range=(0.01, 1000.0), read_only=True, solver_option=True, for_method='robust'),
     ParameterSpec(
-        'robust.offset_accel', 40.0, float,
-        "Filter acceleration (m/s^2) of each part's depth offset (its reflection track).",
+        'robust.offset_accel', 5.0, float,
+        'Depth-offset filter acceleration (m/s^2) per part: smaller smooths more, lags more.',
         range=(0.01, 1000.0), read_only=True, solver_option=True, for_method='robust'),
     ParameterSpec(
         'robust.branch_memory', 1.0, float,

@@ -11,7 +11,8 @@ import yaml
 FPS = 30.0
 TRACKING_KEYS = {'last_stamp_ns', 'keypoints', 'coast', 'gated', 'age', 'label_swaps',
                  'raw_history', 'delta', 'delta_live', 'near', 'peak', 'entry_sign',
-                 'episode', 'last_offset', 'dt', 'evidence', 'pending', 'held_lengths'}
+                 'episode', 'last_offset', 'armed', 'band', 'dt', 'evidence', 'pending',
+                 'held_lengths'}
 TOP_KEYS = {'format', 'version', 'lengths', 'lower_bounds', 'uncertainty', 'uncertainty_stat',
             'grid', 'loglik', 'count', 'moments', 'exact_lengths', 'length_rate',
             'sigma_mean', 'noise', 'tracking', 'widths'}
@@ -87,3 +88,25 @@ def test_a_state_without_tracks_keeps_the_lengths_and_starts_the_tracks_afresh()
     np.testing.assert_array_equal(restored.lower_bounds, solver.lower_bounds)
     assert restored.to_state()['tracking']['last_stamp_ns'] is None
     assert not any(restored.to_state()['tracking']['delta_live'])
+
+
+def test_the_noisy_side_on_flags_are_carried_and_older_states_load_without_them():
+    """'armed' and 'band' round-trip; a state without them arms every part, bands at 0."""
+    skeleton = load_skeleton('h36m17')
+    frames = _observations(_truth('turn')[:60], 5.0, seed=4)
+    solver = RobustSolver(skeleton)
+    for obs in frames:
+        solver.solve(obs)
+    state = yaml.safe_load(yaml.safe_dump(solver.to_state()))
+    restored = RobustSolver(skeleton)
+    restored.from_state(state)
+    assert restored._sides.armed == solver._sides.armed
+    np.testing.assert_array_equal(restored._sides.band, solver._sides.band)
+    assert max(solver._sides.band) > 0.0
+    for key in ('armed', 'band'):
+        del state['tracking'][key]
+    older = RobustSolver(skeleton)
+    older.from_state(state)
+    assert older._sides.armed == [True] * skeleton.num_parts
+    assert older._sides.band == [0.0] * skeleton.num_parts
+    np.testing.assert_array_equal(older._sides.delta, solver._sides.delta)

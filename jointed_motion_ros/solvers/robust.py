@@ -72,7 +72,7 @@ class RobustSolver:
                  branch_memory: float = 1.0, branch_threshold: float = 2.0,
                  joint_limits: bool = True, symmetry: bool = True, max_coast: int = 15,
                  max_gap: float = 0.5, outlier_rate: float = 0.02, smoothing: bool = True,
-                 lag: int = 0, length_prior: bool = False, offset_accel: float = 40.0,
+                 lag: int = 0, length_prior: bool = False, offset_accel: float = 5.0,
                  pose_prior: bool = True, label_swaps: bool = True,
                  robust_update: bool = True) -> None:
         """
@@ -95,7 +95,8 @@ class RobustSolver:
             frames, see ``lagged.py``).
         length_prior: weak prior on Human3.6M proportions (free overall scale), human models
             only; off by default: other landmark conventions (motion capture) differ.
-        offset_accel: typical acceleration (m/s^2) of a part's depth offset (its filter).
+        offset_accel: typical acceleration (m/s^2) of a part's depth offset (its filter);
+            real parts' offsets accelerate at 2-8 m/s^2 rms (CMU training clips, 30 fps).
         pose_prior: weigh the hypotheses by the learned pose prior (human models only).
         label_swaps: undo a detector's left/right label swaps (joints paired by name).
         robust_update: Huber-weighted keypoint updates (heavy-tailed detector errors).

@@ -103,6 +103,8 @@ def _tracking_state(solver) -> dict:
         'episode': [_floats(row) for row in np.concatenate(
             [sides.fit, sides.episode_time[:, None]], axis=1)],
         'last_offset': _floats(sides.last_h),
+        'armed': [bool(value) for value in sides.armed],
+        'band': _floats(np.asarray(sides.band, dtype=float)),
         'dt': float(solver._dt),
         'evidence': _floats(sides.evidence),
         'pending': [_floats(row) for row in np.stack(
@@ -238,6 +240,7 @@ def _restore_tracking(solver, tracking: dict) -> None:
         pending = np.zeros((num_parts, 2))  # an older state: no exit test open
     sides.pending = pending[:, 0].copy()
     sides.pending_ev = pending[:, 1].copy()
+    _restore_noisy_exits(sides, tracking, num_parts)
     track = solver._track
     try:  # length measurements held for a batch (absent in older states: none)
         held = _read(tracking, 'held_lengths', track.estimator.held_rows().shape,
@@ -294,3 +297,19 @@ def _read(state: dict, key: str, shape: tuple, nonnegative: bool = False,
     if nonnegative and np.any(array[finite] < 0.0):
         raise StateFileError(f'solver state field {key!r} must not be negative')
     return array
+
+
+def _restore_noisy_exits(sides, tracking: dict, num_parts: int) -> None:
+    """Restore the noisy side-on rule's flags and bands (an older state: armed, no band)."""
+    armed = tracking.get('armed')
+    try:
+        band = _read(tracking, 'band', (num_parts,))
+    except StateFileError:
+        band = None
+    if (isinstance(armed, list) and len(armed) == num_parts and band is not None
+            and all(isinstance(value, bool) for value in armed)):
+        sides.armed = list(armed)
+        sides.band = band.tolist()
+    else:
+        sides.armed = [True] * num_parts
+        sides.band = [0.0] * num_parts
