@@ -15,7 +15,12 @@ read the recorded frames are solved again with what only the end knows:
   (``smoothed_noise``) and with each end joint at its expected offset from side-on under that
   noise (``SideSettings.soft_tangent``): a short part (a hip, a shoulder) whose ray passes
   near or just beyond its sphere stays out of the image plane, on its chosen side, instead of
-  collapsing onto the ray's closest point.
+  collapsing onto the ray's closest point;
+* each part's depth offset (its end joint's depth less its start joint's) smoothed forwards
+  and backwards over the stretch, the sides as chosen (``smooth_offsets``): each frame's
+  offset is weighed by its variance, which ``sqrt(L^2 - D^2)`` makes large near side-on, at
+  the live depth filters' acceleration (``robust.offset_accel``); the joints are placed again
+  top-down, each end on its ray at its start's depth plus the smoothed offset.
 
 Stretches are split where time jumps back or the solver was reset. Only ``method: robust``
 has this mode; the paper's method stays as published.
@@ -29,6 +34,7 @@ from typing import Callable, List
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.pose_prior import load_prior
+from jointed_motion_ros.solvers.side_tracker import offset_variance
 from jointed_motion_ros.solvers.sides import (on_sphere, ray_distance, Sequence3D, SideSettings,
                                               SideSmoother)
 from jointed_motion_ros.solvers.torso_widths import widened
@@ -36,6 +42,9 @@ import numpy as np
 
 MAX_BRIDGE = 15
 """Frames a missing joint's ray is interpolated across (the solver's max_coast default)."""
+OFFSET_HUBER_K2 = 9.0
+"""A depth offset more than 3 sigmas from its forward prediction is down-weighted (Huber):
+an isolated frame on the wrong side pulls its neighbours little."""
 
 
 @dataclass
@@ -51,11 +60,16 @@ class SequenceRecorder:
     """Keeps the frames of a run; ``results`` re-solves them as one sequence at the end."""
 
     def __init__(self, skeleton: Skeleton, pose_prior: bool = True,
-                 motion_accel: float = 10.0) -> None:
-        """Record for ``skeleton``; ``pose_prior`` uses the learned prior (human models)."""
+                 motion_accel: float = 10.0, offset_accel: float = 5.0) -> None:
+        """
+        Record for ``skeleton``; ``pose_prior`` uses the learned prior (human models).
+
+        ``motion_accel``/``offset_accel``: the solver's keypoint and depth-offset filters'.
+        """
         self.skeleton = skeleton
         self.prior = load_prior(skeleton) if pose_prior else None
         self.motion_accel = float(motion_accel)
+        self.offset_accel = float(offset_accel)
         self._stretches: List[List[_Frame]] = [[]]
 
     def add(self, observation: FrameObservation, result: object) -> None:
@@ -123,7 +137,7 @@ class SequenceRecorder:
         joints = smoother.solve(seq, lengths, noise)
         joints[~seen] = np.nan
         joints[:, self.skeleton.reference] = seq.reference
-        return joints
+        return smooth_offsets(self.skeleton, seq, joints, lengths, noise, self.offset_accel)
 
     def _reached_lengths(self, stretches: list, lengths: np.ndarray) -> np.ndarray:
         """
@@ -197,19 +211,38 @@ def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarr
     if noise <= 0.0:
         return directions.copy()
     num_frames, num_joints = seen.shape
-    xy = np.where(seen[..., None], directions[..., :2], 0.0).reshape(num_frames, -1)
+    xy = directions[..., :2].reshape(num_frames, -1)
     mask = np.repeat(seen, 2, axis=1)
-    every = mask.all(axis=1).tolist()
-    dims = xy.shape[1]
+    smoothed = smooth_tracks(xy, np.full(xy.shape, noise * noise), mask, stamps, accel)
+    out = directions.copy()
+    out[..., :2] = smoothed.reshape(num_frames, num_joints, 2)
+    out[..., 2] = 1.0
+    out[~_bridged(seen, MAX_BRIDGE)] = np.nan
+    return out
+
+
+def smooth_tracks(values: np.ndarray, variance: np.ndarray, seen: np.ndarray,
+                  stamps: np.ndarray, accel: float, huber_k2: float = math.inf) -> np.ndarray:
+    """
+    Return (T, D) tracks smoothed forwards and backwards, each column on its own.
+
+    A constant-velocity Kalman filter and its Rauch-Tung-Striebel pass: ``values`` (T, D)
+    measured with ``variance`` (T, D) where ``seen`` (elsewhere predicted), acceleration
+    ``accel``. A measurement more than sqrt(``huber_k2``) sigmas from its prediction has its
+    variance inflated (Huber). Unseen frames are predicted (NaN before a first sighting).
+    """
+    num_frames, dims = values.shape
+    xy = np.where(seen, values, 0.0)
+    every = seen.all(axis=1).tolist()
     mean = np.zeros((num_frames, dims, 2))
     cov = np.zeros((num_frames, dims, 2, 2))
     pred_mean = np.zeros_like(mean)
     pred_cov = np.zeros_like(cov)
     m = np.stack([xy[0], np.zeros(dims)], axis=1)
     c = np.zeros((dims, 2, 2))
-    c[:, 0, 0] = noise * noise
+    c[:, 0, 0] = np.where(seen[0], variance[0], 1e6)  # unseen yet: no position known
     c[:, 1, 1] = 1.0
-    r = noise * noise
+    robust = math.isfinite(huber_k2)
     for t in range(num_frames):
         dt = stamps[t] - stamps[t - 1] if t else 0.0
         f, q = _motion_model(_step(dt), accel)
@@ -217,19 +250,57 @@ def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarr
             m = m @ f.T
             c = f @ c @ f.T + q
         pred_mean[t], pred_cov[t] = m, c
-        gain = c[:, :, 0] / (c[:, 0, 0] + r)[:, None]
         innovation = xy[t] - m[:, 0]
-        if not every[t]:  # a joint unseen: its track only predicted
-            innovation = np.where(mask[t], innovation, 0.0)
-            gain = np.where(mask[t][:, None], gain, 0.0)
+        total = c[:, 0, 0] + variance[t]
+        if robust:
+            chi2 = innovation * innovation / total
+            total = np.where(chi2 > huber_k2,
+                             c[:, 0, 0] + variance[t] * np.sqrt(chi2 / huber_k2), total)
+        gain = c[:, :, 0] / total[:, None]
+        if not every[t]:  # a column unseen: its track only predicted
+            innovation = np.where(seen[t], innovation, 0.0)
+            gain = np.where(seen[t][:, None], gain, 0.0)
         m = m + gain * innovation[:, None]
         c = c - gain[:, :, None] * c[:, None, 0, :]
         mean[t], cov[t] = m, c
-    smoothed = _rts(mean, cov, pred_mean, pred_cov, stamps)
-    out = directions.copy()
-    out[..., :2] = smoothed[..., 0].reshape(num_frames, num_joints, 2)
-    out[..., 2] = 1.0
-    out[~_bridged(seen, MAX_BRIDGE)] = np.nan
+    out = _rts(mean, cov, pred_mean, pred_cov, stamps)[..., 0]
+    first = np.maximum.accumulate(seen, axis=0)
+    return np.where(first, out, np.nan)
+
+
+def smooth_offsets(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray,
+                   lengths: np.ndarray, noise: float, accel: float) -> np.ndarray:
+    """
+    Return (T, J, 3) ``joints`` with each part's depth offset smoothed over the stretch.
+
+    The offset is the end joint's depth less the start joint's, as the sides were chosen;
+    each frame's is weighed by ``offset_variance`` at the rays' noise ``noise`` (radians),
+    at most a part's length either way. Joints are placed again top-down, each end on its
+    ray at its start's new depth plus the smoothed offset. ``noise`` 0: unchanged.
+    """
+    if noise <= 0.0 or len(joints) < 2:
+        return joints
+    start, end = skeleton.part_start, skeleton.part_end
+    offsets = joints[:, end, 2] - joints[:, start, 2]
+    seen = np.isfinite(offsets)
+    o, d = seq.origins[:, end], seq.directions[:, end]
+    distance = ray_distance(joints[:, start], o, d)
+    dd = np.einsum('tpk,tpk->tp', d, d)
+    with np.errstate(invalid='ignore'):
+        magnitude = np.sqrt(np.maximum(lengths * lengths - distance * distance, 0.0) / dd)
+        sigma = noise * math.sqrt(2.0) * np.maximum(joints[:, start, 2], 0.1)
+        variance = offset_variance(distance, lengths, sigma, 0.003 * lengths, magnitude, dd)
+    seen &= np.isfinite(variance)
+    smoothed = smooth_tracks(np.where(seen, offsets, 0.0), np.where(seen, variance, 1.0),
+                             seen, seq.stamps, accel, OFFSET_HUBER_K2)
+    smoothed = np.clip(smoothed, -lengths, lengths)
+    out = joints.copy()
+    for part in skeleton.topdown:
+        s, e = int(start[part]), int(end[part])
+        depth = out[:, s, 2] + smoothed[:, part]
+        along = (depth - seq.origins[:, e, 2]) / seq.directions[:, e, 2]
+        placed = seen[:, part] & np.isfinite(along)
+        out[placed, e] = seq.origins[placed, e] + along[placed, None] * seq.directions[placed, e]
     return out
 
 

@@ -321,10 +321,9 @@ class Pipeline:
         """
         if self.config.method != 'robust':
             return False
-        options = self.config.solver_options
-        self._recorder = SequenceRecorder(self.skeleton,
-                                          bool(options.get('pose_prior', True)),
-                                          float(options.get('motion_accel', 10.0)))
+        pose_prior = bool(self.config.solver_options.get('pose_prior', True))
+        self._recorder = SequenceRecorder(self.skeleton, pose_prior, self.solver.motion_accel,
+                                          self.solver.offset_accel)
         return True
 
     def sequence_results(self) -> List[FrameResult]:

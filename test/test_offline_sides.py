@@ -1,6 +1,6 @@
 """The whole-bag mode's side smoother: its rays' noise and parts placed near side-on."""
 
-from jointed_motion_ros.offline import smooth_directions, smoothed_noise
+from jointed_motion_ros.offline import smooth_directions, smooth_offsets, smoothed_noise
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.solvers.pose_prior import load_prior
 from jointed_motion_ros.solvers.sides import Sequence3D, SideSettings, SideSmoother
@@ -31,7 +31,7 @@ def test_smoothed_noise_is_the_smoothed_tracks_error(noise):
     assert smoothed_noise(stamps, 0.0, accel) == 0.0
 
 
-def _solve(truth, lengths, noise_px, soft):
+def _solve(truth, lengths, noise_px, soft, with_rays=False):
     """Return the smoother's joints of ``truth`` seen at ``noise_px`` with ``lengths``."""
     _, camera = synthetic.default_camera()
     frames = len(truth)
@@ -44,7 +44,8 @@ def _solve(truth, lengths, noise_px, soft):
     seq = Sequence3D(origins, directions, directions[:, SKELETON.reference] * depth[:, None],
                      np.arange(frames) / 30.0)
     smoother = SideSmoother(SKELETON, load_prior(SKELETON), SideSettings(soft_tangent=soft))
-    return smoother.solve(seq, lengths, noise_px / 1100.0)
+    joints = smoother.solve(seq, lengths, noise_px / 1100.0)
+    return (joints, seq) if with_rays else joints
 
 
 @pytest.mark.parametrize('motion', ['turn', 'walk'])
@@ -73,3 +74,26 @@ def test_short_parts_near_side_on_keep_their_side(motion, scale):
     assert wrong[True] < 0.7 * wrong[False]
     assert wrong[True] < 0.12
     assert error[True] < error[False] + 0.002
+
+
+@pytest.mark.parametrize('motion', ['turn', 'walk'])
+def test_smoothed_depth_offsets_bring_the_joints_nearer_on_their_rays(motion):
+    """
+    Each part's depth offset smoothed over time: the 3D nearer the truth, joints on their rays.
+
+    A joint unseen stays unplaced, and exact keypoints (noise 0) leave the joints as they are.
+    """
+    lengths = np.array(synthetic.HUMAN_LENGTHS_H36M)
+    truth = synthetic.make_motion(SKELETON, lengths, 150, motion=motion, distance=4.0, seed=3)
+    joints, seq = _solve(truth, lengths, 4.0, True, with_rays=True)
+    joints[:, SKELETON.reference] = seq.reference
+    joints[40:45, 3] = np.nan  # an ankle unseen for five frames
+    smoothed = smooth_offsets(SKELETON, seq, joints, lengths, 4.0 / 1100.0, 5.0)
+    before = np.nanmean(np.linalg.norm(joints - truth, axis=2)[:, 1:])
+    after = np.nanmean(np.linalg.norm(smoothed - truth, axis=2)[:, 1:])
+    assert after < 0.9 * before
+    assert np.isnan(smoothed[40:45, 3]).all() and np.isfinite(smoothed[45:, 3]).all()
+    along = (smoothed - seq.origins) / seq.directions[..., 2:]
+    np.testing.assert_allclose(seq.origins + along[..., 2:] * seq.directions, smoothed,
+                               atol=1e-9)  # still on the rays
+    assert smooth_offsets(SKELETON, seq, joints, lengths, 0.0, 5.0) is joints

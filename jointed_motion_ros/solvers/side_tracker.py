@@ -298,7 +298,7 @@ class SideTracker:
                 if exit_cost is not None:
                     const[column] = exit_cost
                 elif live_p and not hinted[part]:
-                    var = _measurement_var(dist_0, length_p, sd, sigma_unc[part], h_0, dd_p)
+                    var = offset_variance(dist_0, length_p, sd, sigma_unc[part], h_0, dd_p)
                     s_var = c00[part] + var
                     coef[column] = 2.0 * abs(predicted[part]) / s_var
             pred_sign = work.pred_sign
@@ -564,7 +564,7 @@ class SideTracker:
             sigma_length = sigma_track[part]
             sigma = sigma_d[part]
             limit = length / math.sqrt(dd)
-            var = _measurement_var(distance, length, sigma, sigma_length, magnitude, dd)
+            var = offset_variance(distance, length, sigma, sigma_length, magnitude, dd)
             if not live[part]:
                 a = _start_filter(work, part, sign * magnitude, var, length)
             else:
@@ -689,9 +689,14 @@ def _nan_to_num(values: np.ndarray, nan: float) -> np.ndarray:
     return np.nan_to_num(values, nan=nan)
 
 
-def _measurement_var(distance: float, length: float, sigma_d: float, sigma_length: float,
-                     magnitude: float, dd: float) -> float:
-    """Return the variance of a measured depth offset ``sqrt(L^2 - D^2)`` (t units)."""
+def offset_variance(distance: float, length: float, sigma_d: float, sigma_length: float,
+                    magnitude: float, dd: float) -> float:
+    """
+    Return the variance of a measured depth offset ``sqrt(L^2 - D^2)`` (t units).
+
+    Floats or arrays: ``distance`` D from the start joint, ``sigma_d`` its noise,
+    ``sigma_length`` the length's, ``magnitude`` the offset, ``dd`` the direction's |d|^2.
+    """
     scale = 1.0 / dd
     spread = (distance * sigma_d + length * sigma_length) * scale
     return (((distance * sigma_d) ** 2 + (length * sigma_length) ** 2) * scale * scale
