@@ -9,7 +9,10 @@ leaving it before its side is published, which tells a crossing from a bounce.
 
 Each frame's candidates are worked out once, when it arrives, on the rays through the causal
 solver's (filtered) joints and with the lengths of that moment, the causal solver's own torso
-kept (it tracks the body well); every frame after that only decodes the window. Frames
+kept (it tracks the body well); every frame after that only decodes the window. The frame
+published is placed with the window known both ways, as the whole bag is: its rays smoothed
+forwards and backwards over the window (``offline.smooth_directions``) and each part's depth
+offset too, the sides as decoded (``offline.smooth_offsets``). Frames
 still held when the stream breaks (time jumps back, a reset, a pause longer than ``max_gap``)
 are published then; the last N frames before the node stops are not
 (``jointed_motion_replay --causal`` does the same, so it matches the node).
@@ -19,6 +22,7 @@ from collections import deque
 from dataclasses import replace
 from typing import Callable, Deque, List, Optional, Tuple
 
+from jointed_motion_ros.offline import smooth_directions, smooth_offsets
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.pose_prior import PosePrior
 from jointed_motion_ros.solvers.sides import Candidates, Sequence3D, SideSmoother
@@ -32,12 +36,20 @@ class LaggedSides:
     """A window of solved frames; each is published ``lag`` frames later, its sides decided."""
 
     def __init__(self, skeleton: Skeleton, lag: int, prior: Optional[PosePrior],
-                 orthographic: bool = False, max_gap: float = 0.5) -> None:
-        """Hold ``lag`` frames (plus HISTORY already published ones) of ``skeleton``."""
+                 orthographic: bool = False, max_gap: float = 0.5,
+                 motion_accel: float = 10.0, offset_accel: float = 5.0) -> None:
+        """
+        Hold ``lag`` frames (plus HISTORY already published ones) of ``skeleton``.
+
+        ``motion_accel``/``offset_accel``: the solver's keypoint and depth-offset filters'
+        accelerations (m/s^2), which the window's smoothing uses.
+        """
         self.skeleton = skeleton
         self.lag = int(lag)
         self.orthographic = bool(orthographic)
         self.max_gap = float(max_gap)
+        self.motion_accel = float(motion_accel)
+        self.offset_accel = float(offset_accel)
         self._smoother = SideSmoother(skeleton, prior)
         self._window: Deque[Tuple[object, Candidates, Sequence3D]] = deque(
             maxlen=self.lag + HISTORY + 1)
@@ -80,13 +92,26 @@ class LaggedSides:
         cand = Candidates.join([item[1] for item in frames])
         seq = Sequence3D(*(np.concatenate([getattr(item[2], name) for item in frames])
                            for name in ('origins', 'directions', 'reference', 'stamps')))
-        joints = self._smoother.decode(cand, seq, lengths, noise)
+        decoded = self._smoother.decode(cand, seq, lengths, noise)
+        joints = smooth_offsets(self.skeleton, self._smoothed(seq, noise), decoded, lengths,
+                                noise, self.offset_accel)
         index = len(frames) - 1 - back
         result = frames[index][0]
         placed = joints[index]
         placed[~np.isfinite(result.joints[:, 0])] = np.nan
         return replace(result, joints=placed, orientations=orientations(placed),
                        placed=np.isfinite(placed[self.skeleton.part_end, 0]))
+
+    def _smoothed(self, seq: Sequence3D, noise: float) -> Sequence3D:
+        """Return the window's rays smoothed forwards and backwards (orthographic: as given)."""
+        if self.orthographic:
+            return seq
+        seen = np.isfinite(seq.directions).all(axis=2)
+        depth = seq.reference[:, 2]
+        depth = float(np.median(depth[np.isfinite(depth)])) if np.isfinite(depth).any() else 1.0
+        accel = self.motion_accel / max(depth, 0.1)
+        return replace(seq, directions=smooth_directions(seq.directions, seen, seq.stamps,
+                                                         noise, accel))
 
     def _rays(self, result: object) -> Sequence3D:
         """Return the one-frame rays through the causal solver's joints (NaN where unplaced)."""

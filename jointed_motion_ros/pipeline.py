@@ -158,7 +158,8 @@ class Pipeline:
             prior = load_prior(self.skeleton) if options.get('pose_prior', True) else None
             self._lagged = LaggedSides(self.skeleton, lag, prior,
                                        config.projection == 'orthographic',
-                                       float(options.get('max_gap', 0.5)))
+                                       self.solver.max_gap, self.solver.motion_accel,
+                                       self.solver.offset_accel)
         self._orientations = _Orientations(self.skeleton)
         self._all_present = np.ones(self.skeleton.num_joints, dtype=bool)
         self._all_present.flags.writeable = False

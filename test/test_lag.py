@@ -64,3 +64,18 @@ def test_looking_ahead_places_the_joints_better(seen):
         frames = [r.stamp_ns // FRAME_NS for r in results]
         errors[lag] = np.nanmean(np.linalg.norm(joints - truth[frames], axis=2)[:, 1:])
     assert errors[5] < errors[0]
+
+
+def test_the_window_known_both_ways_smooths_the_noise_out(seen):
+    """At 5 px the lag's rays and depth offsets, smoothed over the window, gain 10 % at least."""
+    truth, info, _ = seen
+    _, camera = default_camera(f=1145.0)
+    pixels = camera.project(truth.reshape(-1, 3)).reshape(len(truth), -1, 2)
+    pixels += np.random.default_rng(2).normal(0.0, 5.0, pixels.shape)
+    errors = {}
+    for lag in (0, 5):
+        results = [r for batch in feed(pipeline_with(info, lag), truth, pixels) for r in batch]
+        joints = np.array([r.joints for r in results])
+        frames = [r.stamp_ns // FRAME_NS for r in results]
+        errors[lag] = np.nanmean(np.linalg.norm(joints - truth[frames], axis=2)[:, 1:])
+    assert errors[5] < 0.9 * errors[0]
