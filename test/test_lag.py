@@ -55,14 +55,19 @@ def test_a_time_jump_back_publishes_the_held_frames(seen):
     assert stamps[:5] == [t * FRAME_NS for t in range(25, 30)]  # the held ones, in order
 
 
-def test_looking_ahead_places_the_joints_better(seen):
-    truth, info, pixels = seen
+def errors_by_lag(truth, info, pixels) -> dict:
+    """Return the MPJPE (m) of lag 0 and lag 5 on the frames each published."""
     errors = {}
     for lag in (0, 5):
         results = [r for batch in feed(pipeline_with(info, lag), truth, pixels) for r in batch]
         joints = np.array([r.joints for r in results])
         frames = [r.stamp_ns // FRAME_NS for r in results]
         errors[lag] = np.nanmean(np.linalg.norm(joints - truth[frames], axis=2)[:, 1:])
+    return errors
+
+
+def test_looking_ahead_places_the_joints_better(seen):
+    errors = errors_by_lag(*seen)
     assert errors[5] < errors[0]
 
 
@@ -72,10 +77,5 @@ def test_the_window_known_both_ways_smooths_the_noise_out(seen):
     _, camera = default_camera(f=1145.0)
     pixels = camera.project(truth.reshape(-1, 3)).reshape(len(truth), -1, 2)
     pixels += np.random.default_rng(2).normal(0.0, 5.0, pixels.shape)
-    errors = {}
-    for lag in (0, 5):
-        results = [r for batch in feed(pipeline_with(info, lag), truth, pixels) for r in batch]
-        joints = np.array([r.joints for r in results])
-        frames = [r.stamp_ns // FRAME_NS for r in results]
-        errors[lag] = np.nanmean(np.linalg.norm(joints - truth[frames], axis=2)[:, 1:])
+    errors = errors_by_lag(truth, info, pixels)
     assert errors[5] < 0.9 * errors[0]

@@ -73,13 +73,18 @@ def test_the_state_is_plain_data_of_a_fixed_format_and_size():
     assert sizes[0] == sizes[1]
 
 
+def _solved(source: str, frames: int, noise_px: float, seed: int) -> RobustSolver:
+    """Return a fresh solver after ``frames`` frames of ``source`` at ``noise_px``."""
+    solver = RobustSolver(load_skeleton('h36m17'))
+    for obs in _observations(_truth(source)[:frames], noise_px, seed=seed):
+        solver.solve(obs)
+    return solver
+
+
 def test_a_state_without_tracks_keeps_the_lengths_and_starts_the_tracks_afresh():
     """An older state (no tracking): the learnt lengths load, the tracks start again."""
     skeleton = load_skeleton('h36m17')
-    frames = _observations(_truth('walk')[:80], 2.0, seed=1)
-    solver = RobustSolver(skeleton)
-    for obs in frames:
-        solver.solve(obs)
+    solver = _solved('walk', 80, 2.0, seed=1)
     state = solver.to_state()
     del state['tracking']
     restored = RobustSolver(skeleton)
@@ -93,10 +98,7 @@ def test_a_state_without_tracks_keeps_the_lengths_and_starts_the_tracks_afresh()
 def test_the_noisy_side_on_flags_are_carried_and_older_states_load_without_them():
     """'armed' and 'band' round-trip; a state without them arms every part, bands at 0."""
     skeleton = load_skeleton('h36m17')
-    frames = _observations(_truth('turn')[:60], 5.0, seed=4)
-    solver = RobustSolver(skeleton)
-    for obs in frames:
-        solver.solve(obs)
+    solver = _solved('turn', 60, 5.0, seed=4)
     state = yaml.safe_load(yaml.safe_dump(solver.to_state()))
     restored = RobustSolver(skeleton)
     restored.from_state(state)
