@@ -107,5 +107,5 @@ jointed_motion_node:
       label_swaps: true
       # Huber-weighted keypoint filter updates, for heavy-tailed detector errors.
       robust_update: true
-      # Frames a solved frame waits so the next ones help choose its reflections; 0 = causal.
+      # Frames each result waits for later ones to choose its sides and smooth it; 0 = causal.
       lag: 0

@@ -290,7 +290,7 @@ PARAMETERS: list = [
         read_only=True, solver_option=True, for_method='robust'),
     ParameterSpec(
         'robust.lag', 0, int,
-        'Frames a solved frame waits so the next ones help choose its reflections; 0 = causal.',
+        'Frames each result waits for later ones to choose its sides and smooth it; 0 = causal.',
         range=(0, 60), read_only=True, solver_option=True, for_method='robust'),
 ]
 """Every parameter of the node and the replay, in the order params.yaml lists them."""
