@@ -290,7 +290,7 @@ def smooth_offsets(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray,
         magnitude = np.sqrt(np.maximum(lengths * lengths - distance * distance, 0.0) / dd)
         sigma = noise * math.sqrt(2.0) * np.maximum(joints[:, start, 2], 0.1)
         variance = offset_variance(distance, lengths, sigma, 0.003 * lengths, magnitude, dd)
-    seen &= np.isfinite(variance)
+    seen &= np.isfinite(variance) & (lengths > 0.0)  # a length not learnt: left as placed
     smoothed = smooth_tracks(np.where(seen, offsets, 0.0), np.where(seen, variance, 1.0),
                              seen, seq.stamps, accel, OFFSET_HUBER_K2)
     smoothed = np.clip(smoothed, -lengths, lengths)

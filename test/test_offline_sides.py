@@ -81,7 +81,8 @@ def test_smoothed_depth_offsets_bring_the_joints_nearer_on_their_rays(motion):
     """
     Each part's depth offset smoothed over time: the 3D nearer the truth, joints on their rays.
 
-    A joint unseen stays unplaced, and exact keypoints (noise 0) leave the joints as they are.
+    A joint unseen stays unplaced; exact keypoints (noise 0) leave the joints as they are; a
+    part whose length is not learnt keeps its end where it was placed.
     """
     lengths = np.array(synthetic.HUMAN_LENGTHS_H36M)
     truth = synthetic.make_motion(SKELETON, lengths, 150, motion=motion, distance=4.0, seed=3)
@@ -97,3 +98,7 @@ def test_smoothed_depth_offsets_bring_the_joints_nearer_on_their_rays(motion):
     np.testing.assert_allclose(seq.origins + along[..., 2:] * seq.directions, smoothed,
                                atol=1e-9)  # still on the rays
     assert smooth_offsets(SKELETON, seq, joints, lengths, 0.0, 5.0) is joints
+    unknown = lengths.copy()
+    unknown[2] = 0.0  # a length not learnt: its end (the right ankle) stays as placed
+    kept = smooth_offsets(SKELETON, seq, joints, unknown, 4.0 / 1100.0, 5.0)
+    np.testing.assert_array_equal(kept[:, 3], joints[:, 3])
