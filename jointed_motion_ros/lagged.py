@@ -22,7 +22,7 @@ from collections import deque
 from dataclasses import replace
 from typing import Callable, Deque, List, Optional, Tuple
 
-from jointed_motion_ros.offline import smooth_directions, smooth_offsets
+from jointed_motion_ros.offline import angular_accel, smooth_directions, smooth_offsets
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.pose_prior import PosePrior
 from jointed_motion_ros.solvers.sides import Candidates, Sequence3D, SideSmoother
@@ -107,9 +107,7 @@ class LaggedSides:
         if self.orthographic:
             return seq
         seen = np.isfinite(seq.directions).all(axis=2)
-        depth = seq.reference[:, 2]
-        depth = float(np.median(depth[np.isfinite(depth)])) if np.isfinite(depth).any() else 1.0
-        accel = self.motion_accel / max(depth, 0.1)
+        accel = angular_accel(self.motion_accel, seq.reference[:, 2])
         return replace(seq, directions=smooth_directions(seq.directions, seen, seq.stamps,
                                                          noise, accel))
 

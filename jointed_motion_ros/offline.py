@@ -33,6 +33,7 @@ from typing import Callable, List
 
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.base import FrameObservation
+from jointed_motion_ros.solvers.keypoint_filter import HUBER_K2
 from jointed_motion_ros.solvers.pose_prior import load_prior
 from jointed_motion_ros.solvers.side_tracker import offset_variance
 from jointed_motion_ros.solvers.sides import (on_sphere, ray_distance, Sequence3D, SideSettings,
@@ -42,9 +43,6 @@ import numpy as np
 
 MAX_BRIDGE = 15
 """Frames a missing joint's ray is interpolated across (the solver's max_coast default)."""
-OFFSET_HUBER_K2 = 9.0
-"""A depth offset more than 3 sigmas from its forward prediction is down-weighted (Huber):
-an isolated frame on the wrong side pulls its neighbours little."""
 
 
 @dataclass
@@ -122,7 +120,7 @@ class SequenceRecorder:
         directions = np.stack([frame.directions for frame in stretch])
         seen = np.isfinite(directions).all(axis=2) & np.isfinite(origins).all(axis=2)
         depth = np.array([frame.reference_depth for frame in stretch])
-        accel = self.motion_accel / max(float(np.median(depth)), 0.1)
+        accel = angular_accel(self.motion_accel, depth)
         directions = smooth_directions(directions, seen, stamps, noise, accel)
         ref = self.skeleton.reference
         o, d = origins[:, ref], directions[:, ref]
@@ -196,6 +194,12 @@ class SequenceRecorder:
         out = seq.origins + along[..., None] * seq.directions
         out[:, self.skeleton.reference] = seq.reference
         return out
+
+
+def angular_accel(motion_accel: float, depths: np.ndarray) -> float:
+    """Return ``motion_accel`` (m/s^2) as an angular one at the median of ``depths`` (m)."""
+    finite = depths[np.isfinite(depths)]
+    return motion_accel / max(float(np.median(finite)) if finite.size else 1.0, 0.1)
 
 
 def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarray,
@@ -291,8 +295,9 @@ def smooth_offsets(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray,
         sigma = noise * math.sqrt(2.0) * np.maximum(joints[:, start, 2], 0.1)
         variance = offset_variance(distance, lengths, sigma, 0.003 * lengths, magnitude, dd)
     seen &= np.isfinite(variance) & (lengths > 0.0)  # a length not learnt: left as placed
+    # Huber as the keypoints': an isolated frame on the wrong side pulls its neighbours little
     smoothed = smooth_tracks(np.where(seen, offsets, 0.0), np.where(seen, variance, 1.0),
-                             seen, seq.stamps, accel, OFFSET_HUBER_K2)
+                             seen, seq.stamps, accel, HUBER_K2)
     smoothed = np.clip(smoothed, -lengths, lengths)
     out = joints.copy()
     for part in skeleton.topdown:

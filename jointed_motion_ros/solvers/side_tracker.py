@@ -30,12 +30,9 @@ from typing import Callable, List, Optional
 
 from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.depth_evidence import depth_cost
+from jointed_motion_ros.solvers.keypoint_filter import huber_weight
 from jointed_motion_ros.solvers.mirror_plan import MirrorPlan
 import numpy as np
-
-OFFSET_HUBER_K2 = 9.0
-"""A depth offset's innovation beyond 3 sigmas is down-weighted (Huber): a heavy-tailed
-keypoint error that got past the keypoint filter moves the offset little."""
 
 
 class _Frame:
@@ -582,10 +579,9 @@ class SideTracker:
                 elif measured:
                     innovation = sign * magnitude - a
                     p00, p01, p10, p11 = c00[part], c01[part], c10[part], c11[part]
-                    s_var = p00 + var
-                    chi2 = innovation * innovation / s_var
-                    if chi2 > OFFSET_HUBER_K2:  # Huber: the measurement's variance inflated
-                        s_var = p00 + var * math.sqrt(chi2 / OFFSET_HUBER_K2)
+                    # Huber, as the keypoints': a heavy-tailed error that got past the
+                    # keypoint filter moves the offset little (its variance inflated).
+                    s_var = p00 + var / huber_weight(innovation * innovation / (p00 + var))
                     k0 = p00 / s_var
                     k1 = p10 / s_var
                     a = a + k0 * innovation
