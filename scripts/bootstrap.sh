@@ -25,6 +25,7 @@ fi
 # The venv is itself an ament prefix (the ROS wheels install their share/ament_index there).
 export VIRTUAL_ENV="$venv"
 export PATH="$venv/bin:$PATH"
+mkdir -p "$repo/.colcon"
 echo "[bootstrap] colcon build of jointed_motion_ros into .colcon/install"
 (cd "$repo" && AMENT_PREFIX_PATH="$venv" colcon --log-base .colcon/log build \
   --base-paths "$repo" --build-base .colcon/build --install-base .colcon/install \
