@@ -16,6 +16,8 @@ read the recorded frames are solved again with what only the end knows:
   noise (``SideSettings.soft_tangent``): a short part (a hip, a shoulder) whose ray passes
   near or just beyond its sphere stays out of the image plane, on its chosen side, instead of
   collapsing onto the ray's closest point;
+* every joint's rays and every part's offsets smoothed at the acceleration their own track
+  makes likeliest (``likeliest_accel``: 1/4-4x the live filters');
 * each part's depth offset (its end joint's depth less its start joint's) smoothed forwards
   and backwards over the stretch, the sides as chosen (``smooth_offsets``): each frame's
   offset is weighed by its variance, which ``sqrt(L^2 - D^2)`` makes large near side-on, at
@@ -43,6 +45,9 @@ import numpy as np
 
 MAX_BRIDGE = 15
 """Frames a missing joint's ray is interpolated across (the solver's max_coast default)."""
+ACCEL_FACTORS = (0.25, 0.5, 1.0, 2.0, 4.0)
+"""The accelerations a whole-bag track may take, times the filters' own (``likeliest_accel``):
+on the training clips any grid from 1/8-8x to 1/4-4x gave the same 3D within 0.5 mm."""
 
 
 @dataclass
@@ -121,7 +126,7 @@ class SequenceRecorder:
         seen = np.isfinite(directions).all(axis=2) & np.isfinite(origins).all(axis=2)
         depth = np.array([frame.reference_depth for frame in stretch])
         accel = angular_accel(self.motion_accel, depth)
-        directions = smooth_directions(directions, seen, stamps, noise, accel)
+        directions = smooth_directions(directions, seen, stamps, noise, accel, adapt=True)
         ref = self.skeleton.reference
         o, d = origins[:, ref], directions[:, ref]
         reference = o + ((depth - o[:, 2]) / d[:, 2])[:, None] * d
@@ -135,7 +140,8 @@ class SequenceRecorder:
         joints = smoother.solve(seq, lengths, noise)
         joints[~seen] = np.nan
         joints[:, self.skeleton.reference] = seq.reference
-        return smooth_offsets(self.skeleton, seq, joints, lengths, noise, self.offset_accel)
+        return smooth_offsets(self.skeleton, seq, joints, lengths, noise, self.offset_accel,
+                              adapt=True)
 
     def _reached_lengths(self, stretches: list, lengths: np.ndarray) -> np.ndarray:
         """
@@ -203,7 +209,7 @@ def angular_accel(motion_accel: float, depths: np.ndarray) -> float:
 
 
 def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarray,
-                      noise: float, accel: float) -> np.ndarray:
+                      noise: float, accel: float, adapt: bool = False) -> np.ndarray:
     """
     Return (T, J, 3) ray directions (z = 1) smoothed forwards and backwards per joint.
 
@@ -211,13 +217,17 @@ def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarr
     (x, y) with measurement noise ``noise`` and acceleration ``accel`` (both angular); a
     joint missing for at most MAX_BRIDGE frames is predicted across (its parts stay placed),
     longer gaps stay NaN. ``noise`` 0 returns the directions as they are (exact keypoints).
+    ``adapt``: each joint at the acceleration its track makes likeliest (``likeliest_accel``).
     """
     if noise <= 0.0:
         return directions.copy()
     num_frames, num_joints = seen.shape
     xy = directions[..., :2].reshape(num_frames, -1)
     mask = np.repeat(seen, 2, axis=1)
-    smoothed = smooth_tracks(xy, np.full(xy.shape, noise * noise), mask, stamps, accel)
+    variance = np.full(xy.shape, noise * noise)
+    if adapt:
+        accel = likeliest_accel(xy, variance, mask, stamps, accel, group=2)
+    smoothed = smooth_tracks(xy, variance, mask, stamps, accel)
     out = directions.copy()
     out[..., :2] = smoothed.reshape(num_frames, num_joints, 2)
     out[..., 2] = 1.0
@@ -226,18 +236,55 @@ def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarr
 
 
 def smooth_tracks(values: np.ndarray, variance: np.ndarray, seen: np.ndarray,
-                  stamps: np.ndarray, accel: float, huber_k2: float = math.inf) -> np.ndarray:
+                  stamps: np.ndarray, accel, huber_k2: float = math.inf) -> np.ndarray:
     """
     Return (T, D) tracks smoothed forwards and backwards, each column on its own.
 
     A constant-velocity Kalman filter and its Rauch-Tung-Striebel pass: ``values`` (T, D)
     measured with ``variance`` (T, D) where ``seen`` (elsewhere predicted), acceleration
-    ``accel``. A measurement more than sqrt(``huber_k2``) sigmas from its prediction has its
-    variance inflated (Huber). Unseen frames are predicted (NaN before a first sighting).
+    ``accel`` (one, or (D,) one per column). A measurement more than sqrt(``huber_k2``)
+    sigmas from its prediction has its variance inflated (Huber). Unseen frames are
+    predicted (NaN before a first sighting).
+    """
+    mean, cov, pred_mean, pred_cov, _ = _filtered(values, variance, seen, stamps, accel,
+                                                  huber_k2)
+    out = _rts(mean, cov, pred_mean, pred_cov, stamps)[..., 0]
+    first = np.maximum.accumulate(seen, axis=0)
+    return np.where(first, out, np.nan)
+
+
+def likeliest_accel(values: np.ndarray, variance: np.ndarray, seen: np.ndarray,
+                    stamps: np.ndarray, accel: float, group: int = 1,
+                    huber_k2: float = math.inf) -> np.ndarray:
+    """
+    Return (D,) the acceleration, of ACCEL_FACTORS times ``accel``, each track explains best.
+
+    The forward filters of ``smooth_tracks`` at every candidate, scored by the likelihood of
+    their innovations; ``group`` neighbouring columns (a joint's x and y) share one choice.
+    A dancer's wrists move harder than a walker's pelvis: one figure fits neither.
+    """
+    factors = np.array(ACCEL_FACTORS)
+    dims, count = values.shape[1], len(factors)
+    nll = _filtered(np.repeat(values, count, axis=1), np.repeat(variance, count, axis=1),
+                    np.repeat(seen, count, axis=1), stamps, np.tile(factors * accel, dims),
+                    huber_k2)[4]
+    nll = nll.reshape(dims // group, group, count).sum(axis=1)
+    return np.repeat(factors[np.argmin(nll, axis=1)] * accel, group)
+
+
+def _filtered(values: np.ndarray, variance: np.ndarray, seen: np.ndarray, stamps: np.ndarray,
+              accel, huber_k2: float) -> tuple:
+    """
+    Return smooth_tracks' forward pass: filtered and predicted means and covariances.
+
+    And (D,) each column's negative log-likelihood of its innovations (after its first frame).
     """
     num_frames, dims = values.shape
     xy = np.where(seen, values, 0.0)
     every = seen.all(axis=1).tolist()
+    accel_sq = np.broadcast_to(np.square(np.asarray(accel, dtype=float)), (dims,))
+    accel_sq = accel_sq[:, None, None]
+    nll = np.zeros(dims)
     mean = np.zeros((num_frames, dims, 2))
     cov = np.zeros((num_frames, dims, 2, 2))
     pred_mean = np.zeros_like(mean)
@@ -249,13 +296,15 @@ def smooth_tracks(values: np.ndarray, variance: np.ndarray, seen: np.ndarray,
     robust = math.isfinite(huber_k2)
     for t in range(num_frames):
         dt = stamps[t] - stamps[t - 1] if t else 0.0
-        f, q = _motion_model(_step(dt), accel)
+        f, q = _motion_model(_step(dt), 1.0)
         if t:
             m = m @ f.T
-            c = f @ c @ f.T + q
+            c = f @ c @ f.T + accel_sq * q
         pred_mean[t], pred_cov[t] = m, c
         innovation = xy[t] - m[:, 0]
         total = c[:, 0, 0] + variance[t]
+        if t:
+            nll += np.where(seen[t], innovation * innovation / total + np.log(total), 0.0)
         if robust:
             chi2 = innovation * innovation / total
             total = np.where(chi2 > huber_k2,
@@ -267,13 +316,12 @@ def smooth_tracks(values: np.ndarray, variance: np.ndarray, seen: np.ndarray,
         m = m + gain * innovation[:, None]
         c = c - gain[:, :, None] * c[:, None, 0, :]
         mean[t], cov[t] = m, c
-    out = _rts(mean, cov, pred_mean, pred_cov, stamps)[..., 0]
-    first = np.maximum.accumulate(seen, axis=0)
-    return np.where(first, out, np.nan)
+    return mean, cov, pred_mean, pred_cov, nll
 
 
 def smooth_offsets(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray,
-                   lengths: np.ndarray, noise: float, accel: float) -> np.ndarray:
+                   lengths: np.ndarray, noise: float, accel: float,
+                   adapt: bool = False) -> np.ndarray:
     """
     Return (T, J, 3) ``joints`` with each part's depth offset smoothed over the stretch.
 
@@ -281,6 +329,7 @@ def smooth_offsets(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray,
     each frame's is weighed by ``offset_variance`` at the rays' noise ``noise`` (radians),
     at most a part's length either way. Joints are placed again top-down, each end on its
     ray at its start's new depth plus the smoothed offset. ``noise`` 0: unchanged.
+    ``adapt``: each part at the acceleration its offsets make likeliest (``likeliest_accel``).
     """
     if noise <= 0.0 or len(joints) < 2:
         return joints
@@ -296,8 +345,10 @@ def smooth_offsets(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray,
         variance = offset_variance(distance, lengths, sigma, 0.003 * lengths, magnitude, dd)
     seen &= np.isfinite(variance) & (lengths > 0.0)  # a length not learnt: left as placed
     # Huber as the keypoints': an isolated frame on the wrong side pulls its neighbours little
-    smoothed = smooth_tracks(np.where(seen, offsets, 0.0), np.where(seen, variance, 1.0),
-                             seen, seq.stamps, accel, HUBER_K2)
+    values, variance = np.where(seen, offsets, 0.0), np.where(seen, variance, 1.0)
+    if adapt:
+        accel = likeliest_accel(values, variance, seen, seq.stamps, accel, huber_k2=HUBER_K2)
+    smoothed = smooth_tracks(values, variance, seen, seq.stamps, accel, HUBER_K2)
     smoothed = np.clip(smoothed, -lengths, lengths)
     out = joints.copy()
     for part in skeleton.topdown:

@@ -1,6 +1,7 @@
 """The whole-bag mode's side smoother: its rays' noise and parts placed near side-on."""
 
-from jointed_motion_ros.offline import smooth_directions, smooth_offsets, smoothed_noise
+from jointed_motion_ros.offline import (ACCEL_FACTORS, likeliest_accel, smooth_directions,
+                                        smooth_offsets, smoothed_noise)
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.solvers.pose_prior import load_prior
 from jointed_motion_ros.solvers.sides import Sequence3D, SideSettings, SideSmoother
@@ -29,6 +30,34 @@ def test_smoothed_noise_is_the_smoothed_tracks_error(noise):
     assert error < 0.8 * noise  # the smoothing helps ...
     assert smoothed_noise(stamps, noise, accel) == pytest.approx(error, rel=0.15)  # that much
     assert smoothed_noise(stamps, 0.0, accel) == 0.0
+
+
+def _tracks(rng, frames, accel, noise):
+    """Return (true (T, D), measured (T, D)) tracks moved by white accelerations ``accel``."""
+    velocity = np.cumsum(rng.normal(0.0, 1.0, (frames, len(accel))) * accel / 30.0, axis=0)
+    true = np.cumsum(velocity / 30.0, axis=0)
+    return true, true + rng.normal(0.0, noise, true.shape)
+
+
+def test_each_track_gets_the_acceleration_it_moves_with():
+    """Slow and fast tracks in one bag: each is told apart and smoothed the better for it."""
+    rng = np.random.default_rng(3)
+    frames, noise, nominal = 400, 0.004, 1.0
+    accel = np.repeat([0.25, 1.0, 4.0], 4)  # x and y of two tracks at each
+    true, measured = _tracks(rng, frames, accel, noise)
+    stamps = np.arange(frames) / 30.0
+    variance = np.full(measured.shape, noise * noise)
+    seen = np.ones(measured.shape, bool)
+    chosen = likeliest_accel(measured, variance, seen, stamps, nominal, group=2)
+    assert set(chosen.tolist()) <= {f * nominal for f in ACCEL_FACTORS}
+    np.testing.assert_array_equal(chosen[::2], chosen[1::2])  # a group shares its choice
+    assert np.all(chosen[:4] < nominal) and np.all(chosen[-4:] > nominal)
+    directions = np.concatenate([measured.reshape(frames, -1, 2), np.ones((frames, 6, 1))],
+                                axis=2)
+    errors = [np.sqrt(np.mean((smooth_directions(directions, seen[:, ::2], stamps, noise,
+                                                 nominal, adapt)[..., :2].reshape(frames, -1)
+                               - true) ** 2)) for adapt in (False, True)]
+    assert errors[1] < 0.9 * errors[0]
 
 
 def _solve(truth, lengths, noise_px, soft, with_rays=False):
