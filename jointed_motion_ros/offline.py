@@ -38,8 +38,8 @@ from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.keypoint_filter import HUBER_K2
 from jointed_motion_ros.solvers.pose_prior import load_prior
 from jointed_motion_ros.solvers.side_tracker import offset_variance
-from jointed_motion_ros.solvers.sides import (on_sphere, ray_distance, Sequence3D, SideSettings,
-                                              SideSmoother)
+from jointed_motion_ros.solvers.sides import (distance_sigma, on_sphere, ray_distance,
+                                              Sequence3D, SideSettings, SideSmoother)
 from jointed_motion_ros.solvers.torso_widths import widened
 import numpy as np
 
@@ -160,7 +160,7 @@ class SequenceRecorder:
             distances, sigmas = [], []
             for (_, (seq, _, ray_noise)), joints in zip(stretches, starts):
                 distances.append(self._start_distance(seq, joints, part, lengths))
-                sigmas.append(np.sqrt(2.0) * ray_noise * np.abs(joints[:, start, 2]))
+                sigmas.append(distance_sigma(ray_noise, joints[:, start, 2]))
             distance = np.concatenate(distances)
             sigma = np.concatenate(sigmas)
             usable = np.isfinite(distance) & np.isfinite(sigma)
@@ -341,7 +341,7 @@ def smooth_offsets(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray,
     dd = np.einsum('tpk,tpk->tp', d, d)
     with np.errstate(invalid='ignore'):
         magnitude = np.sqrt(np.maximum(lengths * lengths - distance * distance, 0.0) / dd)
-        sigma = noise * math.sqrt(2.0) * np.maximum(joints[:, start, 2], 0.1)
+        sigma = distance_sigma(noise, joints[:, start, 2])
         variance = offset_variance(distance, lengths, sigma, 0.003 * lengths, magnitude, dd)
     seen &= np.isfinite(variance) & (lengths > 0.0)  # a length not learnt: left as placed
     # Huber as the keypoints': an isolated frame on the wrong side pulls its neighbours little

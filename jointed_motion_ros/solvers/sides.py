@@ -512,9 +512,19 @@ def ray_distance(s: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarray:
     return np.sqrt(_closest(s, o, d)[2])
 
 
+def distance_sigma(noise: float, depth: np.ndarray) -> np.ndarray:
+    """
+    Return the noise (m) of a ray's distance from a start joint at ``depth`` (m).
+
+    Both rays carry the keypoints' noise ``noise`` (radians), seen at the start's depth (the
+    live side tracker writes the same in plain floats, ``SideTracker._pass_one``).
+    """
+    return noise * math.sqrt(2.0) * np.maximum(depth, 0.1)
+
+
 def _miss(distance: np.ndarray, start: np.ndarray, length: float, noise: float) -> np.ndarray:
     """Return the cost of rays ``distance`` from their start joints ``start`` beyond ``length``."""
-    sigma = noise * math.sqrt(2.0) * np.maximum(start[..., 2], 0.1) + 0.01 * length
+    sigma = distance_sigma(noise, start[..., 2]) + 0.01 * length
     miss = np.maximum(distance - length, 0.0) / sigma
     return np.nan_to_num(0.5 * np.minimum(miss * miss, 9.0), nan=0.0)
 
@@ -533,7 +543,7 @@ def on_sphere(s: np.ndarray, o: np.ndarray, d: np.ndarray, length: float,
     t_c, dd, dist_sq = _closest(s, o, d)
     if spread > 0.0:
         distance = np.sqrt(dist_sq)
-        sigma = spread * math.sqrt(2.0) * np.maximum(s[..., 2], 0.1)
+        sigma = distance_sigma(spread, s[..., 2])
         h = np.sqrt((length + distance) * sigma / dd) * _root_mean((length - distance) / sigma)
     else:
         h = np.sqrt(np.maximum(length * length - dist_sq, 0.0) / dd)
