@@ -272,36 +272,59 @@ def test_an_unsettled_length_is_never_held():
     assert not np.array_equal(windowed.loglik[settled], whole.loglik[settled])
 
 
-@pytest.mark.parametrize('motion, noise', [('walk', 2.0), ('mixed', 5.0)])
-def test_windowed_lengths_are_as_accurate_as_the_whole_grid(motion, noise, monkeypatch):
-    """Over 300 frames the default solver is as accurate as the whole-grid form."""
-    skeleton = load_skeleton('h36m17')
+def _windowed_and_whole(skeleton, motion: str, noise: float, seed: int, monkeypatch) -> dict:
+    """Return {window: (final lengths, wrong-side share)} of the default and whole-grid forms."""
     truth = np.array(synthetic.HUMAN_LENGTHS_H36M)
     _, camera = synthetic.default_camera()
-    joints = synthetic.make_motion(skeleton, truth, 300, motion=motion, distance=4.0, seed=1)
-    pixels, conf, depths = synthetic.observe(camera, joints, noise_px=noise, seed=2,
+    joints = synthetic.make_motion(skeleton, truth, 300, motion=motion, distance=4.0,
+                                   seed=seed)
+    pixels, conf, depths = synthetic.observe(camera, joints, noise_px=noise, seed=seed + 1,
                                              reference=skeleton)
     runs = {}
-    default = robust.LENGTH_WINDOW
-    assert default > 0
-    # the live torso widths would turn the forms' rounding into different steps of theirs
-    monkeypatch.setattr(robust, '_width_tracker', lambda *args: None)
-    for window in (default, 0):
-        monkeypatch.setattr(robust, 'LENGTH_WINDOW', window)
-        solver = RobustSolver(skeleton)
-        placed = []
-        for t in range(300):
-            origins, directions = camera.rays(pixels[t], float(depths[t]))
-            placed.append(solver.solve(FrameObservation(
-                origins, directions, float(depths[t]), conf[t], int(round(t * 1e9 / FPS)))
-                ).joints)
+    for window in (robust.LENGTH_WINDOW, 0):
+        with monkeypatch.context() as patch:
+            patch.setattr(robust, 'LENGTH_WINDOW', window)
+            solver = RobustSolver(skeleton)
+            placed = []
+            for t in range(300):
+                origins, directions = camera.rays(pixels[t], float(depths[t]))
+                placed.append(solver.solve(FrameObservation(
+                    origins, directions, float(depths[t]), conf[t],
+                    int(round(t * 1e9 / FPS)))).joints)
         sides = synthetic.true_reflections(skeleton, np.array(placed))
         runs[window] = (solver.lengths, np.mean(sides != synthetic.true_reflections(
             skeleton, joints)))
-    (fast, fast_wrong), (whole, whole_wrong) = runs[default], runs[0]
-    if robust.LENGTH_BATCH == 1:  # windows only: the same estimates to rounding
-        np.testing.assert_allclose(fast, whole, rtol=1e-9)
-        assert fast_wrong == whole_wrong
-    np.testing.assert_allclose(fast, whole, rtol=0.03)  # chaos: a side flip moves lengths
-    assert np.mean(np.abs(fast - truth) / truth) < np.mean(np.abs(whole - truth) / truth) + 0.002
+    return runs
+
+
+@pytest.mark.parametrize('motion, noise, seeds', [('walk', 2.0, (1,)),
+                                                  ('mixed', 5.0, (1, 2, 3, 4))])
+def test_windowed_lengths_are_as_accurate_as_the_whole_grid(motion, noise, seeds,
+                                                            monkeypatch):
+    """
+    Over 300 frames the default solver is as accurate as the whole-grid form.
+
+    At 5 px one run is chaotic (a side flipped differently moves the lengths by up to 2.6
+    points either way), so that case compares means over seeds.
+    """
+    skeleton = load_skeleton('h36m17')
+    truth = np.array(synthetic.HUMAN_LENGTHS_H36M)
+    assert robust.LENGTH_WINDOW > 0
+    # the live torso widths would turn the forms' rounding into different steps of theirs
+    monkeypatch.setattr(robust, '_width_tracker', lambda *args: None)
+    errors, wrong, lengths = [], [], []
+    for seed in seeds:
+        runs = _windowed_and_whole(skeleton, motion, noise, seed, monkeypatch)
+        (fast, fast_wrong), (whole, whole_wrong) = runs[robust.LENGTH_WINDOW], runs[0]
+        if robust.LENGTH_BATCH == 1:  # windows only: the same estimates to rounding
+            np.testing.assert_allclose(fast, whole, rtol=1e-9)
+            assert fast_wrong == whole_wrong
+        errors.append([np.mean(np.abs(form - truth) / truth) for form in (fast, whole)])
+        wrong.append([fast_wrong, whole_wrong])
+        lengths.append([fast, whole])
+    fast_error, whole_error = np.mean(errors, axis=0)
+    fast_wrong, whole_wrong = np.mean(wrong, axis=0)
+    fast, whole = np.mean(lengths, axis=0)
+    np.testing.assert_allclose(fast, whole, rtol=0.03)
+    assert fast_error < whole_error + 0.002
     assert fast_wrong < whole_wrong + 0.02
