@@ -236,7 +236,8 @@ def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarr
 
 
 def smooth_tracks(values: np.ndarray, variance: np.ndarray, seen: np.ndarray,
-                  stamps: np.ndarray, accel, huber_k2: float = math.inf) -> np.ndarray:
+                  stamps: np.ndarray, accel: float | np.ndarray,
+                  huber_k2: float = math.inf) -> np.ndarray:
     """
     Return (T, D) tracks smoothed forwards and backwards, each column on its own.
 
@@ -273,11 +274,12 @@ def likeliest_accel(values: np.ndarray, variance: np.ndarray, seen: np.ndarray,
 
 
 def _filtered(values: np.ndarray, variance: np.ndarray, seen: np.ndarray, stamps: np.ndarray,
-              accel, huber_k2: float) -> tuple:
+              accel: float | np.ndarray, huber_k2: float) -> tuple:
     """
     Return smooth_tracks' forward pass: filtered and predicted means and covariances.
 
-    And (D,) each column's negative log-likelihood of its innovations (after its first frame).
+    And (D,) each column's Gaussian negative log-likelihood of its innovations (after its
+    first frame; the filter itself Huber-weighted as ``huber_k2`` says).
     """
     num_frames, dims = values.shape
     xy = np.where(seen, values, 0.0)
