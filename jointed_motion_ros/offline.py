@@ -224,10 +224,8 @@ def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarr
     num_frames, num_joints = seen.shape
     xy = directions[..., :2].reshape(num_frames, -1)
     mask = np.repeat(seen, 2, axis=1)
-    variance = np.full(xy.shape, noise * noise)
-    if adapt:
-        accel = likeliest_accel(xy, variance, mask, stamps, accel, group=2)
-    smoothed = smooth_tracks(xy, variance, mask, stamps, accel)
+    smoothed = smooth_tracks(xy, np.full(xy.shape, noise * noise), mask, stamps, accel,
+                             group=2 if adapt else 0)
     out = directions.copy()
     out[..., :2] = smoothed.reshape(num_frames, num_joints, 2)
     out[..., 2] = 1.0
@@ -237,7 +235,7 @@ def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarr
 
 def smooth_tracks(values: np.ndarray, variance: np.ndarray, seen: np.ndarray,
                   stamps: np.ndarray, accel: float | np.ndarray,
-                  huber_k2: float = math.inf) -> np.ndarray:
+                  huber_k2: float = math.inf, group: int = 0) -> np.ndarray:
     """
     Return (T, D) tracks smoothed forwards and backwards, each column on its own.
 
@@ -245,10 +243,15 @@ def smooth_tracks(values: np.ndarray, variance: np.ndarray, seen: np.ndarray,
     measured with ``variance`` (T, D) where ``seen`` (elsewhere predicted), acceleration
     ``accel`` (one, or (D,) one per column). A measurement more than sqrt(``huber_k2``)
     sigmas from its prediction has its variance inflated (Huber). Unseen frames are
-    predicted (NaN before a first sighting).
+    predicted (NaN before a first sighting). ``group`` > 0: each ``group`` columns at the
+    acceleration they make likeliest (``likeliest_accel``), its candidates' filters reused.
     """
-    mean, cov, pred_mean, pred_cov, _ = _filtered(values, variance, seen, stamps, accel,
-                                                  huber_k2)
+    if group:
+        mean, cov, pred_mean, pred_cov = _likeliest(values, variance, seen, stamps, accel,
+                                                    group, huber_k2)[1]
+    else:
+        mean, cov, pred_mean, pred_cov, _ = _filtered(values, variance, seen, stamps, accel,
+                                                      huber_k2)
     out = _rts(mean, cov, pred_mean, pred_cov, stamps)[..., 0]
     first = np.maximum.accumulate(seen, axis=0)
     return np.where(first, out, np.nan)
@@ -264,29 +267,38 @@ def likeliest_accel(values: np.ndarray, variance: np.ndarray, seen: np.ndarray,
     their innovations; ``group`` neighbouring columns (a joint's x and y) share one choice.
     A dancer's wrists move harder than a walker's pelvis: one figure fits neither.
     """
+    return _likeliest(values, variance, seen, stamps, accel, group, huber_k2)[0]
+
+
+def _likeliest(values: np.ndarray, variance: np.ndarray, seen: np.ndarray,
+               stamps: np.ndarray, accel: float, group: int, huber_k2: float) -> tuple:
+    """Return ``likeliest_accel`` and the chosen filters' forward pass (as ``_filtered``)."""
     factors = np.array(ACCEL_FACTORS)
     dims, count = values.shape[1], len(factors)
-    nll = _filtered(np.repeat(values, count, axis=1), np.repeat(variance, count, axis=1),
-                    np.repeat(seen, count, axis=1), stamps, np.tile(factors * accel, dims),
-                    huber_k2)[4]
+    *passes, nll = _filtered(np.repeat(values, count, axis=1),
+                             np.repeat(variance, count, axis=1),
+                             np.repeat(seen, count, axis=1), stamps,
+                             np.tile(factors * accel, dims), huber_k2, score=True)
     nll = nll.reshape(dims // group, group, count).sum(axis=1)
-    return np.repeat(factors[np.argmin(nll, axis=1)] * accel, group)
+    best = np.repeat(np.argmin(nll, axis=1), group)
+    columns = np.arange(dims) * count + best
+    return factors[best] * accel, tuple(array[:, columns] for array in passes)
 
 
 def _filtered(values: np.ndarray, variance: np.ndarray, seen: np.ndarray, stamps: np.ndarray,
-              accel: float | np.ndarray, huber_k2: float) -> tuple:
+              accel: float | np.ndarray, huber_k2: float, score: bool = False) -> tuple:
     """
     Return smooth_tracks' forward pass: filtered and predicted means and covariances.
 
-    And (D,) each column's Gaussian negative log-likelihood of its innovations (after its
-    first frame; the filter itself Huber-weighted as ``huber_k2`` says).
+    And with ``score`` (D,) each column's Gaussian negative log-likelihood of its innovations
+    (after its first frame; the filter itself Huber-weighted as ``huber_k2`` says), else None.
     """
     num_frames, dims = values.shape
     xy = np.where(seen, values, 0.0)
     every = seen.all(axis=1).tolist()
     accel_sq = np.broadcast_to(np.square(np.asarray(accel, dtype=float)), (dims,))
     accel_sq = accel_sq[:, None, None]
-    nll = np.zeros(dims)
+    nll = np.zeros(dims) if score else None
     mean = np.zeros((num_frames, dims, 2))
     cov = np.zeros((num_frames, dims, 2, 2))
     pred_mean = np.zeros_like(mean)
@@ -305,7 +317,7 @@ def _filtered(values: np.ndarray, variance: np.ndarray, seen: np.ndarray, stamps
         pred_mean[t], pred_cov[t] = m, c
         innovation = xy[t] - m[:, 0]
         total = c[:, 0, 0] + variance[t]
-        if t:
+        if score and t:
             nll += np.where(seen[t], innovation * innovation / total + np.log(total), 0.0)
         if robust:
             chi2 = innovation * innovation / total
@@ -347,10 +359,8 @@ def smooth_offsets(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray,
         variance = offset_variance(distance, lengths, sigma, 0.003 * lengths, magnitude, dd)
     seen &= np.isfinite(variance) & (lengths > 0.0)  # a length not learnt: left as placed
     # Huber as the keypoints': an isolated frame on the wrong side pulls its neighbours little
-    values, variance = np.where(seen, offsets, 0.0), np.where(seen, variance, 1.0)
-    if adapt:
-        accel = likeliest_accel(values, variance, seen, seq.stamps, accel, huber_k2=HUBER_K2)
-    smoothed = smooth_tracks(values, variance, seen, seq.stamps, accel, HUBER_K2)
+    smoothed = smooth_tracks(np.where(seen, offsets, 0.0), np.where(seen, variance, 1.0),
+                             seen, seq.stamps, accel, HUBER_K2, group=1 if adapt else 0)
     smoothed = np.clip(smoothed, -lengths, lengths)
     out = joints.copy()
     for part in skeleton.topdown:

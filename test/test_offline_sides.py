@@ -14,15 +14,22 @@ SHORT = ('pelvis-r_hip', 'pelvis-l_hip', 'thorax-l_shoulder', 'thorax-r_shoulder
 """The short torso parts, whose sides a few pixels of noise make hard to tell."""
 
 
+def _tracks(rng, frames, accel, noise):
+    """Return (true (T, D), measured (T, D)) tracks moved by white accelerations ``accel``."""
+    velocity = np.cumsum(rng.normal(0.0, 1.0, (frames, len(accel))) * accel / 30.0, axis=0)
+    true = np.cumsum(velocity / 30.0, axis=0)
+    return true, true + rng.normal(0.0, noise, true.shape)
+
+
 @pytest.mark.parametrize('noise', [0.002, 0.005, 0.013])
 def test_smoothed_noise_is_the_smoothed_tracks_error(noise):
     """Tracks moved by the model's own accelerations come out of the smoother that far off."""
     rng = np.random.default_rng(1)
     frames, tracks, accel = 300, 40, 2.0
     stamps = np.arange(frames) / 30.0
-    velocity = np.cumsum(rng.normal(0.0, accel, (frames, tracks, 2)) / 30.0, axis=0)
-    xy = np.cumsum(velocity / 30.0, axis=0) + 0.1
-    seen = xy + rng.normal(0.0, noise, xy.shape)
+    true, measured = _tracks(rng, frames, np.full(2 * tracks, accel), noise)
+    xy = true.reshape(frames, tracks, 2) + 0.1
+    seen = measured.reshape(frames, tracks, 2) + 0.1
     directions = np.concatenate([seen, np.ones((frames, tracks, 1))], axis=2)
     smoothed = smooth_directions(directions, np.ones((frames, tracks), bool), stamps, noise,
                                  accel)
@@ -30,13 +37,6 @@ def test_smoothed_noise_is_the_smoothed_tracks_error(noise):
     assert error < 0.8 * noise  # the smoothing helps ...
     assert smoothed_noise(stamps, noise, accel) == pytest.approx(error, rel=0.15)  # that much
     assert smoothed_noise(stamps, 0.0, accel) == 0.0
-
-
-def _tracks(rng, frames, accel, noise):
-    """Return (true (T, D), measured (T, D)) tracks moved by white accelerations ``accel``."""
-    velocity = np.cumsum(rng.normal(0.0, 1.0, (frames, len(accel))) * accel / 30.0, axis=0)
-    true = np.cumsum(velocity / 30.0, axis=0)
-    return true, true + rng.normal(0.0, noise, true.shape)
 
 
 def test_each_track_gets_the_acceleration_it_moves_with():
