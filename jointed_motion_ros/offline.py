@@ -48,6 +48,11 @@ MAX_BRIDGE = 15
 ACCEL_FACTORS = (0.25, 0.5, 1.0, 2.0, 4.0)
 """The accelerations a whole-bag track may take, times the filters' own (``likeliest_accel``):
 on the training clips any grid from 1/8-8x to 1/4-4x gave the same 3D within 0.5 mm."""
+REACH_QUANTILE = 0.99
+"""The share of a part's ray distances its length is raised to reach (less two sigmas). On the
+training clips 0.99 beat 0.95 at every noise (whole-bag length error 2.02 / 3.60 / 5.71 /
+10.02 % -> 1.99 / 3.42 / 5.38 / 9.17 % at 0 / 2 / 5 / 10 px); the maximum (1.0) was worse:
+a start joint on the wrong depth puts a few rays far from it."""
 
 
 @dataclass
@@ -148,7 +153,7 @@ class SequenceRecorder:
         Return the lengths raised to what the rays reach from their start joints.
 
         A part's ray that passes farther from its start than the part is long proves it
-        longer (the paper's bound); with noise, the 95th percentile of those distances less
+        longer (the paper's bound); with noise, the REACH_QUANTILE of those distances less
         two sigmas of the smoothed rays' noise. Where the estimate already reaches that, it
         stays. The distances are from the start joints of ``_start_distance``.
         """
@@ -165,7 +170,7 @@ class SequenceRecorder:
             sigma = np.concatenate(sigmas)
             usable = np.isfinite(distance) & np.isfinite(sigma)
             if np.count_nonzero(usable) >= 10:
-                reach = np.quantile(distance[usable], 0.95) - 2.0 * np.median(sigma[usable])
+                reach = np.quantile(distance[usable], REACH_QUANTILE) - 2.0 * np.median(sigma[usable])
                 out[part] = max(out[part], reach)
         return out
 

@@ -28,8 +28,9 @@ COARSE = (1.0, 1.25, 1.5, 2.0, 2.5, 3.0)
 """The factors of the first search (a side view leaves a third of a width at the least)."""
 FINE = 1.07
 """The step of the second search around the first's result."""
-SAMPLE_FRAMES = 24
-"""Frames, evenly spread over the recording, whose evidence is weighed."""
+SAMPLE_FRAMES = 48
+"""Frames, evenly spread over the recording, whose evidence is weighed (48 against 24: the
+training clips' whole-bag length error 0.04-0.12 points less at 0-5 px, the same at 10)."""
 WIDTH_RATIOS = {'hip': 0.26, 'shoulder': 0.70}
 """A half width over the limb hanging off its end (pelvis-hip over the thigh, thorax-shoulder
 over the upper arm): geometric means of the motion capture training subjects (0.32 and 0.21,
