@@ -170,7 +170,8 @@ class SequenceRecorder:
             sigma = np.concatenate(sigmas)
             usable = np.isfinite(distance) & np.isfinite(sigma)
             if np.count_nonzero(usable) >= 10:
-                reach = np.quantile(distance[usable], REACH_QUANTILE) - 2.0 * np.median(sigma[usable])
+                reach = (np.quantile(distance[usable], REACH_QUANTILE)
+                         - 2.0 * np.median(sigma[usable]))
                 out[part] = max(out[part], reach)
         return out
 
