@@ -32,21 +32,33 @@ def _truth(source: str) -> np.ndarray:
     if source == 'real':
         clip = mocap.load_clips(split='benchmark')[1]
         return mocap.in_view(clip.positions[:200], skeleton, 2.0, distance=4.5)
+    if source == 'side':  # a walk seen from the side: the widths are hidden
+        clip = next(c for c in mocap.load_clips(split='train') if c.name == '06_08')
+        return mocap.in_view(clip.positions[:200], skeleton, 0.0, distance=5.9)
     return synthetic.make_motion(skeleton, np.array(synthetic.HUMAN_LENGTHS_H36M), 200,
                                  motion=source, distance=4.0, seed=2)
 
 
-@pytest.mark.parametrize('source, noise_px', [('walk', 2.0), ('turn', 5.0), ('real', 2.0)])
-def test_a_restart_mid_sequence_continues_as_the_uninterrupted_run(source, noise_px):
-    """to_state (through YAML) at frame 100, from_state, 100 more frames: the same results."""
+@pytest.mark.parametrize('source, noise_px, restart', [('walk', 2.0, 100), ('turn', 5.0, 100),
+                                                       ('real', 2.0, 100), ('side', 0.0, 12)])
+def test_a_restart_mid_sequence_continues_as_the_uninterrupted_run(source, noise_px, restart):
+    """
+    to_state (through YAML) at a frame, from_state, the frames after: the same results.
+
+    At frame 12 the torso widths' first search still gathers its samples.
+    """
     skeleton = load_skeleton('h36m17')
     frames = _observations(_truth(source), noise_px, seed=4)
     original = RobustSolver(skeleton)
-    for obs in frames[:100]:
+    for obs in frames[:restart]:
         original.solve(obs)
+    state = original.to_state()
+    if restart < 20:
+        assert 0 < state['widths']['first_count'] < original._track.widths.FIRST_FRAMES
+        widths = original._track.widths
     restarted = RobustSolver(skeleton)
-    restarted.from_state(yaml.safe_load(yaml.safe_dump(original.to_state())))
-    for obs in frames[100:]:
+    restarted.from_state(yaml.safe_load(yaml.safe_dump(state)))
+    for obs in frames[restart:]:
         first, second = original.solve(obs), restarted.solve(obs)
         # not to the bit: the state stores each log-likelihood relative to its peak
         np.testing.assert_allclose(second.lengths, first.lengths, rtol=1e-9, atol=0.0)
@@ -54,6 +66,8 @@ def test_a_restart_mid_sequence_continues_as_the_uninterrupted_run(source, noise
         np.testing.assert_allclose(second.joints, first.joints, rtol=0.0, atol=1e-5)
         np.testing.assert_array_equal(second.placed, first.placed)
     np.testing.assert_allclose(restarted.uncertainty, original.uncertainty, rtol=1e-6)
+    if restart < 20:  # the first search found the hidden widths after the restart
+        assert widths.first_count == widths.FIRST_FRAMES and np.any(widths.widths > 0.0)
 
 
 def test_the_state_is_plain_data_of_a_fixed_format_and_size():

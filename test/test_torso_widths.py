@@ -134,6 +134,36 @@ def test_the_live_solver_learns_hidden_widths_too(noise_px, monkeypatch):
     assert mpjpe < 0.9 * narrow_mpjpe, (mpjpe, narrow_mpjpe)
 
 
+def _first_second(search: bool) -> tuple:
+    """Return (width errors at frame 30, MPJPE over frames 0-60) of the side view, 0 px."""
+    from jointed_motion_ros.solvers.base import FrameObservation
+    from jointed_motion_ros.solvers.robust import RobustSolver
+    skeleton, truth, true_lengths, _, camera, pixels, confidences, depths = _seen(
+        '06_08', 0.0, 5.9, 0.0)
+    solver = RobustSolver(skeleton)
+    if not search:
+        solver._track.widths.FIRST_FRAMES = 0
+    widths = [skeleton.part_names.index(name) for name in ('pelvis-r_hip', 'thorax-r_shoulder')]
+    joints = []
+    for t in range(60):
+        joints.append(solver.solve(FrameObservation(
+            *camera.rays(pixels[t], float(depths[t])), float(depths[t]), confidences[t],
+            int(round(t * 1e9 / FPS)))).joints)
+        if t == 30:
+            error = np.abs(solver.lengths[widths] - true_lengths[widths]) / true_lengths[widths]
+    mpjpe = np.nanmean(np.linalg.norm(np.stack(joints) - truth[:60], axis=2)[:, 1:])
+    return error, mpjpe
+
+
+def test_the_live_first_search_finds_hidden_widths_within_a_second():
+    """The first 8 samples weigh every coarse width: the widths need not climb 1.2x a step."""
+    error, mpjpe = _first_second(search=True)
+    slow_error, slow_mpjpe = _first_second(search=False)
+    assert np.mean(error) < 0.5 * np.mean(slow_error), (error, slow_error)
+    assert np.all(error < 0.15), error
+    assert mpjpe < 0.9 * slow_mpjpe, (mpjpe, slow_mpjpe)
+
+
 def test_the_live_widths_never_move_on_bad_input():
     """Unplaced joints, unknown widths or a non-finite noise: no sample, nothing learned."""
     skeleton = load_skeleton('h36m17')
@@ -155,7 +185,11 @@ def test_the_live_widths_never_move_on_bad_input():
 
 
 def test_the_live_widths_sample_less_once_learned():
-    """Every 3rd frame over a track's first 10 s, every 12th after: the cost stays small."""
+    """
+    Every 3rd frame over a track's first 10 s, every 12th after: the cost stays small.
+
+    The first search's samples weigh their coarse lattice in one more call each.
+    """
     skeleton = load_skeleton('h36m17')
     torso = groups_of(skeleton, load_prior(skeleton).body)[0]
     calls = []
@@ -169,5 +203,5 @@ def test_the_live_widths_sample_less_once_learned():
     early = len(calls)
     for _ in range(tracker.LEARNING):
         tracker.observe(np.zeros_like(rays), rays, joints, measured, 0.01)
-    assert early == tracker.LEARNING // tracker.EVERY
+    assert early == tracker.LEARNING // tracker.EVERY + tracker.FIRST_FRAMES
     assert len(calls) - early == tracker.LEARNING // tracker.EVERY_LATER

@@ -197,6 +197,11 @@ class WidthTracker:
     more at a larger keypoint noise, over at least MIN_SAMPLES, becomes the learned widths.
     A width is the larger of its learned and its measured length, so a body that turns to
     face the camera takes what it shows.
+
+    A track's first FIRST_FRAMES samples also weigh every COARSE factor of every width at
+    once (as the whole bag's ``widened``): after them the widths jump to the nearest minimum
+    above the measured ones if it wins by FIRST_GAIN nats per sample (noise-scaled as a
+    step), so they need not climb 1.2 x at a time while the first poses come out flat.
     """
 
     EVERY = 3
@@ -219,6 +224,14 @@ class WidthTracker:
     NOISE_SCALE = 0.01
     """Keypoint noise (m, at the reference depth) at which a step needs twice the gain: at 5 px
     and more the evidence is noise's as much as the widths', and the widths grew too much."""
+    FIRST_FRAMES = 8
+    """Samples (the first 0.8 s of full poses) the first search weighs. On the training clips,
+    live length error / MPJPE / wrong side at 0 / 2 / 5 / 10 px: 2.22 % / 47.1 mm / 11.0 %,
+    4.45 / 76.3 / 11.9, 8.54 / 130.6 / 20.0, 13.06 / 179.4 / 29.5 -> 2.06 / 45.1 / 10.5,
+    4.39 / 73.2 / 11.7, 7.26 / 126.4 / 17.1, 13.18 / 179.2 / 29.4; 5 or 12 samples did less."""
+    FIRST_GAIN = 1.0
+    """Nats per sample (noise-scaled) by which the first search's widths must beat the
+    measured ones: 6 gained a third as much at 2 and 5 px, 0.5 the same as 1."""
 
     def __init__(self, skeleton: Skeleton, torso: Sequence[int], cost: Callable) -> None:
         """Track ``skeleton``'s widths; ``cost`` maps (M, J, 3) poses to (M,) evidence."""
@@ -228,6 +241,8 @@ class WidthTracker:
         self._cost = cost
         size = len(self.groups)
         self.steps = np.array(list(itertools.product((-1, 0, 1), repeat=size)), dtype=float)
+        self.lattice = np.array(list(itertools.product(COARSE, repeat=size)), dtype=float)
+        """The first search's rows: every combination of COARSE factors over the groups."""
         self.centre = int(np.flatnonzero(~self.steps.any(axis=1))[0]) if size else 0
         self._flips = np.ones((2 ** size, skeleton.num_parts))
         """Sign factors: each width group kept or mirrored, every combination."""
@@ -247,6 +262,9 @@ class WidthTracker:
         self.evidence = np.zeros(len(self.steps))
         self.weight = 0.0
         self.frame = 0
+        self.first_cost = np.zeros(len(self.lattice))
+        self.first_count = 0
+        """Samples the first search has weighed; FIRST_FRAMES: it is over."""
 
     def apply(self, measured: np.ndarray) -> np.ndarray:
         """Return ``measured`` lengths with each width at least its learned one."""
@@ -271,8 +289,37 @@ class WidthTracker:
                 not all(np.all(measured[group] > 0.0) for group in self.groups):
             return False
         seen = np.array([float(np.mean(measured[group])) for group in self.groups])
+        noise_factor = 1.0 + (noise / self.NOISE_SCALE) ** 2
+        if self.first_count < self.FIRST_FRAMES:
+            self.first_cost += self._row_costs(origins, directions, joints, measured,
+                                               seen * self.lattice)
+            self.first_count += 1
+            if self.first_count == self.FIRST_FRAMES and self._first_search(seen, noise_factor):
+                return True
         current = np.maximum(self.widths, seen)
         rows = np.clip(current * self.STEP ** self.steps, seen, self.MAX_FACTOR * seen)
+        cost = self._row_costs(origins, directions, joints, measured, rows)
+        self.evidence = self.DECAY * self.evidence + (cost - cost[self.centre])
+        self.weight = self.DECAY * self.weight + 1.0
+        best = int(np.argmin(self.evidence))
+        gain = self.LEAVE_GAIN if np.all(current <= seen) else self.STEP_GAIN
+        gain *= noise_factor
+        if self.weight < self.MIN_SAMPLES or self.evidence[best] >= -gain * self.weight or \
+                np.array_equal(rows[best], current):
+            return False
+        self.widths = np.where(rows[best] > seen, rows[best], 0.0)
+        self.evidence[:] = 0.0
+        self.weight = 0.0
+        return True
+
+    def _row_costs(self, origins: np.ndarray, directions: np.ndarray, joints: np.ndarray,
+                   measured: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """
+        Return (R,) the evidence of the frame's pose with (R, G) widths ``rows``.
+
+        Each row's pose placed again (its width groups on their chosen sides or mirrored, the
+        parts below on theirs), the best flip's prior and rules, plus the ratio prior.
+        """
         lengths = np.repeat(np.asarray(measured, dtype=float)[None], len(rows), axis=0)
         for column, group in enumerate(self.groups):
             lengths[:, group] = rows[:, column:column + 1]
@@ -284,15 +331,22 @@ class WidthTracker:
         cost = np.nan_to_num(self._cost(placed)).reshape(len(lengths), len(flips)).min(axis=1)
         for group, prior in zip(self.groups, self.priors):
             cost += _ratio_cost(lengths, group, prior)
-        self.evidence = self.DECAY * self.evidence + (cost - cost[self.centre])
-        self.weight = self.DECAY * self.weight + 1.0
-        best = int(np.argmin(self.evidence))
-        gain = self.LEAVE_GAIN if np.all(current <= seen) else self.STEP_GAIN
-        gain *= 1.0 + (noise / self.NOISE_SCALE) ** 2
-        if self.weight < self.MIN_SAMPLES or self.evidence[best] >= -gain * self.weight or \
-                np.array_equal(rows[best], current):
+        return cost
+
+    def _first_search(self, seen: np.ndarray, noise_factor: float) -> bool:
+        """End the first search: take its nearest minimum if it wins; return if it did."""
+        shape = (len(COARSE),) * len(self.groups)
+        table = self.first_cost
+
+        def cost(index: tuple) -> float:
+            return float(table[np.ravel_multi_index(index, shape)])
+
+        best = _descend(cost, (0,) * len(self.groups), len(COARSE) - 1, outwards=True)
+        if cost((0,) * len(self.groups)) - cost(best) < \
+                self.FIRST_GAIN * noise_factor * self.FIRST_FRAMES:
             return False
-        self.widths = np.where(rows[best] > seen, rows[best], 0.0)
+        factors = np.array([COARSE[i] for i in best])
+        self.widths = np.where(factors > 1.0, seen * factors, 0.0)
         self.evidence[:] = 0.0
         self.weight = 0.0
         return True
