@@ -25,7 +25,8 @@ from jointed_motion_ros.solvers.sides import on_sphere, Sequence3D, SideSmoother
 import numpy as np
 
 COARSE = (1.0, 1.25, 1.5, 2.0, 2.5, 3.0)
-"""The factors of the first search (a side view leaves a third of a width at the least)."""
+"""The factors of ``widened``'s first descent and of the live tracker's first search (a side
+view leaves a third of a width at the least)."""
 FINE = 1.07
 """The step of the second search around the first's result."""
 SAMPLE_FRAMES = 48
@@ -200,8 +201,8 @@ class WidthTracker:
 
     A track's first FIRST_FRAMES samples also weigh every COARSE factor of every width at
     once (as the whole bag's ``widened``): after them the widths jump to the nearest minimum
-    above the measured ones if it wins by FIRST_GAIN nats per sample (noise-scaled as a
-    step), so they need not climb 1.2 x at a time while the first poses come out flat.
+    above the measured ones if it wins as a first step must (LEAVE_GAIN), so they need not
+    climb 1.2 x at a time while the first poses come out flat.
     """
 
     EVERY = 3
@@ -225,13 +226,13 @@ class WidthTracker:
     """Keypoint noise (m, at the reference depth) at which a step needs twice the gain: at 5 px
     and more the evidence is noise's as much as the widths', and the widths grew too much."""
     FIRST_FRAMES = 8
-    """Samples (the first 0.8 s of full poses) the first search weighs. On the training clips,
-    live length error / MPJPE / wrong side at 0 / 2 / 5 / 10 px: 2.22 % / 47.1 mm / 11.0 %,
-    4.45 / 76.3 / 11.9, 8.54 / 130.6 / 20.0, 13.06 / 179.4 / 29.5 -> 2.06 / 45.1 / 10.5,
-    4.39 / 73.2 / 11.7, 7.26 / 126.4 / 17.1, 13.18 / 179.2 / 29.4; 5 or 12 samples did less."""
-    FIRST_GAIN = 1.0
-    """Nats per sample (noise-scaled) by which the first search's widths must beat the
-    measured ones: 6 gained a third as much at 2 and 5 px, 0.5 the same as 1."""
+    """Samples (the first 0.8 s of full poses) the first search weighs. It leaves the measured
+    widths on the evidence a step needs to (LEAVE_GAIN a sample, noise-scaled). On the
+    training clips, live length error / MPJPE / wrong side at 0 / 2 / 5 px: 2.22 % / 47.1 mm /
+    11.0 %, 4.45 / 76.3 / 11.9, 8.54 / 130.6 / 20.0 -> 2.06 / 45.1 / 10.5, 4.51 / 74.5 / 11.9,
+    8.45 / 130.3 / 19.5, 10 px unchanged; 5 or 12 samples did less. With 1 nat a sample it
+    gained more there (73.2 mm at 2 px, 126.4 at 5) but overshot the widths of three of the
+    fourteen benchmark clips at 2 px (length error +0.9 to +1.3 points)."""
 
     def __init__(self, skeleton: Skeleton, torso: Sequence[int], cost: Callable) -> None:
         """Track ``skeleton``'s widths; ``cost`` maps (M, J, 3) poses to (M,) evidence."""
@@ -343,7 +344,7 @@ class WidthTracker:
 
         best = _descend(cost, (0,) * len(self.groups), len(COARSE) - 1, outwards=True)
         if cost((0,) * len(self.groups)) - cost(best) < \
-                self.FIRST_GAIN * noise_factor * self.FIRST_FRAMES:
+                self.LEAVE_GAIN * noise_factor * self.FIRST_FRAMES:
             return False
         factors = np.array([COARSE[i] for i in best])
         self.widths = np.where(factors > 1.0, seen * factors, 0.0)
