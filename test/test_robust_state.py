@@ -55,7 +55,6 @@ def test_a_restart_mid_sequence_continues_as_the_uninterrupted_run(source, noise
     state = original.to_state()
     if restart < 20:
         assert 0 < state['widths']['first_count'] < original._track.widths.FIRST_FRAMES
-        widths = original._track.widths
     restarted = RobustSolver(skeleton)
     restarted.from_state(yaml.safe_load(yaml.safe_dump(state)))
     for obs in frames[restart:]:
@@ -66,7 +65,8 @@ def test_a_restart_mid_sequence_continues_as_the_uninterrupted_run(source, noise
         np.testing.assert_allclose(second.joints, first.joints, rtol=0.0, atol=1e-5)
         np.testing.assert_array_equal(second.placed, first.placed)
     np.testing.assert_allclose(restarted.uncertainty, original.uncertainty, rtol=1e-6)
-    if restart < 20:  # the first search found the hidden widths after the restart
+    if restart < 20:  # the restarted solver's first search found the hidden widths
+        widths = restarted._track.widths
         assert widths.first_count == widths.FIRST_FRAMES and np.any(widths.widths > 0.0)
 
 
