@@ -105,16 +105,23 @@ def test_widths_seen_side_on_stay_as_measured():
                                                1e-4), measured)
 
 
+def _solved(solver, camera, pixels, confidences, depths, frames: int) -> tuple:
+    """Return (joints (T, J, 3), lengths (T, P)) of ``solver`` over the first ``frames``."""
+    from jointed_motion_ros.solvers.base import FrameObservation
+    results = [solver.solve(FrameObservation(
+        *camera.rays(pixels[t], float(depths[t])), float(depths[t]), confidences[t],
+        int(round(t * 1e9 / FPS)))) for t in range(frames)]
+    return (np.stack([result.joints for result in results]),
+            np.stack([result.lengths for result in results]))
+
+
 def _live(clip_name, azimuth, distance, noise_px):
     """Return (skeleton, truth, joints, final lengths, true lengths) of the causal solver."""
-    from jointed_motion_ros.solvers.base import FrameObservation
     from jointed_motion_ros.solvers.robust import RobustSolver
     skeleton, truth, true_lengths, _, camera, pixels, confidences, depths = _seen(
         clip_name, azimuth, distance, noise_px)
     solver = RobustSolver(skeleton)
-    joints = np.stack([solver.solve(FrameObservation(
-        *camera.rays(pixels[t], float(depths[t])), float(depths[t]), confidences[t],
-        int(round(t * 1e9 / FPS)))).joints for t in range(len(truth))])
+    joints, _ = _solved(solver, camera, pixels, confidences, depths, len(truth))
     return skeleton, truth, joints, solver.lengths, true_lengths
 
 
@@ -136,7 +143,6 @@ def test_the_live_solver_learns_hidden_widths_too(noise_px, monkeypatch):
 
 def _first_second(search: bool) -> tuple:
     """Return (width errors at frame 30, MPJPE over frames 0-60) of the side view, 0 px."""
-    from jointed_motion_ros.solvers.base import FrameObservation
     from jointed_motion_ros.solvers.robust import RobustSolver
     skeleton, truth, true_lengths, _, camera, pixels, confidences, depths = _seen(
         '06_08', 0.0, 5.9, 0.0)
@@ -144,14 +150,9 @@ def _first_second(search: bool) -> tuple:
     if not search:
         solver._track.widths.FIRST_FRAMES = 0
     widths = [skeleton.part_names.index(name) for name in ('pelvis-r_hip', 'thorax-r_shoulder')]
-    joints = []
-    for t in range(60):
-        joints.append(solver.solve(FrameObservation(
-            *camera.rays(pixels[t], float(depths[t])), float(depths[t]), confidences[t],
-            int(round(t * 1e9 / FPS)))).joints)
-        if t == 30:
-            error = np.abs(solver.lengths[widths] - true_lengths[widths]) / true_lengths[widths]
-    mpjpe = np.nanmean(np.linalg.norm(np.stack(joints) - truth[:60], axis=2)[:, 1:])
+    joints, lengths = _solved(solver, camera, pixels, confidences, depths, 60)
+    error = np.abs(lengths[30, widths] - true_lengths[widths]) / true_lengths[widths]
+    mpjpe = np.nanmean(np.linalg.norm(joints - truth[:60], axis=2)[:, 1:])
     return error, mpjpe
 
 
