@@ -54,15 +54,23 @@ class LaggedSides:
         self._window: Deque[Tuple[object, Candidates, Sequence3D]] = deque(
             maxlen=self.lag + HISTORY + 1)
         self._pending = 0  # frames of the window not published yet (the newest ones)
+        self._factors: Optional[np.ndarray] = None  # the solver's per-joint accelerations
 
     def add(self, result: object, lengths: np.ndarray, noise: float,
-            orientations: Callable[[np.ndarray], np.ndarray]) -> List[object]:
-        """Take a causal FrameResult; return the results due now (0 or 1, more after a pause)."""
+            orientations: Callable[[np.ndarray], np.ndarray],
+            accel_factors: Optional[np.ndarray] = None) -> List[object]:
+        """
+        Take a causal FrameResult; return the results due now (0 or 1, more after a pause).
+
+        ``accel_factors`` (J,): the solver's keypoint accelerations now, times
+        ``motion_accel`` (``solvers.accel_bank``); the window's rays are smoothed at them.
+        """
         out: List[object] = []
         stamp = result.stamp_ns * 1e-9
         if self._window and (stamp - self._window[-1][2].stamps[0] > self.max_gap
                              or stamp <= self._window[-1][2].stamps[0]):
             out = self.flush(lengths, noise, orientations)
+        self._factors = accel_factors
         seq = self._rays(result)
         # The causal tracker's torso is kept (it follows the body well); the limbs, which
         # swing through side-on, are decided with the frames to come.
@@ -108,6 +116,8 @@ class LaggedSides:
             return seq
         seen = np.isfinite(seq.directions).all(axis=2)
         accel = angular_accel(self.motion_accel, seq.reference[:, 2])
+        if self._factors is not None:
+            accel = accel * np.repeat(self._factors, 2)  # a joint's x and y columns
         return replace(seq, directions=smooth_directions(seq.directions, seen, seq.stamps,
                                                          noise, accel))
 

@@ -526,7 +526,8 @@ class Pipeline:
         if self._lagged is None:
             return out + [result]
         return out + self._lagged.add(result, self.solver.lengths, noise_of(self.solver),
-                                      self._orientations)
+                                      self._orientations,
+                                      getattr(self.solver, 'accel_factors', None))
 
     def _break_stream(self) -> None:
         """Mark a break in the stream (time jumped back, reset): held frames are due now."""

@@ -185,14 +185,23 @@ def fault_vs_clean(name: str, fault: str, seed: int = 0):
     return out
 
 
-@pytest.mark.parametrize('name, fault', [('h36m17', 'missing'), ('coco17', 'missing'),
-                                         ('h36m17', 'noise'), ('coco17', 'noise')])
-def test_missing_joints_and_heavy_tails_stay_near_the_clean_run(name, fault):
-    """Lengths within 1.5x (+1 %) and MPJPE within 1.3x of Gaussian noise of equal median."""
-    (length, mpjpe, noise), (clean_length, clean_mpjpe, clean_noise) = fault_vs_clean(
-        name, fault)
+@pytest.mark.parametrize('name, fault, bound', [('h36m17', 'missing', 1.2),
+                                                ('coco17', 'missing', 1.2),
+                                                ('h36m17', 'noise', 1.45),
+                                                ('coco17', 'noise', 1.45)])
+def test_missing_joints_and_heavy_tails_stay_near_the_clean_run(name, fault, bound):
+    """
+    Lengths within 1.5x (+1 %) and MPJPE within ``bound`` of Gaussian noise of equal median.
+
+    Means over three seeds: one run's ratio swings with its reflections (heavy tails at one
+    seed: 1.0-1.6). Heavy tails cost more than missing joints: the same median, far more
+    errors of 20 px and beyond.
+    """
+    runs = np.array([[value for pair in fault_vs_clean(name, fault, seed) for value in pair]
+                     for seed in range(3)])
+    length, mpjpe, noise, clean_length, clean_mpjpe, clean_noise = runs.mean(axis=0)
     assert length <= 1.5 * clean_length + 0.01
-    assert mpjpe <= 1.3 * clean_mpjpe
+    assert mpjpe <= bound * clean_mpjpe
     # The online noise level is not blown up by gross errors or missing joints.
     assert noise <= 1.5 * clean_noise
 

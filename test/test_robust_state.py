@@ -10,7 +10,7 @@ import yaml
 
 FPS = 30.0
 TRACKING_KEYS = {'last_stamp_ns', 'keypoints', 'coast', 'gated', 'age', 'label_swaps',
-                 'raw_history', 'delta', 'delta_live', 'near', 'peak', 'entry_sign',
+                 'accel_bank', 'raw_history', 'delta', 'delta_live', 'near', 'peak', 'entry_sign',
                  'episode', 'last_offset', 'armed', 'band', 'dt', 'evidence', 'pending',
                  'held_lengths'}
 TOP_KEYS = {'format', 'version', 'lengths', 'lower_bounds', 'uncertainty', 'uncertainty_stat',

@@ -27,6 +27,7 @@ Plain Python + numpy; constant memory (one counter per pair); the state is plain
 import math
 from typing import List, Optional, Sequence, Tuple
 
+from jointed_motion_ros.solvers.accel_bank import AccelBank
 import numpy as np
 
 HUBER_K = 3.0
@@ -243,9 +244,11 @@ class KeypointTracker:
 
     Positions are the keypoints' rays at the reference depth divided by it. x and y share the
     covariance; single-frame jumps beyond ``GATE`` sigmas are ignored once; heavy tails are
-    Huber-weighted; a missing joint coasts for up to ``max_coast`` frames. The keypoint noise
-    level is estimated online from third differences of the raw keypoints (or given), and
-    left/right label swaps are undone against the predictions (``LabelSwaps``).
+    Huber-weighted; a missing joint coasts for up to ``max_coast`` frames. Each joint's
+    acceleration is ``motion_accel`` times the factor its own track makes likeliest
+    (``AccelBank``). The keypoint noise level is estimated online from third differences of
+    the raw keypoints (or given), and left/right label swaps are undone against the
+    predictions (``LabelSwaps``).
     """
 
     def __init__(self, joint_names: Sequence[str], ray_noise: float, initial_ray_noise: float,
@@ -270,6 +273,7 @@ class KeypointTracker:
         self.age = np.zeros(num_joints, dtype=np.intp)   # updates since the filter started
         self.suspect = np.zeros(num_joints, dtype=bool)  # maybe swapped: no length learns
         self.raw_history = np.full((3, num_joints, 2), np.nan)
+        self.bank = None if self.exact else AccelBank(num_joints)
 
     def reset_noise(self) -> None:
         """Forget the online noise estimate."""
@@ -288,6 +292,8 @@ class KeypointTracker:
         if self.swaps is not None:
             self.swaps.reset()
         self.raw_history[:] = np.nan
+        if self.bank is not None:
+            self.bank.reset()
 
     def noise(self) -> float:
         """Return the keypoint noise in use, in radians."""
@@ -296,6 +302,12 @@ class KeypointTracker:
         if self.noise_frames < 5.0:
             return self.initial_ray_noise
         return max(math.sqrt(self.noise_sq), 1e-5)
+
+    def accel_factors(self) -> np.ndarray:
+        """Return (J,) each joint's acceleration, times ``motion_accel`` (``AccelBank``)."""
+        if self.bank is None:
+            return np.ones(self.m.shape[0])
+        return self.bank.accel_factors()
 
     def process_noise(self, dt: float, z_ref: float) -> Tuple[float, float, float]:
         """Return the filters' process noise (q00, q01, q11) for a time step."""
@@ -337,6 +349,8 @@ class KeypointTracker:
              dt: float, z_ref: float) -> Tuple[np.ndarray, np.ndarray]:
         """Run each joint's filter one step; return the positions (J, 2) and a usable mask."""
         q00, q01, q11 = self.process_noise(dt, z_ref)
+        base_r = noise * noise + 1e-12
+        rate_var = (0.5 / max(z_ref, 0.1)) ** 2
         m = self.m.tolist()
         mv = self.mv.tolist()
         mc = self.mc.reshape(-1, 4).tolist()
@@ -345,7 +359,7 @@ class KeypointTracker:
         age = self.age.tolist()
         live = _predict_lists(m, mv, mc, coast, dt, q00, q01, q11)
         _update_lists(self, m, mv, mc, coast, gated, age, live, raw_m.tolist(), valid.tolist(),
-                      weights.tolist(), noise * noise + 1e-12, (0.5 / max(z_ref, 0.1)) ** 2)
+                      weights.tolist(), base_r, rate_var)
         self.m = np.array(m)
         self.mv = np.array(mv)
         self.mc = np.array(mc).reshape(-1, 2, 2)
@@ -353,7 +367,12 @@ class KeypointTracker:
         self.gated = np.array(gated, dtype=bool)
         self.age = np.array(age, dtype=np.intp)
         usable = np.isfinite(self.m[:, 0])
-        return self.m, usable  # a new array each frame, only read by the caller
+        if self.bank is None:
+            return self.m, usable  # a new array each frame, only read by the caller
+        measured = valid & ~self.gated
+        self.bank.step(raw_m, measured, base_r / weights, dt, (q00, q01, q11), rate_var,
+                       measured & (self.age == 0))
+        return self.bank.positions(self.m), usable
 
 
 def _predict_lists(m: list, mv: list, mc: list, coast: list, dt: float, q00: float,

@@ -169,6 +169,11 @@ class RobustSolver:
         return self._keypoints.noise()
 
     @property
+    def accel_factors(self) -> np.ndarray:
+        """Return (J,) the keypoint filters' accelerations now, times ``motion_accel``."""
+        return self._keypoints.accel_factors()
+
+    @property
     def last_gated(self) -> np.ndarray:
         """Return (J,) bool: the joints whose keypoint the gate ignored this frame."""
         return self._keypoints.gated.copy()

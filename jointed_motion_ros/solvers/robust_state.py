@@ -106,6 +106,7 @@ def _tracking_state(solver) -> dict:
         'gated': [bool(value) for value in keypoints.gated],
         'age': [int(value) for value in keypoints.age],
         'label_swaps': None if keypoints.swaps is None else keypoints.swaps.to_state(),
+        'accel_bank': None if keypoints.bank is None else keypoints.bank.to_state(),
         'raw_history': [_floats(row) for row in keypoints.raw_history.reshape(3, -1)],
         'delta': [_floats(row) for row in np.concatenate(
             [sides.delta, sides.delta_cov.reshape(-1, 4)], axis=1)],
@@ -276,6 +277,8 @@ def _restore_swaps(keypoints, tracking: dict) -> None:
         keypoints.age = np.where(np.isfinite(keypoints.m[:, 0]), 1 << 20, 0).astype(np.intp)
     if keypoints.swaps is not None:
         keypoints.swaps.from_state(tracking.get('label_swaps'))
+    if keypoints.bank is not None:  # absent in older states: the bank starts afresh
+        keypoints.bank.from_state(tracking.get('accel_bank'))
 
 
 def _floats(values: np.ndarray, digits: Optional[int] = None) -> list:
