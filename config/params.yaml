@@ -79,7 +79,7 @@ jointed_motion_node:
       ray_noise: -1.0
       # Keypoint noise angle assumed until the online estimate has data.
       initial_ray_noise: 0.002
-      # Keypoint filter acceleration (m/s^2): smaller smooths more but lags fast motion.
+      # Keypoint filter acceleration (m/s^2), each joint at 1/8-2x of it; smaller smooths more.
       motion_accel: 10.0
       # Depth-offset filter acceleration (m/s^2) per part: smaller smooths more, lags more.
       offset_accel: 5.0

@@ -234,7 +234,7 @@ PARAMETERS: list = [
         range=(1e-6, 1.0), read_only=True, solver_option=True, for_method='robust'),
     ParameterSpec(
         'robust.motion_accel', 10.0, float,
-        'Keypoint filter acceleration (m/s^2): smaller smooths more but lags fast motion.',
+        'Keypoint filter acceleration (m/s^2), each joint at 1/8-2x of it; smaller smooths more.',
         range=(0.01, 1000.0), read_only=True, solver_option=True, for_method='robust'),
     ParameterSpec(
         'robust.offset_accel', 5.0, float,

@@ -109,12 +109,15 @@ class SideTracker:
               raw_origins: np.ndarray, raw_directions: np.ndarray, usable: np.ndarray,
               valid: np.ndarray, weights: np.ndarray, noise: float, dt: float,
               hints: Optional[np.ndarray], lengths: np.ndarray, uncertainty: np.ndarray,
-              uncertainty_stat: np.ndarray, unsettled: Callable[[], np.ndarray]):
+              uncertainty_stat: np.ndarray, unsettled: Callable[[], np.ndarray],
+              start_rays: Optional[tuple] = None):
         """
         Choose this frame's reflections and place the joints (two top-down passes).
 
         ``origins``/``directions`` are the filtered rays, ``raw_*`` the measured ones;
         ``unsettled()`` gives how far each length still moves (it weighs the evidence).
+        ``start_rays`` (origins, directions): the rays the raw distances' start joints are
+        taken on, at their placed depths (default: the filtered rays).
         Return (joints (J, 3), raw distances (P,) from the placed start joints, start depths
         (P,), parts below an adopted move whose length evidence is to be discounted or None).
         """
@@ -135,7 +138,8 @@ class SideTracker:
                                                                 weights.tolist(), noise, dt)
         hyp, child_cost, motion_cost = self._costs(rays, t, dist_all, h_all, coef, const,
                                                    scale)
-        raw_distances = self._raw_distances(work, hyp, raw_origins, raw_directions, valid_l)
+        raw_distances = self._raw_distances(work, hyp, raw_origins, raw_directions, valid_l,
+                                            start_rays)
         self.crossed = work.crossed
         self.band = work.band
         self.armed = work.armed
@@ -422,7 +426,8 @@ class SideTracker:
         return hyp, child_cost, motion_cost
 
     def _raw_distances(self, work: _Frame, hyp: np.ndarray, raw_origins: np.ndarray,
-                       raw_directions: np.ndarray, valid_l: list) -> np.ndarray:
+                       raw_directions: np.ndarray, valid_l: list,
+                       start_rays: Optional[tuple]) -> np.ndarray:
         """Return (P,) the raw rays' distances from the placed start joints (NaN: none)."""
         plan = self.plan
         active = work.active
@@ -433,7 +438,13 @@ class SideTracker:
         if measured:
             ends = plan.end[measured]
             ro, rd = raw_origins[ends], raw_directions[ends]
-            s0 = hyp[0, plan.start[measured]]
+            starts = plan.start[measured]
+            s0 = hyp[0, starts]
+            if start_rays is not None:  # the same depths, on the given rays
+                ref = starts == self.skeleton.reference  # (the reference point stays)
+                so, sd = start_rays[0][starts], start_rays[1][starts]
+                moved = so + ((s0[:, 2] - so[:, 2]) / sd[:, 2])[:, None] * sd
+                s0 = np.where(ref[:, None] | ~np.isfinite(moved), s0, moved)
             rt = np.einsum('nk,nk->n', s0 - ro, rd) / np.einsum('nk,nk->n', rd, rd)
             gap0 = ro + rt[:, None] * rd - s0
             raw_distances[measured] = np.sqrt(np.einsum('nk,nk->n', gap0, gap0))
