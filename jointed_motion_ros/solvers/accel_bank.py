@@ -14,7 +14,7 @@ and judges label swaps, so those decisions are the same as without the bank.
 
 On the training clips (CMU 01, 06, 07, live) the torso joints settle at 1/8-1/4, knees and
 elbows at about 1/2, ankles and wrists at 1-2. MPJPE at 0 / 2 / 5 / 10 px: 45.1 / 74.5 /
-130.3 / 179.4 mm with one acceleration for all, 45.6 / 70.0 / 124.3 / 167.3 mm with the bank.
+130.3 / 179.4 mm with one acceleration for all, 45.9 / 70.1 / 122.6 / 167.2 mm with the bank.
 
 Plain numpy over (joints, factors) arrays; constant memory; the state is plain lists.
 """
@@ -65,17 +65,20 @@ class AccelBank:
         ``fallback`` (the joint's own filter) where the shadows have too few frames yet, and
         NaN where it is NaN (a joint coasted out).
         """
-        weight = np.exp(np.min(self.score, axis=1, keepdims=True) - self.score)
-        weight /= weight.sum(axis=1, keepdims=True)
-        blended = np.einsum('jk,jkc->jc', weight, self.mean)
+        blended = np.einsum('jk,jkc->jc', self._weights(), self.mean)
         ready = (self.count >= MIN_FRAMES) & np.isfinite(fallback[:, 0])
         return np.where(ready[:, None], blended, fallback)
 
     def accel_factors(self) -> np.ndarray:
         """Return (J,) each joint's acceleration factor, its shadows' weighed (1 too early)."""
-        weight = np.exp(np.min(self.score, axis=1, keepdims=True) - self.score)
-        mixed = np.sqrt((weight @ self.factors_sq) / weight.sum(axis=1))
+        mixed = np.sqrt(self._weights() @ self.factors_sq)
         return np.where(self.count >= MIN_FRAMES, mixed, 1.0)
+
+    def _weights(self) -> np.ndarray:
+        """Return (J, K) each joint's shadows' likelihoods over the memory, summing to 1."""
+        weight = np.exp(np.min(self.score, axis=1, keepdims=True) - self.score)
+        weight /= weight.sum(axis=1, keepdims=True)
+        return weight
 
     def step(self, raw_m: np.ndarray, valid: np.ndarray, variance: np.ndarray, dt: float,
              q: tuple, rate_var: float, restart: np.ndarray) -> None:

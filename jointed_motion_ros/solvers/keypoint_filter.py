@@ -244,11 +244,12 @@ class KeypointTracker:
 
     Positions are the keypoints' rays at the reference depth divided by it. x and y share the
     covariance; single-frame jumps beyond ``GATE`` sigmas are ignored once; heavy tails are
-    Huber-weighted; a missing joint coasts for up to ``max_coast`` frames. Each joint's
-    acceleration is ``motion_accel`` times the factor its own track makes likeliest
-    (``AccelBank``). The keypoint noise level is estimated online from third differences of
-    the raw keypoints (or given), and left/right label swaps are undone against the
-    predictions (``LabelSwaps``).
+    Huber-weighted; a missing joint coasts for up to ``max_coast`` frames. The positions
+    ``step`` returns are those of the joint's shadow filters at the accelerations its own
+    track makes likeliest (``AccelBank``); gating, coasting and the swap test stay with the
+    one-acceleration filter (``m``). The keypoint noise level is estimated online from third
+    differences of the raw keypoints (or given), and left/right label swaps are undone
+    against the predictions (``LabelSwaps``).
     """
 
     def __init__(self, joint_names: Sequence[str], ray_noise: float, initial_ray_noise: float,
