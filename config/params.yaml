@@ -107,5 +107,7 @@ jointed_motion_node:
       label_swaps: true
       # Huber-weighted keypoint filter updates, for heavy-tailed detector errors.
       robust_update: true
+      # Place each joint at the accelerations its own track shows (off: motion_accel for all).
+      accel_bank: true
       # Frames each result waits for later ones to choose its sides and smooth it; 0 = causal.
       lag: 0

@@ -289,6 +289,10 @@ PARAMETERS: list = [
         'Huber-weighted keypoint filter updates, for heavy-tailed detector errors.',
         read_only=True, solver_option=True, for_method='robust'),
     ParameterSpec(
+        'robust.accel_bank', True, bool,
+        'Place each joint at the accelerations its own track shows (off: motion_accel for all).',
+        read_only=True, solver_option=True, for_method='robust'),
+    ParameterSpec(
         'robust.lag', 0, int,
         'Frames each result waits for later ones to choose its sides and smooth it; 0 = causal.',
         range=(0, 60), read_only=True, solver_option=True, for_method='robust'),

@@ -97,9 +97,7 @@ def _solve(truth: np.ndarray, bank: bool) -> np.ndarray:
     _, camera = synthetic.default_camera()
     pixels, conf, depths = synthetic.observe(camera, truth, noise_px=5.0, seed=6,
                                              reference=skeleton)
-    solver = RobustSolver(skeleton)
-    if not bank:
-        solver._keypoints.bank = None
+    solver = RobustSolver(skeleton, accel_bank=bank)
     out = []
     for t in range(len(depths)):
         obs = FrameObservation(*camera.rays(pixels[t], float(depths[t])), float(depths[t]),

@@ -678,7 +678,9 @@ def test_whole_bag_default_uses_every_frame(tmp_path, capsys):
                     pixels=pixels, confidences=np.ones(pixels.shape[:2]),
                     depths=joints[:, skeleton.reference, 2], frame_id=FRAME_ID)
     outputs = {}
-    for mode, extra in (('causal', ['--causal']), ('whole', [])):
+    # the whole bag's own causal pass runs without the live acceleration bank
+    for mode, extra in (('causal', ['--causal', '-p', 'robust.accel_bank:=false']),
+                        ('whole', [])):
         out = tmp_path / mode
         assert main([str(bag), str(out), '-q', '-p', "state_file:=''"] + extra) == 0
         outputs[mode] = read_output_bag(out)

@@ -304,6 +304,13 @@ class KeypointTracker:
             return self.initial_ray_noise
         return max(math.sqrt(self.noise_sq), 1e-5)
 
+    def use_bank(self, enabled: bool) -> None:
+        """Return the shadows' positions (``AccelBank``, the default) or the filters' own."""
+        if not enabled or self.exact:
+            self.bank = None
+        elif self.bank is None:
+            self.bank = AccelBank(self.m.shape[0])
+
     def accel_factors(self) -> np.ndarray:
         """Return (J,) each joint's acceleration, times ``motion_accel`` (``AccelBank``)."""
         if self.bank is None:

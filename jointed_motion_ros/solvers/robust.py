@@ -74,7 +74,7 @@ class RobustSolver:
                  max_gap: float = 0.5, outlier_rate: float = 0.02, smoothing: bool = True,
                  lag: int = 0, length_prior: bool = False, offset_accel: float = 5.0,
                  pose_prior: bool = True, label_swaps: bool = True,
-                 robust_update: bool = True) -> None:
+                 robust_update: bool = True, accel_bank: bool = True) -> None:
         """
         Build the solver; every option has a default fit for people seen at a few metres.
 
@@ -100,6 +100,8 @@ class RobustSolver:
         pose_prior: weigh the hypotheses by the learned pose prior (human models only).
         label_swaps: undo a detector's left/right label swaps (joints paired by name).
         robust_update: Huber-weighted keypoint updates (heavy-tailed detector errors).
+        accel_bank: place each joint at the accelerations its own track makes likeliest
+            (``solvers.accel_bank``), not at ``motion_accel`` for all.
         """
         if lag < 0:
             raise ValueError('robust solver: the lag is a number of frames, 0 or more')
@@ -123,6 +125,7 @@ class RobustSolver:
         self._plan = MirrorPlan(skeleton)
         self._keypoints = KeypointTracker(names, ray_noise, initial_ray_noise, motion_accel,
                                           max_coast, robust_update, label_swaps, self._exact)
+        self._keypoints.use_bank(accel_bank)
         limits = HumanLimits(names) if joint_limits else None
         if limits is not None and not limits.enabled:
             limits = None
@@ -277,6 +280,10 @@ class RobustSolver:
         self._track.reset()
         self._keypoints.reset_noise()
         self.reset_tracking()
+
+    def use_accel_bank(self, enabled: bool) -> None:
+        """Place the joints at each one's likeliest acceleration (``AccelBank``), or not."""
+        self._keypoints.use_bank(enabled)
 
     def reset_tracking(self) -> None:
         """Forget the keypoint and reflection tracks (time jumped, or a long gap)."""
