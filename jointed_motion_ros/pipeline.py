@@ -325,7 +325,7 @@ class Pipeline:
         pose_prior = bool(self.config.solver_options.get('pose_prior', True))
         # The whole bag smooths every track at its own likeliest acceleration itself
         # (offline.likeliest_accel); the live bank in its causal pass only moved the lengths
-        # it learns, a little for the worse (training clips 25.5 -> 26.2 mm at 0 px).
+        # it learns, a little for the worse (training clips 26.0 -> 26.2 mm at 0 px).
         self.solver.use_accel_bank(False)
         self._recorder = SequenceRecorder(self.skeleton, pose_prior, self.solver.motion_accel,
                                           self.solver.offset_accel)

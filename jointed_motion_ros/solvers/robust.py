@@ -201,15 +201,14 @@ class RobustSolver:
         keypoints.update_noise(raw_m)
         noise = keypoints.noise()
         fil_m, usable = keypoints.step(raw_m, valid, weights, noise, dt, z_ref)
-        start_rays = None
+        start_shift = None
         if self.smoothing:
             f_origins, f_directions = shift_rays(origins, directions, raw_m, fil_m, valid,
                                                  usable, z_ref)
             if keypoints.bank is not None:
                 # The lengths' distances start on the one-acceleration tracks: the noise
                 # their estimator models (the bank's smoother starts bias them short).
-                start_rays = shift_rays(origins, directions, raw_m, keypoints.m, valid,
-                                        usable, z_ref)
+                start_shift = keypoints.m - fil_m
         else:
             f_origins, f_directions = origins, directions
             usable = valid
@@ -219,7 +218,7 @@ class RobustSolver:
         joints, raw_distances, start_depth, below = self._sides.place(
             obs, f_origins, f_directions, origins, directions, usable, valid, weights, noise,
             dt, hints, track.lengths, track.uncertainty, track.uncertainty_stat,
-            track.unsettled, start_rays)
+            track.unsettled, start_shift)
         if below is not None:  # an adopted mirror: the parts below forget half their evidence
             track.estimator.discount(below, 0.5)
         if obs.joint_depths is not None:  # seen joints to their samples (depth_evidence)

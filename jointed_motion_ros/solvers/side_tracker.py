@@ -110,14 +110,15 @@ class SideTracker:
               valid: np.ndarray, weights: np.ndarray, noise: float, dt: float,
               hints: Optional[np.ndarray], lengths: np.ndarray, uncertainty: np.ndarray,
               uncertainty_stat: np.ndarray, unsettled: Callable[[], np.ndarray],
-              start_rays: Optional[tuple] = None):
+              start_shift: Optional[np.ndarray] = None):
         """
         Choose this frame's reflections and place the joints (two top-down passes).
 
         ``origins``/``directions`` are the filtered rays, ``raw_*`` the measured ones;
         ``unsettled()`` gives how far each length still moves (it weighs the evidence).
-        ``start_rays`` (origins, directions): the rays the raw distances' start joints are
-        taken on, at their placed depths (default: the filtered rays).
+        ``start_shift`` (J, 2): where the raw distances' start joints are taken, from the
+        filtered rays' (angular, at the reference depth), at their placed depths (default:
+        on the filtered rays).
         Return (joints (J, 3), raw distances (P,) from the placed start joints, start depths
         (P,), parts below an adopted move whose length evidence is to be discounted or None).
         """
@@ -139,7 +140,7 @@ class SideTracker:
         hyp, child_cost, motion_cost = self._costs(rays, t, dist_all, h_all, coef, const,
                                                    scale)
         raw_distances = self._raw_distances(work, hyp, raw_origins, raw_directions, valid_l,
-                                            start_rays)
+                                            start_shift, float(obs.reference_depth))
         self.crossed = work.crossed
         self.band = work.band
         self.armed = work.armed
@@ -427,7 +428,7 @@ class SideTracker:
 
     def _raw_distances(self, work: _Frame, hyp: np.ndarray, raw_origins: np.ndarray,
                        raw_directions: np.ndarray, valid_l: list,
-                       start_rays: Optional[tuple]) -> np.ndarray:
+                       start_shift: Optional[np.ndarray], z_ref: float) -> np.ndarray:
         """Return (P,) the raw rays' distances from the placed start joints (NaN: none)."""
         plan = self.plan
         active = work.active
@@ -440,15 +441,31 @@ class SideTracker:
             ro, rd = raw_origins[ends], raw_directions[ends]
             starts = plan.start[measured]
             s0 = hyp[0, starts]
-            if start_rays is not None:  # the same depths, on the given rays
-                ref = starts == self.skeleton.reference  # (the reference point stays)
-                so, sd = start_rays[0][starts], start_rays[1][starts]
-                moved = so + ((s0[:, 2] - so[:, 2]) / sd[:, 2])[:, None] * sd
-                s0 = np.where(ref[:, None] | ~np.isfinite(moved), s0, moved)
+            if start_shift is not None:  # the same depths, on the shifted rays
+                s0 = self._shifted_starts(s0, starts, start_shift, raw_origins,
+                                          raw_directions, z_ref)
             rt = np.einsum('nk,nk->n', s0 - ro, rd) / np.einsum('nk,nk->n', rd, rd)
             gap0 = ro + rt[:, None] * rd - s0
             raw_distances[measured] = np.sqrt(np.einsum('nk,nk->n', gap0, gap0))
         return raw_distances
+
+    def _shifted_starts(self, s0: np.ndarray, starts: np.ndarray, shift: np.ndarray,
+                        raw_origins: np.ndarray, raw_directions: np.ndarray,
+                        z_ref: float) -> np.ndarray:
+        """
+        Return the start joints ``s0`` moved by their rays' angular ``shift``, same depths.
+
+        ``shift_rays`` turns a perspective ray by the shift (a point moves by it times its ray
+        parameter) and translates a parallel one by it times the reference depth. The
+        reference point, and a start without a finite shift, stay.
+        """
+        so, sd = raw_origins[starts], raw_directions[starts]
+        parallel = (sd[:, 0] == 0.0) & (sd[:, 1] == 0.0)
+        scale = np.where(parallel, z_ref, (s0[:, 2] - so[:, 2]) / sd[:, 2])
+        moved = s0.copy()
+        moved[:, :2] += scale[:, None] * shift[starts]
+        keep = (starts == self.skeleton.reference) | ~np.isfinite(moved).all(axis=1)
+        return np.where(keep[:, None], s0, moved)
 
     def _choose(self, hyp: np.ndarray, motion_cost: np.ndarray, child_cost: np.ndarray,
                 dt: float, hints: Optional[np.ndarray], offset: list, rate: list,
