@@ -37,12 +37,14 @@ class LaggedSides:
 
     def __init__(self, skeleton: Skeleton, lag: int, prior: Optional[PosePrior],
                  orthographic: bool = False, max_gap: float = 0.5,
-                 motion_accel: float = 10.0, offset_accel: float = 5.0) -> None:
+                 motion_accel: float = 10.0, offset_accel: float = 5.0,
+                 depth_prior: bool = True) -> None:
         """
         Hold ``lag`` frames (plus HISTORY already published ones) of ``skeleton``.
 
         ``motion_accel``/``offset_accel``: the solver's keypoint and depth-offset filters'
-        accelerations (m/s^2), which the window's smoothing uses.
+        accelerations (m/s^2), which the window's smoothing uses. ``depth_prior``: weigh the
+        smoothed depth offsets by the prior (``solvers.depth_prior``).
         """
         self.skeleton = skeleton
         self.lag = int(lag)
@@ -50,6 +52,7 @@ class LaggedSides:
         self.max_gap = float(max_gap)
         self.motion_accel = float(motion_accel)
         self.offset_accel = float(offset_accel)
+        self.depth_prior = bool(depth_prior) and prior is not None
         self._smoother = SideSmoother(skeleton, prior)
         self._window: Deque[Tuple[object, Candidates, Sequence3D]] = deque(
             maxlen=self.lag + HISTORY + 1)
@@ -101,8 +104,9 @@ class LaggedSides:
         seq = Sequence3D(*(np.concatenate([getattr(item[2], name) for item in frames])
                            for name in ('origins', 'directions', 'reference', 'stamps')))
         decoded = self._smoother.decode(cand, seq, lengths, noise)
+        spread = self._smoother.prior.depth_spread(decoded) if self.depth_prior else None
         joints = smooth_offsets(self.skeleton, self._smoothed(seq, noise), decoded, lengths,
-                                noise, self.offset_accel)
+                                noise, self.offset_accel, spread=spread)
         index = len(frames) - 1 - back
         result = frames[index][0]
         placed = joints[index]

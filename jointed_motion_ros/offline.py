@@ -31,10 +31,11 @@ has this mode; the paper's method stays as published.
 from dataclasses import dataclass, replace
 from functools import lru_cache
 import math
-from typing import Callable, List
+from typing import Callable, List, Optional
 
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.base import FrameObservation
+from jointed_motion_ros.solvers.depth_prior import prior_variances, side_posterior_offsets
 from jointed_motion_ros.solvers.keypoint_filter import HUBER_K2
 from jointed_motion_ros.solvers.pose_prior import load_prior
 from jointed_motion_ros.solvers.side_tracker import offset_variance
@@ -68,14 +69,17 @@ class SequenceRecorder:
     """Keeps the frames of a run; ``results`` re-solves them as one sequence at the end."""
 
     def __init__(self, skeleton: Skeleton, pose_prior: bool = True,
-                 motion_accel: float = 10.0, offset_accel: float = 5.0) -> None:
+                 motion_accel: float = 10.0, offset_accel: float = 5.0,
+                 depth_prior: bool = True) -> None:
         """
         Record for ``skeleton``; ``pose_prior`` uses the learned prior (human models).
 
         ``motion_accel``/``offset_accel``: the solver's keypoint and depth-offset filters'.
+        ``depth_prior``: weigh the smoothed depth offsets by the prior (``solvers.depth_prior``).
         """
         self.skeleton = skeleton
         self.prior = load_prior(skeleton) if pose_prior else None
+        self.depth_prior = bool(depth_prior)
         self.motion_accel = float(motion_accel)
         self.offset_accel = float(offset_accel)
         self._stretches: List[List[_Frame]] = [[]]
@@ -145,8 +149,11 @@ class SequenceRecorder:
         joints = smoother.solve(seq, lengths, noise)
         joints[~seen] = np.nan
         joints[:, self.skeleton.reference] = seq.reference
+        spread = None
+        if self.depth_prior and self.prior is not None:
+            spread = self.prior.depth_spread(joints)
         return smooth_offsets(self.skeleton, seq, joints, lengths, noise, self.offset_accel,
-                              adapt=True)
+                              adapt=True, spread=spread)
 
     def _reached_lengths(self, stretches: list, lengths: np.ndarray) -> np.ndarray:
         """
@@ -241,7 +248,7 @@ def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarr
 
 def smooth_tracks(values: np.ndarray, variance: np.ndarray, seen: np.ndarray,
                   stamps: np.ndarray, accel: float | np.ndarray,
-                  huber_k2: float = math.inf, group: int = 0) -> np.ndarray:
+                  huber_k2: float = math.inf, group: int = 0, variance_out: bool = False):
     """
     Return (T, D) tracks smoothed forwards and backwards, each column on its own.
 
@@ -251,6 +258,7 @@ def smooth_tracks(values: np.ndarray, variance: np.ndarray, seen: np.ndarray,
     sigmas from its prediction has its variance inflated (Huber). Unseen frames are
     predicted (NaN before a first sighting). ``group`` > 0: each ``group`` columns at the
     acceleration they make likeliest (``likeliest_accel``), its candidates' filters reused.
+    ``variance_out``: also return (T, D) the smoothed tracks' variances.
     """
     if group:
         mean, cov, pred_mean, pred_cov = _likeliest(values, variance, seen, stamps, accel,
@@ -258,9 +266,11 @@ def smooth_tracks(values: np.ndarray, variance: np.ndarray, seen: np.ndarray,
     else:
         mean, cov, pred_mean, pred_cov, _ = _filtered(values, variance, seen, stamps, accel,
                                                       huber_k2)
-    out = _rts(mean, cov, pred_mean, pred_cov, stamps)[..., 0]
+    smoothed = _rts(mean, cov, pred_mean, pred_cov, stamps, variance_out)
+    out = (smoothed[0] if variance_out else smoothed)[..., 0]
     first = np.maximum.accumulate(seen, axis=0)
-    return np.where(first, out, np.nan)
+    out = np.where(first, out, np.nan)
+    return (out, smoothed[1]) if variance_out else out
 
 
 def likeliest_accel(values: np.ndarray, variance: np.ndarray, seen: np.ndarray,
@@ -341,7 +351,7 @@ def _filtered(values: np.ndarray, variance: np.ndarray, seen: np.ndarray, stamps
 
 def smooth_offsets(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray,
                    lengths: np.ndarray, noise: float, accel: float,
-                   adapt: bool = False) -> np.ndarray:
+                   adapt: bool = False, spread: Optional[np.ndarray] = None) -> np.ndarray:
     """
     Return (T, J, 3) ``joints`` with each part's depth offset smoothed over the stretch.
 
@@ -350,6 +360,8 @@ def smooth_offsets(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray,
     at most a part's length either way. Joints are placed again top-down, each end on its
     ray at its start's new depth plus the smoothed offset. ``noise`` 0: unchanged.
     ``adapt``: each part at the acceleration its offsets make likeliest (``likeliest_accel``).
+    ``spread`` (T, P): the pose prior's depth spread of each part (``PosePrior.depth_spread``):
+    the smoothed offsets are then weighed against it (``solvers.depth_prior``).
     """
     if noise <= 0.0 or len(joints) < 2:
         return joints
@@ -365,9 +377,13 @@ def smooth_offsets(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray,
         variance = offset_variance(distance, lengths, sigma, 0.003 * lengths, magnitude, dd)
     seen &= np.isfinite(variance) & (lengths > 0.0)  # a length not learnt: left as placed
     # Huber as the keypoints': an isolated frame on the wrong side pulls its neighbours little
-    smoothed = smooth_tracks(np.where(seen, offsets, 0.0), np.where(seen, variance, 1.0),
-                             seen, seq.stamps, accel, HUBER_K2, group=1 if adapt else 0)
-    smoothed = np.clip(smoothed, -lengths, lengths)
+    tracks = smooth_tracks(np.where(seen, offsets, 0.0), np.where(seen, variance, 1.0), seen,
+                           seq.stamps, accel, HUBER_K2, group=1 if adapt else 0,
+                           variance_out=spread is not None)
+    if spread is not None:
+        smoothed = np.clip(tracks[0], -lengths, lengths)
+        return _weighed(skeleton, seq, joints, smoothed, tracks[1], seen, spread, lengths)
+    smoothed = np.clip(tracks, -lengths, lengths)
     out = joints.copy()
     for part in skeleton.topdown:
         s, e = int(start[part]), int(end[part])
@@ -376,6 +392,42 @@ def smooth_offsets(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray,
         placed = seen[:, part] & np.isfinite(along)
         out[placed, e] = seq.origins[placed, e] + along[placed, None] * seq.directions[placed, e]
     return out
+
+
+def _weighed(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray, smoothed: np.ndarray,
+             variance: np.ndarray, seen: np.ndarray, spread: np.ndarray,
+             lengths: np.ndarray) -> np.ndarray:
+    """
+    Return ``smooth_offsets``'s joints with the smoothed offsets weighed by the pose prior.
+
+    Each part's smoothed depth difference becomes its end's offset along its ray from the
+    ray's closest point to the start joint (that point's side is the part's reflection),
+    whose posterior on that side (``side_posterior_offsets``) places the end from its
+    start's new place, top-down.
+    """
+    start, end = skeleton.part_start, skeleton.part_end
+    o, d = seq.origins[:, end], seq.directions[:, end]
+    with np.errstate(invalid='ignore'):
+        closest = _ray_parameter(joints[:, start], o, d)
+        along = smoothed - (o[..., 2] + closest * d[..., 2] - joints[:, start, 2])
+        offsets = side_posterior_offsets(along, np.where(along >= 0.0, 1.0, -1.0), variance,
+                                         prior_variances(spread, lengths))
+    out = joints.copy()
+    for part in skeleton.topdown:
+        s, e = int(start[part]), int(end[part])
+        with np.errstate(invalid='ignore'):
+            t = _ray_parameter(out[:, s], seq.origins[:, e], seq.directions[:, e])
+            t += offsets[:, part]
+        placed = seen[:, part] & np.isfinite(t)
+        out[placed, e] = seq.origins[placed, e] + t[placed, None] * seq.directions[placed, e]
+    return out
+
+
+def _ray_parameter(points: np.ndarray, origins: np.ndarray,
+                   directions: np.ndarray) -> np.ndarray:
+    """Return the parameters (...) of the rays' closest points to (..., 3) ``points``."""
+    return (np.einsum('...k,...k->...', points - origins, directions)
+            / np.einsum('...k,...k->...', directions, directions))
 
 
 def smoothed_noise(stamps: np.ndarray, noise: float, accel: float) -> float:
@@ -434,21 +486,28 @@ def _motion_model(dt: float, accel: float) -> tuple:
 
 
 def _rts(mean: np.ndarray, cov: np.ndarray, pred_mean: np.ndarray, pred_cov: np.ndarray,
-         stamps: np.ndarray) -> np.ndarray:
-    """Return the Rauch-Tung-Striebel smoothed means (T, D, 2) of a filtered sequence."""
+         stamps: np.ndarray, variance: bool = False):
+    """
+    Return the Rauch-Tung-Striebel smoothed means (T, D, 2) of a filtered sequence.
+
+    ``variance``: also (T, D) the smoothed positions' variances.
+    """
     out = mean.copy()
-    if len(mean) < 2:
-        return out
-    # the gains depend on the covariances alone: every frame's at once
-    inverse = np.linalg.inv(pred_cov[1:])
-    smooth_m = mean[-1]
-    for t in range(len(mean) - 2, -1, -1):
-        dt = stamps[t + 1] - stamps[t]
-        f, _ = _motion_model(_step(dt), 0.0)
-        gain = cov[t] @ f.T @ inverse[t]
-        smooth_m = mean[t] + np.einsum('dij,dj->di', gain, smooth_m - pred_mean[t + 1])
-        out[t] = smooth_m
-    return out
+    out_var = cov[:, :, 0, 0].copy() if variance else None
+    if len(mean) >= 2:
+        # the gains depend on the covariances alone: every frame's at once
+        inverse = np.linalg.inv(pred_cov[1:])
+        smooth_m, smooth_c = mean[-1], cov[-1]
+        for t in range(len(mean) - 2, -1, -1):
+            dt = stamps[t + 1] - stamps[t]
+            f, _ = _motion_model(_step(dt), 0.0)
+            gain = cov[t] @ f.T @ inverse[t]
+            smooth_m = mean[t] + np.einsum('dij,dj->di', gain, smooth_m - pred_mean[t + 1])
+            out[t] = smooth_m
+            if variance:
+                smooth_c = cov[t] + gain @ (smooth_c - pred_cov[t + 1]) @ np.swapaxes(gain, 1, 2)
+                out_var[t] = smooth_c[:, 0, 0]
+    return (out, out_var) if variance else out
 
 
 def _bridged(seen: np.ndarray, limit: int) -> np.ndarray:

@@ -293,6 +293,10 @@ PARAMETERS: list = [
         'Place each joint at the accelerations its own track shows (off: motion_accel for all).',
         read_only=True, solver_option=True, for_method='robust'),
     ParameterSpec(
+        'robust.depth_prior', True, bool,
+        "Publish each part's depth weighed by the pose prior's spread of it (live; human models).",
+        read_only=True, solver_option=True, for_method='robust'),
+    ParameterSpec(
         'robust.lag', 0, int,
         'Frames each result waits for later ones to choose its sides and smooth it; 0 = causal.',
         range=(0, 60), read_only=True, solver_option=True, for_method='robust'),

@@ -159,7 +159,8 @@ class Pipeline:
             self._lagged = LaggedSides(self.skeleton, lag, prior,
                                        config.projection == 'orthographic',
                                        self.solver.max_gap, self.solver.motion_accel,
-                                       self.solver.offset_accel)
+                                       self.solver.offset_accel,
+                                       bool(options.get('depth_prior', True)))
         self._orientations = _Orientations(self.skeleton)
         self._all_present = np.ones(self.skeleton.num_joints, dtype=bool)
         self._all_present.flags.writeable = False
@@ -322,13 +323,18 @@ class Pipeline:
         """
         if self.config.method != 'robust':
             return False
-        pose_prior = bool(self.config.solver_options.get('pose_prior', True))
+        options = self.config.solver_options
+        pose_prior = bool(options.get('pose_prior', True))
         # The whole bag smooths every track at its own likeliest acceleration itself
         # (offline.likeliest_accel); the live bank in its causal pass only moved the lengths
-        # it learns, a little for the worse (training clips 26.0 -> 26.2 mm at 0 px).
+        # it learns, a little for the worse (training clips 26.0 -> 26.2 mm at 0 px). It
+        # weighs its own offsets by the prior; the causal pass's published depths (the start
+        # joints of its reach raise) only moved its lengths (5.34 -> 5.39 % at 5 px).
         self.solver.use_accel_bank(False)
+        self.solver.use_depth_prior(False)
         self._recorder = SequenceRecorder(self.skeleton, pose_prior, self.solver.motion_accel,
-                                          self.solver.offset_accel)
+                                          self.solver.offset_accel,
+                                          bool(options.get('depth_prior', True)))
         return True
 
     def sequence_results(self) -> List[FrameResult]:

@@ -132,6 +132,7 @@ class PosePrior:
         self.parents: List[int] = []
         self.conditional: List[bool] = []
         chosen = []
+        self.second_moments = np.full((skeleton.num_parts, 3, 3), np.nan)
         for part in range(skeleton.num_parts):
             start, end = int(skeleton.part_start[part]), int(skeleton.part_end[part])
             parent = int(skeleton.parent_part[part])
@@ -148,6 +149,7 @@ class PosePrior:
                 self.parents.append(parent)
                 self.conditional.append(parent >= 0)
                 chosen.append(model)
+                self.second_moments[part] = _own_second_moment(model)
         self.enabled = self.enabled and bool(self.parts)
         self._start = np.asarray(skeleton.part_start, dtype=np.intp)
         self._end = np.asarray(skeleton.part_end, dtype=np.intp)
@@ -183,6 +185,19 @@ class PosePrior:
         self._parent_of = np.array(self.parents, dtype=np.intp)
         self._with_parent = np.array(self.conditional, dtype=bool)
         self._cost_parts: Optional[tuple] = None
+
+    def depth_spread(self, joints: np.ndarray) -> np.ndarray:
+        """
+        Return (..., P) E[u_z^2]: each part's mean squared depth component of its direction.
+
+        The prior's second moment of the part's own direction in the body frame of the
+        (..., J, 3) ``joints``, turned into the camera frame (z: the optical axis). NaN for a
+        part without a model, and where the joints span no body frame.
+        """
+        with np.errstate(invalid='ignore', divide='ignore'):
+            frames = body_frames(joints, self.body)  # rows: left, forward, up (camera axes)
+        depth_axis = frames[..., :, 2]  # the optical axis in body coordinates
+        return np.einsum('...i,pij,...j->...p', depth_axis, self.second_moments, depth_axis)
 
     def directions(self, joints: np.ndarray, parts: Sequence[int]) -> np.ndarray:
         """Return (..., len(parts), 3) unit directions in the body frame of (..., J, 3)."""
@@ -301,6 +316,14 @@ class PosePrior:
         value[~np.isfinite(value)] = 0.0
         np.maximum(value, FLOOR, out=value)
         return value
+
+
+def _own_second_moment(model: dict) -> np.ndarray:
+    """Return (3, 3) E[u u^T] of a mixture's own direction (its last three dimensions)."""
+    dim = model['means'].shape[1]
+    means = model['means'][:, dim - 3:]
+    covs = model['covs'][:, dim - 3:, dim - 3:]
+    return np.einsum('k,kij->ij', model['weights'], covs + means[:, :, None] * means[:, None, :])
 
 
 def _lifted(table: np.ndarray, offset: int) -> np.ndarray:

@@ -74,7 +74,8 @@ class RobustSolver:
                  max_gap: float = 0.5, outlier_rate: float = 0.02, smoothing: bool = True,
                  lag: int = 0, length_prior: bool = False, offset_accel: float = 5.0,
                  pose_prior: bool = True, label_swaps: bool = True,
-                 robust_update: bool = True, accel_bank: bool = True) -> None:
+                 robust_update: bool = True, accel_bank: bool = True,
+                 depth_prior: bool = True) -> None:
         """
         Build the solver; every option has a default fit for people seen at a few metres.
 
@@ -102,6 +103,8 @@ class RobustSolver:
         robust_update: Huber-weighted keypoint updates (heavy-tailed detector errors).
         accel_bank: place each joint at the accelerations its own track makes likeliest
             (``solvers.accel_bank``), not at ``motion_accel`` for all.
+        depth_prior: publish each part's depth offset weighed against the pose prior's
+            spread of it (``solvers.depth_prior``; human models with the prior on).
         """
         if lag < 0:
             raise ValueError('robust solver: the lag is a number of frames, 0 or more')
@@ -132,6 +135,7 @@ class RobustSolver:
         self._sides = SideTracker(self._plan, offset_accel, branch_memory, branch_threshold,
                                   limits, load_prior(skeleton) if pose_prior else None,
                                   self._exact)
+        self._sides.depth_prior = bool(depth_prior)
         prior = None
         if length_prior:
             typical = typical_lengths(names, self._plan.start, self._plan.end)
@@ -215,14 +219,17 @@ class RobustSolver:
         hints = None
         if obs.reflections is not None:
             hints = np.sign(np.nan_to_num(np.asarray(obs.reflections, dtype=float)))
-        joints, raw_distances, start_depth, below = self._sides.place(
+        joints, raw_distances, start_depth, below, published = self._sides.place(
             obs, f_origins, f_directions, origins, directions, usable, valid, weights, noise,
             dt, hints, track.lengths, track.uncertainty, track.uncertainty_stat,
             track.unsettled, start_shift)
         if below is not None:  # an adopted mirror: the parts below forget half their evidence
             track.estimator.discount(below, 0.5)
-        if obs.joint_depths is not None:  # seen joints to their samples (depth_evidence)
+        if obs.joint_depths is not None and np.isfinite(obs.joint_depths).any():
+            # Seen joints to their samples (depth_evidence): measured depths, not the
+            # prior, place the joints.
             joints = place(joints, f_directions, obs.joint_depths, skeleton)
+            published = joints
         # Lengths from the raw measurements of parts whose two joints were both seen.
         trusted = valid & ~keypoints.gated & ~keypoints.suspect
         plan = self._plan
@@ -233,7 +240,7 @@ class RobustSolver:
                                                  track.measured, noise * z_ref):
             track.rewiden()  # a side view hid a width: the poses tell it (torso_widths)
         placed = np.isfinite(joints[plan.end, 0]) & valid[plan.end]
-        out = joints.copy()
+        out = published.copy()
         out[~valid] = np.nan
         out[skeleton.reference] = joints[skeleton.reference]
         return FrameSolution(joints=out, lengths=track.lengths.copy(),
@@ -283,6 +290,10 @@ class RobustSolver:
     def use_accel_bank(self, enabled: bool) -> None:
         """Place the joints at each one's likeliest acceleration (``AccelBank``), or not."""
         self._keypoints.use_bank(enabled)
+
+    def use_depth_prior(self, enabled: bool) -> None:
+        """Publish the depth offsets weighed by the pose prior (``depth_prior``), or not."""
+        self._sides.depth_prior = bool(enabled)
 
     def reset_tracking(self) -> None:
         """Forget the keypoint and reflection tracks (time jumped, or a long gap)."""

@@ -30,6 +30,8 @@ from typing import Callable, List, Optional
 
 from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.depth_evidence import depth_cost
+from jointed_motion_ros.solvers.depth_prior import (prior_variances, published_joints,
+                                                    side_posterior_offsets)
 from jointed_motion_ros.solvers.keypoint_filter import huber_weight
 from jointed_motion_ros.solvers.mirror_plan import MirrorPlan
 import numpy as np
@@ -67,6 +69,7 @@ class SideTracker:
         self.limits = limits
         self.pose_prior = pose_prior
         self.exact = bool(exact)
+        self.depth_prior = True  # publish the offsets weighed by the prior (depth_prior)
         self.peak_rule_limit = 1.0
         self.near_rule = True
         num_parts = self.skeleton.num_parts
@@ -120,7 +123,9 @@ class SideTracker:
         filtered rays' (angular, at the reference depth), at their placed depths (default:
         on the filtered rays).
         Return (joints (J, 3), raw distances (P,) from the placed start joints, start depths
-        (P,), parts below an adopted move whose length evidence is to be discounted or None).
+        (P,), parts below an adopted move whose length evidence is to be discounted or None,
+        the joints to publish (J, 3): with ``depth_prior``, each part's offset weighed against
+        the pose prior's spread (``depth_prior``), else the joints themselves).
         """
         skeleton = self.skeleton
         num_parts = skeleton.num_parts
@@ -130,7 +135,8 @@ class SideTracker:
         if reference is None:
             self.live[:] = False
             unknown = np.full(num_parts, np.nan)
-            return (np.full((skeleton.num_joints, 3), np.nan), unknown, unknown.copy(), None)
+            nowhere = np.full((skeleton.num_joints, 3), np.nan)
+            return nowhere, unknown, unknown.copy(), None, nowhere.copy()
         work = self._predict(lengths, uncertainty, uncertainty_stat, hints, dt)
         usable_l = usable.tolist()
         valid_l = valid.tolist()
@@ -152,13 +158,21 @@ class SideTracker:
         chosen, below = self._choose(hyp, motion_cost, child_cost, dt, hints, work.x0,
                                      work.x1, unsettled)
         signs = self._after_choice(work, chosen, near, hints, dt)
-        joints = self._pass_two(work, signs, origins.tolist(), directions.tolist(),
-                                reference, usable_l, valid_l, dt)
+        origin_l, direction_l = origins.tolist(), directions.tolist()
+        joints = self._pass_two(work, signs, origin_l, direction_l, reference, usable_l,
+                                valid_l, dt)
+        published = joints
+        if self.depth_prior and self.pose_prior is not None and not self.exact:
+            prior = prior_variances(self.pose_prior.depth_spread(hyp[chosen]), lengths)
+            offsets = side_posterior_offsets(np.array(work.x0), np.array(signs),
+                                             np.array(work.c00), prior)
+            published = published_joints(self.plan.topdown_joints, joints, origin_l,
+                                         direction_l, offsets)
         self.delta = np.array([work.x0, work.x1]).T
         self.delta_cov = np.array([work.c00, work.c01, work.c10, work.c11]).T.reshape(-1, 2, 2)
         self.live = np.array(work.live, dtype=bool)
         self.last_h = np.array(work.last_h)
-        return joints, raw_distances, np.array(work.start_depth), below
+        return joints, raw_distances, np.array(work.start_depth), below, published
 
     def _predict(self, lengths: np.ndarray, uncertainty: np.ndarray,
                  uncertainty_stat: np.ndarray, hints: Optional[np.ndarray],

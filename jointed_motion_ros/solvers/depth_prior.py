@@ -1,0 +1,94 @@
+"""
+The published depth of each part: its filtered offset weighed against the pose prior.
+
+A part's depth offset (its end joint along its ray from the ray's closest point to the start
+joint, ``side_tracker``) is measured as ``sqrt(L^2 - D^2)``: steep near the image plane, so a
+part lying nearly in it (a spine, a neck, a hanging forearm) gets offsets far larger than
+the noise of its keypoints (``D`` 2-3 cm off at 5 px and 4 m on a 12 cm spine spreads the
+offset over +-8 cm), and too large on average (the live spine's by 47 mm at 5 px on the
+training clips). How far people's parts reach out of the image plane is what the learned
+pose prior knows: the second moment of a part's direction in the body frame, turned by the
+frame the pose spans into the camera's, gives the spread of its depth component
+(``PosePrior.depth_spread``; the camera's pitch and the person's heading enter through it).
+
+Each part's published offset is the mean of the posterior of the filtered estimate (Gaussian,
+its variance) and that zero-mean prior (Gaussian, the spread times ``SCALE`` squared), on the
+side the tracker or smoother chose (a truncated normal: the side is their decision, never
+changed here). The filters, lengths, sides and state are untouched: only the joints
+published move, each end on its ray from its published start (``published_joints``; the
+look-ahead and the whole bag weigh their smoothed offsets the same way,
+``offline.smooth_offsets``).
+"""
+
+import math
+from typing import List
+
+import numpy as np
+
+SCALE = 0.5
+"""The prior's standard deviation over the pose prior's own spread. Training clips (CMU 01,
+06, 07), live, MPJPE at 0 / 2 / 5 / 10 px: without 45.9 / 70.1 / 122.6 / 167.2 mm; 0.35:
+45.9 / 64.9 / 105.9 / 144.2; 0.5: 45.3 / 63.7 / 107.8 / 150.2; 0.7: 45.4 / 64.6 / 111.6 /
+157.3 (shrinking without the side's truncation, at 0.5: 46.1 / 65.3 / 107.9 / 147.5). The
+whole bag at 0.5: 26.0 / 37.9 / 57.8 / 76.6 -> 25.9 / 36.6 / 52.4 / 70.2; at 1.0 52.4 at 5 px
+became 55.2."""
+_ERFC = np.frompyfunc(math.erfc, 1, 1)
+_SQRT2 = math.sqrt(2.0)
+_SQRT_2PI = math.sqrt(2.0 * math.pi)
+
+
+def side_posterior_offsets(offsets: np.ndarray, signs: np.ndarray, variances: np.ndarray,
+                           prior_variances: np.ndarray) -> np.ndarray:
+    """
+    Return the posterior means of depth offsets, each on its side ``signs`` (+1 or -1).
+
+    ``offsets``/``variances``: the filtered estimates; ``prior_variances``: the zero-mean
+    prior's (all of one shape). The posterior N(m, s^2) truncated to the side has the mean
+    ``m + sign * s * phi(a) / Q(a)``, ``a = -sign * m / s``. Where a variance is not a
+    positive number, the offset stays as it is.
+    """
+    offsets = np.asarray(offsets, dtype=float)
+    out = offsets.copy()
+    with np.errstate(invalid='ignore'):
+        usable = ((variances > 0.0) & (prior_variances > 0.0) & np.isfinite(offsets)
+                  & np.isfinite(variances) & np.isfinite(prior_variances))
+    if not usable.any():
+        return out
+    variance, prior, sign = variances[usable], prior_variances[usable], signs[usable]
+    weight = prior / (prior + variance)
+    mean = offsets[usable] * weight
+    spread = np.sqrt(variance * weight)
+    alpha = -sign * mean / spread
+    tail = 0.5 * _ERFC(alpha / _SQRT2).astype(float)  # the posterior's mass on the side
+    out[usable] = mean + sign * spread * np.exp(-0.5 * alpha * alpha) / (_SQRT_2PI * tail)
+    return out
+
+
+def prior_variances(spread: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Return the depth offsets' prior variances: ``SCALE^2 * spread * L^2`` (m^2)."""
+    return (SCALE * SCALE) * spread * np.square(lengths)
+
+
+def published_joints(topdown: List[tuple], joints: np.ndarray, origins: list,
+                     directions: list, offsets: np.ndarray) -> np.ndarray:
+    """
+    Return (J, 3) ``joints`` placed again top-down, each end at its offset from its start.
+
+    ``topdown``: (part, start, end) in tree order; ``joints`` the filters' placement (NaN:
+    not placed, and then not placed here either); ``origins``/``directions`` the rays
+    (lists of 3 floats, directions z = 1); ``offsets`` (P,) each part's end joint along its
+    ray from the ray's closest point to the (published) start joint.
+    """
+    placed = joints.tolist()
+    out = joints.tolist()
+    offset_l = offsets.tolist()
+    for part, start, end in topdown:
+        if placed[end][0] != placed[end][0] or out[start][0] != out[start][0]:
+            continue  # not placed (NaN) or below an unplaced joint
+        o, d = origins[end], directions[end]
+        s = out[start]
+        dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+        t_e = ((s[0] - o[0]) * d[0] + (s[1] - o[1]) * d[1] + (s[2] - o[2]) * d[2]) / dd
+        t_e += offset_l[part]
+        out[end] = [o[0] + t_e * d[0], o[1] + t_e * d[1], o[2] + t_e * d[2]]
+    return np.array(out)
