@@ -17,14 +17,15 @@ def _numeric_posterior_mean(offset, sign, variance, prior_variance) -> float:
     spread = math.sqrt(min(variance, prior_variance))
     x = sign * np.linspace(0.0, abs(offset) + 12.0 * spread, 200_001)
     density = np.exp(-0.5 * (x - offset) ** 2 / variance - 0.5 * x * x / prior_variance)
-    return float(np.sum(x * density) / np.sum(density))
+    return float(np.trapezoid(x * density, x) / np.trapezoid(density, x))
 
 
 def test_the_posterior_mean_is_that_of_the_truncated_product():
     """Against quadrature, on either side, an offset on the wrong side included."""
     cases = np.array([(0.10, 1.0, 0.01 ** 2, 0.05 ** 2), (0.02, 1.0, 0.04 ** 2, 0.03 ** 2),
                       (-0.15, -1.0, 0.08 ** 2, 0.02 ** 2), (1e-6, -1.0, 0.05 ** 2, 0.05 ** 2),
-                      (-0.01, 1.0, 0.03 ** 2, 0.1 ** 2)])
+                      (-0.01, 1.0, 0.03 ** 2, 0.1 ** 2), (-0.3, 1.0, 0.01 ** 2, 0.05 ** 2),
+                      (-0.06, 1.0, 0.01 ** 2, 0.05 ** 2)])
     values = side_posterior_offsets(*cases.T)
     for value, (offset, sign, variance, prior_variance) in zip(values, cases):
         assert value * sign > 0.0  # the tracker's side, always

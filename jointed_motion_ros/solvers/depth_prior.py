@@ -29,9 +29,12 @@ SCALE = 0.5
 """The prior's standard deviation over the pose prior's own spread. Training clips (CMU 01,
 06, 07), live, MPJPE at 0 / 2 / 5 / 10 px: without 45.9 / 70.1 / 122.6 / 167.2 mm; 0.35:
 45.9 / 64.9 / 105.9 / 144.2; 0.5: 45.3 / 63.7 / 107.8 / 150.2; 0.7: 45.4 / 64.6 / 111.6 /
-157.3 (shrinking without the side's truncation, at 0.5: 46.1 / 65.3 / 107.9 / 147.5). The
-whole bag at 0.5: 26.0 / 37.9 / 57.8 / 76.6 -> 25.9 / 36.6 / 52.4 / 70.2; at 1.0 52.4 at 5 px
-became 55.2."""
+157.3 (shrinking without the side's truncation, at 0.5: 46.1 / 65.3 / 107.9 / 147.5). At
+0.5 the look-ahead (lag 5) 42.6 / 59.4 / 104.9 / 138.1 -> 43.0 / 56.2 / 91.7 / 120.5, the
+whole bag 26.0 / 37.9 / 57.8 / 76.6 -> 26.2 / 37.0 / 52.3 / 70.3."""
+MILLS_ASYMPTOTIC = 8.0
+"""Beyond this the inverse Mills ratio phi(a) / Q(a) is its series ``a + 1/a - 2/a^3``
+(relative error below 1e-4 there; Q underflows far out)."""
 _ERFC = np.frompyfunc(math.erfc, 1, 1)
 _SQRT2 = math.sqrt(2.0)
 _SQRT_2PI = math.sqrt(2.0 * math.pi)
@@ -59,8 +62,19 @@ def side_posterior_offsets(offsets: np.ndarray, signs: np.ndarray, variances: np
     mean = offsets[usable] * weight
     spread = np.sqrt(variance * weight)
     alpha = -sign * mean / spread
-    tail = 0.5 * _ERFC(alpha / _SQRT2).astype(float)  # the posterior's mass on the side
-    out[usable] = mean + sign * spread * np.exp(-0.5 * alpha * alpha) / (_SQRT_2PI * tail)
+    out[usable] = mean + sign * spread * _inverse_mills(alpha)
+    return out
+
+
+def _inverse_mills(alpha: np.ndarray) -> np.ndarray:
+    """Return phi(a) / Q(a), Q the upper tail of the standard normal (any finite a)."""
+    near = alpha < MILLS_ASYMPTOTIC
+    far = np.maximum(alpha, MILLS_ASYMPTOTIC)
+    out = far + 1.0 / far - 2.0 / far ** 3
+    if near.any():
+        a = alpha[near]
+        tail = 0.5 * _ERFC(a / _SQRT2).astype(float)  # the posterior's mass on the side
+        out[near] = np.exp(-0.5 * a * a) / (_SQRT_2PI * tail)
     return out
 
 
