@@ -109,7 +109,7 @@ jointed_motion_node:
       robust_update: true
       # Place each joint at the accelerations its own track shows (off: motion_accel for all).
       accel_bank: true
-      # Publish each part's depth offset weighed by the pose prior's spread of it (human models).
+      # Publish each part's depth offset weighed by the pose prior's spread of it (humans).
       depth_prior: true
       # Frames each result waits for later ones to choose its sides and smooth it; 0 = causal.
       lag: 0

@@ -294,7 +294,7 @@ PARAMETERS: list = [
         read_only=True, solver_option=True, for_method='robust'),
     ParameterSpec(
         'robust.depth_prior', True, bool,
-        "Publish each part's depth offset weighed by the pose prior's spread of it (human models).",
+        "Publish each part's depth offset weighed by the pose prior's spread of it (humans).",
         read_only=True, solver_option=True, for_method='robust'),
     ParameterSpec(
         'robust.lag', 0, int,

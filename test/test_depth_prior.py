@@ -4,7 +4,8 @@ import math
 
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.solvers.base import FrameObservation
-from jointed_motion_ros.solvers.depth_prior import side_posterior_offsets
+from jointed_motion_ros.solvers.depth_prior import (side_posterior_offset,
+                                                    side_posterior_offsets)
 from jointed_motion_ros.solvers.robust import RobustSolver
 from jointed_motion_ros.tools import mocap, synthetic
 import numpy as np
@@ -31,6 +32,8 @@ def test_the_posterior_mean_is_that_of_the_truncated_product():
         assert value * sign > 0.0  # the tracker's side, always
         expected = _numeric_posterior_mean(offset, sign, variance, prior_variance)
         assert abs(value - expected) < 1e-6, (offset, sign, value, expected)
+        # the live path's float form: the same
+        assert abs(side_posterior_offset(offset, sign, variance, prior_variance) - value) < 1e-12
 
 
 def test_a_sure_offset_or_a_missing_prior_stays_as_it_is():
@@ -41,6 +44,8 @@ def test_a_sure_offset_or_a_missing_prior_stays_as_it_is():
                                     np.array([0.05, math.nan, 0.0, 0.05]))
     assert abs(values[0] - 0.12) < 1e-4
     np.testing.assert_array_equal(values[1:], offsets[1:])
+    for variance, prior_variance in ((0.01, math.nan), (0.01, 0.0), (math.nan, 0.05)):
+        assert side_posterior_offset(0.12, 1.0, variance, prior_variance) == 0.12
 
 
 def _solve(truth: np.ndarray, depth_prior: bool, noise_px: float = 5.0, seed: int = 6):

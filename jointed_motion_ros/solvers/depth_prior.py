@@ -83,19 +83,38 @@ def prior_variances(spread: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     return (SCALE * SCALE) * spread * np.square(lengths)
 
 
+def side_posterior_offset(offset: float, sign: float, variance: float,
+                          prior_variance: float) -> float:
+    """Return ``side_posterior_offsets`` of one offset, in plain floats (the live path)."""
+    if not (variance > 0.0 and prior_variance > 0.0 and math.isfinite(offset)
+            and math.isfinite(variance) and math.isfinite(prior_variance)):
+        return offset
+    weight = prior_variance / (prior_variance + variance)
+    mean = offset * weight
+    spread = math.sqrt(variance * weight)
+    alpha = -sign * mean / spread
+    if alpha < MILLS_ASYMPTOTIC:
+        mills = math.exp(-0.5 * alpha * alpha) / (_SQRT_2PI * 0.5 * math.erfc(alpha / _SQRT2))
+    else:
+        mills = alpha + 1.0 / alpha - 2.0 / alpha ** 3
+    return mean + sign * spread * mills
+
+
 def published_joints(topdown: List[tuple], joints: np.ndarray, origins: list,
-                     directions: list, offsets: np.ndarray) -> np.ndarray:
+                     directions: list, offsets: list, signs: list, variances: list,
+                     prior: list) -> np.ndarray:
     """
-    Return (J, 3) ``joints`` placed again top-down, each end at its offset from its start.
+    Return (J, 3) ``joints`` placed again top-down, each end at its posterior offset.
 
     ``topdown``: (part, start, end) in tree order; ``joints`` the filters' placement (NaN:
     not placed, and then not placed here either); ``origins``/``directions`` the rays
-    (lists of 3 floats, directions z = 1); ``offsets`` (P,) each part's end joint along its
-    ray from the ray's closest point to the (published) start joint.
+    (lists of 3 floats, directions z = 1); per part (lists): ``offsets`` and ``variances``
+    the depth filters' (the end along its ray from the ray's closest point to the start),
+    ``signs`` the chosen sides, ``prior`` the prior variances (``prior_variances``). Each
+    end goes to its ``side_posterior_offset`` from its published start.
     """
     placed = joints.tolist()
     out = joints.tolist()
-    offset_l = offsets.tolist()
     for part, start, end in topdown:
         if placed[end][0] != placed[end][0] or out[start][0] != out[start][0]:
             continue  # not placed (NaN) or below an unplaced joint
@@ -103,6 +122,6 @@ def published_joints(topdown: List[tuple], joints: np.ndarray, origins: list,
         s = out[start]
         dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
         t_e = ((s[0] - o[0]) * d[0] + (s[1] - o[1]) * d[1] + (s[2] - o[2]) * d[2]) / dd
-        t_e += offset_l[part]
+        t_e += side_posterior_offset(offsets[part], signs[part], variances[part], prior[part])
         out[end] = [o[0] + t_e * d[0], o[1] + t_e * d[1], o[2] + t_e * d[2]]
     return np.array(out)

@@ -15,6 +15,7 @@ any skeleton naming its joints like the built-in presets gets the prior of the p
 with them. The data file is plain numpy (``config/pose_prior.npz``); nothing but numpy reads it.
 """
 
+import math
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
@@ -87,6 +88,23 @@ def frames_of(l_hip: np.ndarray, r_hip: np.ndarray, l_sh: np.ndarray,
     forward = left[..., _NEXT] * up[..., _AFTER]
     forward -= left[..., _AFTER] * up[..., _NEXT]
     return np.stack([left, forward, up], axis=-2)
+
+
+def _depth_axis(l_hip: list, r_hip: list, l_sh: list, r_sh: list) -> tuple:
+    """Return the depth (z) components of ``frames_of``'s left, forward and up (floats)."""
+    left = [(a - b) + (c - d) for a, b, c, d in zip(l_hip, r_hip, l_sh, r_sh)]
+    up = [0.5 * ((c + d) - (a + b)) for a, b, c, d in zip(l_hip, r_hip, l_sh, r_sh)]
+    norm = math.sqrt(left[0] * left[0] + left[1] * left[1] + left[2] * left[2])
+    if not norm > 0.0:
+        return (math.nan,) * 3
+    left = [v / norm for v in left]
+    along = up[0] * left[0] + up[1] * left[1] + up[2] * left[2]
+    up = [u - along * v for u, v in zip(up, left)]
+    norm = math.sqrt(up[0] * up[0] + up[1] * up[1] + up[2] * up[2])
+    if not norm > 0.0:
+        return (math.nan,) * 3
+    up = [v / norm for v in up]
+    return left[2], left[0] * up[1] - left[1] * up[0], up[2]
 
 
 _NEXT = [1, 2, 0]
@@ -194,6 +212,9 @@ class PosePrior:
         (..., J, 3) ``joints``, turned into the camera frame (z: the optical axis). NaN for a
         part without a model, and where the joints span no body frame.
         """
+        if joints.ndim == 2:  # one pose: the frame's depth components in plain floats
+            depth_axis = np.array(_depth_axis(*(joints[index].tolist() for index in self.body)))
+            return np.matmul(self.second_moments, depth_axis) @ depth_axis
         with np.errstate(invalid='ignore', divide='ignore'):
             frames = body_frames(joints, self.body)  # rows: left, forward, up (camera axes)
         depth_axis = frames[..., :, 2]  # the optical axis in body coordinates

@@ -30,8 +30,7 @@ from typing import Callable, List, Optional
 
 from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.depth_evidence import depth_cost
-from jointed_motion_ros.solvers.depth_prior import (prior_variances, published_joints,
-                                                    side_posterior_offsets)
+from jointed_motion_ros.solvers.depth_prior import prior_variances, published_joints
 from jointed_motion_ros.solvers.keypoint_filter import huber_weight
 from jointed_motion_ros.solvers.mirror_plan import MirrorPlan
 import numpy as np
@@ -164,10 +163,9 @@ class SideTracker:
         published = joints
         if self.depth_prior and self.pose_prior is not None and not self.exact:
             prior = prior_variances(self.pose_prior.depth_spread(hyp[chosen]), lengths)
-            offsets = side_posterior_offsets(np.array(work.x0), np.array(signs),
-                                             np.array(work.c00), prior)
             published = published_joints(self.plan.topdown_joints, joints, origin_l,
-                                         direction_l, offsets)
+                                         direction_l, work.x0, signs, work.c00,
+                                         prior.tolist())
         self.delta = np.array([work.x0, work.x1]).T
         self.delta_cov = np.array([work.c00, work.c01, work.c10, work.c11]).T.reshape(-1, 2, 2)
         self.live = np.array(work.live, dtype=bool)
