@@ -27,3 +27,18 @@ def random_pose(skeleton, lengths, rng, side_on=()):
             end = start + lengths[part] * direction / np.linalg.norm(direction)
         joints[skeleton.part_end[part]] = end
     return joints
+
+
+def solve_seen(solver, truth, noise_px, seed, dt=1.0 / 30.0):
+    """Return the (T, J, 3) joints ``solver`` gives for ``truth`` seen at ``noise_px``."""
+    from jointed_motion_ros.solvers.base import FrameObservation
+    from jointed_motion_ros.tools import synthetic
+    _, camera = synthetic.default_camera()
+    pixels, conf, depths = synthetic.observe(camera, truth, noise_px=noise_px, seed=seed,
+                                             reference=solver.skeleton)
+    out = []
+    for t in range(len(depths)):
+        obs = FrameObservation(*camera.rays(pixels[t], float(depths[t])), float(depths[t]),
+                               conf[t], int(round(t * 1e9 * dt)))
+        out.append(solver.solve(obs).joints)
+    return np.array(out)

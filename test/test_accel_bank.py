@@ -4,10 +4,10 @@ import math
 
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.solvers.accel_bank import AccelBank, FACTORS
-from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.robust import RobustSolver
-from jointed_motion_ros.tools import mocap, synthetic
+from jointed_motion_ros.tools import mocap
 import numpy as np
+from poses import solve_seen
 import yaml
 
 DT = 1.0 / 30.0
@@ -93,17 +93,7 @@ def test_the_bank_round_trips_through_its_state_and_refuses_what_does_not_fit():
 
 def _solve(truth: np.ndarray, bank: bool) -> np.ndarray:
     """Return the robust solver's joints of ``truth`` seen at 5 px (with or without the bank)."""
-    skeleton = load_skeleton('h36m17')
-    _, camera = synthetic.default_camera()
-    pixels, conf, depths = synthetic.observe(camera, truth, noise_px=5.0, seed=6,
-                                             reference=skeleton)
-    solver = RobustSolver(skeleton, accel_bank=bank)
-    out = []
-    for t in range(len(depths)):
-        obs = FrameObservation(*camera.rays(pixels[t], float(depths[t])), float(depths[t]),
-                               conf[t], int(round(t * 1e9 * DT)))
-        out.append(solver.solve(obs).joints)
-    return np.array(out)
+    return solve_seen(RobustSolver(load_skeleton('h36m17'), accel_bank=bank), truth, 5.0, 6)
 
 
 def test_real_motion_at_5_px_is_placed_better_with_the_bank():

@@ -3,14 +3,12 @@
 import math
 
 from jointed_motion_ros.skeleton import load_skeleton
-from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.depth_prior import (side_posterior_offset,
                                                     side_posterior_offsets)
 from jointed_motion_ros.solvers.robust import RobustSolver
-from jointed_motion_ros.tools import mocap, synthetic
+from jointed_motion_ros.tools import mocap
 import numpy as np
-
-DT = 1.0 / 30.0
+from poses import solve_seen
 
 
 def _numeric_posterior_mean(offset, sign, variance, prior_variance) -> float:
@@ -48,19 +46,10 @@ def test_a_sure_offset_or_a_missing_prior_stays_as_it_is():
         assert side_posterior_offset(0.12, 1.0, variance, prior_variance) == 0.12
 
 
-def _solve(truth: np.ndarray, depth_prior: bool, noise_px: float = 5.0, seed: int = 6):
-    """Return the robust solver (after) and its joints of ``truth`` seen at ``noise_px``."""
-    skeleton = load_skeleton('h36m17')
-    _, camera = synthetic.default_camera()
-    pixels, conf, depths = synthetic.observe(camera, truth, noise_px=noise_px, seed=seed,
-                                             reference=skeleton)
-    solver = RobustSolver(skeleton, depth_prior=depth_prior)
-    out = []
-    for t in range(len(depths)):
-        obs = FrameObservation(*camera.rays(pixels[t], float(depths[t])), float(depths[t]),
-                               conf[t], int(round(t * 1e9 * DT)))
-        out.append(solver.solve(obs).joints)
-    return solver, np.array(out)
+def _solve(truth: np.ndarray, depth_prior: bool) -> tuple:
+    """Return the robust solver (after) and its joints of ``truth`` seen at 5 px."""
+    solver = RobustSolver(load_skeleton('h36m17'), depth_prior=depth_prior)
+    return solver, solve_seen(solver, truth, 5.0, 6)
 
 
 def _truth(index: int, frames: int = 240) -> np.ndarray:
