@@ -132,7 +132,9 @@ def scenario(peer, state) -> None:
         np.testing.assert_allclose(joints[0], truth[0], atol=1e-6)
         placed = np.isfinite(joints[:, 0])
         assert placed.sum() >= 15
-        np.testing.assert_allclose(project(joints[placed]), project(truth[placed]), atol=2.0)
+        # The filtered rays, not the truth's: on a loaded machine (DDS dropping frames) they
+        # were once 3.1 px off; another person's would be hundreds of pixels away.
+        np.testing.assert_allclose(project(joints[placed]), project(truth[placed]), atol=4.0)
         assert _lengths_error(person) < 0.05, person.person_id
     ratio = np.array(people[2].part_lengths[-1].data) / people[0].part_lengths[-1].data
     assert 1.1 < np.median(ratio) < 1.3  # nobody's lengths are another's
