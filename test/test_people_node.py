@@ -133,7 +133,7 @@ def scenario(peer, state) -> None:
         placed = np.isfinite(joints[:, 0])
         assert placed.sum() >= 15
         # The filtered rays, not the truth's: on a loaded machine (DDS dropping frames) they
-        # were once 3.1 px off; another person's would be hundreds of pixels away.
+        # were once 3.1 px off; another person's skeleton is 55 px or more off somewhere.
         np.testing.assert_allclose(project(joints[placed]), project(truth[placed]), atol=4.0)
         assert _lengths_error(person) < 0.05, person.person_id
     ratio = np.array(people[2].part_lengths[-1].data) / people[0].part_lengths[-1].data
