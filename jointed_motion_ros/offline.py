@@ -40,7 +40,8 @@ from jointed_motion_ros.solvers.keypoint_filter import HUBER_K2
 from jointed_motion_ros.solvers.pose_prior import load_prior
 from jointed_motion_ros.solvers.side_tracker import offset_variance
 from jointed_motion_ros.solvers.sides import (distance_sigma, on_sphere, ray_distance,
-                                              Sequence3D, SideSettings, SideSmoother)
+                                              ray_parameter, Sequence3D, SideSettings,
+                                              SideSmoother)
 from jointed_motion_ros.solvers.torso_widths import widened
 import numpy as np
 
@@ -408,7 +409,7 @@ def _weighed(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray, smoothed: 
     start, end = skeleton.part_start, skeleton.part_end
     o, d = seq.origins[:, end], seq.directions[:, end]
     with np.errstate(invalid='ignore'):
-        closest = _ray_parameter(joints[:, start], o, d)
+        closest = ray_parameter(joints[:, start], o, d)
         along = smoothed - (o[..., 2] + closest * d[..., 2] - joints[:, start, 2])
         offsets = side_posterior_offsets(along, np.where(along >= 0.0, 1.0, -1.0), variance,
                                          prior_variances(spread, lengths))
@@ -416,18 +417,11 @@ def _weighed(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray, smoothed: 
     for part in skeleton.topdown:
         s, e = int(start[part]), int(end[part])
         with np.errstate(invalid='ignore'):
-            t = _ray_parameter(out[:, s], seq.origins[:, e], seq.directions[:, e])
+            t = ray_parameter(out[:, s], seq.origins[:, e], seq.directions[:, e])
             t += offsets[:, part]
         placed = seen[:, part] & np.isfinite(t)
         out[placed, e] = seq.origins[placed, e] + t[placed, None] * seq.directions[placed, e]
     return out
-
-
-def _ray_parameter(points: np.ndarray, origins: np.ndarray,
-                   directions: np.ndarray) -> np.ndarray:
-    """Return the parameters (...) of the rays' closest points to (..., 3) ``points``."""
-    return (np.einsum('...k,...k->...', points - origins, directions)
-            / np.einsum('...k,...k->...', directions, directions))
 
 
 def smoothed_noise(stamps: np.ndarray, noise: float, accel: float) -> float:

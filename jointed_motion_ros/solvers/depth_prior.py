@@ -35,57 +35,20 @@ whole bag 26.0 / 37.9 / 57.8 / 76.6 -> 26.2 / 37.0 / 52.3 / 70.3."""
 MILLS_ASYMPTOTIC = 8.0
 """Beyond this the inverse Mills ratio phi(a) / Q(a) is its series ``a + 1/a - 2/a^3``
 (relative error below 1e-4 there; Q underflows far out)."""
-_ERFC = np.frompyfunc(math.erfc, 1, 1)
 _SQRT2 = math.sqrt(2.0)
 _SQRT_2PI = math.sqrt(2.0 * math.pi)
 
 
-def side_posterior_offsets(offsets: np.ndarray, signs: np.ndarray, variances: np.ndarray,
-                           prior_variances: np.ndarray) -> np.ndarray:
-    """
-    Return the posterior means of depth offsets, each on its side ``signs`` (+1 or -1).
-
-    ``offsets``/``variances``: the filtered estimates; ``prior_variances``: the zero-mean
-    prior's (all of one shape). The posterior N(m, s^2) truncated to the side has the mean
-    ``m + sign * s * phi(a) / Q(a)``, ``a = -sign * m / s``. Where a variance is not a
-    positive number, the offset stays as it is.
-    """
-    offsets = np.asarray(offsets, dtype=float)
-    out = offsets.copy()
-    with np.errstate(invalid='ignore'):
-        usable = ((variances > 0.0) & (prior_variances > 0.0) & np.isfinite(offsets)
-                  & np.isfinite(variances) & np.isfinite(prior_variances))
-    if not usable.any():
-        return out
-    variance, prior, sign = variances[usable], prior_variances[usable], signs[usable]
-    weight = prior / (prior + variance)
-    mean = offsets[usable] * weight
-    spread = np.sqrt(variance * weight)
-    alpha = -sign * mean / spread
-    out[usable] = mean + sign * spread * _inverse_mills(alpha)
-    return out
-
-
-def _inverse_mills(alpha: np.ndarray) -> np.ndarray:
-    """Return phi(a) / Q(a), Q the upper tail of the standard normal (any finite a)."""
-    near = alpha < MILLS_ASYMPTOTIC
-    far = np.maximum(alpha, MILLS_ASYMPTOTIC)
-    out = far + 1.0 / far - 2.0 / far ** 3
-    if near.any():
-        a = alpha[near]
-        tail = 0.5 * _ERFC(a / _SQRT2).astype(float)  # the posterior's mass on the side
-        out[near] = np.exp(-0.5 * a * a) / (_SQRT_2PI * tail)
-    return out
-
-
-def prior_variances(spread: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """Return the depth offsets' prior variances: ``SCALE^2 * spread * L^2`` (m^2)."""
-    return (SCALE * SCALE) * spread * np.square(lengths)
-
-
 def side_posterior_offset(offset: float, sign: float, variance: float,
                           prior_variance: float) -> float:
-    """Return ``side_posterior_offsets`` of one offset, in plain floats (the live path)."""
+    """
+    Return the posterior mean of a depth offset on its side ``sign`` (+1 or -1).
+
+    ``offset``/``variance``: the filtered estimate; ``prior_variance``: the zero-mean
+    prior's. The posterior N(m, s^2) truncated to the side has the mean
+    ``m + sign * s * phi(a) / Q(a)``, ``a = -sign * m / s``. Where a variance is not a
+    positive number, the offset stays as it is. Plain floats: the live path calls it per part.
+    """
     if not (variance > 0.0 and prior_variance > 0.0 and math.isfinite(offset)
             and math.isfinite(variance) and math.isfinite(prior_variance)):
         return offset
@@ -98,6 +61,21 @@ def side_posterior_offset(offset: float, sign: float, variance: float,
     else:
         mills = alpha + 1.0 / alpha - 2.0 / alpha ** 3
     return mean + sign * spread * mills
+
+
+_POSTERIOR = np.frompyfunc(side_posterior_offset, 4, 1)
+
+
+def side_posterior_offsets(offsets: np.ndarray, signs: np.ndarray, variances: np.ndarray,
+                           prior_variances: np.ndarray) -> np.ndarray:
+    """Return ``side_posterior_offset`` of arrays of one shape (the smoothed offsets)."""
+    with np.errstate(invalid='ignore'):  # a NaN offset (a part not placed) stays NaN
+        return _POSTERIOR(offsets, signs, variances, prior_variances).astype(float)
+
+
+def prior_variances(spread: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Return the depth offsets' prior variances: ``SCALE^2 * spread * L^2`` (m^2)."""
+    return (SCALE * SCALE) * spread * np.square(lengths)
 
 
 def published_joints(topdown: List[tuple], joints: np.ndarray, origins: list,

@@ -135,7 +135,7 @@ class RobustSolver:
         self._sides = SideTracker(self._plan, offset_accel, branch_memory, branch_threshold,
                                   limits, load_prior(skeleton) if pose_prior else None,
                                   self._exact)
-        self._sides.depth_prior = bool(depth_prior)
+        self.use_depth_prior(depth_prior)
         prior = None
         if length_prior:
             typical = typical_lengths(names, self._plan.start, self._plan.end)

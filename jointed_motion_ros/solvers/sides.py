@@ -499,10 +499,20 @@ def _unit(vectors: np.ndarray) -> np.ndarray:
         return vectors / np.sqrt(sum_last(vectors * vectors))[..., None]
 
 
+def ray_parameter(s: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Return the parameters t of rays o + t d's points closest to points ``s`` (broadcast)."""
+    return _closest_parameter(s, o, d)[0]
+
+
+def _closest_parameter(s: np.ndarray, o: np.ndarray, d: np.ndarray) -> tuple:
+    """Return (t, d.d) of rays o + t d's points closest to points ``s``."""
+    dd = sum_last(d * d)
+    return sum_last((s - o) * d) / dd, dd
+
+
 def _closest(s: np.ndarray, o: np.ndarray, d: np.ndarray) -> tuple:
     """Return (t, d.d, squared distance) of rays o + t d's points closest to points ``s``."""
-    dd = sum_last(d * d)
-    t_c = sum_last((s - o) * d) / dd
+    t_c, dd = _closest_parameter(s, o, d)
     gap = o + t_c[..., None] * d - s
     return t_c, dd, sum_last(gap * gap)
 
