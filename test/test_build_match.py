@@ -14,7 +14,7 @@ import yaml
 
 SKELETON = load_skeleton('h36m17')
 PAIRS = SKELETON.symmetric_parts
-FRAMES = 270
+FRAMES = 300  # a returning track's frames: the benchmark's tracks and the matcher's horizon
 BUILD = np.array([0.12, 0.45, 0.46, 0.12, 0.45, 0.46, 0.12, 0.29, 0.10, 0.21, 0.19, 0.27,
                   0.23, 0.19, 0.27, 0.23])
 

@@ -100,7 +100,9 @@ def test_rigid_parts_keep_their_length(clips):
             assert lengths.max() - lengths.min() <= 1e-3, (clip.name, a, b)
         for a, b in mocap.BENDING_PARTS:  # spine and neck joints of the mocap rig bend
             lengths = _lengths(clip.positions, a, b)
-            assert lengths.max() - lengths.min() <= 0.03, (clip.name, a, b)
+            # the DAZ figure of the prior split bends at two joints between spine and thorax
+            bend = 0.05 if clip.split == 'prior' else 0.03
+            assert lengths.max() - lengths.min() <= bend, (clip.name, a, b)
         for a, b in (('r_ankle', 'r_heel'), ('l_toe', 'l_small_toe'), ('nose', 'l_eye'),
                      ('l_eye', 'l_ear'), ('r_eye', 'l_eye')):
             lengths = _lengths(clip.positions, a, b)
@@ -114,7 +116,18 @@ def test_rigid_parts_keep_their_length(clips):
 def test_adult_lengths(clips, part, low, high):
     for clip in clips:
         length = np.median(_lengths(clip.positions, *part))
+        if clip.split == 'prior' and part == ('l_shoulder', 'r_shoulder'):
+            low = 0.20  # the prior split's retargeted DAZ figure: shoulder joints 0.23 m apart
         assert low <= length <= high, (clip.name, part, length)
+
+
+def test_the_prior_split_is_other_people():
+    splits = {clip.split: set() for clip in mocap.load_clips('all', derived=False)}
+    for clip in mocap.load_clips('all', derived=False):
+        splits[clip.split].add(clip.subject)
+    assert set(splits) == {'train', 'benchmark', 'prior'}
+    assert not splits['prior'] & (splits['train'] | splits['benchmark'])
+    assert len(splits['prior']) >= 8
 
 
 def test_standing_height_and_floor(clips):

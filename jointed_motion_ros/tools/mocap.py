@@ -15,7 +15,8 @@ Plain Python + numpy, no ROS. Three layers:
 CMU subjects 05, 94 and 131 and anything from the repositories ``CreativeInquiry/BVH-Examples``
 and ``mrdoob/three.js`` are reserved for outside checks: ``build`` refuses them.
 
-Rebuild: ``python -m jointed_motion_ros.tools.mocap build --amc-root DIR --bvh-root DIR``
+Rebuild: ``python -m jointed_motion_ros.tools.mocap build --amc-git DIR --bvh-git DIR
+--prior-git DIR ...``
 (see ``data/mocap/README.md``).
 """
 
@@ -77,6 +78,31 @@ ICLONE_JOINTS = {
     'r_wrist': ('CC_Base_R_Hand', (0.0, 0.0, 0.0)),
     'r_toe': ('CC_Base_R_ToeBase', (0.0, 0.0, 0.0)),
     'l_toe': ('CC_Base_L_ToeBase', (0.0, 0.0, 0.0))}
+# Bruce Hahne's "Daz-friendly" BVH release of CMU (cgspeed): every subject on one fixed DAZ
+# figure, y up, z forward, x the figure's left, offsets in centimetres (a file rescaled to other
+# units is brought back by its hip-to-abdomen offset, DAZ_ABDOMEN_CM). The joint whose frame
+# holds each stored joint, and the point (cm) in that frame, placed where CMU's own skeletons
+# have the landmark: the pelvis 10 cm above the hip joints and 4 cm behind them, the spine point
+# 11.5 cm from the pelvis towards a point 3.5 cm above the abdomen joint (one rigid bone that
+# turns with the abdomen, as CMU's lowerback does; DAZ_SPINE_CM), the neck at the skull base,
+# the head at the top of the skull, the toes at the foot's end. The figure's shoulder joints
+# are only 11.5 cm from its midline (CMU's people: 18-20 cm), so the thorax sits 6 cm below its
+# collar bones, which keeps each shoulder's direction from the thorax (20 degrees above level)
+# as in CMU's skeletons.
+DAZ_ABDOMEN_CM = 20.6881
+DAZ_SPINE_CM = 11.5
+DAZ_JOINTS = {
+    'pelvis': ('hip', (0.0, 12.6, -5.0)), 'r_hip': ('rThigh', (0.0, 0.0, 0.0)),
+    'r_knee': ('rShin', (0.0, 0.0, 0.0)), 'r_ankle': ('rFoot', (0.0, 0.0, 0.0)),
+    'l_hip': ('lThigh', (0.0, 0.0, 0.0)), 'l_knee': ('lShin', (0.0, 0.0, 0.0)),
+    'l_ankle': ('lFoot', (0.0, 0.0, 0.0)), 'spine': ('abdomen', (0.0, 3.5, -3.7)),
+    'thorax': ('chest', (0.0, 13.1, -4.9)), 'neck': ('head', (0.24, 0.0, 0.0)),
+    'head': ('head', (0.24, 18.5, 1.0)),
+    'l_shoulder': ('lShldr', (0.0, 0.0, 0.0)), 'l_elbow': ('lForeArm', (0.0, 0.0, 0.0)),
+    'l_wrist': ('lHand', (0.0, 0.0, 0.0)),
+    'r_shoulder': ('rShldr', (0.0, 0.0, 0.0)), 'r_elbow': ('rForeArm', (0.0, 0.0, 0.0)),
+    'r_wrist': ('rHand', (0.0, 0.0, 0.0)),
+    'r_toe': ('rFoot', (-1.12, -3.70, 12.10)), 'l_toe': ('lFoot', (1.12, -3.70, 12.10))}
 # Preset joint name -> our joint name (h36m17 uses our names directly).
 PRESET_NAMES = {
     'Nose': 'nose', 'Neck': 'thorax', 'RShoulder': 'r_shoulder', 'RElbow': 'r_elbow',
@@ -357,14 +383,42 @@ def bvh_joints(text: str, joint_map: Optional[dict] = None) -> tuple[np.ndarray,
     """Compute stored joints (T, 19, 3), metres, z-up world, from an iClone-rig BVH; and fps."""
     joint_map = ICLONE_JOINTS if joint_map is None else joint_map
     bvh = parse_bvh(text)
+    if joint_map is DAZ_JOINTS:
+        _to_daz_centimetres(bvh)
     transforms = bvh_transforms(bvh, [joint for joint, _ in joint_map.values()])
     columns = []
     for name in STORED_JOINTS:
         joint, offset = joint_map[name]
         rot, pos = transforms[joint]
         columns.append(pos + rot @ np.asarray(offset, dtype=float))
-    joints = np.stack(columns, axis=1) * 0.01  # the iClone rig is in centimetres
+    joints = np.stack(columns, axis=1)
+    if joint_map is DAZ_JOINTS:
+        _rigid_spine(joints)
+    joints *= 0.01  # both rigs are in centimetres
     return joints @ _up_axis_to_z(joints).T, 1.0 / bvh.frame_time
+
+
+def _rigid_spine(joints: np.ndarray) -> None:
+    """Put the spine point DAZ_SPINE_CM from the pelvis, towards where DAZ_JOINTS has it."""
+    pelvis = joints[:, STORED_JOINTS.index('pelvis')]
+    spine = joints[:, STORED_JOINTS.index('spine')]
+    along = spine - pelvis
+    along /= np.linalg.norm(along, axis=-1, keepdims=True)
+    spine[:] = pelvis + DAZ_SPINE_CM * along
+
+
+def _to_daz_centimetres(bvh: Bvh) -> None:
+    """Rescale a Daz-friendly BVH in place to the rig's centimetres (by its abdomen offset)."""
+    abdomen = float(np.linalg.norm(bvh.offsets[bvh.names.index('abdomen')]))
+    scale = DAZ_ABDOMEN_CM / abdomen
+    if abs(scale - 1.0) < 1e-3:
+        return
+    bvh.offsets *= scale
+    first_channel = np.cumsum([0] + [len(c) for c in bvh.channels])
+    for k, channels in enumerate(bvh.channels):
+        for c, channel in enumerate(channels):
+            if channel.lower().endswith('position'):
+                bvh.motion[:, first_channel[k] + c] *= scale
 
 
 # ----------------------------------------------------------------------------- derived points
@@ -498,6 +552,12 @@ def to_preset(joints: np.ndarray, skeleton) -> np.ndarray:
 
 TRAIN_SUBJECTS = (1, 6, 7)
 BENCHMARK_SUBJECTS = (2, 3)
+# The 'prior' split: more people's motion (walks, runs, jumps, reaching, a soccer kick, a karate
+# kata, a salsa couple) that only trains the pose prior's directions. Most of it is on one
+# retargeted figure (DAZ_JOINTS), so its proportions are not a person's.
+PRIOR_SUBJECTS = (8, 9, 10, 12, 13, 14, 16, 60, 61, 135)
+# Takes whose retargeted head is wrong (noted by the repository that rescaled them).
+SKIP_CLIPS = frozenset({'60_06', '60_07'})
 MAX_FRAMES = 600
 OFFSET_UNIT = 1e-4  # metres: joint offsets from the pelvis are stored as int16 0.1 mm
 WORLD_FRAME = ('z-up world, metres: z is height above the floor, x and y horizontal, relative '
@@ -557,6 +617,8 @@ def _split_of(subject: int) -> Optional[str]:
         return 'train'
     if subject in BENCHMARK_SUBJECTS:
         return 'benchmark'
+    if subject in PRIOR_SUBJECTS:
+        return 'prior'
     return None
 
 
@@ -577,15 +639,17 @@ def _cmu_table(bvh_git: Optional[Path], column: str) -> dict[str, str]:
             for r in rows if r.get('Subject', '').isdigit() and r.get('Trial #', '').isdigit()}
 
 
-def _mirror_clips(git_dir: Path, pattern: str, skip_subjects: Iterable[int] = ()):
-    """(name, subject, path) of the clips in a mirror whose path matches ``pattern``."""
+def _mirror_clips(git_dir: Path, pattern: str, skip_subjects: Iterable[int] = (),
+                  splits: Iterable[str] = ('train', 'benchmark')):
+    """(name, subject, path) of the clips of ``splits`` in a mirror whose path matches."""
     skip = set(skip_subjects)
+    wanted = set(splits)
     for path in sorted(_git_files(git_dir)):
         match = re.search(pattern, path)
         if match is None:
             continue
         subject, trial = int(match.group(1)), int(match.group(2))
-        if subject in RESERVED_SUBJECTS or subject in skip or _split_of(subject) is None:
+        if subject in RESERVED_SUBJECTS or subject in skip or _split_of(subject) not in wanted:
             continue  # reserved subjects are never even read
         yield f'{subject:02d}_{trial:02d}', subject, path
 
@@ -617,6 +681,55 @@ def _read_sources(amc_git: Optional[Path], bvh_git: Optional[Path], max_frames: 
             yield name, subject, f'{repo}:{path}', _resample(joints, fps, max_frames)
 
 
+def _asf_beside(files: Sequence[str], amc_path: str, subject: int) -> Optional[str]:
+    """Return the subject's ASF file in the AMC file's folder ('NN.asf' or 'NN-any.asf')."""
+    folder = str(Path(amc_path).parent)
+    for path in files:
+        if (str(Path(path).parent) == folder
+                and re.fullmatch(rf'0*{subject}(-[^/]*)?\.asf', Path(path).name)):
+            return path
+    return None
+
+
+def _read_prior_sources(git_dir: Path, max_frames: int, seen: set):
+    """(name, subject, source, joints) of the 'prior' split's clips in one mirror."""
+    repo = repo_name(git_dir)
+    files = _git_files(git_dir)
+    amc = r'(?:^|/)(\d+)_(\d+)(?:-[^/]*)?\.amc$'
+    daz = r'(?:^|/)(\d+)_(\d+)(?:_scaled)?\.bvh$'
+    for pattern in (amc, daz):
+        for name, subject, path in _mirror_clips(git_dir, pattern, splits=('prior',)):
+            check_allowed(repo, subject)
+            if name in seen or name in SKIP_CLIPS:
+                continue
+            try:
+                if pattern == amc:
+                    asf = _asf_beside(files, path, subject)
+                    if asf is None:
+                        continue
+                    joints, fps = asf_amc_joints(_git_show(git_dir, asf),
+                                                 _git_show(git_dir, path))
+                else:
+                    text = _git_show(git_dir, path)
+                    if 'JOINT abdomen' not in text or 'JOINT rShldr' not in text:
+                        continue  # not the Daz-friendly figure
+                    joints, fps = bvh_joints(text, DAZ_JOINTS)
+            except subprocess.CalledProcessError:
+                continue  # files of 4 MiB and more are absent from the snapshot
+            joints = _resample(joints, fps, max_frames)
+            if not _stands_on_the_floor(joints):
+                continue  # e.g. 09_10's root path runs 0.9 m below the floor
+            seen.add(name)
+            yield name, subject, f'{repo}:{path}', joints
+
+
+def _stands_on_the_floor(joints: np.ndarray) -> bool:
+    """Tell whether a clip's lowest joints are near z = 0 and its head 1.4-2.5 m above."""
+    low = np.percentile(joints[..., 2], 1)
+    head = np.percentile(joints[:, STORED_JOINTS.index('head'), 2], 90)
+    return bool(-0.1 < low < 0.15 and 1.4 < head < 2.5)
+
+
 def save_clips(out: Path, clips: Sequence[MocapClip]) -> int:
     """Write clips (stored joints, z-up metres) to the compact npz; return its size in bytes."""
     pelvis_chunks, offset_chunks = [], []
@@ -643,28 +756,32 @@ def save_clips(out: Path, clips: Sequence[MocapClip]) -> int:
 
 
 def build(amc_git: Optional[Path], bvh_git: Optional[Path], out: Path,
-          max_frames: int = MAX_FRAMES) -> dict:
+          max_frames: int = MAX_FRAMES, prior_gits: Sequence[Path] = ()) -> dict:
     """Write the compact data file from the fetched mirrors; return a summary."""
     descriptions = _cmu_table(bvh_git, 'Motion Description')
+    read = list(_read_sources(amc_git, bvh_git, max_frames))
+    seen = {name for name, *_ in read}
+    for git_dir in prior_gits:
+        read += list(_read_prior_sources(git_dir, max_frames, seen))
     clips = [MocapClip(name, subject, _split_of(subject) or '', FPS, STORED_JOINTS, joints,
                        source, descriptions.get(name, ''))
-             for name, subject, source, joints in _read_sources(amc_git, bvh_git, max_frames)]
+             for name, subject, source, joints in read]
     size = save_clips(out, clips)
     return {'clips': len(clips), 'frames': int(sum(len(c.positions) for c in clips)),
             'subjects': sorted({c.subject for c in clips}), 'bytes': size,
             'splits': {s: sorted({c.subject for c in clips if c.split == s})
-                       for s in ('train', 'benchmark')}}
+                       for s in ('train', 'benchmark', 'prior')}}
 
 
 def load_clips(split: str = 'all', path: Optional[Path] = None,
                derived: bool = True) -> list[MocapClip]:
     """
-    Clips of the data file: ``split`` is 'train', 'benchmark' or 'all'.
+    Clips of the data file: ``split`` is 'train', 'benchmark', 'prior' or 'all'.
 
     Positions are float64 metres, (T, J, 3), in the z-up world; J = 30 (``ALL_JOINTS``) with
     ``derived`` (heels, toes and face points added by ``derive_points``), else 19.
     """
-    if split not in ('train', 'benchmark', 'all'):
+    if split not in ('train', 'benchmark', 'prior', 'all'):
         raise ValueError(f'unknown split {split!r}')
     with np.load(DEFAULT_DATA if path is None else path) as data:
         positions = (data['pelvis_m'].astype(np.float64)[:, None, :]
@@ -693,13 +810,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     build_cmd = commands.add_parser('build', help='build the data file from fetched mirrors')
     build_cmd.add_argument('--amc-git', type=Path, help='bare git dir: CMU ASF/AMC subjects')
     build_cmd.add_argument('--bvh-git', type=Path, help='bare git dir: iClone-rig CMU BVH')
+    build_cmd.add_argument('--prior-git', type=Path, action='append', default=[],
+                           help="bare git dir: the 'prior' split's ASF/AMC or Daz-friendly "
+                                'BVH (repeatable, read in order; a clip already read is kept)')
     build_cmd.add_argument('--out', type=Path, default=DEFAULT_DATA)
     build_cmd.add_argument('--max-frames', type=int, default=MAX_FRAMES)
     info_cmd = commands.add_parser('info', help='list the clips of a data file')
     info_cmd.add_argument('--data', type=Path, default=DEFAULT_DATA)
     args = parser.parse_args(argv)
     if args.command == 'build':
-        summary = build(args.amc_git, args.bvh_git, args.out, args.max_frames)
+        summary = build(args.amc_git, args.bvh_git, args.out, args.max_frames,
+                        args.prior_git)
         print(summary)
         return 0
     for clip in load_clips('all', args.data, derived=False):

@@ -9,7 +9,8 @@ the tree (no parent) get a 3-vector mixture of their own direction as well, whic
 fallback for a part whose parent is not in the prior.
 
 Run: ``python -m jointed_motion_ros.tools.train_pose_prior [--out config/pose_prior.npz]``.
-Only the mocap ``train`` split is used; the benchmark split and the reserved subjects never are.
+Only the mocap ``train`` and ``prior`` splits are used; the benchmark split and the reserved
+subjects never are.
 """
 
 import argparse
@@ -136,10 +137,11 @@ def main(argv: Optional[List[str]] = None) -> int:
                                              / 'config' / 'pose_prior.npz'))
     parser.add_argument('--seed', type=int, default=0)
     args = parser.parse_args(argv)
-    clips = mocap.load_clips(split='train')
+    clips = [clip for split in ('train', 'prior') for clip in mocap.load_clips(split=split)]
     models = train([clip.positions for clip in clips], [clip.name for clip in clips],
                    seed=args.seed, convert=mocap_converter())
-    meta = {'source': 'CMU Graphics Lab Motion Capture Database, train split of data/mocap',
+    meta = {'source': 'CMU Graphics Lab Motion Capture Database, train and prior splits of '
+                      'data/mocap',
             'clips': ','.join(clip.name for clip in clips), 'components': str(COMPONENTS)}
     save_models(Path(args.out), models, meta)
     print(f'wrote {args.out}: {len(models)} mixtures from {len(clips)} clips, '
