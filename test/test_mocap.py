@@ -220,3 +220,74 @@ def test_bvh_forward_kinematics():
     transforms = mocap.bvh_transforms(parsed, ['Knee'])
     rotation, position = transforms['Knee']
     assert np.allclose(position, [[0, 60, 0], [0, 100, -40]])
+
+
+DAZ_FIGURE = (  # name, parent, offset (cm): the joints of the Daz-friendly figure DAZ_JOINTS uses
+    ('hip', None, (0, 0, 0)), ('abdomen', 'hip', (0, 20.6881, -0.73152)),
+    ('chest', 'abdomen', (0, 11.7043, -0.48768)), ('neck', 'chest', (0, 22.1894, -2.19456)),
+    ('head', 'neck', (-0.24384, 7.07133, 1.2192)),
+    ('rCollar', 'chest', (-2.68224, 19.2634, -4.8768)),
+    ('rShldr', 'rCollar', (-8.77824, -1.95073, 1.46304)),
+    ('rForeArm', 'rShldr', (-28.1742, -1.7115, 0.48768)),
+    ('rHand', 'rForeArm', (-22.5879, 0.773209, 7.07136)),
+    ('lCollar', 'chest', (2.68224, 19.2634, -4.8768)),
+    ('lShldr', 'lCollar', (8.77824, -1.95073, 1.46304)),
+    ('lForeArm', 'lShldr', (28.1742, -1.7115, 0.48768)),
+    ('lHand', 'lForeArm', (22.5879, 0.773209, 7.07136)),
+    ('rButtock', 'hip', (-8.77824, 4.35084, 1.2192)),
+    ('rThigh', 'rButtock', (0, -1.70687, -2.19456)), ('rShin', 'rThigh', (0, -36.8199, 0.73152)),
+    ('rFoot', 'rShin', (0.73152, -45.1104, -5.12064)),
+    ('lButtock', 'hip', (8.77824, 4.35084, 1.2192)),
+    ('lThigh', 'lButtock', (0, -1.70687, -2.19456)), ('lShin', 'lThigh', (0, -36.8199, 0.73152)),
+    ('lFoot', 'lShin', (-0.73152, -45.1104, -5.12064)))
+
+
+def _daz_bvh(scale: float, knee_degrees: float) -> str:
+    """Return a one-frame Daz-friendly BVH in units of ``scale`` cm, both knees bent."""
+    children = {name: [c for c, p, _ in DAZ_FIGURE if p == name] for name, _, _ in DAZ_FIGURE}
+    offsets = {name: offset for name, _, offset in DAZ_FIGURE}
+
+    def joint(name: str) -> str:
+        kind = 'ROOT' if name == 'hip' else 'JOINT'
+        channels = ('6 Xposition Yposition Zposition Zrotation Yrotation Xrotation'
+                    if name == 'hip' else '3 Zrotation Xrotation Yrotation')
+        inner = ''.join(joint(child) for child in children[name])
+        offset = ' '.join(f'{v / scale:.6f}' for v in offsets[name])
+        return f'{kind} {name}\n{{\nOFFSET {offset}\nCHANNELS {channels}\n{inner}}}\n'
+    values = []
+    for name, _, _ in DAZ_FIGURE:
+        values += [0.0, 95.0 / scale, 0.0, 0.0, 0.0, 0.0] if name == 'hip' else [0.0, 0.0, 0.0]
+        if name in ('rShin', 'lShin'):
+            values[-2] = knee_degrees  # X: the shin swings back, the knee bends forward
+    return ('HIERARCHY\n' + joint('hip') + 'MOTION\nFrames: 1\nFrame Time: 0.008333\n'
+            + ' '.join(f'{v:.6f}' for v in values) + '\n')
+
+
+def test_daz_figure_gives_cmu_landmarks_in_metres_unmirrored():
+    joints, fps = mocap.bvh_joints(_daz_bvh(1.0, 40.0), mocap.DAZ_JOINTS)
+    rescaled, _ = mocap.bvh_joints(_daz_bvh(128.0, 40.0), mocap.DAZ_JOINTS)  # metres / 1.28
+    assert round(fps) == 120 and joints.shape == (1, len(mocap.STORED_JOINTS), 3)
+    np.testing.assert_allclose(rescaled, joints, atol=1e-5)
+    k = {name: i for i, name in enumerate(mocap.STORED_JOINTS)}
+    at = {name: joints[0, i] for name, i in k.items()}
+    assert np.isclose(np.linalg.norm(at['spine'] - at['pelvis']), 0.115)
+    assert np.isclose(np.linalg.norm(at['l_knee'] - at['l_hip']), 0.368, atol=1e-3)
+    assert at['head'][2] > at['neck'][2] > at['thorax'][2] > at['spine'][2] > at['pelvis'][2]
+    mid_hips = 0.5 * (at['l_hip'] + at['r_hip'])
+    assert 0.095 < at['pelvis'][2] - mid_hips[2] < 0.105  # 10 cm above the hips, as in CMU
+    positions = np.zeros((1, len(mocap.ALL_JOINTS), 3))
+    positions[:, :len(mocap.STORED_JOINTS)] = joints
+    toes, knees = _not_mirrored_fractions(positions)
+    assert toes == 1.0 and knees == 1.0
+
+
+def test_asf_of_an_amc_file_and_the_floor_check():
+    files = ['a/135-martialArts.asf', 'a/135_06-martialArts.amc', 'a/131-dance.asf',
+             'subjects/01/01.asf', 'subjects/01/01_01.amc']
+    assert mocap._asf_beside(files, 'a/135_06-martialArts.amc', 135) == 'a/135-martialArts.asf'
+    assert mocap._asf_beside(files, 'subjects/01/01_01.amc', 1) == 'subjects/01/01.asf'
+    assert mocap._asf_beside(files, 'a/135_06-martialArts.amc', 9) is None
+    joints, _ = mocap.bvh_joints(_daz_bvh(1.0, 0.0), mocap.DAZ_JOINTS)
+    joints[..., 2] -= np.percentile(joints[..., 2], 1) - 0.02
+    assert mocap._stands_on_the_floor(joints)
+    assert not mocap._stands_on_the_floor(joints - [0.0, 0.0, 0.9])  # 09_10's root path

@@ -89,7 +89,7 @@ ICLONE_JOINTS = {
 # are only 11.5 cm from its midline (CMU's people: 18-20 cm), so the thorax sits 6 cm below its
 # collar bones, which keeps each shoulder's direction from the thorax (20 degrees above level)
 # as in CMU's skeletons.
-DAZ_ABDOMEN_CM = 20.6881
+DAZ_ABDOMEN_CM = 20.70103  # |(0, 20.6881, -0.73152)|, the hip-to-abdomen offset
 DAZ_SPINE_CM = 11.5
 DAZ_JOINTS = {
     'pelvis': ('hip', (0.0, 12.6, -5.0)), 'r_hip': ('rThigh', (0.0, 0.0, 0.0)),
@@ -380,7 +380,12 @@ def _up_axis_to_z(joints: np.ndarray) -> np.ndarray:
 
 
 def bvh_joints(text: str, joint_map: Optional[dict] = None) -> tuple[np.ndarray, float]:
-    """Compute stored joints (T, 19, 3), metres, z-up world, from an iClone-rig BVH; and fps."""
+    """
+    Compute stored joints (T, 19, 3), metres, z-up world, from a BVH; and its fps.
+
+    ``joint_map`` is ``ICLONE_JOINTS`` (the default) or ``DAZ_JOINTS`` (Daz-friendly files,
+    rescaled to the rig's centimetres first, the spine point made rigid after).
+    """
     joint_map = ICLONE_JOINTS if joint_map is None else joint_map
     bvh = parse_bvh(text)
     if joint_map is DAZ_JOINTS:
@@ -702,25 +707,31 @@ def _read_prior_sources(git_dir: Path, max_frames: int, seen: set):
             check_allowed(repo, subject)
             if name in seen or name in SKIP_CLIPS:
                 continue
-            try:
-                if pattern == amc:
-                    asf = _asf_beside(files, path, subject)
-                    if asf is None:
-                        continue
-                    joints, fps = asf_amc_joints(_git_show(git_dir, asf),
-                                                 _git_show(git_dir, path))
-                else:
-                    text = _git_show(git_dir, path)
-                    if 'JOINT abdomen' not in text or 'JOINT rShldr' not in text:
-                        continue  # not the Daz-friendly figure
-                    joints, fps = bvh_joints(text, DAZ_JOINTS)
-            except subprocess.CalledProcessError:
-                continue  # files of 4 MiB and more are absent from the snapshot
-            joints = _resample(joints, fps, max_frames)
+            read = _prior_clip(git_dir, files, path, subject, pattern == amc)
+            if read is None:
+                continue
+            joints = _resample(*read, max_frames)
             if not _stands_on_the_floor(joints):
                 continue  # e.g. 09_10's root path runs 0.9 m below the floor
             seen.add(name)
             yield name, subject, f'{repo}:{path}', joints
+
+
+def _prior_clip(git_dir: Path, files: Sequence[str], path: str, subject: int,
+                amc: bool) -> Optional[tuple[np.ndarray, float]]:
+    """Return (joints, fps) of an ASF/AMC or Daz-friendly BVH clip, or None if unusable."""
+    try:
+        if amc:
+            asf = _asf_beside(files, path, subject)
+            if asf is None:
+                return None
+            return asf_amc_joints(_git_show(git_dir, asf), _git_show(git_dir, path))
+        text = _git_show(git_dir, path)
+        if 'JOINT abdomen' not in text or 'JOINT rShldr' not in text:
+            return None  # not the Daz-friendly figure
+        return bvh_joints(text, DAZ_JOINTS)
+    except subprocess.CalledProcessError:
+        return None  # files of 4 MiB and more are absent from the snapshot
 
 
 def _stands_on_the_floor(joints: np.ndarray) -> bool:
