@@ -116,9 +116,9 @@ def test_rigid_parts_keep_their_length(clips):
 def test_adult_lengths(clips, part, low, high):
     for clip in clips:
         length = np.median(_lengths(clip.positions, *part))
-        if clip.split == 'prior' and part == ('l_shoulder', 'r_shoulder'):
-            low = 0.20  # the prior split's retargeted DAZ figure: shoulder joints 0.23 m apart
-        assert low <= length <= high, (clip.name, part, length)
+        # the prior split's retargeted DAZ figure: shoulder joints 0.23 m apart
+        least = 0.20 if clip.split == 'prior' and part == ('l_shoulder', 'r_shoulder') else low
+        assert least <= length <= high, (clip.name, part, length)
 
 
 def test_the_prior_split_is_other_people():
@@ -264,8 +264,8 @@ def _daz_bvh(scale: float, knee_degrees: float) -> str:
 
 
 def test_daz_figure_gives_cmu_landmarks_in_metres_unmirrored():
-    joints, fps = mocap.bvh_joints(_daz_bvh(1.0, 40.0), mocap.DAZ_JOINTS)
-    rescaled, _ = mocap.bvh_joints(_daz_bvh(128.0, 40.0), mocap.DAZ_JOINTS)  # metres / 1.28
+    joints, fps = mocap.daz_bvh_joints(_daz_bvh(1.0, 40.0))
+    rescaled, _ = mocap.daz_bvh_joints(_daz_bvh(128.0, 40.0))  # metres / 1.28
     assert round(fps) == 120 and joints.shape == (1, len(mocap.STORED_JOINTS), 3)
     np.testing.assert_allclose(rescaled, joints, atol=1e-5)
     k = {name: i for i, name in enumerate(mocap.STORED_JOINTS)}
@@ -287,7 +287,7 @@ def test_asf_of_an_amc_file_and_the_floor_check():
     assert mocap._asf_beside(files, 'a/135_06-martialArts.amc', 135) == 'a/135-martialArts.asf'
     assert mocap._asf_beside(files, 'subjects/01/01_01.amc', 1) == 'subjects/01/01.asf'
     assert mocap._asf_beside(files, 'a/135_06-martialArts.amc', 9) is None
-    joints, _ = mocap.bvh_joints(_daz_bvh(1.0, 0.0), mocap.DAZ_JOINTS)
+    joints, _ = mocap.daz_bvh_joints(_daz_bvh(1.0, 0.0))
     joints[..., 2] -= np.percentile(joints[..., 2], 1) - 0.02
     assert mocap._stands_on_the_floor(joints)
     assert not mocap._stands_on_the_floor(joints - [0.0, 0.0, 0.9])  # 09_10's root path

@@ -380,27 +380,36 @@ def _up_axis_to_z(joints: np.ndarray) -> np.ndarray:
 
 
 def bvh_joints(text: str, joint_map: Optional[dict] = None) -> tuple[np.ndarray, float]:
-    """
-    Compute stored joints (T, 19, 3), metres, z-up world, from a BVH; and its fps.
-
-    ``joint_map`` is ``ICLONE_JOINTS`` (the default) or ``DAZ_JOINTS`` (Daz-friendly files,
-    rescaled to the rig's centimetres first, the spine point made rigid after).
-    """
-    joint_map = ICLONE_JOINTS if joint_map is None else joint_map
+    """Compute stored joints (T, 19, 3), metres, z-up world, from an iClone-rig BVH; and fps."""
     bvh = parse_bvh(text)
-    if joint_map is DAZ_JOINTS:
-        _to_daz_centimetres(bvh)
+    joints = _rig_joints(bvh, ICLONE_JOINTS if joint_map is None else joint_map)
+    return _z_up_metres(joints), 1.0 / bvh.frame_time
+
+
+def daz_bvh_joints(text: str) -> tuple[np.ndarray, float]:
+    """Compute stored joints as ``bvh_joints`` does, from a Daz-friendly BVH (any units)."""
+    bvh = parse_bvh(text)
+    _to_daz_centimetres(bvh)
+    joints = _rig_joints(bvh, DAZ_JOINTS)
+    _rigid_spine(joints)
+    return _z_up_metres(joints), 1.0 / bvh.frame_time
+
+
+def _rig_joints(bvh: Bvh, joint_map: dict) -> np.ndarray:
+    """Return (T, 19, 3) stored joints in the BVH's own world and units, by ``joint_map``."""
     transforms = bvh_transforms(bvh, [joint for joint, _ in joint_map.values()])
     columns = []
     for name in STORED_JOINTS:
         joint, offset = joint_map[name]
         rot, pos = transforms[joint]
         columns.append(pos + rot @ np.asarray(offset, dtype=float))
-    joints = np.stack(columns, axis=1)
-    if joint_map is DAZ_JOINTS:
-        _rigid_spine(joints)
-    joints *= 0.01  # both rigs are in centimetres
-    return joints @ _up_axis_to_z(joints).T, 1.0 / bvh.frame_time
+    return np.stack(columns, axis=1)
+
+
+def _z_up_metres(joints: np.ndarray) -> np.ndarray:
+    """Return centimetre joints of a BVH world in metres, turned so that the body's up is z."""
+    joints = joints * 0.01  # both rigs are in centimetres
+    return joints @ _up_axis_to_z(joints).T
 
 
 def _rigid_spine(joints: np.ndarray) -> None:
@@ -729,7 +738,7 @@ def _prior_clip(git_dir: Path, files: Sequence[str], path: str, subject: int,
         text = _git_show(git_dir, path)
         if 'JOINT abdomen' not in text or 'JOINT rShldr' not in text:
             return None  # not the Daz-friendly figure
-        return bvh_joints(text, DAZ_JOINTS)
+        return daz_bvh_joints(text)
     except subprocess.CalledProcessError:
         return None  # files of 4 MiB and more are absent from the snapshot
 
