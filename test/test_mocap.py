@@ -121,10 +121,10 @@ def test_adult_lengths(clips, part, low, high):
         assert least <= length <= high, (clip.name, part, length)
 
 
-def test_the_prior_split_is_other_people():
-    splits = {clip.split: set() for clip in mocap.load_clips('all', derived=False)}
-    for clip in mocap.load_clips('all', derived=False):
-        splits[clip.split].add(clip.subject)
+def test_the_prior_split_is_other_people(clips):
+    splits = {}
+    for clip in clips:
+        splits.setdefault(clip.split, set()).add(clip.subject)
     assert set(splits) == {'train', 'benchmark', 'prior'}
     assert not splits['prior'] & (splits['train'] | splits['benchmark'])
     assert len(splits['prior']) >= 8

@@ -335,10 +335,15 @@ def parse_bvh(text: str) -> Bvh:
                float(frame_time.group(1)))
 
 
+def _channel_starts(bvh: Bvh) -> np.ndarray:
+    """Return each joint's first column in the motion (and the total, last)."""
+    return np.cumsum([0] + [len(c) for c in bvh.channels])
+
+
 def bvh_transforms(bvh: Bvh, wanted: Iterable[str]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Global (rotation (T, 3, 3), position (T, 3)) of the wanted joints and their ancestors."""
     index = {name: k for k, name in enumerate(bvh.names)}
-    first_channel = np.cumsum([0] + [len(c) for c in bvh.channels])
+    first_channel = _channel_starts(bvh)
     needed: set[int] = set()
     for name in wanted:
         k = index[name]
@@ -428,7 +433,7 @@ def _to_daz_centimetres(bvh: Bvh) -> None:
     if abs(scale - 1.0) < 1e-3:
         return
     bvh.offsets *= scale
-    first_channel = np.cumsum([0] + [len(c) for c in bvh.channels])
+    first_channel = _channel_starts(bvh)
     for k, channels in enumerate(bvh.channels):
         for c, channel in enumerate(channels):
             if channel.lower().endswith('position'):
