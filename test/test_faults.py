@@ -409,7 +409,9 @@ def test_node_exits_0_promptly_on_a_signal_and_saves(tmp_path, signum):
     path = tmp_path / 'state.yaml'
     node = SourceNode(tmp_path, f'state_file:={path}')
     try:
-        node.wait_for('pairing /keypoints')
+        # 'ready in' is the constructor's last line: a signal before it interrupts the build,
+        # and a node never built has no state of its own to save (the file on disk is kept).
+        node.wait_for('ready in')
         signalled = time.monotonic()
         node.process.send_signal(signum)
         code = node.process.wait(timeout=30.0)
