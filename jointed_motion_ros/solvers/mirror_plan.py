@@ -98,6 +98,7 @@ class MirrorPlan:
         self.order = np.array(order, dtype=np.intp)
         self.order_start = self.start[self.order]
         self.order_end = self.end[self.order]
+        self.order_joints = list(zip(self.order_start.tolist(), self.order_end.tolist()))
         self.flip_order = self.flip_signs[:, self.order]
         self.flipped_order = self.flip_neg[:, self.order]
 

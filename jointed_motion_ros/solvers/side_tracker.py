@@ -44,6 +44,27 @@ class _Frame:
                  'opened', 'sigma_d', 'active', 'start_depth', 'episodes')
 
 
+class _Filters:
+    """The parts' depth filters between frames: offset, rate, covariance, live, last offset."""
+
+    __slots__ = ('x0', 'x1', 'c00', 'c01', 'c10', 'c11', 'live', 'last_h')
+
+    def __init__(self, num_parts: int) -> None:
+        """Return stopped filters at zero."""
+        for name in ('x0', 'x1', 'c00', 'c01', 'c10', 'c11', 'last_h'):
+            setattr(self, name, [0.0] * num_parts)
+        self.live = [False] * num_parts
+
+    @staticmethod
+    def of(work: _Frame) -> '_Filters':
+        """Return the filters a frame's working lists end with (the lists themselves)."""
+        filters = _Filters.__new__(_Filters)
+        filters.x0, filters.x1, filters.c00, filters.c01 = work.x0, work.x1, work.c00, work.c01
+        filters.c10, filters.c11, filters.live = work.c10, work.c11, work.live
+        filters.last_h = work.last_h
+        return filters
+
+
 class SideTracker:
     """Per-part depth-offset filters, side-on episodes and the mirror hypotheses' choice."""
 
@@ -72,11 +93,10 @@ class SideTracker:
         self.peak_rule_limit = 1.0
         self.near_rule = True
         num_parts = self.skeleton.num_parts
-        self.delta = np.zeros((num_parts, 2))          # signed depth offset and its rate
-        self.delta_cov = np.zeros((num_parts, 2, 2))
-        self.live = np.zeros(num_parts, dtype=bool)
+        # The depth filters as plain lists (pass 1 and 2 read and write floats); the arrays
+        # delta (P, 2), delta_cov (P, 2, 2), live and last_h are views of them for the state.
+        self._filters = _Filters(num_parts)
         self.evidence = np.zeros(len(plan.moves))
-        self.last_h = np.zeros(num_parts)
         self.crossed = [False] * num_parts  # plain lists: per-part flags only place reads
         self.near = np.zeros(num_parts, dtype=bool)
         self.armed = [True] * num_parts
@@ -91,11 +111,8 @@ class SideTracker:
     def reset(self) -> None:
         """Forget the tracks, the episodes, the evidence and the open tests."""
         num_parts = self.skeleton.num_parts
-        self.delta[:] = 0.0
-        self.delta_cov[:] = 0.0
-        self.live[:] = False
+        self._filters = _Filters(num_parts)
         self.evidence[:] = 0.0
-        self.last_h[:] = 0.0
         self.near[:] = False
         self.armed = [True] * num_parts
         self.peak[:] = 0.0
@@ -105,6 +122,44 @@ class SideTracker:
         self.crossed = [False] * num_parts
         self.pending[:] = 0.0
         self.pending_ev[:] = 0.0
+
+    @property
+    def delta(self) -> np.ndarray:
+        """Return (P, 2) every part's signed depth offset (t units) and its rate."""
+        return np.array([self._filters.x0, self._filters.x1]).T
+
+    @delta.setter
+    def delta(self, value: np.ndarray) -> None:
+        self._filters.x0, self._filters.x1 = np.asarray(value, dtype=float).T.tolist()
+
+    @property
+    def delta_cov(self) -> np.ndarray:
+        """Return (P, 2, 2) the depth filters' covariances."""
+        f = self._filters
+        return np.array([f.c00, f.c01, f.c10, f.c11]).T.reshape(-1, 2, 2)
+
+    @delta_cov.setter
+    def delta_cov(self, value: np.ndarray) -> None:
+        f = self._filters
+        f.c00, f.c01, f.c10, f.c11 = np.asarray(value, dtype=float).reshape(-1, 4).T.tolist()
+
+    @property
+    def live(self) -> np.ndarray:
+        """Return (P,) bool: the parts whose depth filter runs."""
+        return np.array(self._filters.live, dtype=bool)
+
+    @live.setter
+    def live(self, value: np.ndarray) -> None:
+        self._filters.live = np.asarray(value, dtype=bool).tolist()
+
+    @property
+    def last_h(self) -> np.ndarray:
+        """Return (P,) each part's last measured offset magnitude (t units)."""
+        return np.array(self._filters.last_h)
+
+    @last_h.setter
+    def last_h(self, value: np.ndarray) -> None:
+        self._filters.last_h = np.asarray(value, dtype=float).tolist()
 
     # ------------------------------------------------------------------------------ frame
     def place(self, obs: FrameObservation, origins: np.ndarray, directions: np.ndarray,
@@ -132,7 +187,7 @@ class SideTracker:
                                      ((raw_origins, raw_directions, valid),
                                       (origins, directions, usable)))
         if reference is None:
-            self.live[:] = False
+            self._filters.live = [False] * num_parts
             unknown = np.full(num_parts, np.nan)
             nowhere = np.full((skeleton.num_joints, 3), np.nan)
             return nowhere, unknown, unknown.copy(), None, nowhere.copy()
@@ -166,10 +221,7 @@ class SideTracker:
             published = published_joints(self.plan.topdown_joints, joints, origin_l,
                                          direction_l, work.x0, signs, work.c00,
                                          prior.tolist())
-        self.delta = np.array([work.x0, work.x1]).T
-        self.delta_cov = np.array([work.c00, work.c01, work.c10, work.c11]).T.reshape(-1, 2, 2)
-        self.live = np.array(work.live, dtype=bool)
-        self.last_h = np.array(work.last_h)
+        self._filters = _Filters.of(work)
         return joints, raw_distances, np.array(work.start_depth), below, published
 
     def _predict(self, lengths: np.ndarray, uncertainty: np.ndarray,
@@ -184,9 +236,9 @@ class SideTracker:
         work.crossed = [False] * num_parts
         q = self.offset_accel ** 2 * 0.1
         q00, q01, q11 = q * (dt ** 3 / 3.0), q * (dt ** 2 / 2.0), q * dt
-        x0, x1 = self.delta.T.tolist()
-        c00, c01, c10, c11 = self.delta_cov.reshape(-1, 4).T.tolist()
-        live = self.live.tolist()
+        filters = self._filters
+        x0, x1, c00, c01 = list(filters.x0), list(filters.x1), list(filters.c00), list(filters.c01)
+        c10, c11, live = list(filters.c10), list(filters.c11), list(filters.live)
         for part in range(num_parts):
             if live[part]:
                 x0[part] = x0[part] + x1[part] * dt
@@ -210,7 +262,7 @@ class SideTracker:
         work.near = self.near.tolist()
         work.armed = list(self.armed)
         work.band = list(self.band)
-        work.last_h = self.last_h.tolist()
+        work.last_h = list(filters.last_h)
         work.sigma_d = [0.0] * num_parts
         work.active = [False] * num_parts
         work.opened = [None] * num_parts
@@ -221,12 +273,13 @@ class SideTracker:
     def _rays(self, origins: np.ndarray, directions: np.ndarray, reference: np.ndarray,
               lengths: np.ndarray) -> tuple:
         """
-        Return the frame's rays and every part's distance coefficients, in level order.
+        Return the frame's rays, every part's coefficients (7, P) and lengths, in level order.
 
         Every joint of every hypothesis lies on its (filtered) ray, p = o + t d (the
         reference joint: o = the reference point, d = 0), so pass 1 tracks only t. For a
         part with start s and end e: the end ray's parameter closest to the start is
-        alpha + beta * t_s and the squared distance is A + t_s (B + C t_s).
+        alpha + beta * t_s and the squared distance is A + t_s (B + C t_s). The table's rows:
+        alpha, beta, A, B, C, |d|^2 of the end ray and L^2.
         """
         plan = self.plan
         ref = self.skeleton.reference
@@ -234,20 +287,14 @@ class SideTracker:
         ray_d = directions.copy()
         ray_o[ref] = reference
         ray_d[ref] = 0.0
-        o = ray_o[plan.order_end]
-        d = ray_d[plan.order_end]
-        o_s = ray_o[plan.order_start]
-        d_s = ray_d[plan.order_start]
-        dd_all = np.einsum('nk,nk->n', d, d)
-        alpha = np.einsum('nk,nk->n', o_s - o, d) / dd_all
-        beta = np.einsum('nk,nk->n', d_s, d) / dd_all
-        g0 = o - o_s + alpha[:, None] * d
-        g1 = beta[:, None] * d - d_s
-        coef_a = np.einsum('nk,nk->n', g0, g0)
-        coef_b = 2.0 * np.einsum('nk,nk->n', g0, g1)
-        coef_c = np.einsum('nk,nk->n', g1, g1)
+        origin_l, direction_l = ray_o.tolist(), ray_d.tolist()
         length_o = lengths[plan.order]
-        return ray_o, ray_d, dd_all, alpha, beta, coef_a, coef_b, coef_c, length_o
+        table = np.empty((7, len(length_o)))
+        table[:6] = np.array([_distance_coefficients(origin_l[s], direction_l[s], origin_l[e],
+                                                     direction_l[e])
+                              for s, e in plan.order_joints]).T
+        np.multiply(length_o, length_o, out=table[6])
+        return ray_o, ray_d, table, length_o
 
     def _pass_one(self, work: _Frame, rays: tuple, usable_l: list, weight_l: list,
                   noise: float, dt: float) -> tuple:
@@ -258,12 +305,11 @@ class SideTracker:
         order, the motion cost's per-part slope and constant, the child cost's scale).
         """
         plan = self.plan
-        ray_o, ray_d, dd_all, alpha, beta, coef_a, coef_b, coef_c, length_o = rays
-        length_sq = length_o * length_o
+        ray_o, ray_d, table = rays[0], rays[1], rays[2]
         t, dist_all, h_all, coef, const, scale = self._buffers()
         origin_z = ray_o[:, 2].tolist()
         direction_z = ray_d[:, 2].tolist()
-        dd_l = dd_all.tolist()
+        dd_l = table[5].tolist()
         length_l, sigma_unc, sigma_track = work.length, work.sigma_unc, work.sigma_track
         live, hinted, near_l, predicted = work.live, work.hinted, work.near, work.x0
         sigma_d, active, opened, start_depth = (work.sigma_d, work.active, work.opened,
@@ -274,11 +320,12 @@ class SideTracker:
         c00 = work.c00
         for cols, level_starts, level_ends, level_parts, level_items in plan.walk(usable_l):
             t_s = t[:, level_starts]
-            t_c = alpha[cols] + beta[cols] * t_s
-            dist_sq = coef_a[cols] + t_s * (coef_b[cols] + coef_c[cols] * t_s)
+            alpha, beta, coef_a, coef_b, coef_c, dd, length_sq = table[:, cols]
+            t_c = alpha + beta * t_s
+            dist_sq = coef_a + t_s * (coef_b + coef_c * t_s)
             np.maximum(dist_sq, 0.0, out=dist_sq)
             dist = np.sqrt(dist_sq)
-            h = np.sqrt(np.maximum(length_sq[cols] - dist_sq, 0.0) / dd_all[cols])
+            h = np.sqrt(np.maximum(length_sq - dist_sq, 0.0) / dd)
             dist_all[:, cols] = dist
             h_all[:, cols] = h
             for (part, start, end, column), dist_0, h_0, t_0 in zip(
@@ -441,43 +488,35 @@ class SideTracker:
     def _raw_distances(self, work: _Frame, hyp: np.ndarray, raw_origins: np.ndarray,
                        raw_directions: np.ndarray, valid_l: list,
                        start_shift: Optional[np.ndarray], z_ref: float) -> np.ndarray:
-        """Return (P,) the raw rays' distances from the placed start joints (NaN: none)."""
-        plan = self.plan
+        """
+        Return (P,) the raw rays' distances from the placed start joints (NaN: none).
+
+        ``start_shift`` (J, 2), if given, moves each start joint by its ray's angular shift
+        at the same depth: ``shift_rays`` turns a perspective ray by the shift (a point moves
+        by it times its ray parameter) and translates a parallel one by it times the
+        reference depth. The reference point, and a start without a finite shift, stay.
+        """
         active = work.active
-        measured = [p for p, s, e in plan.part_joints if active[p] and valid_l[e]
-                    and valid_l[s]]
-        raw_distances = np.empty(self.skeleton.num_parts)
-        raw_distances.fill(np.nan)
-        if measured:
-            ends = plan.end[measured]
-            ro, rd = raw_origins[ends], raw_directions[ends]
-            starts = plan.start[measured]
-            s0 = hyp[0, starts]
-            if start_shift is not None:  # the same depths, on the shifted rays
-                s0 = self._shifted_starts(s0, starts, start_shift, raw_origins,
-                                          raw_directions, z_ref)
-            rt = np.einsum('nk,nk->n', s0 - ro, rd) / np.einsum('nk,nk->n', rd, rd)
-            gap0 = ro + rt[:, None] * rd - s0
-            raw_distances[measured] = np.sqrt(np.einsum('nk,nk->n', gap0, gap0))
-        return raw_distances
-
-    def _shifted_starts(self, s0: np.ndarray, starts: np.ndarray, shift: np.ndarray,
-                        raw_origins: np.ndarray, raw_directions: np.ndarray,
-                        z_ref: float) -> np.ndarray:
-        """
-        Return the start joints ``s0`` moved by their rays' angular ``shift``, same depths.
-
-        ``shift_rays`` turns a perspective ray by the shift (a point moves by it times its ray
-        parameter) and translates a parallel one by it times the reference depth. The
-        reference point, and a start without a finite shift, stay.
-        """
-        so, sd = raw_origins[starts], raw_directions[starts]
-        parallel = (sd[:, 0] == 0.0) & (sd[:, 1] == 0.0)
-        scale = np.where(parallel, z_ref, (s0[:, 2] - so[:, 2]) / sd[:, 2])
-        moved = s0.copy()
-        moved[:, :2] += scale[:, None] * shift[starts]
-        keep = (starts == self.skeleton.reference) | ~np.isfinite(moved).all(axis=1)
-        return np.where(keep[:, None], s0, moved)
+        ref = self.skeleton.reference
+        placed = hyp[0].tolist()
+        origin_l, direction_l = raw_origins.tolist(), raw_directions.tolist()
+        shift_l = start_shift.tolist() if start_shift is not None else None
+        raw_distances = [math.nan] * self.skeleton.num_parts
+        for part, start, end in self.plan.part_joints:
+            if not (active[part] and valid_l[end] and valid_l[start]):
+                continue
+            s0, s1, s2 = placed[start]
+            if shift_l is not None and start != ref:
+                s0, s1 = _shifted_start(s0, s1, s2, origin_l[start], direction_l[start],
+                                        shift_l[start], z_ref)
+            o0, o1, o2 = origin_l[end]
+            d0, d1, d2 = direction_l[end]
+            e0, e1, e2 = s0 - o0, s1 - o1, s2 - o2
+            # Dot products summed in the order 0, 2, 1, as numpy's einsum did here before.
+            t_c = _ratio(e0 * d0 + e2 * d2 + e1 * d1, d0 * d0 + d2 * d2 + d1 * d1)
+            g0, g1, g2 = o0 + t_c * d0 - s0, o1 + t_c * d1 - s1, o2 + t_c * d2 - s2
+            raw_distances[part] = math.sqrt(g0 * g0 + g2 * g2 + g1 * g1)
+        return np.array(raw_distances)
 
     def _choose(self, hyp: np.ndarray, motion_cost: np.ndarray, child_cost: np.ndarray,
                 dt: float, hints: Optional[np.ndarray], offset: list, rate: list,
@@ -681,6 +720,48 @@ def _tangent_update(work: _Frame, part: int, a: float, b: float, sign: float,
     if a * sign < 0.0 and abs(a) > 0.0:
         a = sign * 1e-6
     return a, b
+
+
+def _distance_coefficients(o_s: list, d_s: list, o: list, d: list) -> tuple:
+    """
+    Return (alpha, beta, A, B, C, d.d) of a part whose start is on ray o_s + t d_s.
+
+    The end ray o + t d's point closest to the start at t_s is at alpha + beta t_s, and the
+    squared distance is A + t_s (B + C t_s). The dot products sum the components in the
+    order 0, 2, 1, as numpy's einsum did here before (the same bits).
+    """
+    o0, o1, o2 = o
+    d0, d1, d2 = d
+    s0, s1, s2 = d_s
+    dd = d0 * d0 + d2 * d2 + d1 * d1
+    e0, e1, e2 = o_s[0] - o0, o_s[1] - o1, o_s[2] - o2
+    alpha = _ratio(e0 * d0 + e2 * d2 + e1 * d1, dd)
+    beta = _ratio(s0 * d0 + s2 * d2 + s1 * d1, dd)
+    g0, g1, g2 = -e0 + alpha * d0, -e1 + alpha * d1, -e2 + alpha * d2
+    h0, h1, h2 = beta * d0 - s0, beta * d1 - s1, beta * d2 - s2
+    return (alpha, beta, g0 * g0 + g2 * g2 + g1 * g1, 2.0 * (g0 * h0 + g2 * h2 + g1 * h1),
+            h0 * h0 + h2 * h2 + h1 * h1, dd)
+
+
+def _ratio(numerator: float, denominator: float) -> float:
+    """Return numerator / denominator as numpy divides (inf or NaN by zero, no error)."""
+    if denominator:
+        return numerator / denominator
+    with np.errstate(divide='ignore', invalid='ignore'):
+        return float(np.float64(numerator) / np.float64(denominator))
+
+
+def _shifted_start(s0: float, s1: float, s2: float, origin: list, direction: list,
+                   shift: list, z_ref: float) -> tuple:
+    """Return the start joint's (x, y) moved by its ray's angular ``shift`` (see above)."""
+    if direction[0] == 0.0 and direction[1] == 0.0:
+        scale = z_ref  # a parallel ray: translated by the shift times the reference depth
+    else:
+        scale = _ratio(s2 - origin[2], direction[2])
+    x, y = s0 + scale * shift[0], s1 + scale * shift[1]
+    if math.isfinite(x) and math.isfinite(y) and math.isfinite(s2):
+        return x, y
+    return s0, s1
 
 
 def _reference_point(reference_depth: float, ref: int, candidates: tuple):
