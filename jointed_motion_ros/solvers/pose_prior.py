@@ -107,8 +107,8 @@ def _depth_axis(l_hip: list, r_hip: list, l_sh: list, r_sh: list) -> tuple:
     return left[2], left[0] * up[1] - left[1] * up[0], up[2]
 
 
-_NEXT = [1, 2, 0]
-_AFTER = [2, 0, 1]
+_NEXT = np.array([1, 2, 0])
+_AFTER = np.array([2, 0, 1])
 _ROWS6, _COLS6 = np.triu_indices(6)
 
 
@@ -202,7 +202,31 @@ class PosePrior:
         self._stacked: Dict[tuple, np.ndarray] = {}  # the tables of a list of rows, stacked
         self._parent_of = np.array(self.parents, dtype=np.intp)
         self._with_parent = np.array(self.conditional, dtype=bool)
-        self._cost_parts: Optional[tuple] = None
+        self._cost_indices()
+
+    def _cost_indices(self) -> None:
+        """
+        Precompute ``cost``'s gathers.
+
+        ``_direction_joints``: the part ends and the left hip and shoulder, then the part
+        starts and the right hip and shoulder. ``_feature_first`` and ``_feature_second`` (n,
+        28): the rows of (3 P + 1) axis-major directions and a row of ones whose products are
+        each model's features (the parent's direction, or the part's own, then the part's).
+        """
+        parts = len(self._start)
+        body = self.body if self.enabled else [0, 0, 0, 0]
+        self._direction_joints = np.concatenate(
+            [self._end, [body[0], body[2]], self._start, [body[1], body[3]]]).astype(np.intp)
+        ones = 3 * parts
+        first, second = [], []
+        for part, parent in zip(self.parts, self.parents):
+            above = parent if parent >= 0 else part
+            x = [axis * parts + row for row in (above, part) for axis in range(3)]
+            first.append([x[a] for a in _ROWS6] + x + [ones])
+            second.append([x[b] for b in _COLS6] + [ones] * 7)
+        shape = (len(first), 28)
+        self._feature_first = np.array(first, dtype=np.intp).reshape(shape)
+        self._feature_second = np.array(second, dtype=np.intp).reshape(shape)
 
     def depth_spread(self, joints: np.ndarray) -> np.ndarray:
         """
@@ -279,30 +303,60 @@ class PosePrior:
         """Return the (...,) negative log prior of (..., J, 3) joint hypotheses, weighted."""
         if not self.enabled or self.weight <= 0.0:
             return np.zeros(joints.shape[:-2])
-        if self._cost_parts is None:
-            above = [p if p >= 0 else q for p, q in zip(self.parents, self.parts)]
-            self._cost_parts = (np.array(self.parts, dtype=np.intp),
-                                np.array(above, dtype=np.intp))
-        own, above = self._cost_parts
         flat = joints.reshape((-1,) + joints.shape[-2:])
         with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
             directions = self._directions_by_part(flat)
-            x = np.concatenate([np.take(directions, above, axis=0),
-                                np.take(directions, own, axis=0)], axis=1)
-            value = self._log_density_rows(x, self._tables)
+            # The features (_log_density_rows') as products of two rows of the directions,
+            # axis-major, and a row of ones: one gather per operand.
+            lifted = np.empty((directions.shape[1] * directions.shape[2] + 1, len(flat)))
+            lifted[-1] = 1.0
+            lifted[:-1] = directions.reshape(len(flat), -1).T
+            features = np.multiply(np.take(lifted, self._feature_first, axis=0),
+                                   np.take(lifted, self._feature_second, axis=0))
+            value = self._log_density_features(features, self._tables)
         return (-self.weight * np.add.reduce(value, axis=0)).reshape(joints.shape[:-2])
 
     def _directions_by_part(self, flat: np.ndarray) -> np.ndarray:
         """
-        Return (P, 3, R) every part's body-frame unit direction in (R, J, 3) hypotheses.
+        Return (R, 3, P) every part's body-frame unit direction in (R, J, 3) hypotheses.
 
         Worked out joint-major, (J, R, 3): the layout the side tracker's hypotheses have.
+        The operations of ``frames_of`` and ``directions``, batched (the part vectors and
+        the body's joint differences in one gather and subtraction, normalised together)
+        and with einsum's three-term sums written out in its order (x0 + x2, then + x1).
         """
         by_joint = flat.transpose(1, 0, 2)
-        frames = frames_of(*(by_joint[index] for index in self.body))
-        vectors = np.take(by_joint, self._end, axis=0) - np.take(by_joint, self._start, axis=0)
-        vectors /= np.sqrt(np.einsum('prk,prk->pr', vectors, vectors))[..., None]
-        return np.matmul(frames, vectors.transpose(1, 2, 0)).transpose(2, 1, 0)
+        parts = len(self._start)
+        gathered = np.take(by_joint, self._direction_joints, axis=0)
+        # rows: every part's end - start, then l_hip - r_hip, l_sh - r_sh
+        vectors = gathered[:parts + 2] - gathered[parts + 2:]
+        hips_shoulders = gathered[parts:parts + 2] + gathered[2 * parts + 2:]
+        left = vectors[parts]
+        left += vectors[parts + 1]
+        units = vectors[:parts + 1]
+        squares = units * units
+        norms = squares[..., 0] + squares[..., 2]
+        norms += squares[..., 1]
+        units /= np.sqrt(norms, out=norms)[..., None]
+        frames = np.empty((len(flat), 3, 3))
+        frames[:, 0] = left
+        up = np.subtract(hips_shoulders[1], hips_shoulders[0], out=frames[:, 2])
+        up *= 0.5
+        products = up * left
+        along = products[:, 0] + products[:, 2]
+        along += products[:, 1]
+        along += 0.0  # einsum adds its sum to a zeroed output (so -0.0 becomes 0.0)
+        up -= along[:, None] * left
+        np.multiply(up, up, out=products)
+        norm = products[:, 0] + products[:, 2]
+        norm += products[:, 1]
+        up /= np.sqrt(norm, out=norm)[:, None]
+        # forward = left x up, written out: rows left, up of the frames, axes rolled
+        next_axes = np.take(frames[:, ::2], _NEXT, axis=2)
+        after_axes = np.take(frames[:, ::2], _AFTER, axis=2)
+        forward = np.multiply(next_axes[:, 0], after_axes[:, 1], out=frames[:, 1])
+        forward -= after_axes[:, 0] * next_axes[:, 1]
+        return np.matmul(frames, units[:parts].transpose(1, 2, 0))
 
     def _log_conditional(self, own: np.ndarray, above: np.ndarray,
                          tables: np.ndarray) -> np.ndarray:
@@ -314,22 +368,28 @@ class PosePrior:
         return self._log_density_rows(x, tables).T.reshape(lead + (n,))
 
     def _log_density_rows(self, x: np.ndarray, tables: np.ndarray) -> np.ndarray:
-        """
-        Return (n, R) the floored log densities of (n, 6, R) (parent, own) directions.
-
-        Model-major and feature-major, so each model's rows are one matrix product and the
-        log-sum-exps over the components reduce whole rows; the exponentials are taken in
-        single precision (their terms are at most 0 there).
-        """
+        """Return (n, R) the floored log densities of (n, 6, R) (parent, own) directions."""
         n, rows = x.shape[0], x.shape[2]
         features = np.empty((n, 28, rows))
         np.multiply(x[:, _ROWS6], x[:, _COLS6], out=features[:, :21])
         features[:, 21:27] = x
         features[:, 27] = 1.0
+        return self._log_density_features(features, tables)
+
+    def _log_density_features(self, features: np.ndarray, tables: np.ndarray) -> np.ndarray:
+        """
+        Return (n, R) the floored log densities of (n, 28, R) quadratic features.
+
+        Model-major and feature-major, so each model's rows are one matrix product and the
+        log-sum-exps over the components reduce whole rows; the exponentials are taken in
+        single precision (their terms are at most 0 there).
+        """
+        n, rows = features.shape[0], features.shape[2]
         terms = np.matmul(tables, features).reshape(n, 2, self._components, rows)
         top = np.maximum.reduce(terms, axis=2)
-        terms -= top[:, :, None]
-        powers = terms.astype(np.float32)
+        # the difference in double precision, rounded to single on the way out
+        powers = np.subtract(terms, top[:, :, None], out=np.empty(terms.shape, np.float32),
+                             casting='same_kind')
         np.exp(powers, out=powers)
         sums = np.log(np.add.reduce(powers, axis=2), dtype=np.float64)
         sums += top
