@@ -319,83 +319,127 @@ class _Plan:
                                + [-0.1] * n_knee)
         self.width = np.array([r[2] for r in first] + [r[3] for r in self._forward]
                               + [0.15] * n_knee)
-        # The cross products' operands as rows of the (3 V, H) axis-major units: row
-        # axis * V + vector of component axis (rolled once, twice) of each product's vector.
-        num_vectors = len(vectors)
-        self.cross_rows = [(_ROLL_1[:, None] * num_vectors + index[None, :],
-                            _ROLL_2[:, None] * num_vectors + index[None, :])
-                           for index in (self.cross_a, self.cross_b)]
+        self._gathers()
+
+    def _gathers(self) -> None:
+        """
+        Lay out ``cost``'s two gathers: joints into vector ends, units into rule operands.
+
+        The second reads axis-major rows (row ``axis * V + vector``): per operand, three rows
+        (one per axis; for the cross products' operands, the axes rolled once or twice) of
+        every vector it needs. ``_segments`` holds each operand's rows.
+        """
+        self._vector_ends = np.concatenate([self.va, self.vb])
+        num_vectors = len(self.va)
+        operands = {
+            'pa': _axis_rows(self.pa, num_vectors), 'pb': _axis_rows(self.pb, num_vectors),
+            'a_1': _axis_rows(self.cross_a, num_vectors, _ROLL_1),
+            'b_2': _axis_rows(self.cross_b, num_vectors, _ROLL_2),
+            'a_2': _axis_rows(self.cross_a, num_vectors, _ROLL_2),
+            'b_1': _axis_rows(self.cross_b, num_vectors, _ROLL_1),
+            'forward': _axis_rows(self.forward_rules, num_vectors),
+            'right': _axis_rows(np.array([self.right]), num_vectors),
+            'shoulder_right': _axis_rows(np.array([self.shoulder_right]), num_vectors),
+            'uppers': _axis_rows(self.uppers, num_vectors)}
+        self._operand_rows = np.concatenate(list(operands.values()))
+        self._segments: dict[str, tuple[int, int]] = {}
+        start = 0
+        for name, rows in operands.items():
+            self._segments[name] = (start, start + len(rows))
+            start += len(rows)
+        # The cross products are [up x right, the knees', the elbows'] in that order.
+        n_knee, n_elbow = len(self.knees), len(self.elbows)
+        assert self.knees.tolist() == list(range(1, 1 + n_knee))
+        assert self.elbows.tolist() == list(range(1 + n_knee, 1 + n_knee + n_elbow))
+        self._knee_crosses = slice(1, 1 + n_knee)
+        self._elbow_crosses = slice(1 + n_knee, 1 + n_knee + n_elbow)
+        # The rules' rows in ``cost``: the first stage's, the forward ones, the knees', then
+        # the elbows' (-0.1 - dot: times -1 plus -0.1, the same bits), hinged by 0.2.
+        self._rule_rows = np.cumsum([0, self.n_first, self.n_forward, n_knee]).tolist()
+        self._scale_all = np.concatenate([self.scale, [-1.0] * n_elbow])
+        self._offset_all = np.concatenate([self.offset, [-0.1] * n_elbow])
+        self._width_all = np.concatenate([self.width, [0.2] * n_elbow])
 
     def cost(self, joints: np.ndarray, weight: float) -> np.ndarray:
         """Return the (H,) weighted penalty of (H, J, 3) hypotheses."""
-        # Every array below has the values and the memory layout (strides) of the rule by
-        # rule form's: the sums in einsum and np.sum depend on the layout. Gathers along the
-        # joint or vector axis are np.take on the (J, H, 3) or (V, H, 3) views, which is what
-        # fancy indexing ``array[:, index]`` lays out, at less than half its cost.
+        # Worked out axis-major, (3, V, H), each dot product's three-term sum written out in
+        # the order einsum takes in the rule by rule form's memory layouts (``_dot_axes``).
         if self.mids:
             extra = np.stack([0.5 * (joints[:, a] + joints[:, b]) for a, b in self.mids], 1)
             joints = np.concatenate([joints, extra], axis=1)
-        by_joint = joints.transpose(1, 0, 2)
-        if not by_joint.flags.c_contiguous:
-            by_joint = np.ascontiguousarray(by_joint)
-        vectors = (np.take(by_joint, self.va, axis=0)
-                   - np.take(by_joint, self.vb, axis=0)).transpose(1, 0, 2)
-        units = _unit_rows(vectors)
-        by_vector = units.transpose(1, 0, 2)
-        if not by_vector.flags.c_contiguous:
-            by_vector = np.ascontiguousarray(by_vector)
-        first = np.einsum('hki,hki->hk', _gather(by_vector, self.pa), _gather(by_vector, self.pb))
-        if not self.enabled:
-            violation = first * self.scale + self.offset
-            return weight * np.add.reduce(_hinge_rows(violation, self.width), axis=1)
-        for col in self.abs_list:
-            np.abs(first[:, col], out=first[:, col])
-        # The cross products, component-axis major (3, C, H) as _cross_rows lays them out.
-        by_axis = np.ascontiguousarray(units.transpose(2, 1, 0)).reshape(-1, units.shape[0])
-        (a_1, a_2), (b_1, b_2) = self.cross_rows
-        crosses = (np.take(by_axis, a_1, axis=0) * np.take(by_axis, b_2, axis=0)
-                   - np.take(by_axis, a_2, axis=0) * np.take(by_axis, b_1, axis=0)
-                   ).transpose(2, 1, 0)
-        forward = _unit_rows(crosses[:, 0:1])
-        right = units[:, self.right]
-        along = np.einsum('hki,hi->hk', _gather(by_vector, self.forward_rules), forward[:, 0])
-        knee = np.einsum('hki,hi->hk', crosses[:, self.knees], right)
-        violation = np.concatenate([first, along, knee], axis=1) * self.scale + self.offset
-        total = np.add.reduce(_hinge_rows(violation, self.width), axis=1)
-        if self.elbows.size:
-            bend = crosses[:, self.elbows]
-            amount = np.sqrt(np.einsum('hki,hki->hk', bend, bend))
-            axis = bend / np.where(amount > 0.0, amount, np.nan)[..., None]
-            upper = _gather(by_vector, self.uppers)
-            shoulder_right = units[:, self.shoulder_right]
-            along_upper = np.einsum('hi,hki->hk', shoulder_right, upper)
-            lateral = _unit_rows(shoulder_right[:, None] - along_upper[..., None] * upper)
-            elbow = -0.1 - np.einsum('hki,hki->hk', axis, lateral)
-            bent = np.minimum(amount / 0.3, 1.0)
-            bent[np.isnan(bent)] = 0.0  # an unplaced arm joint adds nothing, not NaN
-            total += np.add.reduce(bent * _hinge_rows(elbow, 0.2), axis=1)
+        count = joints.shape[0]
+        by_axis = np.ascontiguousarray(joints.transpose(2, 1, 0))  # (3, J, H)
+        ends = np.take(by_axis, self._vector_ends, axis=1)
+        half = ends.shape[1] // 2
+        units = _unit_axes(ends[:, :half] - ends[:, half:], contiguous=True)[0]
+        operands = np.take(units.reshape(-1, count), self._operand_rows, axis=0)
+        segments = self._segments
+
+        def operand(name: str) -> np.ndarray:
+            start, stop = segments[name]
+            return operands[start:stop].reshape(3, -1, count)
+
+        dots = np.empty((len(self._scale_all), count))  # each rule's dot product, rule-major
+        rows = self._rule_rows
+        first = _dot_axes(operand('pa'), operand('pb'), True, dots[rows[0]:rows[1]])
+        if self.enabled:
+            for col in self.abs_list:
+                np.abs(first[col], out=first[col])
+            crosses = operand('a_1') * operand('b_2')
+            crosses -= operand('a_2') * operand('b_1')
+            axes, amounts = _unit_axes(crosses, contiguous=False)  # forward first, the bends
+            _dot_axes(operand('forward'), axes[:, :1], False, dots[rows[1]:rows[2]])
+            _dot_axes(crosses[:, self._knee_crosses], operand('right'), False,
+                      dots[rows[2]:rows[3]])
+            if self.elbows.size:
+                upper, shoulder_right = operand('uppers'), operand('shoulder_right')
+                along_upper = _dot_axes(shoulder_right, upper, True)
+                along_upper += 0.0  # einsum's zeroed output: a -0.0 sum is 0.0 (see _dot_axes)
+                lateral = _unit_axes(shoulder_right - along_upper * upper, contiguous=True)[0]
+                _dot_axes(axes[:, self._elbow_crosses], lateral, False, dots[rows[3]:])
+        # (H, rules) with the hypotheses' axis contiguous: the rule by rule form's layout, in
+        # which np.add.reduce sums the rules one after the other
+        violation = dots.T * self._scale_all + self._offset_all
+        hinged = _hinge_rows(violation, self._width_all)
+        total = np.add.reduce(hinged[:, :rows[3]], axis=1)
+        if self.enabled and self.elbows.size:
+            bent = np.minimum(amounts[self._elbow_crosses] / 0.3, 1.0)
+            np.fmax(bent, 0.0, out=bent)  # an unplaced arm joint (NaN) adds nothing, not NaN
+            total += np.add.reduce(bent.T * hinged[:, rows[3]:], axis=1)
         return weight * total
 
 
-def _gather(by_row: np.ndarray, index: np.ndarray) -> np.ndarray:
-    """Return ``by_row.transpose(1, 0, 2)[:, index]``, laid out as that fancy indexing does."""
-    return np.take(by_row, index, axis=0).transpose(1, 0, 2)
+def _axis_rows(index: np.ndarray, count: int, axes: Optional[np.ndarray] = None) -> np.ndarray:
+    """Return the rows ``axis * count + index`` of axis-major rows, axes 0, 1, 2 or ``axes``."""
+    axes = np.arange(3) if axes is None else axes
+    return (axes[:, None] * count + np.asarray(index, dtype=np.intp)[None, :]).ravel()
 
 
 _ROLL_1 = np.array([1, 2, 0])
 _ROLL_2 = np.array([2, 0, 1])
 
 
-def _unit_rows(vectors: np.ndarray) -> np.ndarray:
-    """Return (..., 3) unit vectors (NaN stays NaN; zero vectors become NaN)."""
-    norm = np.sqrt(np.einsum('...i,...i->...', vectors, vectors))[..., None]
+def _dot_axes(first: np.ndarray, second: np.ndarray, contiguous: bool,
+              out: Optional[np.ndarray] = None) -> np.ndarray:
+    """
+    Return the dot products of axis-major (3, ...) vectors, summed as einsum sums them.
+
+    That is x0 + x2, then + x1 where the rule by rule form's vectors have their axis
+    ``contiguous`` in memory, else x0 + x1, then + x2. (einsum adds the sum to a zeroed output,
+    which only turns a -0.0 into 0.0: a caller for which that matters adds 0.0.)
+    """
+    products = first * second
+    total = np.add(products[0], products[2] if contiguous else products[1], out=out)
+    total += products[1] if contiguous else products[2]
+    return total
+
+
+def _unit_axes(vectors: np.ndarray, contiguous: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Return axis-major (3, ...) unit vectors (NaN stays NaN; zero vectors become NaN), norms."""
+    norm = _dot_axes(vectors, vectors, contiguous)
+    np.sqrt(norm, out=norm)
     # NaN operands propagate quietly; only infinite ones could warn (never placed).
-    return vectors / np.where(norm > 0.0, norm, np.nan)
-
-
-def _cross_rows(first: np.ndarray, second: np.ndarray) -> np.ndarray:
-    """Return the cross products of two (..., 3) arrays (as ``np.cross``, fewer calls)."""
-    return first[..., _ROLL_1] * second[..., _ROLL_2] - first[..., _ROLL_2] * second[..., _ROLL_1]
+    return vectors / np.where(norm > 0.0, norm, np.nan), norm
 
 
 def _hinge_rows(violation: np.ndarray, width, cap: float = 9.0) -> np.ndarray:
