@@ -109,6 +109,7 @@ def _depth_axis(l_hip: list, r_hip: list, l_sh: list, r_sh: list) -> tuple:
 
 _NEXT = np.array([1, 2, 0])
 _AFTER = np.array([2, 0, 1])
+_ROLLED = np.array([0, 1, 2, 0, 1])
 _ROWS6, _COLS6 = np.triu_indices(6)
 
 
@@ -170,6 +171,7 @@ class PosePrior:
                 self.second_moments[part] = _own_second_moment(model)
         self.enabled = self.enabled and bool(self.parts)
         self._start = np.asarray(skeleton.part_start, dtype=np.intp)
+        self._num_joints = len(names)
         self._end = np.asarray(skeleton.part_end, dtype=np.intp)
         self._build(chosen)
 
@@ -208,15 +210,24 @@ class PosePrior:
         """
         Precompute ``cost``'s gathers.
 
-        ``_direction_joints``: the part ends and the left hip and shoulder, then the part
-        starts and the right hip and shoulder. ``_feature_first`` and ``_feature_second`` (n,
-        28): the rows of (3 P + 1) axis-major directions and a row of ones whose products are
-        each model's features (the parent's direction, or the part's own, then the part's).
+        ``_direction_rows`` (2, 3 P + 12): rows (``axis * J + joint``) of axis-major joints;
+        the first holds every axis's part ends, left hip and shoulder, then the left hip's,
+        then the left shoulder's three axes; the second the same with the part starts and the
+        right side. ``_feature_first`` and ``_feature_second`` (n, 28): the rows of (3 P + 1)
+        axis-major directions and a row of ones whose products are each model's features (the
+        parent's direction, or the part's own, then the part's).
         """
         parts = len(self._start)
         body = self.body if self.enabled else [0, 0, 0, 0]
-        self._direction_joints = np.concatenate(
-            [self._end, [body[0], body[2]], self._start, [body[1], body[3]]]).astype(np.intp)
+        joints = self._num_joints
+        rows = []
+        for ends, hip, shoulder in ((self._end, body[0], body[2]),
+                                    (self._start, body[1], body[3])):
+            items = np.concatenate([ends, [hip, shoulder]])
+            rows.append(np.concatenate([axis * joints + items for axis in range(3)]
+                                       + [[axis * joints + hip for axis in range(3)]]
+                                       + [[axis * joints + shoulder for axis in range(3)]]))
+        self._direction_rows = np.array(rows, dtype=np.intp)
         ones = 3 * parts
         first, second = [], []
         for part, parent in zip(self.parts, self.parents):
@@ -320,43 +331,42 @@ class PosePrior:
         """
         Return (R, 3, P) every part's body-frame unit direction in (R, J, 3) hypotheses.
 
-        Worked out joint-major, (J, R, 3): the layout the side tracker's hypotheses have.
-        The operations of ``frames_of`` and ``directions``, batched (the part vectors and
-        the body's joint differences in one gather and subtraction, normalised together)
-        and with einsum's three-term sums written out in its order (x0 + x2, then + x1).
+        The operations of ``frames_of`` and ``directions``, worked out axis-major, (3, ..., R),
+        and batched: the part vectors and the body's joint differences in one gather and
+        subtraction, normalised together, einsum's three-term sums written out in its order
+        (x0 + x2, then + x1). The product takes the frames and vectors in ``directions``'
+        memory layouts (the matrix product's sums depend on them).
         """
-        by_joint = flat.transpose(1, 0, 2)
-        parts = len(self._start)
-        gathered = np.take(by_joint, self._direction_joints, axis=0)
-        # rows: every part's end - start, then l_hip - r_hip, l_sh - r_sh
-        vectors = gathered[:parts + 2] - gathered[parts + 2:]
-        hips_shoulders = gathered[parts:parts + 2] + gathered[2 * parts + 2:]
-        left = vectors[parts]
-        left += vectors[parts + 1]
-        units = vectors[:parts + 1]
-        squares = units * units
-        norms = squares[..., 0] + squares[..., 2]
-        norms += squares[..., 1]
-        units /= np.sqrt(norms, out=norms)[..., None]
-        frames = np.empty((len(flat), 3, 3))
-        frames[:, 0] = left
-        up = np.subtract(hips_shoulders[1], hips_shoulders[0], out=frames[:, 2])
+        parts, count = len(self._start), len(flat)
+        by_axis = np.ascontiguousarray(flat.transpose(2, 1, 0)).reshape(-1, count)  # (3 J, R)
+        minuends, subtrahends = np.take(by_axis, self._direction_rows, axis=0)
+        # (3, P + 2, R): every part's end - start, then l_hip - r_hip, l_sh - r_sh
+        split = 3 * parts + 6
+        vectors = (minuends[:split] - subtrahends[:split]).reshape(3, parts + 2, count)
+        hips_shoulders = minuends[split:] + subtrahends[split:]  # l_hip + r_hip, l_sh + r_sh
+        vectors[:, parts] += vectors[:, parts + 1]  # left, unnormalised
+        vectors /= np.sqrt(_dot_axes(vectors, vectors))  # (the last row is not used)
+        units = vectors
+        # left and up with their first two axes again after the third (rolled axes: views)
+        left = np.take(units[:, parts], _ROLLED, axis=0)
+        rolled_up = np.empty((5, count))
+        up = np.subtract(hips_shoulders[3:], hips_shoulders[:3], out=rolled_up[:3])
         up *= 0.5
-        products = up * left
-        along = products[:, 0] + products[:, 2]
-        along += products[:, 1]
+        along = _dot_axes(up, left[:3])
         along += 0.0  # einsum adds its sum to a zeroed output (so -0.0 becomes 0.0)
-        up -= along[:, None] * left
-        np.multiply(up, up, out=products)
-        norm = products[:, 0] + products[:, 2]
-        norm += products[:, 1]
-        up /= np.sqrt(norm, out=norm)[:, None]
-        # forward = left x up, written out: rows left, up of the frames, axes rolled
-        next_axes = np.take(frames[:, ::2], _NEXT, axis=2)
-        after_axes = np.take(frames[:, ::2], _AFTER, axis=2)
-        forward = np.multiply(next_axes[:, 0], after_axes[:, 1], out=frames[:, 1])
-        forward -= after_axes[:, 0] * next_axes[:, 1]
-        return np.matmul(frames, units[:parts].transpose(1, 2, 0))
+        up -= along * left[:3]
+        up /= np.sqrt(_dot_axes(up, up))
+        rolled_up[3:] = up[:2]
+        frames = np.empty((count, 3, 3))
+        by_row = frames.transpose(1, 2, 0)  # (row, axis, R)
+        by_row[0] = left[:3]
+        by_row[2] = up
+        # forward = left x up: left[_NEXT] * up[_AFTER] - left[_AFTER] * up[_NEXT]
+        forward = np.multiply(left[1:4], rolled_up[2:5], out=by_row[1])
+        forward -= left[2:5] * rolled_up[1:4]
+        by_part = np.empty((parts, count, 3))
+        by_part.transpose(2, 0, 1)[...] = units[:, :parts]
+        return np.matmul(frames, by_part.transpose(1, 2, 0))
 
     def _log_conditional(self, own: np.ndarray, above: np.ndarray,
                          tables: np.ndarray) -> np.ndarray:
@@ -385,18 +395,30 @@ class PosePrior:
         single precision (their terms are at most 0 there).
         """
         n, rows = features.shape[0], features.shape[2]
-        terms = np.matmul(tables, features).reshape(n, 2, self._components, rows)
-        top = np.maximum.reduce(terms, axis=2)
+        # The products written half-major, (2, K, n, R) (the same products: only where
+        # they are stored differs), so the log-sum-exps run over long contiguous rows.
+        terms = np.empty((2, self._components, n, rows))
+        np.matmul(tables, features, out=terms.reshape(-1, n, rows).transpose(1, 0, 2))
+        terms = terms.reshape(2, self._components, n * rows)
+        top = np.maximum.reduce(terms, axis=1)
         # the difference in double precision, rounded to single on the way out
-        powers = np.subtract(terms, top[:, :, None], out=np.empty(terms.shape, np.float32),
+        powers = np.subtract(terms, top[:, None], out=np.empty(terms.shape, np.float32),
                              casting='same_kind')
         np.exp(powers, out=powers)
-        sums = np.log(np.add.reduce(powers, axis=2), dtype=np.float64)
+        sums = np.log(np.add.reduce(powers, axis=1), dtype=np.float64)
         sums += top
-        value = sums[:, 0] - sums[:, 1]
+        value = (sums[0] - sums[1]).reshape(n, rows)
         value[~np.isfinite(value)] = 0.0
         np.maximum(value, FLOOR, out=value)
         return value
+
+
+def _dot_axes(first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """Return the dot products of axis-major (3, ...) vectors, summed as einsum sums rows."""
+    products = first * second
+    total = products[0] + products[2]
+    total += products[1]
+    return total
 
 
 def _own_second_moment(model: dict) -> np.ndarray:
