@@ -107,8 +107,9 @@ def _depth_axis(l_hip: list, r_hip: list, l_sh: list, r_sh: list) -> tuple:
     return left[2], left[0] * up[1] - left[1] * up[0], up[2]
 
 
-_NEXT = [1, 2, 0]
-_AFTER = [2, 0, 1]
+_NEXT = np.array([1, 2, 0])
+_AFTER = np.array([2, 0, 1])
+_ROLLED = np.array([0, 1, 2, 0, 1])
 _ROWS6, _COLS6 = np.triu_indices(6)
 
 
@@ -170,6 +171,7 @@ class PosePrior:
                 self.second_moments[part] = _own_second_moment(model)
         self.enabled = self.enabled and bool(self.parts)
         self._start = np.asarray(skeleton.part_start, dtype=np.intp)
+        self._num_joints = len(names)
         self._end = np.asarray(skeleton.part_end, dtype=np.intp)
         self._build(chosen)
 
@@ -202,7 +204,40 @@ class PosePrior:
         self._stacked: Dict[tuple, np.ndarray] = {}  # the tables of a list of rows, stacked
         self._parent_of = np.array(self.parents, dtype=np.intp)
         self._with_parent = np.array(self.conditional, dtype=bool)
-        self._cost_parts: Optional[tuple] = None
+        self._cost_indices()
+
+    def _cost_indices(self) -> None:
+        """
+        Precompute ``cost``'s gathers.
+
+        ``_direction_rows`` (2, 3 P + 12): rows (``axis * J + joint``) of axis-major joints;
+        the first holds every axis's part ends, left hip and shoulder, then the left hip's,
+        then the left shoulder's three axes; the second the same with the part starts and the
+        right side. ``_feature_first`` and ``_feature_second`` (n, 28): the rows of (3 P + 1)
+        axis-major directions and a row of ones whose products are each model's features (the
+        parent's direction, or the part's own, then the part's).
+        """
+        parts = len(self._start)
+        body = self.body if self.enabled else [0, 0, 0, 0]
+        joints = self._num_joints
+        rows = []
+        for ends, hip, shoulder in ((self._end, body[0], body[2]),
+                                    (self._start, body[1], body[3])):
+            items = np.concatenate([ends, [hip, shoulder]])
+            rows.append(np.concatenate([axis * joints + items for axis in range(3)]
+                                       + [[axis * joints + hip for axis in range(3)]]
+                                       + [[axis * joints + shoulder for axis in range(3)]]))
+        self._direction_rows = np.array(rows, dtype=np.intp)
+        ones = 3 * parts
+        first, second = [], []
+        for part, parent in zip(self.parts, self.parents):
+            above = parent if parent >= 0 else part
+            x = [axis * parts + row for row in (above, part) for axis in range(3)]
+            first.append([x[a] for a in _ROWS6] + x + [ones])
+            second.append([x[b] for b in _COLS6] + [ones] * 7)
+        shape = (len(first), 28)
+        self._feature_first = np.array(first, dtype=np.intp).reshape(shape)
+        self._feature_second = np.array(second, dtype=np.intp).reshape(shape)
 
     def depth_spread(self, joints: np.ndarray) -> np.ndarray:
         """
@@ -279,30 +314,59 @@ class PosePrior:
         """Return the (...,) negative log prior of (..., J, 3) joint hypotheses, weighted."""
         if not self.enabled or self.weight <= 0.0:
             return np.zeros(joints.shape[:-2])
-        if self._cost_parts is None:
-            above = [p if p >= 0 else q for p, q in zip(self.parents, self.parts)]
-            self._cost_parts = (np.array(self.parts, dtype=np.intp),
-                                np.array(above, dtype=np.intp))
-        own, above = self._cost_parts
         flat = joints.reshape((-1,) + joints.shape[-2:])
         with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
             directions = self._directions_by_part(flat)
-            x = np.concatenate([np.take(directions, above, axis=0),
-                                np.take(directions, own, axis=0)], axis=1)
-            value = self._log_density_rows(x, self._tables)
+            # The features (_log_density_rows') as products of two rows of the directions,
+            # axis-major, and a row of ones: one gather per operand.
+            lifted = np.empty((directions.shape[1] * directions.shape[2] + 1, len(flat)))
+            lifted[-1] = 1.0
+            lifted[:-1] = directions.reshape(len(flat), -1).T
+            features = np.multiply(np.take(lifted, self._feature_first, axis=0),
+                                   np.take(lifted, self._feature_second, axis=0))
+            value = self._log_density_features(features, self._tables)
         return (-self.weight * np.add.reduce(value, axis=0)).reshape(joints.shape[:-2])
 
     def _directions_by_part(self, flat: np.ndarray) -> np.ndarray:
         """
-        Return (P, 3, R) every part's body-frame unit direction in (R, J, 3) hypotheses.
+        Return (R, 3, P) every part's body-frame unit direction in (R, J, 3) hypotheses.
 
-        Worked out joint-major, (J, R, 3): the layout the side tracker's hypotheses have.
+        The operations of ``frames_of`` and ``directions``, worked out axis-major, (3, ..., R),
+        and batched: the part vectors and the body's joint differences in one gather and
+        subtraction, normalised together, einsum's three-term sums written out in its order
+        (x0 + x2, then + x1). The product takes the frames and vectors in ``directions``'
+        memory layouts (the matrix product's sums depend on them).
         """
-        by_joint = flat.transpose(1, 0, 2)
-        frames = frames_of(*(by_joint[index] for index in self.body))
-        vectors = np.take(by_joint, self._end, axis=0) - np.take(by_joint, self._start, axis=0)
-        vectors /= np.sqrt(np.einsum('prk,prk->pr', vectors, vectors))[..., None]
-        return np.matmul(frames, vectors.transpose(1, 2, 0)).transpose(2, 1, 0)
+        parts, count = len(self._start), len(flat)
+        by_axis = np.ascontiguousarray(flat.transpose(2, 1, 0)).reshape(-1, count)  # (3 J, R)
+        minuends, subtrahends = np.take(by_axis, self._direction_rows, axis=0)
+        # (3, P + 2, R): every part's end - start, then l_hip - r_hip, l_sh - r_sh
+        split = 3 * parts + 6
+        vectors = (minuends[:split] - subtrahends[:split]).reshape(3, parts + 2, count)
+        hips_shoulders = minuends[split:] + subtrahends[split:]  # l_hip + r_hip, l_sh + r_sh
+        vectors[:, parts] += vectors[:, parts + 1]  # left, unnormalised
+        vectors /= np.sqrt(_dot_axes(vectors, vectors))  # (the last row is not used)
+        units = vectors
+        # left and up with their first two axes again after the third (rolled axes: views)
+        left = np.take(units[:, parts], _ROLLED, axis=0)
+        rolled_up = np.empty((5, count))
+        up = np.subtract(hips_shoulders[3:], hips_shoulders[:3], out=rolled_up[:3])
+        up *= 0.5
+        along = _dot_axes(up, left[:3])
+        along += 0.0  # einsum adds its sum to a zeroed output (so -0.0 becomes 0.0)
+        up -= along * left[:3]
+        up /= np.sqrt(_dot_axes(up, up))
+        rolled_up[3:] = up[:2]
+        frames = np.empty((count, 3, 3))
+        by_row = frames.transpose(1, 2, 0)  # (row, axis, R)
+        by_row[0] = left[:3]
+        by_row[2] = up
+        # forward = left x up: left[_NEXT] * up[_AFTER] - left[_AFTER] * up[_NEXT]
+        forward = np.multiply(left[1:4], rolled_up[2:5], out=by_row[1])
+        forward -= left[2:5] * rolled_up[1:4]
+        by_part = np.empty((parts, count, 3))
+        by_part.transpose(2, 0, 1)[...] = units[:, :parts]
+        return np.matmul(frames, by_part.transpose(1, 2, 0))
 
     def _log_conditional(self, own: np.ndarray, above: np.ndarray,
                          tables: np.ndarray) -> np.ndarray:
@@ -314,29 +378,47 @@ class PosePrior:
         return self._log_density_rows(x, tables).T.reshape(lead + (n,))
 
     def _log_density_rows(self, x: np.ndarray, tables: np.ndarray) -> np.ndarray:
-        """
-        Return (n, R) the floored log densities of (n, 6, R) (parent, own) directions.
-
-        Model-major and feature-major, so each model's rows are one matrix product and the
-        log-sum-exps over the components reduce whole rows; the exponentials are taken in
-        single precision (their terms are at most 0 there).
-        """
+        """Return (n, R) the floored log densities of (n, 6, R) (parent, own) directions."""
         n, rows = x.shape[0], x.shape[2]
         features = np.empty((n, 28, rows))
         np.multiply(x[:, _ROWS6], x[:, _COLS6], out=features[:, :21])
         features[:, 21:27] = x
         features[:, 27] = 1.0
-        terms = np.matmul(tables, features).reshape(n, 2, self._components, rows)
-        top = np.maximum.reduce(terms, axis=2)
-        terms -= top[:, :, None]
-        powers = terms.astype(np.float32)
+        return self._log_density_features(features, tables)
+
+    def _log_density_features(self, features: np.ndarray, tables: np.ndarray) -> np.ndarray:
+        """
+        Return (n, R) the floored log densities of (n, 28, R) quadratic features.
+
+        Model-major and feature-major, so each model's rows are one matrix product and the
+        log-sum-exps over the components reduce whole rows; the exponentials are taken in
+        single precision (their terms are at most 0 there).
+        """
+        n, rows = features.shape[0], features.shape[2]
+        # The products written half-major, (2, K, n, R) (the same products: only where
+        # they are stored differs), so the log-sum-exps run over long contiguous rows.
+        terms = np.empty((2, self._components, n, rows))
+        np.matmul(tables, features, out=terms.reshape(-1, n, rows).transpose(1, 0, 2))
+        terms = terms.reshape(2, self._components, n * rows)
+        top = np.maximum.reduce(terms, axis=1)
+        # the difference in double precision, rounded to single on the way out
+        powers = np.subtract(terms, top[:, None], out=np.empty(terms.shape, np.float32),
+                             casting='same_kind')
         np.exp(powers, out=powers)
-        sums = np.log(np.add.reduce(powers, axis=2), dtype=np.float64)
+        sums = np.log(np.add.reduce(powers, axis=1), dtype=np.float64)
         sums += top
-        value = sums[:, 0] - sums[:, 1]
+        value = (sums[0] - sums[1]).reshape(n, rows)
         value[~np.isfinite(value)] = 0.0
         np.maximum(value, FLOOR, out=value)
         return value
+
+
+def _dot_axes(first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """Return the dot products of axis-major (3, ...) vectors, summed as einsum sums rows."""
+    products = first * second
+    total = products[0] + products[2]
+    total += products[1]
+    return total
 
 
 def _own_second_moment(model: dict) -> np.ndarray:
