@@ -75,6 +75,8 @@ def test_prior_is_left_right_symmetric_and_ignores_nan(clips):
     assert np.all(np.isfinite(cost))
     wrist_part = prior.part_log_density(joints)[:, skeleton.part_names.index('l_elbow-l_wrist')]
     assert np.allclose(cost, prior.cost(joints) + wrist_part)  # that part's term is gone
+    with pytest.raises(ValueError, match='16 joints given, the skeleton has 17'):
+        prior.cost(joints[:, :16])  # another skeleton's poses: an error, not a wrong cost
 
 
 def test_mixture_fit_recovers_two_clusters():

@@ -314,6 +314,9 @@ class PosePrior:
         """Return the (...,) negative log prior of (..., J, 3) joint hypotheses, weighted."""
         if not self.enabled or self.weight <= 0.0:
             return np.zeros(joints.shape[:-2])
+        if joints.shape[-2] != self._num_joints:  # the gathers' rows count this skeleton's
+            raise ValueError(f'pose prior: {joints.shape[-2]} joints given, the skeleton has '
+                             f'{self._num_joints}')
         flat = joints.reshape((-1,) + joints.shape[-2:])
         with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
             directions = self._directions_by_part(flat)
