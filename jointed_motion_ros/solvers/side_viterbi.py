@@ -98,7 +98,7 @@ def motion_costs(points: np.ndarray, variances: np.ndarray, stamps: np.ndarray,
              + variances[:-2, :, None, None] * dt1 * dt1)
     scale = accel * dt0 * dt1 * 0.5 * (dt0 + dt1)
     var = scale * scale + noise
-    energy = np.nan_to_num(square / var, copy=False, nan=0.0)
+    energy = nan_to_zero(square / var)
     energy *= 0.5
     cost = motion_weight * sum_last(np.log1p(energy, out=energy))
     return np.where(linked[:, None, None, None], cost, 0.0)
@@ -118,3 +118,16 @@ def sum_last(values: np.ndarray) -> np.ndarray:
     for index in range(1, count):
         total += values[..., index]
     return total
+
+
+def nan_to_zero(values: np.ndarray) -> np.ndarray:
+    """
+    Return ``np.nan_to_num(values, nan=0.0)`` of a float array: NaN 0, +-inf +-the largest.
+
+    The same numbers at half the cost on the small arrays of a window (the lagged node).
+    """
+    out = np.where(values != values, 0.0, values)
+    largest = np.finfo(out.dtype).max
+    np.minimum(out, largest, out=out)
+    np.maximum(out, -largest, out=out)
+    return out

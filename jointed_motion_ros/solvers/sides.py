@@ -33,7 +33,7 @@ from typing import Callable, List, Optional, Sequence
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.pose_prior import body_frames, PosePrior
 from jointed_motion_ros.solvers.robust_anatomy import HumanLimits
-from jointed_motion_ros.solvers.side_viterbi import Group, sum_last, viterbi_paths
+from jointed_motion_ros.solvers.side_viterbi import Group, nan_to_zero, sum_last, viterbi_paths
 import numpy as np
 
 MAX_GROUP = 5
@@ -237,13 +237,13 @@ class SideSmoother:
         if self.prior is not None:
             cost = cost - settings.prior_weight * _in_pieces(
                 self.prior.part_log_density, (placed,), self.torso).sum(axis=-1)
-        cost = np.nan_to_num(cost, nan=0.0)
+        cost = nan_to_zero(cost)
         if self._limits is not None:
             flat = placed.reshape((-1,) + placed.shape[-2:])
             step = LIMITS_ROWS  # rows are independent; pieces stay in cache
             rules = [self._limits.cost(flat[row:row + step])
                      for row in range(0, len(flat), step)]
-            cost = cost + settings.limits_weight * np.nan_to_num(
+            cost = cost + settings.limits_weight * nan_to_zero(
                 np.concatenate(rules)).reshape(placed.shape[:2])
         return _keep(placed, cost, KEEP_TORSO)
 
@@ -297,7 +297,7 @@ class SideSmoother:
             v = np.einsum('tkij,tkcnj->tkcni', frames, np.stack(above, axis=-2))
         density = _in_pieces(self.prior.density, (u, v), chain)
         cost = cost - self.settings.prior_weight * density.sum(axis=-1)
-        return points, np.nan_to_num(cost, nan=0.0)
+        return points, nan_to_zero(cost)
 
     def _spread(self, noise: float) -> float:
         """Return the ray noise (radians) the placement allows for (0: exact spheres)."""
@@ -354,7 +354,7 @@ class SideSmoother:
         if self.prior is not None:
             density = _in_pieces(self.prior.part_log_density, (placed,), group)
             cost = cost - settings.prior_weight * density.sum(axis=-1)
-        return np.nan_to_num(cost, nan=0.0)
+        return nan_to_zero(cost)
 
     def _miss_cost(self, seq: Sequence3D, placed: np.ndarray, group: List[int],
                    lengths: np.ndarray, noise: float) -> np.ndarray:
@@ -458,7 +458,7 @@ def _placement_var(start: np.ndarray, end: np.ndarray, length: float,
         sigma_d = math.sqrt(2.0) * lateral
         var = lateral * lateral + distance_sq * sigma_d * sigma_d / (
             offset_sq + 2.0 * length * sigma_d)
-    return np.nan_to_num(var, nan=0.0)
+    return nan_to_zero(var)
 
 
 def _in_pieces(density: Callable[..., np.ndarray], arrays: Sequence[np.ndarray],
@@ -536,7 +536,7 @@ def _miss(distance: np.ndarray, start: np.ndarray, length: float, noise: float) 
     """Return the cost of rays ``distance`` from their start joints ``start`` beyond ``length``."""
     sigma = distance_sigma(noise, start[..., 2]) + 0.01 * length
     miss = np.maximum(distance - length, 0.0) / sigma
-    return np.nan_to_num(0.5 * np.minimum(miss * miss, 9.0), nan=0.0)
+    return nan_to_zero(0.5 * np.minimum(miss * miss, 9.0))
 
 
 def on_sphere(s: np.ndarray, o: np.ndarray, d: np.ndarray, length: float,
