@@ -184,6 +184,7 @@ class _Rows:
         self.grid_bottom = float(self.side_grid[0])
         self.steps = np.arange(self.side_grid.size)
         self._row_starts = np.zeros((0, 1), dtype=np.intp)  # grown by _row_start
+        self._views: dict = {}  # sliding views of the factors, by width
 
     def _pair(self, n: int) -> np.ndarray:
         """Return a reusable (n, 2) array for the outer sums and products done by ``matmul``."""
@@ -361,20 +362,37 @@ class _Rows:
         np.put(value, column, inside)
         return value
 
-    def log_q_window(self, distances: np.ndarray, log_sigma: np.ndarray,
-                     columns: np.ndarray) -> np.ndarray:
+    def _windows(self, width: int) -> tuple:
         """
-        Return (n, W) ``log_q`` of each row's distance at its own grid ``columns`` (n, W).
+        Return (G - width + 1, width) sliding views of the per-column factors (cached).
+
+        Row ``k`` holds columns ``k .. k + width - 1``: indexing a view with the rows' first
+        columns copies whole runs, where a gather of every cell costs several times more.
+        """
+        views = self._views.get(width)
+        if views is None:
+            slide = np.lib.stride_tricks.sliding_window_view
+            views = tuple(slide(factor, width) for factor in (
+                self.tau_column, self.x_scale, self.inverse, self.side_grid,
+                self.half_log_grid))
+            self._views[width] = views
+        return views
+
+    def log_q_window(self, distances: np.ndarray, log_sigma: np.ndarray, first: np.ndarray,
+                     width: int) -> np.ndarray:
+        """
+        Return (n, width) ``log_q`` of each row's distance on columns ``first`` (n,) on.
 
         The same bilinear lookup and tail as ``log_q_into``, on a window of the grid.
         """
-        wt = (log_sigma - self.log_tau0)[:, None] / self.log_tau_step
-        wt = wt - np.take(self.tau_column, columns)
+        tau_view, x_view, inverse_view = self._windows(width)[:3]
+        wt = tau_view[first]
+        np.subtract(((log_sigma - self.log_tau0) / self.log_tau_step)[:, None], wt, out=wt)
         np.clip(wt, 0.0, self.tau_top, out=wt)
         it = np.trunc(wt)
         wt -= it
-        inverse = np.take(self.inverse, columns)
-        wx = distances[:, None] * np.take(self.x_scale, columns)
+        wx = x_view[first]
+        wx *= distances[:, None]
         beyond = wx > self.beyond
         np.minimum(wx, self.x_top, out=wx)
         ix = np.trunc(wx)
@@ -382,32 +400,46 @@ class _Rows:
         it *= self.n_x
         it += ix
         cell = np.take(self.cells, it.astype(np.intp), axis=0)
-        low = wx * cell[..., 1]
+        low = np.multiply(wx, cell[..., 1], out=ix)
         low += cell[..., 0]
-        value = wx * cell[..., 3]
+        value = np.multiply(wx, cell[..., 3], out=wx)
         value += cell[..., 2]
         value -= low
         value *= wt
         value += low
         if beyond.any():
+            inverse = inverse_view[first]
             a = np.maximum(distances[:, None] * inverse - 1.0, 1e-12)
             tau = np.maximum(np.exp(log_sigma)[:, None] * inverse, self.tau_floor)
             tail = -0.5 * np.log(a) - _LOG_2 - 0.5 * (a / tau) ** 2
             np.copyto(value, tail, where=beyond)
         return value
 
-    def side_on_window(self, distances: np.ndarray, sigmas: np.ndarray,
-                       columns: np.ndarray) -> np.ndarray:
-        """Return (n, W) ``log_side_on`` of each row at its own grid ``columns`` (n, W)."""
-        inverse = np.take(self.inverse, columns)
+    def side_on_window(self, distances: np.ndarray, sigmas: np.ndarray, first: np.ndarray,
+                       width: int) -> np.ndarray:
+        """Return (n, width) ``log_side_on`` of each row on columns ``first`` (n,) on."""
+        inverse = self._windows(width)[2][first]
         if (np.min(distances) <= 1e-12 * self.grid_top or np.min(sigmas) <= 1e-6 * self.grid_top
                 or np.min(distances / (sigmas * sigmas)) * self.grid_bottom < 3.75):
             x = np.maximum(distances[:, None] * inverse, 1e-12)
             tau = np.maximum(sigmas[:, None] * inverse, 1e-6)
             return _log_rice(x, 1.0, tau)
-        ratio = distances[:, None] - np.take(self.side_grid, columns)
+        return self._side_on_cells(distances, sigmas, first, width, inverse)
+
+    def _side_on_cells(self, distances: np.ndarray, sigmas: np.ndarray, first: np.ndarray,
+                       width: int, inverse: np.ndarray) -> np.ndarray:
+        """Return ``side_on_window``'s large-argument formula (``inverse``: the 1 / L)."""
+        side_view, half_log_view = self._windows(width)[3:]
+        ratio = np.subtract(distances[:, None], side_view[first])
         ratio *= (1.0 / sigmas)[:, None]
-        u = (3.75 * sigmas * sigmas / distances)[:, None] * inverse
+        u = np.multiply((3.75 * sigmas * sigmas / distances)[:, None], inverse, out=inverse)
+        return self._side_on_poly(u, ratio, (0.5 * np.log(distances) - np.log(sigmas))[:, None],
+                                  half_log_view[first])
+
+    @staticmethod
+    def _side_on_poly(u: np.ndarray, ratio: np.ndarray, shift: np.ndarray,
+                      half_log_grid: np.ndarray) -> np.ndarray:
+        """Return the side-on log density from ``u = 3.75 / z`` and ``(D - L) / sigma``."""
         poly = u * 0.00392377
         for coefficient in _I0E_LARGE:
             poly += coefficient
@@ -417,8 +449,8 @@ class _Rows:
         ratio *= ratio
         ratio *= 0.5
         value -= ratio
-        value += (0.5 * np.log(distances) - np.log(sigmas))[:, None]
-        value += np.take(self.half_log_grid, columns)
+        value += shift
+        value += half_log_grid
         return value
 
 
@@ -493,12 +525,15 @@ class LengthEstimator:
         self.count = np.zeros(num_parts)
         self.moments = np.zeros((num_parts, 4))
         """Running sums per part: frames, distance, distance squared, noise variance."""
+        self._frame_moments = np.ones((num_parts, 4))  # a frame's terms (1 frame each)
         # Built now (with the process's table, ~0.2 s once), not on the first frame: a node
         # builds its solver before it subscribes, so no frame waits for the table.
         self._rows: Optional[_Rows] = _Rows(self.grid)
         self._log_grid_list = self.log_grid.tolist()
         self._pooling: Optional[tuple] = None
         self._part_list = list(range(num_parts))
+        self._part_range = np.arange(num_parts)
+        self._total: Optional[tuple] = None  # flush's sums, see _total_buffer
         self._ones_log_grid = np.stack([np.ones_like(self.log_grid), self.log_grid])
         self._around_flat = (np.arange(num_parts) * grid_size)[:, None] + _AROUND
         self._frame: Optional[np.ndarray] = None
@@ -548,6 +583,25 @@ class LengthEstimator:
         the part's noise-corrected coefficient of variation of the distance over the
         isotropic one (0.28), from running moments (constant memory).
         """
+        moments = self.moments
+        count = moments[:, 0]
+        if count.min() >= 10.0:
+            # The loop's operations on whole columns (when no part hits its special cases).
+            mean = moments[:, 1] / count
+            if mean.all() and np.isfinite(mean).all():
+                variance = moments[:, 2] / count
+                variance -= mean * mean
+                variance -= moments[:, 3] / count
+                np.maximum(variance, 0.0, out=variance)
+                ratio = np.sqrt(variance, out=variance)
+                ratio /= mean
+                ratio /= ISOTROPIC_CV
+                np.maximum(ratio, MIN_SPREAD, out=ratio)
+                return np.fmin(ratio, 1.0, out=ratio)  # a NaN ratio counts as 1, as below
+        return self._spread_share_loop()
+
+    def _spread_share_loop(self) -> np.ndarray:
+        """Return ``spread_share`` part by part (any counts and means)."""
         share = []
         for n, s1, s2, ss in self.moments.tolist():
             if n < 10.0:
@@ -583,10 +637,11 @@ class LengthEstimator:
         moments = self.moments
         if every:
             # Every part once, in order: the same sums without the gathers and scatters.
-            moments[:, 0] += 1.0
-            moments[:, 1] += distances
-            moments[:, 2] += distances * distances
-            moments[:, 3] += sigmas * sigmas
+            frame = self._frame_moments
+            frame[:, 1] = distances
+            np.multiply(distances, distances, out=frame[:, 2])
+            np.multiply(sigmas, sigmas, out=frame[:, 3])
+            moments += frame
         else:
             moments[parts, 0] += 1.0
             moments[parts, 1] += distances
@@ -594,10 +649,13 @@ class LengthEstimator:
             moments[parts, 3] += sigmas * sigmas
         if self._rows is None:
             self._rows = _Rows(self.grid)
-        narrow = self._narrow(parts, part_list, weights, settled)
+        narrow = self._narrow(parts, every, part_list, weights, settled)
         if narrow is not None:
-            self.count[parts] += 1.0
-            return self._update_windows(parts, distances, sigmas, narrow)
+            if every:
+                self.count += 1.0
+            else:
+                self.count[parts] += 1.0
+            return self._update_windows(parts, every, distances, sigmas, narrow)
         share = self.spread_share()[parts]
         log_p = self._log_p(distances, sigmas, share)
         if weights is not None:
@@ -615,16 +673,18 @@ class LengthEstimator:
             np.add.at(self.loglik, parts, log_p)
         return True
 
-    def _narrow(self, parts: np.ndarray, part_list: list, weights: Optional[np.ndarray],
+    def _narrow(self, parts: np.ndarray, every: bool, part_list: list,
+                weights: Optional[np.ndarray],
                 settled: Optional[np.ndarray]) -> Optional[np.ndarray]:
         """Return (n,) which rows are held for the windowed update, or None for none."""
         if (self.window <= 0 or weights is not None or self.outlier_rate <= 0.0
                 or 2 * self.window + 1 >= self.grid.size):
             return None
-        narrow = self.count[parts] >= self.window_after
+        narrow = (self.count if every else self.count[parts]) >= self.window_after
         if settled is not None and self.batch > 1:
-            narrow &= settled[parts]
-        if not narrow.any() or (len(part_list) > 1 and len(set(part_list)) != len(part_list)):
+            narrow &= settled if every else settled[parts]
+        if not narrow.any() or (not every and len(part_list) > 1
+                                and len(set(part_list)) != len(part_list)):
             return None
         return narrow
 
@@ -660,29 +720,29 @@ class LengthEstimator:
         return log_p
 
     def _log_p_window(self, distances: np.ndarray, sigmas: np.ndarray, share: np.ndarray,
-                      columns: np.ndarray) -> np.ndarray:
-        """Return (n, W) the frame's log-likelihood rows at their grid ``columns``."""
+                      first: np.ndarray, width: int) -> np.ndarray:
+        """Return (n, width) the frame's log-likelihood rows on grid columns ``first`` on."""
         rows = self._rows
         low = self._log_density_floor
-        prob = rows.log_q_window(distances, np.log(sigmas), columns)
+        prob = rows.log_q_window(distances, np.log(sigmas), first, width)
         prob = np.exp(np.maximum(prob, low, out=prob), out=prob)
         mixed = np.flatnonzero(share < 1.0)
         if mixed.size:
             w = share[mixed][:, None]
-            side_on = rows.side_on_window(distances[mixed], sigmas[mixed], columns[mixed])
+            side_on = rows.side_on_window(distances[mixed], sigmas[mixed], first[mixed], width)
             side_on = np.exp(np.maximum(side_on, low, out=side_on), out=side_on)
             side_on *= 1.0 - np.minimum(w, 0.999999)
             side_on += w * prob[mixed]
             prob[mixed] = side_on
-        prob *= np.take(rows.inverse, columns)
+        prob *= rows._windows(width)[2][first]
         prob *= 1.0 - self.outlier_rate
         prob += self.outlier_rate / self.outlier_range
         return np.log(prob, out=prob)
 
-    def _update_windows(self, parts: np.ndarray, distances: np.ndarray, sigmas: np.ndarray,
-                        narrow: np.ndarray) -> bool:
+    def _update_windows(self, parts: np.ndarray, every: bool, distances: np.ndarray,
+                        sigmas: np.ndarray, narrow: np.ndarray) -> bool:
         """Add a frame: rows ``narrow`` held for windows, the others in full at once."""
-        share = self.spread_share()[parts]
+        share = self.spread_share() if every else self.spread_share()[parts]
         if narrow.all():
             self._held.append((parts, distances, sigmas, share))
             wide = ()
@@ -713,15 +773,40 @@ class LengthEstimator:
         centre = np.argmax(self.loglik, axis=1) if self._centre is None else self._centre
         centre = centre[parts]
         first = np.clip(centre - self.window, 0, size - width)
-        columns = first[:, None] + np.arange(width)
-        log_p = self._log_p_window(distances, sigmas, share, columns)
+        log_p = self._log_p_window(distances, sigmas, share, first, width)
         least = np.min(log_p, axis=1)
         log_p -= least[:, None]
+        num_parts = self.num_parts
+        frames = len(parts) // num_parts
+        if frames * num_parts == len(parts) and (
+                parts.reshape(frames, num_parts) == self._part_range).all():
+            # Every part in every frame, in order (the usual flush): the sums bincount would
+            # form, in its order (frame by frame from 0), without its scatter of every cell.
+            log_p = log_p.reshape(frames, num_parts, width)
+            inside = np.add(0.0, log_p[0])
+            floor = np.add(0.0, least[:num_parts])
+            for frame in range(1, frames):
+                inside += log_p[frame]
+                floor += least[frame * num_parts:(frame + 1) * num_parts]
+            total, windows = self._total_buffer(width)
+            total.fill(0.0)
+            windows[self._part_range, first[:num_parts]] = inside
+            total += floor[:, None]
+            return total
+        columns = first[:, None] + np.arange(width)
         columns += (parts * size)[:, None]
-        total = np.bincount(columns.ravel(), log_p.ravel(), self.num_parts * size)
-        total = total.reshape(self.num_parts, size)
-        total += np.bincount(parts, least, self.num_parts)[:, None]
+        total = np.bincount(columns.ravel(), log_p.ravel(), num_parts * size)
+        total = total.reshape(num_parts, size)
+        total += np.bincount(parts, least, num_parts)[:, None]
         return total
+
+    def _total_buffer(self, width: int) -> tuple[np.ndarray, np.ndarray]:
+        """Return a reusable (P, G) array and its writable (P, G - width + 1, width) windows."""
+        if self._total is None or self._total[1].shape[2] != width:
+            total = np.zeros((self.num_parts, self.grid.size))
+            self._total = (total, np.lib.stride_tricks.sliding_window_view(
+                total, width, axis=1, writeable=True))
+        return self._total
 
     def held_rows(self) -> np.ndarray:
         """Return (batch * P, 5) held rows (frame, part, distance, sigma, share), NaN padded."""
