@@ -60,14 +60,21 @@ class LengthTracker:
         if self.unsettled_now is not None:
             return self.unsettled_now  # this frame's, the lengths have not changed since
         lengths = self.lengths
-        if (lengths > 0.0).all():
+        positive = (lengths > 0.0).all()
+        if positive:
             relative = _nan_to_num(self.uncertainty / lengths, 1.0)
         else:
             with np.errstate(invalid='ignore', divide='ignore'):
                 relative = np.nan_to_num(self.uncertainty / lengths, nan=1.0)
-        limit = np.maximum(0.1 * relative, 0.01)
-        value = np.clip(self.length_rate / limit - 1.0, 0.0, 1.0)
-        value[self.lengths <= 0.0] = 1.0
+        limit = np.multiply(relative, 0.1)
+        np.maximum(limit, 0.01, out=limit)
+        value = np.divide(self.length_rate, limit, out=limit)
+        value -= 1.0
+        # As np.clip to [0, 1] (value is never -0: x - 1 rounds an exact 0 to +0).
+        np.maximum(value, 0.0, out=value)
+        np.minimum(value, 1.0, out=value)
+        if not positive:
+            value[self.lengths <= 0.0] = 1.0
         self.unsettled_now = value
         return value
 
@@ -75,31 +82,48 @@ class LengthTracker:
                weights: np.ndarray, noise: float) -> np.ndarray:
         """Feed this frame's distances to the estimator; return the parts whose bound rose."""
         num_parts = self.plan.skeleton.num_parts
-        raised = np.zeros(num_parts, dtype=bool)
         parts = seen.nonzero()[0]
         if parts.size == 0:
-            return raised
+            return np.zeros(num_parts, dtype=bool)
+        every = parts.size == num_parts  # every part seen: no gathers and scatters
         distance = raw_distances[parts]
-        depth = np.maximum(start_depth[parts], 0.1)
-        w_s = weights[self.plan.start[parts]]
-        w_e = weights[self.plan.end[parts]]
+        depth = np.maximum(start_depth if every else start_depth[parts], 0.1)
+        w_s = weights[self.plan.start if every else self.plan.start[parts]]
+        w_e = weights[self.plan.end if every else self.plan.end[parts]]
         # The per-axis noise (m) of a start-to-ray offset from both joints' noise.
-        sigma = noise * np.sqrt(depth ** 2 / w_s + depth ** 2 / w_e)
+        depth_sq = depth ** 2
+        sigma = depth_sq / w_s
+        sigma += depth_sq / w_e
+        np.sqrt(sigma, out=sigma)
+        sigma *= noise
         if self.exact:
-            return self._update_exact(parts, distance, raised)
+            return self._update_exact(parts, distance, np.zeros(num_parts, dtype=bool))
         # Parts whose ancestors are still settling forget old evidence (measured from a start
         # joint that has since moved): a bounded, exponentially weighted history.
         unsettled = self.unsettled()
-        forget = np.maximum.reduce(np.where(self.plan.ancestor_matrix, unsettled, 0.0), axis=1)
-        if (forget > 0.0).any():
-            self.estimator.discount(np.arange(num_parts), 1.0 - 0.05 * forget)
+        settled = unsettled <= 0.0
+        if not settled.all():
+            forget = np.maximum.reduce(np.where(self.plan.ancestor_matrix, unsettled, 0.0),
+                                       axis=1)
+            if (forget > 0.0).any():
+                self.estimator.discount(np.arange(num_parts), 1.0 - 0.05 * forget)
         changed = self.estimator.update(parts, distance, np.maximum(sigma, 1e-6),
-                                        settled=unsettled <= 0.0)
-        bound = np.maximum(distance - 3.0 * sigma, 0.0)
-        rise = bound > self.bounds[parts]
-        raised[parts[rise]] = True
-        self.bounds[parts[rise]] = bound[rise]
-        self.sigma_mean[parts] += 0.05 * (sigma - self.sigma_mean[parts])
+                                        settled=settled)
+        bound = np.multiply(sigma, 3.0)
+        np.subtract(distance, bound, out=bound)
+        np.maximum(bound, 0.0, out=bound)
+        if every:
+            raised = bound > self.bounds
+            np.copyto(self.bounds, bound, where=raised)
+            sigma -= self.sigma_mean
+            sigma *= 0.05
+            self.sigma_mean += sigma
+        else:
+            raised = np.zeros(num_parts, dtype=bool)
+            rise = bound > self.bounds[parts]
+            raised[parts[rise]] = True
+            self.bounds[parts[rise]] = bound[rise]
+            self.sigma_mean[parts] += 0.05 * (sigma - self.sigma_mean[parts])
         if not changed:  # settled lengths held for a batch: the estimates stand
             self.length_rate *= 0.9
             self.bounds = np.minimum(self.bounds, np.where(self.lengths > 0, self.lengths,
