@@ -255,6 +255,11 @@ class WidthTracker:
         self._topdown = [(int(part), int(skeleton.part_start[part]),
                           int(skeleton.part_end[part])) for part in skeleton.topdown
                          if int(part) in moved]  # the parts a width moves: the rest stay
+        self._sign_index = tuple(np.array(column, dtype=np.intp)
+                                 for column in zip(*self._topdown)) if self._topdown else None
+        """(parts, starts, ends) of ``_topdown`` as index arrays (``_signs``)."""
+        self._levels = _levels(self._topdown)
+        """``_topdown`` level by level: (parts, starts, ends) arrays (``_placed``)."""
         self.reset()
 
     def reset(self) -> None:
@@ -319,11 +324,14 @@ class WidthTracker:
         Return (R,) the evidence of the frame's pose with (R, G) widths ``rows``.
 
         Each row's pose placed again (its width groups on their chosen sides or mirrored, the
-        parts below on theirs), the best flip's prior and rules, plus the ratio prior.
+        parts below on theirs), the best flip's prior and rules, plus the ratio prior. Rows
+        alike are placed and scored once: the scorer's values of a pose do not depend on the
+        others in its call (of two and more; one takes another BLAS kernel).
         """
-        lengths = np.repeat(np.asarray(measured, dtype=float)[None], len(rows), axis=0)
+        unique, inverse = _unique_rows(rows)
+        lengths = np.repeat(np.asarray(measured, dtype=float)[None], len(unique), axis=0)
         for column, group in enumerate(self.groups):
-            lengths[:, group] = rows[:, column:column + 1]
+            lengths[:, group] = unique[:, column:column + 1]
         flips = self._flips
         placed = self._placed(origins, directions, joints,
                               np.repeat(lengths, len(flips), axis=0),
@@ -332,7 +340,7 @@ class WidthTracker:
         cost = np.nan_to_num(self._cost(placed)).reshape(len(lengths), len(flips)).min(axis=1)
         for group, prior in zip(self.groups, self.priors):
             cost += _ratio_cost(lengths, group, prior)
-        return cost
+        return cost if inverse is None else cost[inverse]
 
     def _first_search(self, seen: np.ndarray, noise_factor: float) -> bool:
         """End the first search: take its nearest minimum if it wins; return if it did."""
@@ -356,18 +364,70 @@ class WidthTracker:
                joints: np.ndarray) -> np.ndarray:
         """Return (P,) each part's chosen side: +1 beyond its ray's closest point, else -1."""
         signs = np.ones(self.skeleton.num_parts)
-        for part, start, end in self._topdown:
-            o, d = origins[end], directions[end]
-            closest = float((joints[start] - o) @ d)
-            if float((joints[end] - o) @ d) < closest:
-                signs[part] = -1.0
+        if self._sign_index is None:
+            return signs
+        parts, starts, ends = self._sign_index
+        o, d = origins[ends], directions[ends]
+        # the dot products' adds in the order of ``@`` on 3-vectors
+        start_products = (joints[starts] - o) * d
+        end_products = (joints[ends] - o) * d
+        closest = start_products[:, 0] + start_products[:, 1]
+        closest += start_products[:, 2]
+        along = end_products[:, 0] + end_products[:, 1]
+        along += end_products[:, 2]
+        signs[parts] = np.where(along < closest, -1.0, 1.0)
         return signs
 
     def _placed(self, origins: np.ndarray, directions: np.ndarray, joints: np.ndarray,
                 lengths: np.ndarray, signs: np.ndarray) -> np.ndarray:
-        """Return (R, J, 3): ``joints`` placed again top-down with (R, P) lengths and sides."""
+        """
+        Return (R, J, 3): ``joints`` placed again top-down with (R, P) lengths and sides.
+
+        A level's parts at once; the first level's starts are the rows' common joints.
+        """
         out = np.repeat(joints[None], len(lengths), axis=0)
-        for part, start, end in self._topdown:
-            out[:, end] = on_sphere(out[:, start], origins[end], directions[end],
-                                    lengths[:, part], signs[:, part])
+        for level, (parts, starts, ends) in enumerate(self._levels):
+            start = joints[starts] if level == 0 else out[:, starts]
+            out[:, ends] = on_sphere(start, origins[ends], directions[ends], lengths[:, parts],
+                                     signs[:, parts])
         return out
+
+
+def _levels(topdown: Sequence[tuple]) -> List[tuple]:
+    """
+    Return (part, start, end) triples in tree order as levels of (parts, starts, ends) arrays.
+
+    A part's level is one past the level of the part ending at its start joint (0 where that
+    part is not among them), so a level's starts are all placed before it.
+    """
+    level_of_end: Dict[int, int] = {}
+    levels: List[List[tuple]] = []
+    for part, start, end in topdown:
+        level = level_of_end.get(start, -1) + 1
+        level_of_end[end] = level
+        if level == len(levels):
+            levels.append([])
+        levels[level].append((part, start, end))
+    return [tuple(np.array(column, dtype=np.intp) for column in zip(*level))
+            for level in levels]
+
+
+def _unique_rows(rows: np.ndarray) -> tuple:
+    """
+    Return (the distinct rows in first-seen order, each row's index among them or None).
+
+    None where all rows are distinct (the first search's lattice); clipping at the measured
+    or largest widths makes neighbouring steps' rows the same.
+    """
+    index: Dict[tuple, int] = {}
+    first: List[int] = []
+    inverse: List[int] = []
+    for position, row in enumerate(rows.tolist()):
+        key = tuple(row)
+        if key not in index:
+            index[key] = len(first)
+            first.append(position)
+        inverse.append(index[key])
+    if len(first) == len(inverse):
+        return rows, None
+    return rows[first], np.array(inverse, dtype=np.intp)
