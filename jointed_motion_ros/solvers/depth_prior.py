@@ -23,6 +23,7 @@ look-ahead and the whole bag weigh their smoothed offsets the same way,
 import math
 from typing import List
 
+from jointed_motion_ros.solvers.keypoint_filter import float_rows
 import numpy as np
 
 SCALE = 0.5
@@ -91,15 +92,15 @@ def published_joints(topdown: List[tuple], joints: np.ndarray, origins: list,
     ``signs`` the chosen sides, ``prior`` the prior variances (``prior_variances``). Each
     end goes to its ``side_posterior_offset`` from its published start.
     """
-    placed = joints.tolist()
-    out = joints.tolist()
+    out = joints.tolist()  # an end is still as placed when its part comes (one part each)
     for part, start, end in topdown:
-        if placed[end][0] != placed[end][0] or out[start][0] != out[start][0]:
-            continue  # not placed (NaN) or below an unplaced joint
-        o, d = origins[end], directions[end]
         s = out[start]
-        dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
-        t_e = ((s[0] - o[0]) * d[0] + (s[1] - o[1]) * d[1] + (s[2] - o[2]) * d[2]) / dd
+        if out[end][0] != out[end][0] or s[0] != s[0]:
+            continue  # not placed (NaN) or below an unplaced joint
+        o0, o1, o2 = origins[end]
+        d0, d1, d2 = directions[end]
+        t_e = ((s[0] - o0) * d0 + (s[1] - o1) * d1 + (s[2] - o2) * d2) / (
+            d0 * d0 + d1 * d1 + d2 * d2)
         t_e += side_posterior_offset(offsets[part], signs[part], variances[part], prior[part])
-        out[end] = [o[0] + t_e * d[0], o[1] + t_e * d[1], o[2] + t_e * d[2]]
-    return np.array(out)
+        out[end] = [o0 + t_e * d0, o1 + t_e * d1, o2 + t_e * d2]
+    return float_rows(out, 3)
