@@ -76,8 +76,8 @@ class AccelBank:
 
     def _weights(self) -> np.ndarray:
         """Return (J, K) each joint's shadows' likelihoods over the memory, summing to 1."""
-        weight = np.exp(np.min(self.score, axis=1, keepdims=True) - self.score)
-        weight /= weight.sum(axis=1, keepdims=True)
+        weight = np.exp(np.minimum.reduce(self.score, axis=1, keepdims=True) - self.score)
+        weight /= np.add.reduce(weight, axis=1, keepdims=True)
         return weight
 
     def step(self, raw_m: np.ndarray, valid: np.ndarray, variance: np.ndarray, dt: float,
@@ -97,11 +97,17 @@ class AccelBank:
         c11 += q[2] * self.factors_sq
         fresh = valid & (restart | ~live)
         update = valid & ~fresh
-        if update.all():  # the usual frame: every joint, views instead of gathers
-            self._update(slice(None), raw_m, variance, dt)
-        elif update.any():
-            self._update(update, raw_m[update], variance[update], dt)
-        if fresh.any():
+        updated = np.count_nonzero(update)  # (a reduction's .all() / .any() costs more)
+        if updated == len(update):  # the usual frame: every joint, views instead of gathers
+            _update(self.mean, self.rate, self.cov, self.score, self.count, raw_m, variance, dt)
+            return
+        if updated:
+            arrays = (self.mean[update], self.rate[update], self.cov[:, update],
+                      self.score[update], self.count[update])
+            _update(*arrays, raw_m[update], variance[update], dt)
+            self.mean[update], self.rate[update], self.cov[:, update], self.score[update], \
+                self.count[update] = arrays
+        if np.count_nonzero(fresh):
             self.mean[fresh] = raw_m[fresh][:, None, :]
             self.rate[fresh] = 0.0
             c00[fresh] = variance[fresh][:, None]
@@ -109,28 +115,6 @@ class AccelBank:
             c11[fresh] = rate_var
             self.score[fresh] = 0.0
             self.count[fresh] = 0.0
-
-    def _update(self, rows, measured: np.ndarray, variance: np.ndarray, dt: float) -> None:
-        """Update the shadows of the joints ``rows`` (a mask, or every joint: a slice)."""
-        c00, c01, c11 = (values[rows] for values in self.cov)
-        total = c00 + variance[:, None]
-        innovation = measured[:, None, :] - self.mean[rows]
-        chi2 = np.square(innovation).sum(axis=2) / total
-        nll = 0.5 * np.minimum(chi2, SCORE_CAP) + np.log(total)
-        self.score[rows] = math.exp(-dt / MEMORY) * self.score[rows] + nll
-        self.count[rows] += 1.0
-        # Heavy tails, as the joint's own filter: beyond HUBER_K sigmas a noisier measurement.
-        far = chi2 > HUBER_K * HUBER_K
-        if far.any():
-            total = c00 + variance[:, None] * np.where(far, np.sqrt(chi2) / HUBER_K, 1.0)
-        gain0 = c00 / total
-        gain1 = c01 / total
-        self.mean[rows] += gain0[..., None] * innovation
-        self.rate[rows] += gain1[..., None] * innovation
-        # c11 first: with every joint ``c01`` is a view of the stored values
-        self.cov[2][rows] = c11 - gain1 * c01
-        self.cov[1][rows] = c01 - gain0 * c01
-        self.cov[0][rows] = c00 - gain0 * c00
 
     def to_state(self) -> dict:
         """Return the bank as plain lists (None for NaN)."""
@@ -162,6 +146,34 @@ class AccelBank:
         self.score = arrays['score']
         self.count = np.maximum(arrays['count'][:, 0], 0.0)
         return True
+
+
+def _update(mean: np.ndarray, rate: np.ndarray, cov: np.ndarray, score: np.ndarray,
+            count: np.ndarray, measured: np.ndarray, variance: np.ndarray, dt: float) -> None:
+    """Update (in place) shadows (J, K) with the (J, 2) keypoints ``measured``, (J,) variance."""
+    c00, c01, c11 = cov
+    total = c00 + variance[:, None]
+    innovation = measured[:, None, :] - mean
+    squares = np.square(innovation)
+    chi2 = squares[..., 0] + squares[..., 1]  # the sum over x and y, without a reduction
+    chi2 /= total
+    nll = np.minimum(chi2, SCORE_CAP)
+    nll *= 0.5
+    nll += np.log(total)
+    score *= math.exp(-dt / MEMORY)
+    score += nll
+    count += 1.0
+    # Heavy tails, as the joint's own filter: beyond HUBER_K sigmas a noisier measurement.
+    far = chi2 > HUBER_K * HUBER_K
+    if np.count_nonzero(far):
+        total = c00 + variance[:, None] * np.where(far, np.sqrt(chi2) / HUBER_K, 1.0)
+    gain0 = c00 / total
+    gain1 = c01 / total
+    mean += gain0[..., None] * innovation
+    rate += gain1[..., None] * innovation
+    c11 -= gain1 * c01  # c11 first: of the old c01
+    c01 -= gain0 * c01
+    c00 -= gain0 * c00
 
 
 def _rows(values: np.ndarray) -> list:

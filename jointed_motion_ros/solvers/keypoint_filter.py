@@ -157,11 +157,15 @@ class LabelSwaps:
         innovation variances (angular units), ``usable`` the joints whose filters may judge.
         The same decisions as ``decide(gains(...))``, in plain floats (a handful of pairs).
         """
-        suspect_joints = np.zeros(valid.shape[0], dtype=bool)
         if not self.enabled:
-            return None, suspect_joints
+            return None, np.zeros(valid.shape[0], dtype=bool)
         gain = self._gain_list(raw_m.tolist(), (valid & usable).tolist(), predicted.tolist(),
                                variance.tolist())
+        return self.decided(gain, valid.shape[0])
+
+    def decided(self, gain: list, num_joints: int) -> Tuple[Optional[np.ndarray], np.ndarray]:
+        """Return ``permutation``'s (order or None, suspect joints) of the pairs' gains."""
+        suspect_joints = np.zeros(num_joints, dtype=bool)
         margin = self.margin
         swap = [value > margin for value in gain]
         for group in self._group_lists:
@@ -171,15 +175,16 @@ class LabelSwaps:
         runs = self.run.tolist()
         limit = self.max_frames
         swap = [flag and run < limit for flag, run in zip(swap, runs)]
-        self.run = np.array([run + 1 if flag else 0 for flag, run in zip(swap, runs)],
-                            dtype=np.intp)
+        if any(swap) or any(runs):  # else the runs stay all 0
+            self.run = np.array([run + 1 if flag else 0 for flag, run in zip(swap, runs)],
+                                dtype=np.intp)
         left, right = self._left_list, self._right_list
         for k, (flag, value) in enumerate(zip(swap, gain)):
             if not flag and value > 0.5 * margin:
                 suspect_joints[left[k]] = suspect_joints[right[k]] = True
         if not any(swap):
             return None, suspect_joints
-        order = np.arange(valid.shape[0])
+        order = np.arange(num_joints)
         for k, flag in enumerate(swap):
             if flag:
                 order[left[k]], order[right[k]] = right[k], left[k]
@@ -265,6 +270,9 @@ class KeypointTracker:
         self.robust_update = bool(robust_update)
         self.exact = bool(exact)
         self.swaps = LabelSwaps(tuple(joint_names)) if label_swaps else None
+        self._paired = [] if self.swaps is None else sorted(
+            set(self.swaps._left_list) | set(self.swaps._right_list))
+        """The joints the swap test judges (``undo_swaps``)."""
         self.noise_sq = 0.0
         self.noise_frames = 0.0
         self.m = np.full((num_joints, 2), np.nan)      # filtered angular position
@@ -332,10 +340,22 @@ class KeypointTracker:
             return None
         noise = self.noise()
         q00 = self.process_noise(dt, z_ref)[0]
-        predicted, variance = predictions(self.m, self.mv, self.mc, dt, q00,
-                                          (noise * noise + 1e-12) / weights)
-        usable = np.isfinite(self.m[:, 0]) & (self.age >= self.swaps.min_age)
-        order, self.suspect = self.swaps.permutation(raw_m, valid, predicted, variance, usable)
+        r = ((noise * noise + 1e-12) / weights).tolist()
+        # ``predictions`` and the filters that may judge, in plain floats, of the pairs only
+        judged = valid.tolist()
+        predicted: list = [None] * len(judged)
+        variance: list = [None] * len(judged)
+        m, mv, mc = self.m.tolist(), self.mv.tolist(), self.mc.reshape(-1, 4).tolist()
+        age = self.age.tolist()
+        min_age = self.swaps.min_age
+        dt_sq = dt * dt
+        for j in self._paired:
+            (m0, m1), (v0, v1), (c0, c1, c2, c3) = m[j], mv[j], mc[j]
+            judged[j] = judged[j] and math.isfinite(m0) and age[j] >= min_age
+            predicted[j] = (m0 + dt * v0, m1 + dt * v1)
+            variance[j] = c0 + dt * (c1 + c2) + dt_sq * c3 + q00 + r[j]
+        gain = self.swaps._gain_list(raw_m.tolist(), judged, predicted, variance)
+        order, self.suspect = self.swaps.decided(gain, len(judged))
         return order
 
     def update_noise(self, raw_m: np.ndarray) -> None:
