@@ -362,16 +362,14 @@ class KeypointTracker:
         """Update the online keypoint noise estimate from third differences (robust median)."""
         history = self.raw_history
         if self.ray_noise < 0.0:
-            third = raw_m - 3.0 * history[0] + 3.0 * history[1] - history[2]
-            values = third[np.isfinite(third).all(axis=1)].ravel()
-            if values.size >= 4:
+            squares = _third_squares(raw_m.tolist(), *history.tolist())
+            if len(squares) >= 4:
                 # Var of a third difference of white noise is 20 sigma^2; median of chi2_1.
-                estimate = median((values * values).tolist()) / (20.0 * 0.4549)
+                estimate = median(squares) / (20.0 * 0.4549)
                 self.noise_frames += 1.0
                 rate = max(1.0 / self.noise_frames, 0.01)
                 self.noise_sq += rate * (estimate - self.noise_sq)
-        history[2] = history[1]
-        history[1] = history[0]
+        history[1:] = history[:2]  # (numpy copies overlapping memory as if through a buffer)
         history[0] = raw_m
 
     def step(self, raw_m: np.ndarray, valid: np.ndarray, weights: np.ndarray, noise: float,
@@ -402,6 +400,18 @@ class KeypointTracker:
         self.bank.step(raw_m, measured, base_r / weights, dt, (q00, q01, q11), rate_var,
                        measured & (self.age == 0))
         return self.bank.positions(self.m), usable
+
+
+def _third_squares(raw: list, last: list, before: list, first: list) -> list:
+    """Return the squared third differences of the joints whose x and y all four frames have."""
+    out = []
+    for (x, y), (x1, y1), (x2, y2), (x3, y3) in zip(raw, last, before, first):
+        dx = x - 3.0 * x1 + 3.0 * x2 - x3
+        dy = y - 3.0 * y1 + 3.0 * y2 - y3
+        if dx - dx == 0.0 and dy - dy == 0.0:  # both finite
+            out.append(dx * dx)
+            out.append(dy * dy)
+    return out
 
 
 def _predict_lists(m: list, mv: list, mc: list, coast: list, dt: float, q00: float,

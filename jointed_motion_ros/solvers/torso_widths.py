@@ -16,6 +16,7 @@ decisively (``MIN_GAIN``). Widths only ever grow: narrower, the rays would miss 
 """
 
 import itertools
+import math
 from typing import Callable, Dict, List, Optional, Sequence
 
 from jointed_motion_ros.skeleton import Skeleton
@@ -291,10 +292,11 @@ class WidthTracker:
         self.frame += 1
         every = self.EVERY if self.frame <= self.LEARNING else self.EVERY_LATER
         if self.frame % every or not np.isfinite(joints).all() or \
-                not np.isfinite(noise) or \
+                not math.isfinite(noise) or \
                 not all(np.all(measured[group] > 0.0) for group in self.groups):
             return False
-        seen = np.array([float(np.mean(measured[group])) for group in self.groups])
+        seen = np.array([float(np.add.reduce(measured[group]) / len(group))
+                         for group in self.groups])  # np.mean's sum and division
         noise_factor = 1.0 + (noise / self.NOISE_SCALE) ** 2
         if self.first_count < self.FIRST_FRAMES:
             self.first_cost += self._row_costs(origins, directions, joints, measured,
@@ -303,7 +305,8 @@ class WidthTracker:
             if self.first_count == self.FIRST_FRAMES and self._first_search(seen, noise_factor):
                 return True
         current = np.maximum(self.widths, seen)
-        rows = np.clip(current * self.STEP ** self.steps, seen, self.MAX_FACTOR * seen)
+        rows = np.minimum(np.maximum(current * self.STEP ** self.steps, seen),
+                          self.MAX_FACTOR * seen)  # np.clip's values, without its wrappers
         cost = self._row_costs(origins, directions, joints, measured, rows)
         self.evidence = self.DECAY * self.evidence + (cost - cost[self.centre])
         self.weight = self.DECAY * self.weight + 1.0
@@ -333,11 +336,10 @@ class WidthTracker:
         for column, group in enumerate(self.groups):
             lengths[:, group] = unique[:, column:column + 1]
         flips = self._flips
-        placed = self._placed(origins, directions, joints,
-                              np.repeat(lengths, len(flips), axis=0),
-                              np.tile(self._signs(origins, directions, joints) * flips,
-                                      (len(lengths), 1)))
-        cost = np.nan_to_num(self._cost(placed)).reshape(len(lengths), len(flips)).min(axis=1)
+        placed = self._placed(origins, directions, joints, lengths,
+                              self._signs(origins, directions, joints) * flips)
+        cost = np.minimum.reduce(np.nan_to_num(self._cost(placed)).reshape(len(lengths),
+                                                                         len(flips)), axis=1)
         for group, prior in zip(self.groups, self.priors):
             cost += _ratio_cost(lengths, group, prior)
         return cost if inverse is None else cost[inverse]
@@ -381,16 +383,17 @@ class WidthTracker:
     def _placed(self, origins: np.ndarray, directions: np.ndarray, joints: np.ndarray,
                 lengths: np.ndarray, signs: np.ndarray) -> np.ndarray:
         """
-        Return (R, J, 3): ``joints`` placed again top-down with (R, P) lengths and sides.
+        Return (R F, J, 3): ``joints`` placed again top-down, (R, P) lengths by (F, P) sides.
 
         A level's parts at once; the first level's starts are the rows' common joints.
         """
-        out = np.repeat(joints[None], len(lengths), axis=0)
+        out = np.empty((len(lengths), len(signs)) + joints.shape)
+        out[...] = joints
         for level, (parts, starts, ends) in enumerate(self._levels):
-            start = joints[starts] if level == 0 else out[:, starts]
-            out[:, ends] = on_sphere(start, origins[ends], directions[ends], lengths[:, parts],
-                                     signs[:, parts])
-        return out
+            start = joints[starts] if level == 0 else out[:, :, starts]
+            out[:, :, ends] = on_sphere(start, origins[ends], directions[ends],
+                                        lengths[:, None, parts], signs[None, :, parts])
+        return out.reshape((-1,) + joints.shape)
 
 
 def _levels(topdown: Sequence[tuple]) -> List[tuple]:
