@@ -338,8 +338,8 @@ class WidthTracker:
         flips = self._flips
         placed = self._placed(origins, directions, joints, lengths,
                               self._signs(origins, directions, joints) * flips)
-        cost = np.minimum.reduce(np.nan_to_num(self._cost(placed)).reshape(len(lengths),
-                                                                         len(flips)), axis=1)
+        by_flip = np.nan_to_num(self._cost(placed)).reshape(len(lengths), len(flips))
+        cost = np.minimum.reduce(by_flip, axis=1)
         for group, prior in zip(self.groups, self.priors):
             cost += _ratio_cost(lengths, group, prior)
         return cost if inverse is None else cost[inverse]
