@@ -95,13 +95,14 @@ class AccelBank:
         c00 += (2.0 * dt) * c01 + (dt * dt) * c11 + q[0] * self.factors_sq
         c01 += dt * c11 + q[1] * self.factors_sq
         c11 += q[2] * self.factors_sq
-        fresh = valid & (restart | ~live)
-        update = valid & ~fresh
-        updated = np.count_nonzero(update)  # (a reduction's .all() / .any() costs more)
-        if updated == len(update):  # the usual frame: every joint, views instead of gathers
+        joints = len(valid)  # count_nonzero: a reduction's .all() / .any() costs more
+        if np.count_nonzero(valid) == joints and np.count_nonzero(live) == joints and \
+                not np.count_nonzero(restart):  # the usual frame: every joint, no gathers
             _update(self.mean, self.rate, self.cov, self.score, self.count, raw_m, variance, dt)
             return
-        if updated:
+        fresh = valid & (restart | ~live)
+        update = valid & ~fresh
+        if np.count_nonzero(update):
             arrays = (self.mean[update], self.rate[update], self.cov[:, update],
                       self.score[update], self.count[update])
             _update(*arrays, raw_m[update], variance[update], dt)

@@ -236,14 +236,6 @@ class LabelSwaps:
             self.count = count
 
 
-def predictions(m: np.ndarray, mv: np.ndarray, mc: np.ndarray, dt: float, q00: float,
-                r: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    """Return the filters' predicted positions (J, 2) and innovation variances (J,)."""
-    c = mc.reshape(-1, 4)
-    variance = c[:, 0] + dt * (c[:, 1] + c[:, 2]) + dt * dt * c[:, 3] + q00 + r
-    return m + dt * mv, variance
-
-
 class KeypointTracker:
     """
     The keypoint filter: a constant-velocity Kalman filter per joint, in angular units.
@@ -335,13 +327,14 @@ class KeypointTracker:
     def undo_swaps(self, raw_m: np.ndarray, valid: np.ndarray, weights: np.ndarray,
                    dt: float, z_ref: float) -> Optional[np.ndarray]:
         """Return the joint order undoing this frame's left/right label swaps, or None."""
-        self.suspect = np.zeros(valid.shape[0], dtype=bool)
         if self.swaps is None or self.exact or not self.swaps.enabled:
+            self.suspect = np.zeros(valid.shape[0], dtype=bool)
             return None
         noise = self.noise()
         q00 = self.process_noise(dt, z_ref)[0]
         r = ((noise * noise + 1e-12) / weights).tolist()
-        # ``predictions`` and the filters that may judge, in plain floats, of the pairs only
+        # The paired joints' predicted positions and innovation variances (angular units),
+        # and whether their filters may judge, in plain floats
         judged = valid.tolist()
         predicted: list = [None] * len(judged)
         variance: list = [None] * len(judged)
