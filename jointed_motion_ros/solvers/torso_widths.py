@@ -154,8 +154,9 @@ def _ratio_cost(lengths: np.ndarray, group: Sequence[int], prior: Optional[tuple
     if prior is None:
         return np.zeros(lengths.shape[:-1]) if lengths.ndim > 1 else 0.0
     ratio, limbs = prior
-    limb = np.mean(lengths[..., limbs], axis=-1)
-    width = np.mean(lengths[..., list(group)], axis=-1)
+    # np.mean's sum and division, without its wrappers
+    limb = np.add.reduce(lengths[..., limbs], axis=-1) / len(limbs)
+    width = np.add.reduce(lengths[..., list(group)], axis=-1) / len(group)
     known = (limb > 0.0) & (width > 0.0)
     with np.errstate(divide='ignore', invalid='ignore'):
         cost = 0.5 * (np.log(width / (ratio * limb)) / RATIO_SIGMA) ** 2
