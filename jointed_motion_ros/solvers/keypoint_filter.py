@@ -24,6 +24,7 @@ before, falling as 1 / distance beyond, so a heavy-tailed error moves the track 
 Plain Python + numpy; constant memory (one counter per pair); the state is plain lists.
 """
 
+from itertools import chain
 import math
 from typing import List, Optional, Sequence, Tuple
 
@@ -156,11 +157,15 @@ class LabelSwaps:
         innovation variances (angular units), ``usable`` the joints whose filters may judge.
         The same decisions as ``decide(gains(...))``, in plain floats (a handful of pairs).
         """
-        suspect_joints = np.zeros(valid.shape[0], dtype=bool)
         if not self.enabled:
-            return None, suspect_joints
+            return None, np.zeros(valid.shape[0], dtype=bool)
         gain = self._gain_list(raw_m.tolist(), (valid & usable).tolist(), predicted.tolist(),
                                variance.tolist())
+        return self.decided(gain, valid.shape[0])
+
+    def decided(self, gain: list, num_joints: int) -> Tuple[Optional[np.ndarray], np.ndarray]:
+        """Return ``permutation``'s (order or None, suspect joints) of the pairs' gains."""
+        suspect_joints = np.zeros(num_joints, dtype=bool)
         margin = self.margin
         swap = [value > margin for value in gain]
         for group in self._group_lists:
@@ -170,15 +175,16 @@ class LabelSwaps:
         runs = self.run.tolist()
         limit = self.max_frames
         swap = [flag and run < limit for flag, run in zip(swap, runs)]
-        self.run = np.array([run + 1 if flag else 0 for flag, run in zip(swap, runs)],
-                            dtype=np.intp)
+        if any(swap) or any(runs):  # else the runs stay all 0
+            self.run = np.array([run + 1 if flag else 0 for flag, run in zip(swap, runs)],
+                                dtype=np.intp)
         left, right = self._left_list, self._right_list
         for k, (flag, value) in enumerate(zip(swap, gain)):
             if not flag and value > 0.5 * margin:
                 suspect_joints[left[k]] = suspect_joints[right[k]] = True
         if not any(swap):
             return None, suspect_joints
-        order = np.arange(valid.shape[0])
+        order = np.arange(num_joints)
         for k, flag in enumerate(swap):
             if flag:
                 order[left[k]], order[right[k]] = right[k], left[k]
@@ -230,14 +236,6 @@ class LabelSwaps:
             self.count = count
 
 
-def predictions(m: np.ndarray, mv: np.ndarray, mc: np.ndarray, dt: float, q00: float,
-                r: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    """Return the filters' predicted positions (J, 2) and innovation variances (J,)."""
-    c = mc.reshape(-1, 4)
-    variance = c[:, 0] + dt * (c[:, 1] + c[:, 2]) + dt * dt * c[:, 3] + q00 + r
-    return m + dt * mv, variance
-
-
 class KeypointTracker:
     """
     The keypoint filter: a constant-velocity Kalman filter per joint, in angular units.
@@ -264,6 +262,9 @@ class KeypointTracker:
         self.robust_update = bool(robust_update)
         self.exact = bool(exact)
         self.swaps = LabelSwaps(tuple(joint_names)) if label_swaps else None
+        self._paired = [] if self.swaps is None else sorted(
+            set(self.swaps._left_list) | set(self.swaps._right_list))
+        """The joints the swap test judges (``undo_swaps``)."""
         self.noise_sq = 0.0
         self.noise_frames = 0.0
         self.m = np.full((num_joints, 2), np.nan)      # filtered angular position
@@ -326,31 +327,42 @@ class KeypointTracker:
     def undo_swaps(self, raw_m: np.ndarray, valid: np.ndarray, weights: np.ndarray,
                    dt: float, z_ref: float) -> Optional[np.ndarray]:
         """Return the joint order undoing this frame's left/right label swaps, or None."""
-        self.suspect = np.zeros(valid.shape[0], dtype=bool)
         if self.swaps is None or self.exact or not self.swaps.enabled:
+            self.suspect = np.zeros(valid.shape[0], dtype=bool)
             return None
         noise = self.noise()
         q00 = self.process_noise(dt, z_ref)[0]
-        predicted, variance = predictions(self.m, self.mv, self.mc, dt, q00,
-                                          (noise * noise + 1e-12) / weights)
-        usable = np.isfinite(self.m[:, 0]) & (self.age >= self.swaps.min_age)
-        order, self.suspect = self.swaps.permutation(raw_m, valid, predicted, variance, usable)
+        r = ((noise * noise + 1e-12) / weights).tolist()
+        # The paired joints' predicted positions and innovation variances (angular units),
+        # and whether their filters may judge, in plain floats
+        judged = valid.tolist()
+        predicted: list = [None] * len(judged)
+        variance: list = [None] * len(judged)
+        m, mv, mc = self.m.tolist(), self.mv.tolist(), self.mc.reshape(-1, 4).tolist()
+        age = self.age.tolist()
+        min_age = self.swaps.min_age
+        dt_sq = dt * dt
+        for j in self._paired:
+            (m0, m1), (v0, v1), (c0, c1, c2, c3) = m[j], mv[j], mc[j]
+            judged[j] = judged[j] and math.isfinite(m0) and age[j] >= min_age
+            predicted[j] = (m0 + dt * v0, m1 + dt * v1)
+            variance[j] = c0 + dt * (c1 + c2) + dt_sq * c3 + q00 + r[j]
+        gain = self.swaps._gain_list(raw_m.tolist(), judged, predicted, variance)
+        order, self.suspect = self.swaps.decided(gain, len(judged))
         return order
 
     def update_noise(self, raw_m: np.ndarray) -> None:
         """Update the online keypoint noise estimate from third differences (robust median)."""
         history = self.raw_history
         if self.ray_noise < 0.0:
-            third = raw_m - 3.0 * history[0] + 3.0 * history[1] - history[2]
-            values = third[np.isfinite(third).all(axis=1)].ravel()
-            if values.size >= 4:
+            squares = _third_squares(raw_m.tolist(), *history.tolist())
+            if len(squares) >= 4:
                 # Var of a third difference of white noise is 20 sigma^2; median of chi2_1.
-                estimate = median((values * values).tolist()) / (20.0 * 0.4549)
+                estimate = median(squares) / (20.0 * 0.4549)
                 self.noise_frames += 1.0
                 rate = max(1.0 / self.noise_frames, 0.01)
                 self.noise_sq += rate * (estimate - self.noise_sq)
-        history[2] = history[1]
-        history[1] = history[0]
+        history[1:] = history[:2]  # (numpy copies overlapping memory as if through a buffer)
         history[0] = raw_m
 
     def step(self, raw_m: np.ndarray, valid: np.ndarray, weights: np.ndarray, noise: float,
@@ -368,9 +380,9 @@ class KeypointTracker:
         live = _predict_lists(m, mv, mc, coast, dt, q00, q01, q11)
         _update_lists(self, m, mv, mc, coast, gated, age, live, raw_m.tolist(), valid.tolist(),
                       weights.tolist(), base_r, rate_var)
-        self.m = np.array(m)
-        self.mv = np.array(mv)
-        self.mc = np.array(mc).reshape(-1, 2, 2)
+        self.m = float_rows(m, 2)
+        self.mv = float_rows(mv, 2)
+        self.mc = float_rows(mc, 4).reshape(-1, 2, 2)
         self.coast = np.array(coast, dtype=np.intp)
         self.gated = np.array(gated, dtype=bool)
         self.age = np.array(age, dtype=np.intp)
@@ -381,6 +393,18 @@ class KeypointTracker:
         self.bank.step(raw_m, measured, base_r / weights, dt, (q00, q01, q11), rate_var,
                        measured & (self.age == 0))
         return self.bank.positions(self.m), usable
+
+
+def _third_squares(raw: list, last: list, before: list, first: list) -> list:
+    """Return the squared third differences of the joints whose x and y all four frames have."""
+    out = []
+    for (x, y), (x1, y1), (x2, y2), (x3, y3) in zip(raw, last, before, first):
+        dx = x - 3.0 * x1 + 3.0 * x2 - x3
+        dy = y - 3.0 * y1 + 3.0 * y2 - y3
+        if dx - dx == 0.0 and dy - dy == 0.0:  # both finite
+            out.append(dx * dx)
+            out.append(dy * dy)
+    return out
 
 
 def _predict_lists(m: list, mv: list, mc: list, coast: list, dt: float, q00: float,
@@ -501,7 +525,12 @@ def shift_rays(origins: np.ndarray, directions: np.ndarray, raw_m: np.ndarray,
         else:
             out_o.append(o)
             out_d.append([d[0] + sx, d[1] + sy, d[2]])
-    return np.array(out_o), np.array(out_d)
+    return float_rows(out_o, 3), float_rows(out_d, 3)
+
+
+def float_rows(rows: list, width: int) -> np.ndarray:
+    """Return ``np.array(rows)`` of a list of ``width``-float lists, at a third of its cost."""
+    return np.fromiter(chain.from_iterable(rows), float, len(rows) * width).reshape(-1, width)
 
 
 def median(values: list) -> float:
