@@ -29,6 +29,9 @@ commands also need ``AMENT_PREFIX_PATH=$PWD/.venv``). Every command has ``--help
     ``git archive HEAD | tar -x -C /tmp/old``). ``--whole-bag``: ``robust --causal`` and the
     whole-bag default on the real-motion bag of ``modes`` instead, and the whole-bag stage's
     own ms per frame (the two modes' difference).
+``instructions TREE...``
+    Machine instructions per frame of each tree, counted by valgrind (deterministic, unlike
+    time on a shared machine): ``--mode solver|causal|whole|lag`` (``benchmarks.instructions``).
 """
 
 import argparse
@@ -41,7 +44,7 @@ import sys
 import time
 from typing import Dict, List, Optional, Tuple
 
-from benchmarks import robust_floor, throughput
+from benchmarks import instructions, robust_floor, throughput
 from jointed_motion_ros.solvers import make_solver
 import yaml
 
@@ -311,6 +314,9 @@ def parser() -> argparse.ArgumentParser:
     modes.add_argument('--frames', type=int, default=3000)
     modes.add_argument('--rounds', type=int, default=2)
     modes.set_defaults(run=run_modes)
+    counted = commands.add_parser('instructions', help='instructions per frame (valgrind)')
+    instructions.add_arguments(counted)
+    counted.set_defaults(run=instructions.run)
     ab = commands.add_parser('ab', help="two source trees' replays alternated")
     ab.add_argument('old')
     ab.add_argument('new')
