@@ -44,6 +44,8 @@ class MirrorPlan:
                 chain.append(parent)
                 parent = int(skeleton.parent_part[parent])
             self.ancestors.append(tuple(chain))
+        self.single_row_l = self.single_row.tolist()
+        self.flip_signs_l = self.flip_signs.tolist()
         self.move_matrix = self.flip_signs[1:] < 0.0
         self.flip_neg = (self.flip_signs < 0.0).astype(float)
         self.ancestor_matrix = np.zeros((num_parts, num_parts), dtype=bool)

@@ -31,7 +31,7 @@ from typing import Callable, List, Optional
 from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.depth_evidence import depth_cost
 from jointed_motion_ros.solvers.depth_prior import prior_variances, published_joints
-from jointed_motion_ros.solvers.keypoint_filter import huber_weight
+from jointed_motion_ros.solvers.keypoint_filter import float_rows, huber_weight
 from jointed_motion_ros.solvers.mirror_plan import MirrorPlan
 import numpy as np
 
@@ -98,30 +98,31 @@ class SideTracker:
         self._filters = _Filters(num_parts)
         self.evidence = np.zeros(len(plan.moves))
         self.crossed = [False] * num_parts  # plain lists: per-part flags only place reads
-        self.near = np.zeros(num_parts, dtype=bool)
         self.armed = [True] * num_parts
-        self.peak = np.zeros(num_parts)
-        self.entry_sign = -np.ones(num_parts)
-        self.fit = np.zeros((num_parts, 9))
-        self.episode_time = np.zeros(num_parts)
         self.band = [0.0] * num_parts
-        self.pending = np.zeros(num_parts)
-        self.pending_ev = np.zeros(num_parts)
+        # The side-on episodes and the open exit tests as plain lists too (near, peak,
+        # entry_sign, fit, episode_time, pending and pending_ev are arrays of them).
+        self._clear_lists()
+
+    def _clear_lists(self) -> None:
+        """Close the side-on episodes and the exit tests (no part side-on, none open)."""
+        num_parts = self.skeleton.num_parts
+        self._near = [False] * num_parts
+        self._peak = [0.0] * num_parts
+        self._entry = [-1.0] * num_parts
+        self._fit = [[0.0] * 9 for _ in range(num_parts)]
+        self._times = [0.0] * num_parts
+        self._pending = [0.0] * num_parts
+        self._pending_ev = [0.0] * num_parts
 
     def reset(self) -> None:
         """Forget the tracks, the episodes, the evidence and the open tests."""
         num_parts = self.skeleton.num_parts
         self._filters = _Filters(num_parts)
         self.evidence[:] = 0.0
-        self.near[:] = False
         self.armed = [True] * num_parts
-        self.peak[:] = 0.0
-        self.entry_sign[:] = -1.0
-        self.fit[:] = 0.0
-        self.episode_time[:] = 0.0
         self.crossed = [False] * num_parts
-        self.pending[:] = 0.0
-        self.pending_ev[:] = 0.0
+        self._clear_lists()
 
     @property
     def delta(self) -> np.ndarray:
@@ -160,6 +161,69 @@ class SideTracker:
     @last_h.setter
     def last_h(self, value: np.ndarray) -> None:
         self._filters.last_h = np.asarray(value, dtype=float).tolist()
+
+    @property
+    def near(self) -> np.ndarray:
+        """Return (P,) bool: the parts in a side-on episode."""
+        return np.array(self._near, dtype=bool)
+
+    @near.setter
+    def near(self, value: np.ndarray) -> None:
+        self._near = np.asarray(value, dtype=bool).tolist()
+
+    @property
+    def peak(self) -> np.ndarray:
+        """Return (P,) the largest distance of each part's side-on episode."""
+        return np.array(self._peak, dtype=float)
+
+    @peak.setter
+    def peak(self, value: np.ndarray) -> None:
+        self._peak = np.asarray(value, dtype=float).tolist()
+
+    @property
+    def entry_sign(self) -> np.ndarray:
+        """Return (P,) the side each part's side-on episode holds."""
+        return np.array(self._entry, dtype=float)
+
+    @entry_sign.setter
+    def entry_sign(self, value: np.ndarray) -> None:
+        self._entry = np.asarray(value, dtype=float).tolist()
+
+    @property
+    def fit(self) -> np.ndarray:
+        """Return (P, 9) the side-on episodes' least-squares sums (``_peak_of``)."""
+        return np.array(self._fit, dtype=float).reshape(-1, 9)
+
+    @fit.setter
+    def fit(self, value: np.ndarray) -> None:
+        self._fit = np.asarray(value, dtype=float).reshape(-1, 9).tolist()
+
+    @property
+    def episode_time(self) -> np.ndarray:
+        """Return (P,) how long (s) each part's side-on episode has lasted."""
+        return np.array(self._times, dtype=float)
+
+    @episode_time.setter
+    def episode_time(self, value: np.ndarray) -> None:
+        self._times = np.asarray(value, dtype=float).tolist()
+
+    @property
+    def pending(self) -> np.ndarray:
+        """Return (P,) the time (s) each part's exit test stays open (0: none open)."""
+        return np.array(self._pending, dtype=float)
+
+    @pending.setter
+    def pending(self, value: np.ndarray) -> None:
+        self._pending = np.asarray(value, dtype=float).tolist()
+
+    @property
+    def pending_ev(self) -> np.ndarray:
+        """Return (P,) the open exit tests' evidence for the other continuation."""
+        return np.array(self._pending_ev, dtype=float)
+
+    @pending_ev.setter
+    def pending_ev(self, value: np.ndarray) -> None:
+        self._pending_ev = np.asarray(value, dtype=float).tolist()
 
     # ------------------------------------------------------------------------------ frame
     def place(self, obs: FrameObservation, origins: np.ndarray, directions: np.ndarray,
@@ -204,8 +268,8 @@ class SideTracker:
         self.crossed = work.crossed
         self.band = work.band
         self.armed = work.armed
-        near = np.array(work.near, dtype=bool)
-        self.near = near
+        near = work.near
+        self._near = near
         if obs.joint_depths is not None:  # each joint's depth sample (depth_evidence)
             child_cost = child_cost + depth_cost(
                 hyp[:, :, 2], obs.joint_depths, skeleton.joint_names, skeleton.reference)
@@ -259,7 +323,7 @@ class SideTracker:
                     hinted[part] = True
         work.pred_sign = pred_sign
         work.hinted = hinted
-        work.near = self.near.tolist()
+        work.near = list(self._near)
         work.armed = list(self.armed)
         work.band = list(self.band)
         work.last_h = list(filters.last_h)
@@ -267,7 +331,7 @@ class SideTracker:
         work.active = [False] * num_parts
         work.opened = [None] * num_parts
         work.start_depth = [math.nan] * num_parts
-        work.episodes = None
+        work.episodes = (self._peak, self._entry, self._fit, self._times)
         return work
 
     def _rays(self, origins: np.ndarray, directions: np.ndarray, reference: np.ndarray,
@@ -290,9 +354,9 @@ class SideTracker:
         origin_l, direction_l = ray_o.tolist(), ray_d.tolist()
         length_o = lengths[plan.order]
         table = np.empty((7, len(length_o)))
-        table[:6] = np.array([_distance_coefficients(origin_l[s], direction_l[s], origin_l[e],
-                                                     direction_l[e])
-                              for s, e in plan.order_joints]).T
+        table[:6] = float_rows([_distance_coefficients(origin_l[s], direction_l[s], origin_l[e],
+                                                       direction_l[e])
+                                for s, e in plan.order_joints], 6).T
         np.multiply(length_o, length_o, out=table[6])
         return ray_o, ray_d, table, length_o
 
@@ -365,8 +429,6 @@ class SideTracker:
             pred_sign = work.pred_sign
             sign = plan.flip_order[:, cols] * np.array([pred_sign[p] for p in level_parts])
             t[:, level_ends] = t_c + sign * h
-        if work.episodes is not None:
-            self._store_episodes(work.episodes)
         return t, dist_all, h_all, coef, const, scale
 
     def _buffers(self) -> tuple:
@@ -405,8 +467,6 @@ class SideTracker:
                 armed[part] = False
                 work.opened[part] = self.exit_prior
         elif near:
-            if work.episodes is None:
-                work.episodes = self._episode_lists()
             peaks, entry, fits, times = work.episodes
             if not near_l[part]:
                 near_l[part] = True
@@ -419,8 +479,6 @@ class SideTracker:
                 times[part] += dt
             fits[part] = _with_episode_sample(fits[part], times[part], dist_0)
         if near_l[part]:
-            if work.episodes is None:
-                work.episodes = self._episode_lists()
             pred_sign[part] = float(work.episodes[1][part])
         if near_l[part] and not near:
             near_l[part] = False
@@ -448,19 +506,6 @@ class SideTracker:
                         8.0)
         work.opened[part] = min(exit_cost, self.exit_prior)
         return min(exit_cost, self.exit_cap)
-
-    def _store_episodes(self, episodes: tuple) -> None:
-        """Write the side-on episodes' lists back to the arrays."""
-        peaks, entry, fits, times = episodes
-        self.peak = np.array(peaks)
-        self.entry_sign = np.array(entry)
-        self.fit = np.array(fits)
-        self.episode_time = np.array(times)
-
-    def _episode_lists(self) -> tuple:
-        """Return the side-on episodes (peaks, entry signs, sums, times) as float lists."""
-        return (self.peak.tolist(), self.entry_sign.tolist(), self.fit.tolist(),
-                self.episode_time.tolist())
 
     def _costs(self, rays: tuple, t: np.ndarray, dist_all: np.ndarray, h_all: np.ndarray,
                coef: list, const: list, scale: list) -> tuple:
@@ -540,20 +585,12 @@ class SideTracker:
         if hints is not None and (hints != 0).all():
             return 0, None
         if self.pending_time > 0.0:
-            open_parts = (self.pending > 0.0).nonzero()[0]
-            if hints is not None:
-                open_parts = open_parts[hints[open_parts] == 0]
-            if open_parts.size:
-                rows = plan.single_row[open_parts]
-                self.pending_ev[open_parts] += body[rows] - body[0]
-                worst = int(self.pending_ev[open_parts].argmin())
-                part = int(open_parts[worst])
-                if self.pending_ev[part] < -self.pending_margin:
-                    offset[part] *= -1.0
-                    rate[part] *= -1.0
-                    self.pending_ev[part] = -self.pending_ev[part]
-                    self.evidence[plan.moves_of_part[part]] = 0.0
-                    return int(plan.single_row[part]), None
+            part = self._open_test(body, hints)
+            if part is not None:
+                offset[part] *= -1.0
+                rate[part] *= -1.0
+                self.evidence[plan.moves_of_part[part]] = 0.0
+                return plan.single_row_l[part], None
         total = body + motion_cost
         best = int(total.argmin())
         if best != 0 and total[best] < total[0] - 1.0:
@@ -573,27 +610,68 @@ class SideTracker:
         below = sorted(set().union(*(self.skeleton.below[p] for p in move)) - set(move))
         return first + 1, (np.array(below, dtype=np.intp) if below else None)
 
+    def _open_test(self, body: np.ndarray, hints: Optional[np.ndarray]) -> Optional[int]:
+        """
+        Add the body's evidence to the open exit tests; return the part to switch, or None.
+
+        The part whose test ``body`` favours most switches once past ``pending_margin`` (its
+        evidence turned over for the continuation it takes); a NaN holds every test (as the
+        arrays' argmin picked the first NaN, which never passes).
+        """
+        pending_ev = self._pending_ev
+        hint_l = hints.tolist() if hints is not None else None
+        open_parts = [part for part, left in enumerate(self._pending)
+                      if left > 0.0 and (hint_l is None or hint_l[part] == 0)]
+        if not open_parts:
+            return None
+        body_l = body.tolist()
+        single_row = self.plan.single_row_l
+        base = body_l[0]
+        for part in open_parts:
+            pending_ev[part] += body_l[single_row[part]] - base
+        worst = open_parts[0]
+        least = pending_ev[worst]
+        for part in open_parts[1:]:
+            if least != least:
+                break
+            value = pending_ev[part]
+            if value < least or value != value:
+                worst, least = part, value
+        if not least < -self.pending_margin:
+            return None
+        pending_ev[worst] = -least
+        return worst
+
     def _after_choice(self, work: _Frame, chosen: int, near: np.ndarray,
                       hints: Optional[np.ndarray], dt: float) -> list:
         """Open the exit tests, keep the episodes' sides; return the chosen signs (list)."""
         if self.pending_time > 0.0:
             # An exit from a side-on episode (or a first sighting) opens a test between the
             # two continuations: the body decides over the next frames (see _choose).
-            self.pending = np.maximum(self.pending - dt, 0.0)
-            self.pending[near] = 0.0  # a new episode closes the test
+            # (max(left - dt, 0) as np.maximum: a NaN stays NaN; a new episode closes it)
+            pending = [0.0 if near_p else (0.0 if 0.0 > left - dt else left - dt)
+                       for left, near_p in zip(self._pending, near)]
+            self._pending = pending
             opened, hinted = work.opened, work.hinted
             for part in range(self.skeleton.num_parts):
                 if opened[part] is not None and not hinted[part]:
-                    self.pending[part] = self.pending_time
-                    self.pending_ev[part] = opened[part]
+                    pending[part] = self.pending_time
+                    self._pending_ev[part] = opened[part]
                     if self.reset_on_exit:
                         self.evidence[self.plan.moves_of_part[part]] = 0.0
-        signs = self.plan.flip_signs[chosen] * np.array(work.pred_sign)
+        # Flips and signs are +-1: their products are exact, the same as the arrays'.
+        signs = [flip * sign for flip, sign in zip(self.plan.flip_signs_l[chosen],
+                                                   work.pred_sign)]
         # A side-on episode keeps the side the body chose for it; a hint ends it.
-        self.entry_sign = np.where(near, signs, self.entry_sign)
+        entry = self._entry
+        for part, near_p in enumerate(near):
+            if near_p:
+                entry[part] = signs[part]
         if hints is not None:
-            self.near[hints != 0] = False
-        return signs.tolist()
+            for part, value in enumerate(hints.tolist()):
+                if value != 0:
+                    near[part] = False
+        return signs
 
     def _pass_two(self, work: _Frame, signs: list, origin_l: list, direction_l: list,
                   reference: np.ndarray, usable_l: list, valid_l: list,
@@ -676,7 +754,7 @@ class SideTracker:
             t_e = t_c + a
             joints[end] = [o0 + t_e * d0, o1 + t_e * d1, o2 + t_e * d2]
         nan3 = [math.nan] * 3
-        return np.array([nan3 if j is None else j for j in joints])
+        return float_rows([nan3 if j is None else j for j in joints], 3)
 
 
 def _start_filter(work: _Frame, part: int, offset: float, var: float, length: float) -> float:
@@ -827,8 +905,11 @@ def _with_episode_sample(fit: List[float], t: float, distance: float) -> List[fl
     Unchanged if a term is not finite: one hostile distance would make the sums NaN for the
     rest of the episode (and the tracks of the state file unloadable).
     """
-    terms = (1.0, t, t * t, t ** 3, t ** 4, distance, t * distance, t * t * distance,
-             distance * distance)
-    if not math.isfinite(sum(terms)):
+    t2, t3, t4 = t * t, t ** 3, t ** 4
+    t_d, t2_d, d2 = t * distance, t2 * distance, distance * distance
+    # The terms' sum as sum() takes it (left to right from 0): NaN or inf if one is.
+    if not math.isfinite(1.0 + t + t2 + t3 + t4 + distance + t_d + t2_d + d2):
         return fit
-    return [a + b for a, b in zip(fit, terms)]
+    n, s1, s2, s3, s4, sd, s1d, s2d, sdd = fit
+    return [n + 1.0, s1 + t, s2 + t2, s3 + t3, s4 + t4, sd + distance, s1d + t_d, s2d + t2_d,
+            sdd + d2]
