@@ -241,7 +241,8 @@ class RobustSolver:
             track.rewiden()  # a side view hid a width: the poses tell it (torso_widths)
         placed = np.isfinite(joints[plan.end, 0]) & valid[plan.end]
         out = published.copy()
-        out[~valid] = np.nan
+        if np.count_nonzero(valid) != valid.size:
+            out[~valid] = np.nan
         out[skeleton.reference] = joints[skeleton.reference]
         return FrameSolution(joints=out, lengths=track.lengths.copy(),
                              lower_bounds=track.bounds.copy(),
@@ -252,16 +253,21 @@ class RobustSolver:
         """Return the frame's rays, angular keypoints, valid mask and weights, swaps undone."""
         origins = np.asarray(obs.origins, dtype=float)
         directions = np.asarray(obs.directions, dtype=float)
-        valid = np.isfinite(origins).all(axis=1) & np.isfinite(directions).all(axis=1)
+        # A row is finite if its sum of x * 0 (0, or NaN where x is not finite) is.
+        valid = np.isfinite(np.add.reduce(origins * 0.0 + directions * 0.0, axis=1))
+        all_valid = np.count_nonzero(valid) == valid.size
         # Confidences weigh joints against each other: the noise level itself is measured,
         # so a detector that is never sure of anything is not penalised twice.
         weights = np.asarray(obs.weights, dtype=float)
-        if not np.isfinite(weights).all():
+        if np.count_nonzero(np.isfinite(weights)) != weights.size:
             weights = np.nan_to_num(weights, nan=1.0)
-        typical = median(weights[valid].tolist()) if valid.any() else 1.0
-        weights = np.clip(weights / max(typical, MIN_WEIGHT), MIN_WEIGHT, 1.0)
+        seen_weights = (weights if all_valid else weights[valid]).tolist()
+        typical = median(seen_weights) if seen_weights else 1.0
+        # np.clip's values (NaN stays NaN), without its wrapper
+        weights = np.minimum(np.maximum(weights / max(typical, MIN_WEIGHT), MIN_WEIGHT), 1.0)
         raw_m = angular(origins, directions, z_ref)
-        raw_m[~valid] = np.nan
+        if not all_valid:
+            raw_m[~valid] = np.nan
         order = self._keypoints.undo_swaps(raw_m, valid, weights, dt, z_ref)
         if order is not None:  # the detector swapped left and right: the frame as it is
             origins, directions, raw_m = origins[order], directions[order], raw_m[order]
