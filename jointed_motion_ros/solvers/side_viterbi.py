@@ -48,11 +48,14 @@ def _pass(groups: Sequence[Group], stamps: np.ndarray, motion: tuple) -> np.ndar
     count, num_frames, keep = costs.shape
     total = costs[:, 0, :, None] + costs[:, 1, None, :]             # (B, K, K): (t-1, t)
     back = np.zeros((count, num_frames, keep, keep), dtype=np.intp)
+    # the groups' joints side by side (the costs are per joint until each group's sum)
+    points = np.concatenate([group[0] for group in groups], axis=2)         # (T, K, G, 3)
+    variances = np.concatenate([group[1] for group in groups], axis=2)      # (T, K, G)
+    bounds = np.cumsum([0] + [group[0].shape[2] for group in groups]).tolist()
     for first in range(2, num_frames, BLOCK):
         last = min(first + BLOCK, num_frames)
-        block = np.stack([motion_costs(points[first - 2:last], variances[first - 2:last],
-                                       stamps[first - 2:last], *motion)
-                          for points, variances, _ in groups])      # (B, n, K, K, K)
+        block = _motion_block(points[first - 2:last], variances[first - 2:last],
+                              stamps[first - 2:last], bounds, *motion)  # (B, n, K, K, K)
         for t in range(first, last):
             candidate = total[:, :, :, None] + block[:, t - first]  # (B, i, j, k)
             back[:, t] = np.argmin(candidate, axis=1)               # best i for (j, k)
@@ -74,6 +77,19 @@ def motion_costs(points: np.ndarray, variances: np.ndarray, stamps: np.ndarray,
     Entry [t - 2, i, j, k] charges candidate i at t-2, j at t-1 and k at t (0 across a pause
     longer than ``max_gap``); each joint's second difference is weighed by the motion it may
     have plus the noise of its three positions.
+    """
+    return _motion_block(points, variances, stamps, [0, points.shape[2]], accel,
+                         motion_weight, max_gap)[0]
+
+
+def _motion_block(points: np.ndarray, variances: np.ndarray, stamps: np.ndarray,
+                  bounds: List[int], accel: float, motion_weight: float,
+                  max_gap: float) -> np.ndarray:
+    """
+    Return (B, T - 2, K, K, K) ``motion_costs`` of B groups' joints side by side.
+
+    ``points`` (T, K, G, 3) and ``variances`` (T, K, G) hold the groups' joints one after
+    the other, group b's in columns ``bounds[b]:bounds[b + 1]``.
     """
     dt1 = np.diff(stamps)[1:]
     dt0 = np.diff(stamps)[:-1]
@@ -100,7 +116,9 @@ def motion_costs(points: np.ndarray, variances: np.ndarray, stamps: np.ndarray,
     var = scale * scale + noise
     energy = nan_to_zero(square / var)
     energy *= 0.5
-    cost = motion_weight * sum_last(np.log1p(energy, out=energy))
+    np.log1p(energy, out=energy)
+    cost = np.stack([motion_weight * sum_last(energy[..., first:last])
+                     for first, last in zip(bounds[:-1], bounds[1:])])
     return np.where(linked[:, None, None, None], cost, 0.0)
 
 
@@ -114,8 +132,10 @@ def sum_last(values: np.ndarray) -> np.ndarray:
     count = values.shape[-1]
     if count == 0 or count >= 8:  # numpy sums 8 and more pairwise
         return np.sum(values, axis=-1)
-    total = values[..., 0].copy()
-    for index in range(1, count):
+    if count == 1:
+        return values[..., 0].copy()
+    total = values[..., 0] + values[..., 1]
+    for index in range(2, count):
         total += values[..., index]
     return total
 

@@ -48,6 +48,8 @@ PRIOR_ROWS = 512
 """Hypotheses per part the prior weighs in one call: its matrix product stays one thread."""
 LIMITS_ROWS = 4096
 """Torso hypotheses the human joint limits weigh in one call (64 frames' combinations)."""
+_COMBOS: dict = {}
+"""The sign combinations by group size (``SideSmoother._combos``)."""
 
 
 @dataclass
@@ -168,9 +170,14 @@ class SideSmoother:
 
     @staticmethod
     def _combos(size: int) -> np.ndarray:
-        """Return (2^size, size) the sign combinations of ``size`` parts."""
-        return np.array([[1.0 if (c >> i) & 1 else -1.0 for i in range(size)]
-                         for c in range(2 ** size)])
+        """Return (2^size, size) the sign combinations of ``size`` parts (shared: read only)."""
+        combos = _COMBOS.get(size)
+        if combos is None:
+            combos = _COMBOS[size] = np.array([[1.0 if (c >> i) & 1 else -1.0
+                                                for i in range(size)]
+                                               for c in range(2 ** size)])
+            combos.flags.writeable = False
+        return combos
 
     def solve(self, seq: Sequence3D, lengths: np.ndarray, noise: float) -> np.ndarray:
         """
@@ -196,6 +203,14 @@ class SideSmoother:
         ``torso`` (T, J, 3), if given, fixes the torso's joints (one candidate per frame: a
         tracker's own torso); only the chains are weighed then.
         """
+        # one floating-point error state for the whole (NaN rows of unseen joints, zero
+        # lengths): the helpers below do not set their own
+        with np.errstate(invalid='ignore', divide='ignore'):
+            return self._candidates(seq, lengths, noise, torso)
+
+    def _candidates(self, seq: Sequence3D, lengths: np.ndarray, noise: float,
+                    torso: Optional[np.ndarray]) -> Candidates:
+        """Return ``candidates`` (with the floating-point errors ignored)."""
         num_frames = seq.origins.shape[0]
         base = np.full((num_frames, 1, self.skeleton.num_joints, 3), np.nan)
         base[:, 0, self.skeleton.reference] = seq.reference
@@ -210,8 +225,7 @@ class SideSmoother:
         torso_var = self._torso_var(torso_joints, lengths, noise)
         frames = None
         if self.prior is not None and self.chains:
-            with np.errstate(invalid='ignore', divide='ignore'):
-                frames = body_frames(torso_joints, self.prior.body)     # (T, Kt, 3, 3)
+            frames = body_frames(torso_joints, self.prior.body)         # (T, Kt, 3, 3)
         chains = []
         for chain in self.chains:
             chains.append(self._chain_kept(seq, torso_joints, frames, torso_var, chain,
@@ -275,10 +289,11 @@ class SideSmoother:
             s = positions[start] if start in positions else torso[:, :, None, start]
             o = seq.origins[:, None, None, end]
             d = seq.directions[:, None, None, end]
-            cost = cost + self.settings.miss_weight * _miss(ray_distance(s, o, d), s,
-                                                            lengths[part], noise)
-            positions[end] = on_sphere(s, o, d, lengths[part], combos[:, column],
-                                       self._spread(noise))
+            closest = _closest(s, o, d)  # shared by the miss and the placement
+            distance = np.sqrt(closest[2])
+            cost = cost + self.settings.miss_weight * _miss(distance, s, lengths[part], noise)
+            positions[end] = _on_sphere(s, o, d, closest, distance, lengths[part],
+                                        combos[:, column], self._spread(noise))
             own.append(_unit(positions[end] - s))
         points = np.stack([positions[int(self._end[p])] for p in chain], axis=-2)
         if frames is None:
@@ -292,9 +307,8 @@ class SideSmoother:
                 above.append(np.broadcast_to(_unit(vector)[:, :, None], own[0].shape))
             else:
                 above.append(own[chain.index(part)])
-        with np.errstate(invalid='ignore'):
-            u = np.einsum('tkij,tkcnj->tkcni', frames, np.stack(own, axis=-2))
-            v = np.einsum('tkij,tkcnj->tkcni', frames, np.stack(above, axis=-2))
+        u = np.einsum('tkij,tkcnj->tkcni', frames, np.stack(own, axis=-2))
+        v = np.einsum('tkij,tkcnj->tkcni', frames, np.stack(above, axis=-2))
         density = _in_pieces(self.prior.density, (u, v), chain)
         cost = cost - self.settings.prior_weight * density.sum(axis=-1)
         return points, nan_to_zero(cost)
@@ -393,23 +407,35 @@ class SideSmoother:
             joints[:, self._end[chain]] = pts[frames, choice]
             variance[:, self._end[chain]] = chain_var[frames, choice]
         for tail in self.tails:  # parts beyond MAX_GROUP of a long chain, decided last
-            placed = self._place(seq, joints, tail, self._combos(len(tail)), lengths, noise)
-            cost = self._cost(seq, placed, tail, lengths, noise)
-            kept, kept_cost = _keep(placed[..., self._end[tail], :], cost, KEEP)
-            tail_var = self._chain_var(tail, joints, variance, kept, lengths, noise)
-            choice, = self._viterbi([(kept - reference, tail_var, kept_cost)], cand.stamps)
-            joints[:, self._end[tail]] = kept[frames, choice]
-            variance[:, self._end[tail]] = tail_var[frames, choice]
+            with np.errstate(invalid='ignore', divide='ignore'):  # for _chain_var
+                self._decide_tail(tail, cand, seq, joints, variance, lengths, noise)
         return joints
+
+    def _decide_tail(self, tail: List[int], cand: Candidates, seq: Sequence3D,
+                     joints: np.ndarray, variance: np.ndarray, lengths: np.ndarray,
+                     noise: float) -> None:
+        """Decide a tail's parts: write their joints and variances into (T, J, ...) ones."""
+        frames = np.arange(len(cand))
+        reference = cand.reference[:, None, None, :]
+        placed = self._place(seq, joints, tail, self._combos(len(tail)), lengths, noise)
+        cost = self._cost(seq, placed, tail, lengths, noise)
+        kept, kept_cost = _keep(placed[..., self._end[tail], :], cost, KEEP)
+        tail_var = self._chain_var(tail, joints, variance, kept, lengths, noise)
+        choice, = self._viterbi([(kept - reference, tail_var, kept_cost)], cand.stamps)
+        joints[:, self._end[tail]] = kept[frames, choice]
+        variance[:, self._end[tail]] = tail_var[frames, choice]
 
     def _torso_var(self, torso_joints: np.ndarray, lengths: np.ndarray,
                    noise: float) -> np.ndarray:
         """Return (T, Kt, J) position variances of the torso candidates' joints."""
         out = np.zeros(torso_joints.shape[:-1])
-        for part in self.torso:
-            start, end = self._start[part], self._end[part]
-            out[..., end] = out[..., start] + _placement_var(
-                torso_joints[..., start, :], torso_joints[..., end, :], lengths[part], noise)
+        if not self.torso:
+            return out
+        starts, ends = self._start[self.torso], self._end[self.torso]
+        placement = _placement_var(torso_joints[..., starts, :], torso_joints[..., ends, :],
+                                   lengths[self.torso], noise)        # (T, Kt, P)
+        for column, (start, end) in enumerate(zip(starts.tolist(), ends.tolist())):
+            out[..., end] = out[..., start] + placement[..., column]
         return out
 
     def _chain_var(self, chain: List[int], joints: np.ndarray, variance: np.ndarray,
@@ -420,15 +446,18 @@ class SideSmoother:
         ``joints`` (..., J, 3) and ``variance`` (..., J) are the placed joints the chain
         starts from and their variances; ``points`` (..., K, G, 3).
         """
-        out = np.zeros(points.shape[:-1])
+        out = np.empty(points.shape[:-1])
         column = {int(self._end[part]): i for i, part in enumerate(chain)}
+        starts = np.empty(points.shape)
         for i, part in enumerate(chain):
             start = int(self._start[part])
-            if start in column:
-                s, v = points[..., column[start], :], out[..., column[start]]
-            else:
-                s, v = joints[..., None, start, :], variance[..., None, start]
-            out[..., i] = v + _placement_var(s, points[..., i, :], lengths[part], noise)
+            starts[..., i, :] = (points[..., column[start], :] if start in column
+                                 else joints[..., None, start, :])
+        placement = _placement_var(starts, points, lengths[chain], noise)  # (..., K, G)
+        for i, part in enumerate(chain):
+            start = int(self._start[part])
+            v = out[..., column[start]] if start in column else variance[..., None, start]
+            out[..., i] = v + placement[..., i]
         return out
 
     def _viterbi(self, groups: Sequence[Group], stamps: np.ndarray) -> List[np.ndarray]:
@@ -449,15 +478,14 @@ def _placement_var(start: np.ndarray, end: np.ndarray, length: float,
     """
     if noise <= 0.0:
         return np.zeros(end.shape[:-1])
-    with np.errstate(invalid='ignore', divide='ignore'):
-        ray = end / np.sqrt(sum_last(end * end))[..., None]
-        closest = sum_last(start * ray)[..., None] * ray
-        offset_sq = sum_last((end - closest) ** 2)
-        distance_sq = sum_last((closest - start) ** 2)
-        lateral = noise * np.abs(end[..., 2])
-        sigma_d = math.sqrt(2.0) * lateral
-        var = lateral * lateral + distance_sq * sigma_d * sigma_d / (
-            offset_sq + 2.0 * length * sigma_d)
+    ray = end / np.sqrt(sum_last(end * end))[..., None]
+    closest = sum_last(start * ray)[..., None] * ray
+    offset_sq = sum_last((end - closest) ** 2)
+    distance_sq = sum_last((closest - start) ** 2)
+    lateral = noise * np.abs(end[..., 2])
+    sigma_d = math.sqrt(2.0) * lateral
+    var = lateral * lateral + distance_sq * sigma_d * sigma_d / (
+        offset_sq + 2.0 * length * sigma_d)
     return nan_to_zero(var)
 
 
@@ -495,8 +523,7 @@ def _keep(placed: np.ndarray, cost: np.ndarray, keep: int,
 
 def _unit(vectors: np.ndarray) -> np.ndarray:
     """Return vectors scaled to length 1 along the last axis (NaN for zero length)."""
-    with np.errstate(invalid='ignore', divide='ignore'):
-        return vectors / np.sqrt(sum_last(vectors * vectors))[..., None]
+    return vectors / np.sqrt(sum_last(vectors * vectors))[..., None]
 
 
 def ray_parameter(s: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -550,9 +577,17 @@ def on_sphere(s: np.ndarray, o: np.ndarray, d: np.ndarray, length: float,
     side-on that is sqrt(L^2 - D^2); where the ray passes near or just beyond the sphere it
     is not 0, so the two sides stay apart (the part is most likely out of the image plane).
     """
-    t_c, dd, dist_sq = _closest(s, o, d)
+    closest = _closest(s, o, d)
+    return _on_sphere(s, o, d, closest, np.sqrt(closest[2]) if spread > 0.0 else None,
+                      length, sign, spread)
+
+
+def _on_sphere(s: np.ndarray, o: np.ndarray, d: np.ndarray, closest: tuple,
+               distance: Optional[np.ndarray], length: float, sign: np.ndarray,
+               spread: float) -> np.ndarray:
+    """Return ``on_sphere`` given ``_closest(s, o, d)`` and its distance (needed if spread)."""
+    t_c, dd, dist_sq = closest
     if spread > 0.0:
-        distance = np.sqrt(dist_sq)
         sigma = distance_sigma(spread, s[..., 2])
         h = np.sqrt((length + distance) * sigma / dd) * _root_mean((length - distance) / sigma)
     else:
