@@ -164,6 +164,7 @@ class SideSmoother:
         limits = HumanLimits(tuple(skeleton.joint_names))
         self._limits = limits if limits.enabled and self.settings.limits_weight > 0.0 else None
         self._distinct_cache: dict = {}
+        self._batches = self._chain_batches()
         self._children = [[c for c in range(skeleton.num_parts)
                            if int(skeleton.parent_part[c]) == part]
                           for part in range(skeleton.num_parts)]
@@ -226,12 +227,10 @@ class SideSmoother:
         frames = None
         if self.prior is not None and self.chains:
             frames = body_frames(torso_joints, self.prior.body)         # (T, Kt, 3, 3)
-        chains = []
-        for chain in self.chains:
-            chains.append(self._chain_kept(seq, torso_joints, frames, torso_var, chain,
-                                           lengths, noise))
-            torso_cost = torso_cost + np.where(np.isfinite(chains[-1][1][..., 0]),
-                                               chains[-1][1][..., 0], 0.0)
+        chains = self._chains_kept(seq, torso_joints, frames, torso_var, lengths, noise)
+        for _, chain_cost, _ in chains:  # in chain order (the sums' order)
+            torso_cost = torso_cost + np.where(np.isfinite(chain_cost[..., 0]),
+                                               chain_cost[..., 0], 0.0)
         points, costs, variances = ([chain[i] for chain in chains] for i in range(3))
         return Candidates(torso_joints, torso_cost, torso_var, points, costs, variances,
                           np.asarray(seq.stamps), np.asarray(seq.reference))
@@ -261,57 +260,115 @@ class SideSmoother:
                 np.concatenate(rules)).reshape(placed.shape[:2])
         return _keep(placed, cost, KEEP_TORSO)
 
-    def _chain_kept(self, seq: Sequence3D, torso: np.ndarray, frames: Optional[np.ndarray],
-                    torso_var: np.ndarray, chain: List[int], lengths: np.ndarray,
-                    noise: float) -> tuple:
-        """Return a chain's kept end joints (T, Kt, Kc, G, 3) (float32), costs, variances."""
-        placed, cost = self._chain_candidates(seq, torso, frames, chain, lengths, noise)
-        kept, kept_cost = _keep(placed, cost, KEEP)
-        return (kept.astype(np.float32), kept_cost,
-                self._chain_var(chain, torso, torso_var, kept, lengths, noise))
+    def _chain_batches(self) -> List[List[int]]:
+        """
+        Return the chains' indices in batches whose chains are alike, weighed together.
+
+        Alike: as many parts, each part starting at the same column (or off the chain) and
+        conditioned, in the prior, on the same column (or off the chain, or on none).
+        """
+        batches: dict = {}
+        for index, chain in enumerate(self.chains):
+            ends = [int(self._end[part]) for part in chain]
+            shape = []
+            for part in chain:
+                start = int(self._start[part])
+                parent = self.prior.conditioned_on(part) if self.prior is not None else -1
+                off_chain = -2 if parent >= 0 else -1  # conditioned on a torso part, or none
+                shape.append((ends.index(start) if start in ends else -1,
+                              chain.index(parent) if parent in chain else off_chain))
+            batches.setdefault(tuple(shape), []).append(index)
+        return list(batches.values())
+
+    def _chains_kept(self, seq: Sequence3D, torso: np.ndarray, frames: Optional[np.ndarray],
+                     torso_var: np.ndarray, lengths: np.ndarray, noise: float) -> list:
+        """Return per chain its kept end joints (T, Kt, Kc, G, 3) (float32), costs, variances."""
+        out: list = [None] * len(self.chains)
+        for batch in self._batches:
+            chains = [self.chains[index] for index in batch]
+            placed, cost = self._chain_candidates(seq, torso, frames, chains, lengths, noise)
+            kept, kept_cost = _keep(placed, cost, KEEP)       # (T, Kt, B, Kc, G, 3), ...
+            variances = self._chains_var(chains, torso, torso_var, kept, lengths, noise)
+            single = kept.astype(np.float32)
+            for column, index in enumerate(batch):
+                out[index] = (single[:, :, column], kept_cost[:, :, column],
+                              variances[:, :, column])
+        return out
 
     def _chain_candidates(self, seq: Sequence3D, torso: np.ndarray,
-                          frames: Optional[np.ndarray], chain: List[int], lengths: np.ndarray,
-                          noise: float) -> tuple:
+                          frames: Optional[np.ndarray], chains: List[List[int]],
+                          lengths: np.ndarray, noise: float) -> tuple:
         """
-        Return a chain's end joints (T, Kt, C, G, 3) on every torso candidate, and costs.
+        Return alike chains' end joints (T, Kt, B, C, G, 3) on every torso candidate, and costs.
 
-        Only the chain's joints are placed (the torso's stay where ``torso`` has them); the
-        cost is the misses of the chain's rays and the prior of its parts in each torso
-        candidate's body frame ``frames`` (T, Kt, 3, 3).
+        Only the chains' joints are placed (the torso's stay where ``torso`` has them); the
+        cost (T, Kt, B, C) is the misses of the chains' rays and the prior of their parts in
+        each torso candidate's body frame ``frames`` (T, Kt, 3, 3). Worked out with the
+        chains after the combinations, (T, Kt, C, B, ...).
         """
-        combos = self._combos(len(chain))
-        positions = {}
-        cost = np.zeros(torso.shape[:2] + (len(combos),))
+        size = len(chains[0])
+        combos = self._combos(size)
+        by_column = np.array(chains, dtype=np.intp).T                   # (G, B)
+        ends = [int(self._end[part]) for part in chains[0]]
+        positions: list = []
+        cost = np.zeros(torso.shape[:2] + (len(combos), len(chains)))
         own, above = [], []
-        for column, part in enumerate(chain):
-            start, end = int(self._start[part]), int(self._end[part])
-            s = positions[start] if start in positions else torso[:, :, None, start]
-            o = seq.origins[:, None, None, end]
-            d = seq.directions[:, None, None, end]
+        for column, parts in enumerate(by_column):
+            start = int(self._start[parts[0]])
+            s = (positions[ends.index(start)] if start in ends
+                 else torso[:, :, None, self._start[parts]])
+            o = seq.origins[:, None, None, self._end[parts]]
+            d = seq.directions[:, None, None, self._end[parts]]
             closest = _closest(s, o, d)  # shared by the miss and the placement
             distance = np.sqrt(closest[2])
-            cost = cost + self.settings.miss_weight * _miss(distance, s, lengths[part], noise)
-            positions[end] = _on_sphere(s, o, d, closest, distance, lengths[part],
-                                        combos[:, column], self._spread(noise))
-            own.append(_unit(positions[end] - s))
-        points = np.stack([positions[int(self._end[p])] for p in chain], axis=-2)
-        if frames is None:
-            return points, cost
-        for part in chain:
-            parent = self.prior.conditioned_on(part)
-            if parent in chain:
-                above.append(own[chain.index(parent)])
-            elif parent >= 0:
-                vector = torso[:, :, self._end[parent]] - torso[:, :, self._start[parent]]
-                above.append(np.broadcast_to(_unit(vector)[:, :, None], own[0].shape))
-            else:
-                above.append(own[chain.index(part)])
-        u = np.einsum('tkij,tkcnj->tkcni', frames, np.stack(own, axis=-2))
-        v = np.einsum('tkij,tkcnj->tkcni', frames, np.stack(above, axis=-2))
-        density = _in_pieces(self.prior.density, (u, v), chain)
-        cost = cost - self.settings.prior_weight * density.sum(axis=-1)
-        return points, nan_to_zero(cost)
+            cost = cost + self.settings.miss_weight * _miss(distance, s, lengths[parts], noise)
+            positions.append(_on_sphere(s, o, d, closest, distance, lengths[parts],
+                                        combos[:, column, None], self._spread(noise)))
+            own.append(_unit(positions[-1] - s))
+        points = np.stack(positions, axis=-2)                          # (T, Kt, C, B, G, 3)
+        if frames is not None:
+            for column, parts in enumerate(by_column):
+                parent = self.prior.conditioned_on(int(parts[0]))
+                if parent in chains[0]:
+                    above.append(own[chains[0].index(parent)])
+                elif parent >= 0:
+                    parents = [self.prior.conditioned_on(int(part)) for part in parts]
+                    vector = torso[:, :, self._end[parents]] - torso[:, :, self._start[parents]]
+                    above.append(np.broadcast_to(_unit(vector)[:, :, None], own[0].shape))
+                else:
+                    above.append(own[column])
+            # the chains' parts side by side, chain after chain: (T, Kt, C, B G, 3)
+            flat = points.shape[:3] + (len(chains) * size, 3)
+            u = np.einsum('tkij,tkcnj->tkcni', frames, np.stack(own, axis=-2).reshape(flat))
+            v = np.einsum('tkij,tkcnj->tkcni', frames, np.stack(above, axis=-2).reshape(flat))
+            density = _in_pieces(self.prior.density, (u, v), [p for c in chains for p in c])
+            density = density.reshape(points.shape[:-1]).sum(axis=-1)
+            cost = nan_to_zero(cost - self.settings.prior_weight * density)
+        return np.moveaxis(points, 3, 2), np.moveaxis(cost, 3, 2)
+
+    def _chains_var(self, chains: List[List[int]], joints: np.ndarray, variance: np.ndarray,
+                    points: np.ndarray, lengths: np.ndarray, noise: float) -> np.ndarray:
+        """
+        Return (T, Kt, B, K, G) position variances of alike chains' end joints ``points``.
+
+        ``joints`` (T, Kt, J, 3) and ``variance`` (T, Kt, J) are the torso candidates' joints
+        and variances; ``points`` (T, Kt, B, K, G, 3). ``_chain_var`` of each chain.
+        """
+        out = np.empty(points.shape[:-1])
+        ends = [int(self._end[part]) for part in chains[0]]
+        by_column = np.array(chains, dtype=np.intp).T                   # (G, B)
+        starts = np.empty(points.shape)
+        for column, parts in enumerate(by_column):
+            start = int(self._start[parts[0]])
+            starts[..., column, :] = (points[..., ends.index(start), :] if start in ends
+                                      else joints[:, :, self._start[parts], None, :])
+        placement = _placement_var(starts, points, lengths[by_column.T][:, None], noise)
+        for column, parts in enumerate(by_column):
+            start = int(self._start[parts[0]])
+            v = (out[..., ends.index(start)] if start in ends
+                 else variance[:, :, self._start[parts], None])
+            out[..., column] = v + placement[..., column]
+        return out
 
     def _spread(self, noise: float) -> float:
         """Return the ray noise (radians) the placement allows for (0: exact spheres)."""
