@@ -48,6 +48,8 @@ PRIOR_ROWS = 512
 """Hypotheses per part the prior weighs in one call: its matrix product stays one thread."""
 LIMITS_ROWS = 4096
 """Torso hypotheses the human joint limits weigh in one call (64 frames' combinations)."""
+_COMBOS: dict = {}
+"""The sign combinations by group size (``SideSmoother._combos``)."""
 
 
 @dataclass
@@ -162,15 +164,21 @@ class SideSmoother:
         limits = HumanLimits(tuple(skeleton.joint_names))
         self._limits = limits if limits.enabled and self.settings.limits_weight > 0.0 else None
         self._distinct_cache: dict = {}
+        self._batches = self._chain_batches()
         self._children = [[c for c in range(skeleton.num_parts)
                            if int(skeleton.parent_part[c]) == part]
                           for part in range(skeleton.num_parts)]
 
     @staticmethod
     def _combos(size: int) -> np.ndarray:
-        """Return (2^size, size) the sign combinations of ``size`` parts."""
-        return np.array([[1.0 if (c >> i) & 1 else -1.0 for i in range(size)]
-                         for c in range(2 ** size)])
+        """Return (2^size, size) the sign combinations of ``size`` parts (shared: read only)."""
+        combos = _COMBOS.get(size)
+        if combos is None:
+            combos = _COMBOS[size] = np.array([[1.0 if (c >> i) & 1 else -1.0
+                                                for i in range(size)]
+                                               for c in range(2 ** size)])
+            combos.flags.writeable = False
+        return combos
 
     def solve(self, seq: Sequence3D, lengths: np.ndarray, noise: float) -> np.ndarray:
         """
@@ -196,6 +204,14 @@ class SideSmoother:
         ``torso`` (T, J, 3), if given, fixes the torso's joints (one candidate per frame: a
         tracker's own torso); only the chains are weighed then.
         """
+        # one floating-point error state for the whole (NaN rows of unseen joints, zero
+        # lengths): the helpers below do not set their own
+        with np.errstate(invalid='ignore', divide='ignore'):
+            return self._candidates(seq, lengths, noise, torso)
+
+    def _candidates(self, seq: Sequence3D, lengths: np.ndarray, noise: float,
+                    torso: Optional[np.ndarray]) -> Candidates:
+        """Return ``candidates`` (with the floating-point errors ignored)."""
         num_frames = seq.origins.shape[0]
         base = np.full((num_frames, 1, self.skeleton.num_joints, 3), np.nan)
         base[:, 0, self.skeleton.reference] = seq.reference
@@ -210,14 +226,11 @@ class SideSmoother:
         torso_var = self._torso_var(torso_joints, lengths, noise)
         frames = None
         if self.prior is not None and self.chains:
-            with np.errstate(invalid='ignore', divide='ignore'):
-                frames = body_frames(torso_joints, self.prior.body)     # (T, Kt, 3, 3)
-        chains = []
-        for chain in self.chains:
-            chains.append(self._chain_kept(seq, torso_joints, frames, torso_var, chain,
-                                           lengths, noise))
-            torso_cost = torso_cost + np.where(np.isfinite(chains[-1][1][..., 0]),
-                                               chains[-1][1][..., 0], 0.0)
+            frames = body_frames(torso_joints, self.prior.body)         # (T, Kt, 3, 3)
+        chains = self._chains_kept(seq, torso_joints, frames, torso_var, lengths, noise)
+        for _, chain_cost, _ in chains:  # in chain order (the sums' order)
+            torso_cost = torso_cost + np.where(np.isfinite(chain_cost[..., 0]),
+                                               chain_cost[..., 0], 0.0)
         points, costs, variances = ([chain[i] for chain in chains] for i in range(3))
         return Candidates(torso_joints, torso_cost, torso_var, points, costs, variances,
                           np.asarray(seq.stamps), np.asarray(seq.reference))
@@ -247,57 +260,115 @@ class SideSmoother:
                 np.concatenate(rules)).reshape(placed.shape[:2])
         return _keep(placed, cost, KEEP_TORSO)
 
-    def _chain_kept(self, seq: Sequence3D, torso: np.ndarray, frames: Optional[np.ndarray],
-                    torso_var: np.ndarray, chain: List[int], lengths: np.ndarray,
-                    noise: float) -> tuple:
-        """Return a chain's kept end joints (T, Kt, Kc, G, 3) (float32), costs, variances."""
-        placed, cost = self._chain_candidates(seq, torso, frames, chain, lengths, noise)
-        kept, kept_cost = _keep(placed, cost, KEEP)
-        return (kept.astype(np.float32), kept_cost,
-                self._chain_var(chain, torso, torso_var, kept, lengths, noise))
+    def _chain_batches(self) -> List[List[int]]:
+        """
+        Return the chains' indices in batches whose chains are alike, weighed together.
+
+        Alike: as many parts, each part starting at the same column (or off the chain) and
+        conditioned, in the prior, on the same column (or off the chain, or on none).
+        """
+        batches: dict = {}
+        for index, chain in enumerate(self.chains):
+            ends = [int(self._end[part]) for part in chain]
+            shape = []
+            for part in chain:
+                start = int(self._start[part])
+                parent = self.prior.conditioned_on(part) if self.prior is not None else -1
+                off_chain = -2 if parent >= 0 else -1  # conditioned on a torso part, or none
+                shape.append((ends.index(start) if start in ends else -1,
+                              chain.index(parent) if parent in chain else off_chain))
+            batches.setdefault(tuple(shape), []).append(index)
+        return list(batches.values())
+
+    def _chains_kept(self, seq: Sequence3D, torso: np.ndarray, frames: Optional[np.ndarray],
+                     torso_var: np.ndarray, lengths: np.ndarray, noise: float) -> list:
+        """Return per chain its kept end joints (T, Kt, Kc, G, 3) (float32), costs, variances."""
+        out: list = [None] * len(self.chains)
+        for batch in self._batches:
+            chains = [self.chains[index] for index in batch]
+            placed, cost = self._chain_candidates(seq, torso, frames, chains, lengths, noise)
+            kept, kept_cost = _keep(placed, cost, KEEP)       # (T, Kt, B, Kc, G, 3), ...
+            variances = self._chains_var(chains, torso, torso_var, kept, lengths, noise)
+            single = kept.astype(np.float32)
+            for column, index in enumerate(batch):
+                out[index] = (single[:, :, column], kept_cost[:, :, column],
+                              variances[:, :, column])
+        return out
 
     def _chain_candidates(self, seq: Sequence3D, torso: np.ndarray,
-                          frames: Optional[np.ndarray], chain: List[int], lengths: np.ndarray,
-                          noise: float) -> tuple:
+                          frames: Optional[np.ndarray], chains: List[List[int]],
+                          lengths: np.ndarray, noise: float) -> tuple:
         """
-        Return a chain's end joints (T, Kt, C, G, 3) on every torso candidate, and costs.
+        Return alike chains' end joints (T, Kt, B, C, G, 3) on every torso candidate, and costs.
 
-        Only the chain's joints are placed (the torso's stay where ``torso`` has them); the
-        cost is the misses of the chain's rays and the prior of its parts in each torso
-        candidate's body frame ``frames`` (T, Kt, 3, 3).
+        Only the chains' joints are placed (the torso's stay where ``torso`` has them); the
+        cost (T, Kt, B, C) is the misses of the chains' rays and the prior of their parts in
+        each torso candidate's body frame ``frames`` (T, Kt, 3, 3). Worked out with the
+        chains after the combinations, (T, Kt, C, B, ...).
         """
-        combos = self._combos(len(chain))
-        positions = {}
-        cost = np.zeros(torso.shape[:2] + (len(combos),))
+        size = len(chains[0])
+        combos = self._combos(size)
+        by_column = np.array(chains, dtype=np.intp).T                   # (G, B)
+        ends = [int(self._end[part]) for part in chains[0]]
+        positions: list = []
+        cost = np.zeros(torso.shape[:2] + (len(combos), len(chains)))
         own, above = [], []
-        for column, part in enumerate(chain):
-            start, end = int(self._start[part]), int(self._end[part])
-            s = positions[start] if start in positions else torso[:, :, None, start]
-            o = seq.origins[:, None, None, end]
-            d = seq.directions[:, None, None, end]
-            cost = cost + self.settings.miss_weight * _miss(ray_distance(s, o, d), s,
-                                                            lengths[part], noise)
-            positions[end] = on_sphere(s, o, d, lengths[part], combos[:, column],
-                                       self._spread(noise))
-            own.append(_unit(positions[end] - s))
-        points = np.stack([positions[int(self._end[p])] for p in chain], axis=-2)
-        if frames is None:
-            return points, cost
-        for part in chain:
-            parent = self.prior.conditioned_on(part)
-            if parent in chain:
-                above.append(own[chain.index(parent)])
-            elif parent >= 0:
-                vector = torso[:, :, self._end[parent]] - torso[:, :, self._start[parent]]
-                above.append(np.broadcast_to(_unit(vector)[:, :, None], own[0].shape))
-            else:
-                above.append(own[chain.index(part)])
-        with np.errstate(invalid='ignore'):
-            u = np.einsum('tkij,tkcnj->tkcni', frames, np.stack(own, axis=-2))
-            v = np.einsum('tkij,tkcnj->tkcni', frames, np.stack(above, axis=-2))
-        density = _in_pieces(self.prior.density, (u, v), chain)
-        cost = cost - self.settings.prior_weight * density.sum(axis=-1)
-        return points, nan_to_zero(cost)
+        for column, parts in enumerate(by_column):
+            start = int(self._start[parts[0]])
+            s = (positions[ends.index(start)] if start in ends
+                 else torso[:, :, None, self._start[parts]])
+            o = seq.origins[:, None, None, self._end[parts]]
+            d = seq.directions[:, None, None, self._end[parts]]
+            closest = _closest(s, o, d)  # shared by the miss and the placement
+            distance = np.sqrt(closest[2])
+            cost = cost + self.settings.miss_weight * _miss(distance, s, lengths[parts], noise)
+            positions.append(_on_sphere(s, o, d, closest, distance, lengths[parts],
+                                        combos[:, column, None], self._spread(noise)))
+            own.append(_unit(positions[-1] - s))
+        points = np.stack(positions, axis=-2)                          # (T, Kt, C, B, G, 3)
+        if frames is not None:
+            for column, parts in enumerate(by_column):
+                parent = self.prior.conditioned_on(int(parts[0]))
+                if parent in chains[0]:
+                    above.append(own[chains[0].index(parent)])
+                elif parent >= 0:
+                    parents = [self.prior.conditioned_on(int(part)) for part in parts]
+                    vector = torso[:, :, self._end[parents]] - torso[:, :, self._start[parents]]
+                    above.append(np.broadcast_to(_unit(vector)[:, :, None], own[0].shape))
+                else:
+                    above.append(own[column])
+            # the chains' parts side by side, chain after chain: (T, Kt, C, B G, 3)
+            flat = points.shape[:3] + (len(chains) * size, 3)
+            u = np.einsum('tkij,tkcnj->tkcni', frames, np.stack(own, axis=-2).reshape(flat))
+            v = np.einsum('tkij,tkcnj->tkcni', frames, np.stack(above, axis=-2).reshape(flat))
+            density = _in_pieces(self.prior.density, (u, v), [p for c in chains for p in c])
+            density = density.reshape(points.shape[:-1]).sum(axis=-1)
+            cost = nan_to_zero(cost - self.settings.prior_weight * density)
+        return np.moveaxis(points, 3, 2), np.moveaxis(cost, 3, 2)
+
+    def _chains_var(self, chains: List[List[int]], joints: np.ndarray, variance: np.ndarray,
+                    points: np.ndarray, lengths: np.ndarray, noise: float) -> np.ndarray:
+        """
+        Return (T, Kt, B, K, G) position variances of alike chains' end joints ``points``.
+
+        ``joints`` (T, Kt, J, 3) and ``variance`` (T, Kt, J) are the torso candidates' joints
+        and variances; ``points`` (T, Kt, B, K, G, 3). ``_chain_var`` of each chain.
+        """
+        out = np.empty(points.shape[:-1])
+        ends = [int(self._end[part]) for part in chains[0]]
+        by_column = np.array(chains, dtype=np.intp).T                   # (G, B)
+        starts = np.empty(points.shape)
+        for column, parts in enumerate(by_column):
+            start = int(self._start[parts[0]])
+            starts[..., column, :] = (points[..., ends.index(start), :] if start in ends
+                                      else joints[:, :, self._start[parts], None, :])
+        placement = _placement_var(starts, points, lengths[by_column.T][:, None], noise)
+        for column, parts in enumerate(by_column):
+            start = int(self._start[parts[0]])
+            v = (out[..., ends.index(start)] if start in ends
+                 else variance[:, :, self._start[parts], None])
+            out[..., column] = v + placement[..., column]
+        return out
 
     def _spread(self, noise: float) -> float:
         """Return the ray noise (radians) the placement allows for (0: exact spheres)."""
@@ -393,23 +464,35 @@ class SideSmoother:
             joints[:, self._end[chain]] = pts[frames, choice]
             variance[:, self._end[chain]] = chain_var[frames, choice]
         for tail in self.tails:  # parts beyond MAX_GROUP of a long chain, decided last
-            placed = self._place(seq, joints, tail, self._combos(len(tail)), lengths, noise)
-            cost = self._cost(seq, placed, tail, lengths, noise)
-            kept, kept_cost = _keep(placed[..., self._end[tail], :], cost, KEEP)
-            tail_var = self._chain_var(tail, joints, variance, kept, lengths, noise)
-            choice, = self._viterbi([(kept - reference, tail_var, kept_cost)], cand.stamps)
-            joints[:, self._end[tail]] = kept[frames, choice]
-            variance[:, self._end[tail]] = tail_var[frames, choice]
+            with np.errstate(invalid='ignore', divide='ignore'):  # for _chain_var
+                self._decide_tail(tail, cand, seq, joints, variance, lengths, noise)
         return joints
+
+    def _decide_tail(self, tail: List[int], cand: Candidates, seq: Sequence3D,
+                     joints: np.ndarray, variance: np.ndarray, lengths: np.ndarray,
+                     noise: float) -> None:
+        """Decide a tail's parts: write their joints and variances into (T, J, ...) ones."""
+        frames = np.arange(len(cand))
+        reference = cand.reference[:, None, None, :]
+        placed = self._place(seq, joints, tail, self._combos(len(tail)), lengths, noise)
+        cost = self._cost(seq, placed, tail, lengths, noise)
+        kept, kept_cost = _keep(placed[..., self._end[tail], :], cost, KEEP)
+        tail_var = self._chain_var(tail, joints, variance, kept, lengths, noise)
+        choice, = self._viterbi([(kept - reference, tail_var, kept_cost)], cand.stamps)
+        joints[:, self._end[tail]] = kept[frames, choice]
+        variance[:, self._end[tail]] = tail_var[frames, choice]
 
     def _torso_var(self, torso_joints: np.ndarray, lengths: np.ndarray,
                    noise: float) -> np.ndarray:
         """Return (T, Kt, J) position variances of the torso candidates' joints."""
         out = np.zeros(torso_joints.shape[:-1])
-        for part in self.torso:
-            start, end = self._start[part], self._end[part]
-            out[..., end] = out[..., start] + _placement_var(
-                torso_joints[..., start, :], torso_joints[..., end, :], lengths[part], noise)
+        if not self.torso:
+            return out
+        starts, ends = self._start[self.torso], self._end[self.torso]
+        placement = _placement_var(torso_joints[..., starts, :], torso_joints[..., ends, :],
+                                   lengths[self.torso], noise)        # (T, Kt, P)
+        for column, (start, end) in enumerate(zip(starts.tolist(), ends.tolist())):
+            out[..., end] = out[..., start] + placement[..., column]
         return out
 
     def _chain_var(self, chain: List[int], joints: np.ndarray, variance: np.ndarray,
@@ -420,15 +503,18 @@ class SideSmoother:
         ``joints`` (..., J, 3) and ``variance`` (..., J) are the placed joints the chain
         starts from and their variances; ``points`` (..., K, G, 3).
         """
-        out = np.zeros(points.shape[:-1])
+        out = np.empty(points.shape[:-1])
         column = {int(self._end[part]): i for i, part in enumerate(chain)}
+        starts = np.empty(points.shape)
         for i, part in enumerate(chain):
             start = int(self._start[part])
-            if start in column:
-                s, v = points[..., column[start], :], out[..., column[start]]
-            else:
-                s, v = joints[..., None, start, :], variance[..., None, start]
-            out[..., i] = v + _placement_var(s, points[..., i, :], lengths[part], noise)
+            starts[..., i, :] = (points[..., column[start], :] if start in column
+                                 else joints[..., None, start, :])
+        placement = _placement_var(starts, points, lengths[chain], noise)  # (..., K, G)
+        for i, part in enumerate(chain):
+            start = int(self._start[part])
+            v = out[..., column[start]] if start in column else variance[..., None, start]
+            out[..., i] = v + placement[..., i]
         return out
 
     def _viterbi(self, groups: Sequence[Group], stamps: np.ndarray) -> List[np.ndarray]:
@@ -449,15 +535,14 @@ def _placement_var(start: np.ndarray, end: np.ndarray, length: float,
     """
     if noise <= 0.0:
         return np.zeros(end.shape[:-1])
-    with np.errstate(invalid='ignore', divide='ignore'):
-        ray = end / np.sqrt(sum_last(end * end))[..., None]
-        closest = sum_last(start * ray)[..., None] * ray
-        offset_sq = sum_last((end - closest) ** 2)
-        distance_sq = sum_last((closest - start) ** 2)
-        lateral = noise * np.abs(end[..., 2])
-        sigma_d = math.sqrt(2.0) * lateral
-        var = lateral * lateral + distance_sq * sigma_d * sigma_d / (
-            offset_sq + 2.0 * length * sigma_d)
+    ray = end / np.sqrt(sum_last(end * end))[..., None]
+    closest = sum_last(start * ray)[..., None] * ray
+    offset_sq = sum_last((end - closest) ** 2)
+    distance_sq = sum_last((closest - start) ** 2)
+    lateral = noise * np.abs(end[..., 2])
+    sigma_d = math.sqrt(2.0) * lateral
+    var = lateral * lateral + distance_sq * sigma_d * sigma_d / (
+        offset_sq + 2.0 * length * sigma_d)
     return nan_to_zero(var)
 
 
@@ -495,8 +580,7 @@ def _keep(placed: np.ndarray, cost: np.ndarray, keep: int,
 
 def _unit(vectors: np.ndarray) -> np.ndarray:
     """Return vectors scaled to length 1 along the last axis (NaN for zero length)."""
-    with np.errstate(invalid='ignore', divide='ignore'):
-        return vectors / np.sqrt(sum_last(vectors * vectors))[..., None]
+    return vectors / np.sqrt(sum_last(vectors * vectors))[..., None]
 
 
 def ray_parameter(s: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -550,9 +634,17 @@ def on_sphere(s: np.ndarray, o: np.ndarray, d: np.ndarray, length: float,
     side-on that is sqrt(L^2 - D^2); where the ray passes near or just beyond the sphere it
     is not 0, so the two sides stay apart (the part is most likely out of the image plane).
     """
-    t_c, dd, dist_sq = _closest(s, o, d)
+    closest = _closest(s, o, d)
+    return _on_sphere(s, o, d, closest, np.sqrt(closest[2]) if spread > 0.0 else None,
+                      length, sign, spread)
+
+
+def _on_sphere(s: np.ndarray, o: np.ndarray, d: np.ndarray, closest: tuple,
+               distance: Optional[np.ndarray], length: float, sign: np.ndarray,
+               spread: float) -> np.ndarray:
+    """Return ``on_sphere`` given ``_closest(s, o, d)`` and its distance (needed if spread)."""
+    t_c, dd, dist_sq = closest
     if spread > 0.0:
-        distance = np.sqrt(dist_sq)
         sigma = distance_sigma(spread, s[..., 2])
         h = np.sqrt((length + distance) * sigma / dd) * _root_mean((length - distance) / sigma)
     else:
