@@ -132,3 +132,38 @@ def test_smoothed_depth_offsets_bring_the_joints_nearer_on_their_rays(motion):
     unknown[2] = 0.0  # a length not learnt: its end (the right ankle) stays as placed
     kept = smooth_offsets(SKELETON, seq, joints, unknown, 4.0 / 1100.0, 5.0)
     np.testing.assert_array_equal(kept[:, 3], joints[:, 3])
+
+
+def test_a_chain_longer_than_a_group_is_placed_whole_and_smoothly(tmp_path):
+    """
+    A 7-part chain (no prior: motion and misses only) is decided as 5 parts, then a tail of 2.
+
+    Every joint of every frame is placed on its ray at its part's length from its start, and
+    no joint jumps between reflections from one frame to the next (exact rays).
+    """
+    path = tmp_path / 'chain8.yaml'
+    path.write_text('name: chain8\nreference_joint: j0\njoints: [' + ', '.join(
+        f'j{i}' for i in range(8)) + ']\nparts:\n' + ''.join(
+            f'  - [j{i}, j{i + 1}]\n' for i in range(7)))
+    skeleton = load_skeleton(str(path))
+    smoother = SideSmoother(skeleton, None)
+    assert smoother.tails == [[5, 6]]
+    frames, length = 240, 0.3
+    stamps = np.arange(frames) / 30.0
+    truth = np.zeros((frames, 8, 3))
+    truth[:, 0] = [0.1, -0.2, 4.0]
+    for part, theta in enumerate([0.3, 1.2, -0.4, 0.9, -1.1, 0.5, 1.4]):
+        phi = 0.9 * np.sin(1.3 * stamps + 0.7 * part)  # through side-on and back
+        truth[:, part + 1] = truth[:, part] + length * np.stack(
+            [np.cos(phi) * np.cos(theta), np.cos(phi) * np.sin(theta), np.sin(phi)], axis=1)
+    directions = truth / truth[..., 2:3]
+    seq = Sequence3D(np.zeros_like(truth), directions, truth[:, 0].copy(), stamps)
+    joints = smoother.solve(seq, np.full(7, length), 0.0)
+    assert np.isfinite(joints).all()
+    np.testing.assert_allclose(np.linalg.norm(joints[:, 1:] - joints[:, :-1], axis=2), length,
+                               atol=1e-5)
+    unit = directions / np.linalg.norm(directions, axis=2, keepdims=True)
+    off_ray = joints - np.sum(joints * unit, axis=2, keepdims=True) * unit
+    assert np.abs(off_ray).max() < 1e-6
+    jerk = np.linalg.norm(joints[2:] - 2.0 * joints[1:-1] + joints[:-2], axis=2)
+    assert jerk.max() < 0.05  # m per frame^2; a jump between reflections is ~0.1-0.6
