@@ -65,6 +65,23 @@ class _Filters:
         return filters
 
 
+def _list_view(attribute: str, dtype: type, doc: str, width: int = 0) -> property:
+    """
+    Return an array property over a plain-list attribute (the state reads and writes arrays).
+
+    ``width`` > 0: the list holds rows of that many numbers, the array is (P, width).
+    """
+    def read(self) -> np.ndarray:
+        values = np.array(getattr(self, attribute), dtype=dtype)
+        return values.reshape(-1, width) if width else values
+
+    def write(self, value: np.ndarray) -> None:
+        values = np.asarray(value, dtype=dtype)
+        setattr(self, attribute, (values.reshape(-1, width) if width else values).tolist())
+
+    return property(read, write, doc=doc)
+
+
 class SideTracker:
     """Per-part depth-offset filters, side-on episodes and the mirror hypotheses' choice."""
 
@@ -162,68 +179,19 @@ class SideTracker:
     def last_h(self, value: np.ndarray) -> None:
         self._filters.last_h = np.asarray(value, dtype=float).tolist()
 
-    @property
-    def near(self) -> np.ndarray:
-        """Return (P,) bool: the parts in a side-on episode."""
-        return np.array(self._near, dtype=bool)
-
-    @near.setter
-    def near(self, value: np.ndarray) -> None:
-        self._near = np.asarray(value, dtype=bool).tolist()
-
-    @property
-    def peak(self) -> np.ndarray:
-        """Return (P,) the largest distance of each part's side-on episode."""
-        return np.array(self._peak, dtype=float)
-
-    @peak.setter
-    def peak(self, value: np.ndarray) -> None:
-        self._peak = np.asarray(value, dtype=float).tolist()
-
-    @property
-    def entry_sign(self) -> np.ndarray:
-        """Return (P,) the side each part's side-on episode holds."""
-        return np.array(self._entry, dtype=float)
-
-    @entry_sign.setter
-    def entry_sign(self, value: np.ndarray) -> None:
-        self._entry = np.asarray(value, dtype=float).tolist()
-
-    @property
-    def fit(self) -> np.ndarray:
-        """Return (P, 9) the side-on episodes' least-squares sums (``_peak_of``)."""
-        return np.array(self._fit, dtype=float).reshape(-1, 9)
-
-    @fit.setter
-    def fit(self, value: np.ndarray) -> None:
-        self._fit = np.asarray(value, dtype=float).reshape(-1, 9).tolist()
-
-    @property
-    def episode_time(self) -> np.ndarray:
-        """Return (P,) how long (s) each part's side-on episode has lasted."""
-        return np.array(self._times, dtype=float)
-
-    @episode_time.setter
-    def episode_time(self, value: np.ndarray) -> None:
-        self._times = np.asarray(value, dtype=float).tolist()
-
-    @property
-    def pending(self) -> np.ndarray:
-        """Return (P,) the time (s) each part's exit test stays open (0: none open)."""
-        return np.array(self._pending, dtype=float)
-
-    @pending.setter
-    def pending(self, value: np.ndarray) -> None:
-        self._pending = np.asarray(value, dtype=float).tolist()
-
-    @property
-    def pending_ev(self) -> np.ndarray:
-        """Return (P,) the open exit tests' evidence for the other continuation."""
-        return np.array(self._pending_ev, dtype=float)
-
-    @pending_ev.setter
-    def pending_ev(self, value: np.ndarray) -> None:
-        self._pending_ev = np.asarray(value, dtype=float).tolist()
+    near = _list_view('_near', bool, 'Return (P,) bool: the parts in a side-on episode.')
+    peak = _list_view('_peak', float, "Return (P,) the largest distance of each part's side-on "
+                      'episode.')
+    entry_sign = _list_view('_entry', float, "Return (P,) the side each part's side-on episode "
+                            'holds.')
+    fit = _list_view('_fit', float, "Return (P, 9) the side-on episodes' least-squares sums "
+                     '(``_peak_of``).', width=9)
+    episode_time = _list_view('_times', float, "Return (P,) how long (s) each part's side-on "
+                              'episode has lasted.')
+    pending = _list_view('_pending', float, "Return (P,) the time (s) each part's exit test "
+                         'stays open (0: none open).')
+    pending_ev = _list_view('_pending_ev', float, "Return (P,) the open exit tests' evidence "
+                            'for the other continuation.')
 
     # ------------------------------------------------------------------------------ frame
     def place(self, obs: FrameObservation, origins: np.ndarray, directions: np.ndarray,
