@@ -45,7 +45,7 @@ def test_a_restart_mid_sequence_continues_as_the_uninterrupted_run(source, noise
     """
     to_state (through YAML) at a frame, from_state, the frames after: the same results.
 
-    At frame 12 the torso widths' first search still gathers its samples.
+    At frame 12 the torso widths are still provisional (too few samples to learn one).
     """
     skeleton = load_skeleton('h36m17')
     frames = _observations(_truth(source), noise_px, seed=4)
@@ -54,7 +54,10 @@ def test_a_restart_mid_sequence_continues_as_the_uninterrupted_run(source, noise
         original.solve(obs)
     state = original.to_state()
     if restart < 20:
-        assert 0 < state['widths']['first_count'] < original._track.widths.FIRST_FRAMES
+        widths = original._track.widths
+        assert not np.any(state['widths']['widths'])
+        assert np.any(original.lengths[widths.groups[1]] > original.measured_lengths[
+            widths.groups[1]])  # the shoulders at their provisional width, wider than seen
     restarted = RobustSolver(skeleton)
     restarted.from_state(yaml.safe_load(yaml.safe_dump(state)))
     for obs in frames[restart:]:
@@ -65,9 +68,8 @@ def test_a_restart_mid_sequence_continues_as_the_uninterrupted_run(source, noise
         np.testing.assert_allclose(second.joints, first.joints, rtol=0.0, atol=1e-5)
         np.testing.assert_array_equal(second.placed, first.placed)
     np.testing.assert_allclose(restarted.uncertainty, original.uncertainty, rtol=1e-6)
-    if restart < 20:  # the restarted solver's first search found the hidden widths
-        widths = restarted._track.widths
-        assert widths.first_count == widths.FIRST_FRAMES and np.any(widths.widths > 0.0)
+    if restart < 20:  # the restarted solver learned widths of its own
+        assert np.any(restarted._track.widths.widths > 0.0)
 
 
 def test_the_state_is_plain_data_of_a_fixed_format_and_size():

@@ -141,14 +141,15 @@ def test_the_live_solver_learns_hidden_widths_too(noise_px, monkeypatch):
     assert mpjpe < 0.9 * narrow_mpjpe, (mpjpe, narrow_mpjpe)
 
 
-def _first_second(search: bool) -> tuple:
+def _first_second(provisional: bool) -> tuple:
     """Return (width errors at frame 30, MPJPE over frames 0-60) of the side view, 0 px."""
     from jointed_motion_ros.solvers.robust import RobustSolver
     skeleton, truth, true_lengths, _, camera, pixels, confidences, depths = _seen(
         '06_08', 0.0, 5.9, 0.0)
     solver = RobustSolver(skeleton)
-    if not search:
-        solver._track.widths.FIRST_FRAMES = 0
+    if not provisional:
+        tracker = solver._track.widths
+        tracker.provisional = lambda lengths: np.zeros(len(tracker.groups))
     widths = [skeleton.part_names.index(name) for name in ('pelvis-r_hip', 'thorax-r_shoulder')]
     joints, lengths = _solved(solver, camera, pixels, confidences, depths, 60)
     error = np.abs(lengths[30, widths] - true_lengths[widths]) / true_lengths[widths]
@@ -156,10 +157,10 @@ def _first_second(search: bool) -> tuple:
     return error, mpjpe
 
 
-def test_the_live_first_search_finds_hidden_widths_within_a_second():
-    """The first 8 samples weigh every coarse width: the widths need not climb 1.2x a step."""
-    error, mpjpe = _first_second(search=True)
-    slow_error, slow_mpjpe = _first_second(search=False)
+def test_the_live_widths_start_at_their_typical_ratio_to_the_limbs():
+    """Provisional widths until the poses tell: the widths need not climb 1.2x a step."""
+    error, mpjpe = _first_second(provisional=True)
+    slow_error, slow_mpjpe = _first_second(provisional=False)
     assert np.mean(error) < 0.5 * np.mean(slow_error), (error, slow_error)
     assert np.all(error < 0.15), error
     assert mpjpe < 0.9 * slow_mpjpe, (mpjpe, slow_mpjpe)
@@ -186,11 +187,7 @@ def test_the_live_widths_never_move_on_bad_input():
 
 
 def test_the_live_widths_sample_less_once_learned():
-    """
-    Every 3rd frame over a track's first 10 s, every 12th after: the cost stays small.
-
-    The first search's samples weigh their coarse lattice in one more call each.
-    """
+    """Every 3rd frame over a track's first 10 s, every 12th after: the cost stays small."""
     skeleton = load_skeleton('h36m17')
     torso = groups_of(skeleton, load_prior(skeleton).body)[0]
     calls = []
@@ -204,5 +201,5 @@ def test_the_live_widths_sample_less_once_learned():
     early = len(calls)
     for _ in range(tracker.LEARNING):
         tracker.observe(np.zeros_like(rays), rays, joints, measured, 0.01)
-    assert early == tracker.LEARNING // tracker.EVERY + tracker.FIRST_FRAMES
+    assert early == tracker.LEARNING // tracker.EVERY
     assert len(calls) - early == tracker.LEARNING // tracker.EVERY_LATER

@@ -58,8 +58,7 @@ def _widths_state(track) -> Optional[dict]:
         return None
     return {'measured': _floats(track.measured), 'widths': _floats(widths.widths),
             'evidence': _floats(widths.evidence), 'weight': float(widths.weight),
-            'frame': int(widths.frame), 'first_cost': _floats(widths.first_cost),
-            'first_count': int(widths.first_count)}
+            'frame': int(widths.frame)}
 
 
 def _restore_widths(track, state: dict, num_parts: int) -> None:
@@ -74,24 +73,12 @@ def _restore_widths(track, state: dict, num_parts: int) -> None:
         learned = _read(saved, 'widths', widths.widths.shape, nonnegative=True)
         evidence = _read(saved, 'evidence', widths.evidence.shape)
         weight, frame = float(saved.get('weight', 0.0)), int(saved.get('frame', 0))
-        first_cost, first_count = _first_search_state(widths, saved)
     except (StateFileError, TypeError, ValueError):
         return  # the widths are learned again
     track.measured = measured
     widths.widths, widths.evidence = learned, evidence
     widths.weight, widths.frame = max(weight, 0.0), max(frame, 0)
-    widths.first_cost, widths.first_count = first_cost, first_count
     track.lengths = widths.apply(measured)  # what the measured lengths and widths make
-
-
-def _first_search_state(widths, saved: dict) -> tuple:
-    """Return (costs, samples) of the widths' first search (an older state: it is over)."""
-    if 'first_count' not in saved:
-        return np.zeros(len(widths.lattice)), widths.FIRST_FRAMES
-    count = int(saved['first_count'])
-    if not 0 <= count <= widths.FIRST_FRAMES:
-        raise StateFileError("solver state field 'first_count' does not fit")
-    return _read(saved, 'first_cost', (len(widths.lattice),)), count
 
 
 def _tracking_state(solver) -> dict:

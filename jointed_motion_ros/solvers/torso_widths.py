@@ -26,8 +26,8 @@ from jointed_motion_ros.solvers.sides import on_sphere, Sequence3D, SideSmoother
 import numpy as np
 
 COARSE = (1.0, 1.25, 1.5, 2.0, 2.5, 3.0)
-"""The factors of ``widened``'s first descent and of the live tracker's first search (a side
-view leaves a third of a width at the least)."""
+"""The factors of ``widened``'s first descent (a side view leaves a third of a width at the
+least)."""
 FINE = 1.07
 """The step of the second search around the first's result."""
 SAMPLE_FRAMES = 48
@@ -201,10 +201,15 @@ class WidthTracker:
     A width is the larger of its learned and its measured length, so a body that turns to
     face the camera takes what it shows.
 
-    A track's first FIRST_FRAMES samples also weigh every COARSE factor of every width at
-    once (as the whole bag's ``widened``): after them the widths jump to the nearest minimum
-    above the measured ones if it wins as a first step must (LEAVE_GAIN), so they need not
-    climb 1.2 x at a time while the first poses come out flat.
+    Until the poses have told a width, it is at least its typical ratio to its limbs
+    (``WIDTH_RATIOS``, ``provisional``), and the steps start from there. A side view's lower
+    bounds alone left the first poses' hips and shoulders at 0.67-0.89 of the truth, their
+    legs and arms at the wrong depth, and the widths a second or more to climb. On the
+    training clips, live MPJPE / wrong side at 0 / 2 / 5 / 10 px: 48.1 mm / 11.0 %, 67.9 /
+    12.2, 111.2 / 20.1, 152.1 / 29.2 -> 43.2 / 10.0, 60.5 / 11.3, 90.6 / 14.8, 130.2 / 23.7
+    (over the first 30 frames 79 -> 60 mm at 0 px). It replaced a first search that weighed
+    every COARSE factor on a track's first 8 samples: with the provisional widths that lost
+    2 mm at 0 and 2 px (it jumped to the nearest minimum above the measured widths).
     """
 
     EVERY = 3
@@ -227,14 +232,6 @@ class WidthTracker:
     NOISE_SCALE = 0.01
     """Keypoint noise (m, at the reference depth) at which a step needs twice the gain: at 5 px
     and more the evidence is noise's as much as the widths', and the widths grew too much."""
-    FIRST_FRAMES = 8
-    """Samples (the first 0.8 s of full poses) the first search weighs. It leaves the measured
-    widths on the evidence a step needs to (LEAVE_GAIN a sample, noise-scaled). On the
-    training clips, live length error / MPJPE / wrong side at 0 / 2 / 5 px: 2.22 % / 47.1 mm /
-    11.0 %, 4.45 / 76.3 / 11.9, 8.54 / 130.6 / 20.0 -> 2.06 / 45.1 / 10.5, 4.51 / 74.5 / 11.9,
-    8.45 / 130.3 / 19.5, 10 px unchanged; 5 or 12 samples did less. With 1 nat a sample it
-    gained more there (73.2 mm at 2 px, 126.4 at 5) but overshot the widths of three of the
-    fourteen benchmark clips at 2 px (length error +0.9 to +1.3 points)."""
 
     def __init__(self, skeleton: Skeleton, torso: Sequence[int], cost: Callable) -> None:
         """Track ``skeleton``'s widths; ``cost`` maps (M, J, 3) poses to (M,) evidence."""
@@ -244,8 +241,6 @@ class WidthTracker:
         self._cost = cost
         size = len(self.groups)
         self.steps = np.array(list(itertools.product((-1, 0, 1), repeat=size)), dtype=float)
-        self.lattice = np.array(list(itertools.product(COARSE, repeat=size)), dtype=float)
-        """The first search's rows: every combination of COARSE factors over the groups."""
         self.centre = int(np.flatnonzero(~self.steps.any(axis=1))[0]) if size else 0
         self._flips = np.ones((2 ** size, skeleton.num_parts))
         """Sign factors: each width group kept or mirrored, every combination."""
@@ -265,21 +260,36 @@ class WidthTracker:
         self.reset()
 
     def reset(self) -> None:
-        """Forget the widths learned: back to the measured ones."""
+        """Forget the widths learned: back to the measured and provisional ones."""
         self.widths = np.zeros(len(self.groups))
+        """(G,) each group's learned width; 0: none learned yet (``provisional`` holds)."""
         self.evidence = np.zeros(len(self.steps))
         self.weight = 0.0
         self.frame = 0
-        self.first_cost = np.zeros(len(self.lattice))
-        self.first_count = 0
-        """Samples the first search has weighed; FIRST_FRAMES: it is over."""
 
     def apply(self, measured: np.ndarray) -> np.ndarray:
         """Return ``measured`` lengths with each width at least its learned one."""
         out = np.array(measured, dtype=float)
-        for group, width in zip(self.groups, self.widths.tolist()):
+        for group, width in zip(self.groups, self._current(out).tolist()):
             out[group] = np.maximum(out[group], width)
         return out
+
+    def provisional(self, lengths: np.ndarray) -> np.ndarray:
+        """Return (G,) each group's typical width for ``lengths``' limbs (0 where unknown)."""
+        widths = np.zeros(len(self.groups))
+        for index, prior in enumerate(self.priors):
+            if prior is not None:
+                ratio, limbs = prior
+                width = ratio * float(np.add.reduce(lengths[limbs])) / len(limbs)
+                widths[index] = width if math.isfinite(width) else 0.0
+        return widths
+
+    def _current(self, lengths: np.ndarray) -> np.ndarray:
+        """Return (G,) the learned widths, the provisional ones where none is learned."""
+        learned = self.widths
+        if np.count_nonzero(learned) == learned.size:
+            return learned
+        return np.where(learned > 0.0, learned, self.provisional(lengths))
 
     def observe(self, origins: np.ndarray, directions: np.ndarray, joints: np.ndarray,
                 measured: np.ndarray, noise: float) -> bool:
@@ -298,14 +308,7 @@ class WidthTracker:
             return False
         seen = np.array([float(np.add.reduce(measured[group]) / len(group))
                          for group in self.groups])  # np.mean's sum and division
-        noise_factor = 1.0 + (noise / self.NOISE_SCALE) ** 2
-        if self.first_count < self.FIRST_FRAMES:
-            self.first_cost += self._row_costs(origins, directions, joints, measured,
-                                               seen * self.lattice)
-            self.first_count += 1
-            if self.first_count == self.FIRST_FRAMES and self._first_search(seen, noise_factor):
-                return True
-        current = np.maximum(self.widths, seen)
+        current = np.maximum(self._current(measured), seen)
         rows = np.minimum(np.maximum(current * self.STEP ** self.steps, seen),
                           self.MAX_FACTOR * seen)  # np.clip's values, without its wrappers
         cost = self._row_costs(origins, directions, joints, measured, rows)
@@ -313,11 +316,11 @@ class WidthTracker:
         self.weight = self.DECAY * self.weight + 1.0
         best = int(np.argmin(self.evidence))
         gain = self.LEAVE_GAIN if np.all(current <= seen) else self.STEP_GAIN
-        gain *= noise_factor
+        gain *= 1.0 + (noise / self.NOISE_SCALE) ** 2
         if self.weight < self.MIN_SAMPLES or self.evidence[best] >= -gain * self.weight or \
                 np.array_equal(rows[best], current):
             return False
-        self.widths = np.where(rows[best] > seen, rows[best], 0.0)
+        self.widths = rows[best].copy()  # learned (the measured widths too): not provisional
         self.evidence[:] = 0.0
         self.weight = 0.0
         return True
@@ -344,24 +347,6 @@ class WidthTracker:
         for group, prior in zip(self.groups, self.priors):
             cost += _ratio_cost(lengths, group, prior)
         return cost if inverse is None else cost[inverse]
-
-    def _first_search(self, seen: np.ndarray, noise_factor: float) -> bool:
-        """End the first search: take its nearest minimum if it wins; return if it did."""
-        shape = (len(COARSE),) * len(self.groups)
-        table = self.first_cost
-
-        def cost(index: tuple) -> float:
-            return float(table[np.ravel_multi_index(index, shape)])
-
-        best = _descend(cost, (0,) * len(self.groups), len(COARSE) - 1, outwards=True)
-        if cost((0,) * len(self.groups)) - cost(best) < \
-                self.LEAVE_GAIN * noise_factor * self.FIRST_FRAMES:
-            return False
-        factors = np.array([COARSE[i] for i in best])
-        self.widths = np.where(factors > 1.0, seen * factors, 0.0)
-        self.evidence[:] = 0.0
-        self.weight = 0.0
-        return True
 
     def _signs(self, origins: np.ndarray, directions: np.ndarray,
                joints: np.ndarray) -> np.ndarray:
@@ -420,8 +405,8 @@ def _unique_rows(rows: np.ndarray) -> tuple:
     """
     Return (the distinct rows in first-seen order, each row's index among them or None).
 
-    None where all rows are distinct (the first search's lattice); clipping at the measured
-    or largest widths makes neighbouring steps' rows the same.
+    None where all rows are distinct; clipping at the measured or largest widths makes
+    neighbouring steps' rows the same.
     """
     index: Dict[tuple, int] = {}
     first: List[int] = []
