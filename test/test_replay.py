@@ -661,8 +661,10 @@ def test_whole_bag_default_uses_every_frame(tmp_path, capsys):
     """
     Without --causal, robust re-solves the bag as one sequence (real motion capture, 3 px).
 
-    Every frame carries the same lengths, at least the live final ones (raised where the rays
-    reach past them), and the 3D beats what the node published live.
+    Every frame carries the same lengths, at least the live final ones where rays measure them
+    (raised where the rays reach past them; the hip and shoulder widths a side view hides are
+    inferred, live from their ratio to the limbs, in the whole bag by its own search), and
+    the 3D beats what the node published live.
     """
     from jointed_motion_ros.tools.synthetic import default_camera
     from jointed_motion_ros.tools import mocap
@@ -688,7 +690,9 @@ def test_whole_bag_default_uses_every_frame(tmp_path, capsys):
     _, live, live_lengths = outputs['causal']
     _, whole, whole_lengths = outputs['whole']
     assert np.array_equal(whole_lengths, np.repeat(whole_lengths[:1], len(stamps), axis=0))
-    assert np.all(whole_lengths[0] >= live_lengths[-1])  # raised only where rays reach past
+    measured = [index for index, name in enumerate(skeleton.part_names)
+                if not name.endswith(('_hip', '_shoulder'))]
+    assert np.all(whole_lengths[0, measured] >= live_lengths[-1, measured])
     error = {mode: float(np.nanmean(np.linalg.norm(values[1] - joints, axis=2)[:, 1:]))
              for mode, values in outputs.items()}
     assert np.isfinite(whole[:, 1:]).all()

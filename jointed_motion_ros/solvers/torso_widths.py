@@ -40,6 +40,14 @@ over the upper arm): geometric means of the motion capture training subjects (0.
 RATIO_SIGMA = 0.2
 """Width of the log-normal prior on those ratios. It holds the search off the absurdly wide
 torsos that explain a very noisy stretch best (at 10 px: hips 2.3 times the truth)."""
+PROVISIONAL = math.exp(-RATIO_SIGMA)
+"""A live width not learned yet is this times its typical ratio to its limbs: one prior sigma
+below it, because a width guessed too wide stays (the rays never contradict it) and other
+keypoint conventions put the ratio lower (Human3.6M's shoulders at 0.54 of the upper arm
+against the motion capture's 0.70). On the training clips, live MPJPE at 0 / 2 / 5 px 43.2 /
+60.5 / 90.6 mm with the typical ratio itself, 42.5 / 61.0 / 97.5 with this; on the
+generators (Human3.6M's proportions) 51.5 / 93.1 at 0 / 5 px against 48.6 / 93.7, and one
+arm-waving sequence's shoulders 32 % wide against 7 %."""
 MIN_GAIN = 3.5
 """Evidence (nats per frame) by which the widened torso must beat the measured one. Where a
 side view hid a width the poses gain 4 to 100 nats a frame; where the widths were seen the
@@ -201,15 +209,15 @@ class WidthTracker:
     A width is the larger of its learned and its measured length, so a body that turns to
     face the camera takes what it shows.
 
-    Until the poses have told a width, it is at least its typical ratio to its limbs
-    (``WIDTH_RATIOS``, ``provisional``), and the steps start from there. A side view's lower
-    bounds alone left the first poses' hips and shoulders at 0.67-0.89 of the truth, their
-    legs and arms at the wrong depth, and the widths a second or more to climb. On the
-    training clips, live MPJPE / wrong side at 0 / 2 / 5 / 10 px: 48.1 mm / 11.0 %, 67.9 /
-    12.2, 111.2 / 20.1, 152.1 / 29.2 -> 43.2 / 10.0, 60.5 / 11.3, 90.6 / 14.8, 130.2 / 23.7
-    (over the first 30 frames 79 -> 60 mm at 0 px). It replaced a first search that weighed
-    every COARSE factor on a track's first 8 samples: with the provisional widths that lost
-    2 mm at 0 and 2 px (it jumped to the nearest minimum above the measured widths).
+    Until the poses have told a width, it is at least a little under its typical ratio to its
+    limbs (``WIDTH_RATIOS``, ``PROVISIONAL``, ``provisional``), and the steps start from there.
+    A side view's lower bounds alone left the first poses' hips and shoulders at 0.67-0.89 of
+    the truth, their legs and arms at the wrong depth, and the widths a second or more to
+    climb. On the training clips, live MPJPE / wrong side at 0 / 2 / 5 px: 48.1 mm / 11.0 %,
+    67.9 / 12.2, 111.2 / 20.1 -> 42.5 / 10.2, 61.0 / 11.3, 97.5 / 16.4. It replaced a first
+    search that weighed every COARSE factor on a track's first 8 samples: with the provisional
+    widths that lost 2 mm at 0 and 2 px (it jumped to the nearest minimum above the measured
+    widths).
     """
 
     EVERY = 3
@@ -275,12 +283,12 @@ class WidthTracker:
         return out
 
     def provisional(self, lengths: np.ndarray) -> np.ndarray:
-        """Return (G,) each group's typical width for ``lengths``' limbs (0 where unknown)."""
+        """Return (G,) each group's provisional width for ``lengths``' limbs (0: unknown)."""
         widths = np.zeros(len(self.groups))
         for index, prior in enumerate(self.priors):
             if prior is not None:
                 ratio, limbs = prior
-                width = ratio * float(np.add.reduce(lengths[limbs])) / len(limbs)
+                width = PROVISIONAL * ratio * float(np.add.reduce(lengths[limbs])) / len(limbs)
                 widths[index] = width if math.isfinite(width) else 0.0
         return widths
 
