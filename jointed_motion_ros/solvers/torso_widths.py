@@ -276,7 +276,7 @@ class WidthTracker:
         self.frame = 0
 
     def apply(self, measured: np.ndarray) -> np.ndarray:
-        """Return ``measured`` lengths with each width at least its learned one."""
+        """Return ``measured`` with each width at least its learned (or provisional) one."""
         out = np.array(measured, dtype=float)
         for group, width in zip(self.groups, self._current(out).tolist()):
             out[group] = np.maximum(out[group], width)
