@@ -23,7 +23,7 @@ look-ahead and the whole bag weigh their smoothed offsets the same way,
 import math
 from typing import List
 
-from jointed_motion_ros.solvers.keypoint_filter import float_rows
+from jointed_motion_ros.solvers.arrays import float_rows
 import numpy as np
 
 SCALE = 0.5

@@ -24,11 +24,11 @@ before, falling as 1 / distance beyond, so a heavy-tailed error moves the track 
 Plain Python + numpy; constant memory (one counter per pair); the state is plain lists.
 """
 
-from itertools import chain
 import math
 from typing import List, Optional, Sequence, Tuple
 
 from jointed_motion_ros.solvers.accel_bank import AccelBank
+from jointed_motion_ros.solvers.arrays import float_rows
 import numpy as np
 
 HUBER_K = 3.0
@@ -526,11 +526,6 @@ def shift_rays(origins: np.ndarray, directions: np.ndarray, raw_m: np.ndarray,
             out_o.append(o)
             out_d.append([d[0] + sx, d[1] + sy, d[2]])
     return float_rows(out_o, 3), float_rows(out_d, 3)
-
-
-def float_rows(rows: list, width: int) -> np.ndarray:
-    """Return ``np.array(rows)`` of a list of ``width``-float lists, at a third of its cost."""
-    return np.fromiter(chain.from_iterable(rows), float, len(rows) * width).reshape(-1, width)
 
 
 def median(values: list) -> float:

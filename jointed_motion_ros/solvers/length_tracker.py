@@ -11,6 +11,7 @@ still moves (``unsettled``); parts whose ancestors still settle forget old evide
 
 from typing import Optional
 
+from jointed_motion_ros.solvers.arrays import nan_to_num
 from jointed_motion_ros.solvers.mirror_plan import MirrorPlan
 from jointed_motion_ros.solvers.robust_lengths import LengthEstimator
 from jointed_motion_ros.solvers.torso_widths import WidthTracker
@@ -62,7 +63,7 @@ class LengthTracker:
         lengths = self.lengths
         positive = (lengths > 0.0).all()
         if positive:
-            relative = _nan_to_num(self.uncertainty / lengths, 1.0)
+            relative = nan_to_num(self.uncertainty / lengths, 1.0)
         else:
             with np.errstate(invalid='ignore', divide='ignore'):
                 relative = np.nan_to_num(self.uncertainty / lengths, nan=1.0)
@@ -153,7 +154,7 @@ class LengthTracker:
         self.measured = measured
         lengths = measured if self.widths is None else self.widths.apply(measured)
         change = np.abs(lengths - self.lengths) / np.maximum(lengths, 1e-9)
-        self.length_rate += 0.1 * (_nan_to_num(change, 0.0) - self.length_rate)
+        self.length_rate += 0.1 * (nan_to_num(change, 0.0) - self.length_rate)
         self.lengths = lengths
         self.uncertainty_stat = uncertainty
         # Honest one sigma: the statistics, plus model error (the sine prior, the start
@@ -168,10 +169,3 @@ class LengthTracker:
         """Take the widths' new values: the lengths are the measured ones widened again."""
         self.lengths = self.widths.apply(self.measured)
         self.unsettled_now = None
-
-
-def _nan_to_num(values: np.ndarray, nan: float) -> np.ndarray:
-    """Return ``np.nan_to_num(values, nan=nan)``, without its cost when all are finite."""
-    if np.isfinite(values).all():
-        return values
-    return np.nan_to_num(values, nan=nan)

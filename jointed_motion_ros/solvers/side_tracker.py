@@ -28,10 +28,11 @@ The per-part decisions and both filters run in plain floats (lists), the hypothe
 import math
 from typing import Callable, List, Optional
 
+from jointed_motion_ros.solvers.arrays import float_rows, nan_to_num
 from jointed_motion_ros.solvers.base import FrameObservation
 from jointed_motion_ros.solvers.depth_evidence import depth_cost
 from jointed_motion_ros.solvers.depth_prior import prior_variances, published_joints
-from jointed_motion_ros.solvers.keypoint_filter import float_rows, huber_weight
+from jointed_motion_ros.solvers.keypoint_filter import huber_weight
 from jointed_motion_ros.solvers.mirror_plan import MirrorPlan
 import numpy as np
 
@@ -263,8 +264,8 @@ class SideTracker:
         num_parts = self.skeleton.num_parts
         work = _Frame()
         work.length = lengths.tolist()
-        work.sigma_unc = _nan_to_num(uncertainty, 0.0).tolist()
-        work.sigma_track = (_nan_to_num(uncertainty_stat, 0.0) + 0.003 * lengths).tolist()
+        work.sigma_unc = nan_to_num(uncertainty, 0.0).tolist()
+        work.sigma_track = (nan_to_num(uncertainty_stat, 0.0) + 0.003 * lengths).tolist()
         work.crossed = [False] * num_parts
         q = self.offset_accel ** 2 * 0.1
         q00, q01, q11 = q * (dt ** 3 / 3.0), q * (dt ** 2 / 2.0), q * dt
@@ -843,13 +844,6 @@ def _peak_of(fit: list, largest: float, end: float) -> tuple[float, float]:
     peak = a + b * vertex + c * vertex * vertex
     residual = max(sdd - (a * sd + b * s1d + c * s2d), 0.0) / (n - 3.0)
     return float(min(peak, largest)), math.sqrt(residual * 3.0 / n)
-
-
-def _nan_to_num(values: np.ndarray, nan: float) -> np.ndarray:
-    """Return ``np.nan_to_num(values, nan=nan)``, without its cost when all are finite."""
-    if np.isfinite(values).all():
-        return values
-    return np.nan_to_num(values, nan=nan)
 
 
 def offset_variance(distance: float, length: float, sigma_d: float, sigma_length: float,
