@@ -16,6 +16,12 @@ offset too, the sides as decoded (``offline.smooth_offsets``). Frames
 still held when the stream breaks (time jumps back, a reset, a pause longer than ``max_gap``)
 are published then; the last N frames before the node stops are not
 (``jointed_motion_replay --causal`` does the same, so it matches the node).
+
+With lag 0 (the default) the window is the frame just solved and the ``robust.side_window``
+frames before it: still causal, each frame published on arrival, but its limbs' sides are
+decoded over those frames (the prior and the motion cost of the newest) and its depth offsets
+filtered over them with those sides, instead of the causal tracker's own sides and offsets.
+The tracker itself (its sides, lengths and state) is the same either way.
 """
 
 from collections import deque
@@ -29,7 +35,11 @@ from jointed_motion_ros.solvers.sides import Candidates, Sequence3D, SideSmoothe
 import numpy as np
 
 HISTORY = 3
-"""Frames before the one published that stay in the window (they steady its motion cost)."""
+"""Frames before the one published that stay in the window (they steady its motion cost):
+``robust.side_window``'s default. With lag 0 on the training clips, live MPJPE at 0 / 2 / 5 /
+10 px: 1 frame 41.0 / 60.3 / 90.1 / 123.7 mm, 2 41.2 / 59.5 / 88.8 / 122.4, 3 41.2 / 59.7 /
+88.7 / 122.6, 5 41.2 / 60.4 / 90.2 / 124.5, 10 41.3 / 60.7 / 92.0 / 128.9 (the tracker's own
+sides: 42.5 / 61.0 / 96.6 / 139.4)."""
 
 
 class LaggedSides:
@@ -38,14 +48,16 @@ class LaggedSides:
     def __init__(self, skeleton: Skeleton, lag: int, prior: Optional[PosePrior],
                  orthographic: bool = False, max_gap: float = 0.5,
                  motion_accel: float = 10.0, offset_accel: float = 5.0,
-                 depth_prior: bool = True) -> None:
+                 depth_prior: bool = True, history: int = HISTORY) -> None:
         """
-        Hold ``lag`` frames (plus HISTORY already published ones) of ``skeleton``.
+        Hold ``lag`` frames (plus ``history`` already published ones) of ``skeleton``.
 
         ``motion_accel``/``offset_accel``: the solver's keypoint and depth-offset filters'
         accelerations (m/s^2), which the window's smoothing uses. ``depth_prior``: weigh the
         smoothed depth offsets by the prior (``solvers.depth_prior``).
         """
+        if lag < 0 or history < 0:
+            raise ValueError('lagged sides: the lag and the history are frames, 0 or more')
         self.skeleton = skeleton
         self.lag = int(lag)
         self.orthographic = bool(orthographic)
@@ -55,7 +67,7 @@ class LaggedSides:
         self.depth_prior = bool(depth_prior) and prior is not None
         self._smoother = SideSmoother(skeleton, prior)
         self._window: Deque[Tuple[object, Candidates, Sequence3D]] = deque(
-            maxlen=self.lag + HISTORY + 1)
+            maxlen=self.lag + int(history) + 1)
         self._pending = 0  # frames of the window not published yet (the newest ones)
         self._factors: Optional[np.ndarray] = None  # the solver's per-joint accelerations
 
@@ -104,12 +116,15 @@ class LaggedSides:
         seq = Sequence3D(*(np.concatenate([getattr(item[2], name) for item in frames])
                            for name in ('origins', 'directions', 'reference', 'stamps')))
         decoded = self._smoother.decode(cand, seq, lengths, noise)
-        spread = self._smoother.prior.depth_spread(decoded) if self.depth_prior else None
-        joints = smooth_offsets(self.skeleton, self._smoothed(seq, noise), decoded, lengths,
-                                noise, self.offset_accel, spread=spread)
         index = len(frames) - 1 - back
+        spread = None
+        if self.depth_prior:
+            spread = self._smoother.prior.depth_spread(decoded[index:index + 1])
+        # With lag 0 no frame follows the one published: its rays are the causal filters'.
+        rays = self._smoothed(seq, noise) if self.lag > 0 else seq
+        placed = smooth_offsets(self.skeleton, rays, decoded, lengths, noise,
+                                self.offset_accel, spread=spread, frame=index)[0]
         result = frames[index][0]
-        placed = joints[index]
         placed[~np.isfinite(result.joints[:, 0])] = np.nan
         return replace(result, joints=placed, orientations=orientations(placed),
                        placed=np.isfinite(placed[self.skeleton.part_end, 0]))

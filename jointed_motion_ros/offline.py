@@ -352,7 +352,8 @@ def _filtered(values: np.ndarray, variance: np.ndarray, seen: np.ndarray, stamps
 
 def smooth_offsets(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray,
                    lengths: np.ndarray, noise: float, accel: float,
-                   adapt: bool = False, spread: Optional[np.ndarray] = None) -> np.ndarray:
+                   adapt: bool = False, spread: Optional[np.ndarray] = None,
+                   frame: Optional[int] = None) -> np.ndarray:
     """
     Return (T, J, 3) ``joints`` with each part's depth offset smoothed over the stretch.
 
@@ -363,9 +364,10 @@ def smooth_offsets(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray,
     ``adapt``: each part at the acceleration its offsets make likeliest (``likeliest_accel``).
     ``spread`` (T, P): the pose prior's depth spread of each part (``PosePrior.depth_spread``):
     the smoothed offsets are then weighed against it (``solvers.depth_prior``).
+    ``frame``: place only that frame (the others' offsets still smooth it); (1, J, 3).
     """
     if noise <= 0.0 or len(joints) < 2:
-        return joints
+        return joints if frame is None else joints[[frame]]
     start, end = skeleton.part_start, skeleton.part_end
     offsets = joints[:, end, 2] - joints[:, start, 2]
     seen = np.isfinite(offsets)
@@ -381,6 +383,13 @@ def smooth_offsets(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray,
     tracks = smooth_tracks(np.where(seen, offsets, 0.0), np.where(seen, variance, 1.0), seen,
                            seq.stamps, accel, HUBER_K2, group=1 if adapt else 0,
                            variance_out=spread is not None)
+    if frame is not None:
+        rows = slice(frame % len(joints), frame % len(joints) + 1)
+        seq = Sequence3D(seq.origins[rows], seq.directions[rows], seq.reference[rows],
+                         seq.stamps[rows])
+        joints, seen = joints[rows], seen[rows]
+        tracks = tuple(track[rows] for track in tracks) if spread is not None \
+            else tracks[rows]
     if spread is not None:
         smoothed = np.clip(tracks[0], -lengths, lengths)
         return _weighed(skeleton, seq, joints, smoothed, tracks[1], seen, spread, lengths)

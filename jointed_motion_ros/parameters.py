@@ -300,6 +300,11 @@ PARAMETERS: list = [
         'robust.lag', 0, int,
         'Frames each result waits for later ones to choose its sides and smooth it; 0 = causal.',
         range=(0, 60), read_only=True, solver_option=True, for_method='robust'),
+    ParameterSpec(
+        'robust.side_window', 3, int,
+        "Past frames each result's limb sides are re-chosen with (prior, motion); "
+        '0 and lag 0: off.',
+        range=(0, 30), read_only=True, solver_option=True, for_method='robust'),
 ]
 """Every parameter of the node and the replay, in the order params.yaml lists them."""
 

@@ -28,7 +28,7 @@ from jointed_motion_ros.camera import CameraInfoData, CameraModel
 from jointed_motion_ros.depth_source import DepthImage, map_pixels
 from jointed_motion_ros.errors import CameraError, FrameError, JointedMotionError
 from jointed_motion_ros.errors import StateFileError
-from jointed_motion_ros.lagged import LaggedSides
+from jointed_motion_ros.lagged import HISTORY, LaggedSides
 from jointed_motion_ros.offline import measured_of, noise_of, SequenceRecorder
 from jointed_motion_ros.pairing import Pair, StampPairer
 from jointed_motion_ros.reference_depth import DepthContext, k_of, ReferenceDepth
@@ -83,6 +83,10 @@ class PipelineConfig:
     ground_contact_height: float = 0.08
     ground_use_lengths: bool = False
     """Climb from the contact joint with the learned lower bounds (else: parts side-on)."""
+
+    def uses_joint_evidence(self) -> bool:
+        """Tell whether every seen joint's depth-image sample goes to the solver."""
+        return self.reference_depth_source == 'depth_image' and self.depth_image_joint_evidence
 
     def has_fallback_intrinsics(self) -> bool:
         """Tell whether all of fx, fy, cx, cy are set (finite)."""
@@ -151,16 +155,10 @@ class Pipeline:
             load_skeleton(config.skeleton, config.reference_joint or None)
         options = dict(config.solver_options)
         lag = int(options.pop('lag', 0))
+        history = int(options.pop('side_window', HISTORY))
         self.solver = make_solver(config.method, self.skeleton, **options)
-        self._lagged: Optional[LaggedSides] = None
+        self._lagged = self._side_window(options, lag, history)
         self._flushed: List[FrameResult] = []
-        if lag > 0 and config.method == 'robust':
-            prior = load_prior(self.skeleton) if options.get('pose_prior', True) else None
-            self._lagged = LaggedSides(self.skeleton, lag, prior,
-                                       config.projection == 'orthographic',
-                                       self.solver.max_gap, self.solver.motion_accel,
-                                       self.solver.offset_accel,
-                                       bool(options.get('depth_prior', True)))
         self._orientations = _Orientations(self.skeleton)
         self._all_present = np.ones(self.skeleton.num_joints, dtype=bool)
         self._all_present.flags.writeable = False
@@ -308,6 +306,27 @@ class Pipeline:
             self._log('info', f'depth_camera_info received ({info.width}x{info.height})')
         self._depth_camera_info = info
 
+    def _side_window(self, options: Dict[str, object], lag: int,
+                     history: int) -> Optional[LaggedSides]:
+        """
+        Return the window that decides each published frame's sides (``lagged``), or None.
+
+        ``robust.lag`` > 0 always has one. With lag 0, ``robust.side_window`` > 0 re-chooses
+        the limbs' sides over the frames before only with a pose prior (without one the motion
+        cost alone did worse than the tracker: training clips 98 -> 155 mm at 0 px) and not
+        where depth-image samples place the joints.
+        """
+        config = self.config
+        if config.method != 'robust':
+            return None
+        prior = load_prior(self.skeleton) if options.get('pose_prior', True) else None
+        if lag == 0 and (history == 0 or prior is None or config.uses_joint_evidence()):
+            return None
+        return LaggedSides(self.skeleton, lag, prior, config.projection == 'orthographic',
+                           self.solver.max_gap, self.solver.motion_accel,
+                           self.solver.offset_accel, bool(options.get('depth_prior', True)),
+                           history)
+
     # ----------------------------------------------------------------------------- control
 
     @property
@@ -332,6 +351,7 @@ class Pipeline:
         # joints of its reach raise) only moved its lengths (5.34 -> 5.39 % at 5 px).
         self.solver.use_accel_bank(False)
         self.solver.use_depth_prior(False)
+        self._lagged = None  # nothing live is published: the whole bag decides every frame
         self._recorder = SequenceRecorder(self.skeleton, pose_prior, self.solver.motion_accel,
                                           self.solver.offset_accel,
                                           bool(options.get('depth_prior', True)))
@@ -569,8 +589,7 @@ class Pipeline:
                 context = self._depth_context()
                 depth = self.reference_depth.depth(keypoints.pixels, keypoints.frame_id,
                                                    present, depth_input, context)
-                if self.depth_source == 'depth_image' and \
-                        self.config.depth_image_joint_evidence:
+                if self.config.uses_joint_evidence():
                     samples = self.reference_depth.joint_depths(keypoints.pixels, present,
                                                                 depth_input, context)
             observation = self._observe(keypoints, depth, stamp_ns, present, all_present,
@@ -625,8 +644,8 @@ class Pipeline:
                 self._drop_reference_missing()
             else:
                 self._drop(error.reason, f'frame dropped: {error}')
-        if not (self.depth_source == 'depth_image' and self.config.depth_image_joint_evidence
-                and self._lagged is None and self.camera.projection == 'perspective'):
+        if not (self.config.uses_joint_evidence() and self._lagged is None
+                and self.camera.projection == 'perspective'):
             drop()
             return None
         context = self._depth_context()

@@ -1,4 +1,4 @@
-"""robust.lag: each frame published N frames later, with its sides decided over the window."""
+"""robust.lag and robust.side_window: each frame's sides decided over a window of frames."""
 
 from jointed_motion_ros.pipeline import Pipeline, PipelineConfig
 from jointed_motion_ros.skeleton import load_skeleton
@@ -32,8 +32,9 @@ def feed(pipeline, truth, pixels, first=0, offset_ns=0):
     return out
 
 
-def pipeline_with(info, lag):
-    pipeline = Pipeline(PipelineConfig(method='robust', solver_options={'lag': lag}))
+def pipeline_with(info, lag, side_window=3):
+    pipeline = Pipeline(PipelineConfig(method='robust', solver_options={
+        'lag': lag, 'side_window': side_window}))
     pipeline.on_camera_info(info)
     return pipeline
 
@@ -55,27 +56,62 @@ def test_a_time_jump_back_publishes_the_held_frames(seen):
     assert stamps[:5] == [t * FRAME_NS for t in range(25, 30)]  # the held ones, in order
 
 
-def errors_by_lag(truth, info, pixels) -> dict:
-    """Return the MPJPE (m) of lag 0 and lag 5 on the frames each published."""
+RUNS = {'tracker': (0, 0), 'window': (0, 3), 'lag 5': (5, 3)}
+"""(lag, side_window): the causal tracker's own sides, the causal side window, the lag."""
+
+
+def errors_by_run(truth, info, pixels) -> dict:
+    """Return the MPJPE (m) of each of RUNS on the frames it published."""
     errors = {}
-    for lag in (0, 5):
-        results = [r for batch in feed(pipeline_with(info, lag), truth, pixels) for r in batch]
+    for name, (lag, side_window) in RUNS.items():
+        results = [r for batch in feed(pipeline_with(info, lag, side_window), truth, pixels)
+                   for r in batch]
         joints = np.array([r.joints for r in results])
         frames = [r.stamp_ns // FRAME_NS for r in results]
-        errors[lag] = np.nanmean(np.linalg.norm(joints - truth[frames], axis=2)[:, 1:])
+        errors[name] = np.nanmean(np.linalg.norm(joints - truth[frames], axis=2)[:, 1:])
     return errors
 
 
+def noisier(seen, sigma: float):
+    """Return ``seen`` with its pixels at ``sigma`` px noise instead."""
+    truth, info, _ = seen
+    _, camera = default_camera(f=1145.0)
+    pixels = camera.project(truth.reshape(-1, 3)).reshape(len(truth), -1, 2)
+    pixels += np.random.default_rng(2).normal(0.0, sigma, pixels.shape)
+    return truth, info, pixels
+
+
 def test_looking_ahead_places_the_joints_better(seen):
-    errors = errors_by_lag(*seen)
-    assert errors[5] < errors[0]
+    errors = errors_by_run(*seen)
+    assert errors['lag 5'] < min(errors['tracker'], errors['window'])
 
 
 def test_the_window_known_both_ways_smooths_the_noise_out(seen):
     """At 5 px the lag's rays and depth offsets, smoothed over the window, gain 10 % at least."""
-    truth, info, _ = seen
-    _, camera = default_camera(f=1145.0)
-    pixels = camera.project(truth.reshape(-1, 3)).reshape(len(truth), -1, 2)
-    pixels += np.random.default_rng(2).normal(0.0, 5.0, pixels.shape)
-    errors = errors_by_lag(truth, info, pixels)
-    assert errors[5] < 0.9 * errors[0]
+    errors = errors_by_run(*noisier(seen, 5.0))
+    assert errors['lag 5'] < 0.9 * errors['tracker']
+
+
+def test_the_causal_side_window_places_the_joints_better(seen):
+    """Lag 0: each frame out on arrival, its limbs' sides chosen over the frames before."""
+    truth, info, pixels = noisier(seen, 10.0)
+    per_feed = feed(pipeline_with(info, 0, 3), truth, pixels)
+    assert [len(results) for results in per_feed] == [1] * len(truth)
+    assert [results[0].stamp_ns for results in per_feed] == \
+        [t * FRAME_NS for t in range(len(truth))]
+    errors = errors_by_run(truth, info, pixels)
+    assert errors['window'] < 0.95 * errors['tracker']  # 0.89 here
+
+
+def test_without_a_prior_the_side_window_leaves_the_tracker_s_sides(seen):
+    """The motion cost alone chose worse than the tracker, so no prior means no window."""
+    truth, info, pixels = seen
+    joints = {}
+    for side_window in (0, 3):
+        pipeline = Pipeline(PipelineConfig(method='robust', solver_options={
+            'pose_prior': False, 'side_window': side_window}))
+        pipeline.on_camera_info(info)
+        joints[side_window] = np.array([r.joints for batch in feed(pipeline, truth, pixels)
+                                        for r in batch])
+    assert len(joints[3]) == len(truth)
+    np.testing.assert_array_equal(joints[0], joints[3])

@@ -75,7 +75,7 @@ class RobustSolver:
                  lag: int = 0, length_prior: bool = False, offset_accel: float = 5.0,
                  pose_prior: bool = True, label_swaps: bool = True,
                  robust_update: bool = True, accel_bank: bool = True,
-                 depth_prior: bool = True) -> None:
+                 depth_prior: bool = True, side_window: int = 3) -> None:
         """
         Build the solver; every option has a default fit for people seen at a few metres.
 
@@ -105,9 +105,12 @@ class RobustSolver:
             (``solvers.accel_bank``), not at ``motion_accel`` for all.
         depth_prior: publish each part's depth offset weighed against the pose prior's
             spread of it (``solvers.depth_prior``; human models with the prior on).
+        side_window: frames before each published one its limbs' sides are chosen again
+            over; like the lag, the pipeline does it (``lagged.py``).
         """
-        if lag < 0:
-            raise ValueError('robust solver: the lag is a number of frames, 0 or more')
+        if lag < 0 or side_window < 0:
+            raise ValueError('robust solver: the lag and the side window are numbers of '
+                             'frames, 0 or more')
         self.skeleton = skeleton
         self.ray_noise = float(ray_noise)
         self.initial_ray_noise = float(initial_ray_noise)
@@ -120,6 +123,7 @@ class RobustSolver:
         self.max_gap = float(max_gap)
         self.smoothing = bool(smoothing)
         self.lag = int(lag)
+        self.side_window = int(side_window)
         self.robust_update = bool(robust_update)
         self._exact = self.ray_noise == 0.0
         if self._exact:
