@@ -35,7 +35,8 @@ from typing import Callable, List, Optional
 
 from jointed_motion_ros.skeleton import Skeleton
 from jointed_motion_ros.solvers.base import FrameObservation
-from jointed_motion_ros.solvers.depth_prior import prior_variances, side_posterior_offsets
+from jointed_motion_ros.solvers.depth_prior import (
+    prior_variances, published_joints, side_posterior_offsets)
 from jointed_motion_ros.solvers.keypoint_filter import HUBER_K2
 from jointed_motion_ros.solvers.pose_prior import load_prior
 from jointed_motion_ros.solvers.side_tracker import offset_variance
@@ -249,7 +250,8 @@ def smooth_directions(directions: np.ndarray, seen: np.ndarray, stamps: np.ndarr
 
 def smooth_tracks(values: np.ndarray, variance: np.ndarray, seen: np.ndarray,
                   stamps: np.ndarray, accel: float | np.ndarray,
-                  huber_k2: float = math.inf, group: int = 0, variance_out: bool = False):
+                  huber_k2: float = math.inf, group: int = 0, variance_out: bool = False,
+                  forward: bool = False):
     """
     Return (T, D) tracks smoothed forwards and backwards, each column on its own.
 
@@ -259,7 +261,8 @@ def smooth_tracks(values: np.ndarray, variance: np.ndarray, seen: np.ndarray,
     sigmas from its prediction has its variance inflated (Huber). Unseen frames are
     predicted (NaN before a first sighting). ``group`` > 0: each ``group`` columns at the
     acceleration they make likeliest (``likeliest_accel``), its candidates' filters reused.
-    ``variance_out``: also return (T, D) the smoothed tracks' variances.
+    ``variance_out``: also return (T, D) the smoothed tracks' variances. ``forward``: the
+    forward filter's estimates alone (the smoothed ones of the last frame, no pass back).
     """
     if group:
         mean, cov, pred_mean, pred_cov = _likeliest(values, variance, seen, stamps, accel,
@@ -267,7 +270,10 @@ def smooth_tracks(values: np.ndarray, variance: np.ndarray, seen: np.ndarray,
     else:
         mean, cov, pred_mean, pred_cov, _ = _filtered(values, variance, seen, stamps, accel,
                                                       huber_k2)
-    smoothed = _rts(mean, cov, pred_mean, pred_cov, stamps, variance_out)
+    if forward:
+        smoothed = (mean, cov[:, :, 0, 0]) if variance_out else mean
+    else:
+        smoothed = _rts(mean, cov, pred_mean, pred_cov, stamps, variance_out)
     out = (smoothed[0] if variance_out else smoothed)[..., 0]
     first = np.maximum.accumulate(seen, axis=0)
     out = np.where(first, out, np.nan)
@@ -382,7 +388,8 @@ def smooth_offsets(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray,
     # Huber as the keypoints': an isolated frame on the wrong side pulls its neighbours little
     tracks = smooth_tracks(np.where(seen, offsets, 0.0), np.where(seen, variance, 1.0), seen,
                            seq.stamps, accel, HUBER_K2, group=1 if adapt else 0,
-                           variance_out=spread is not None)
+                           variance_out=spread is not None,
+                           forward=frame is not None and frame % len(joints) == len(joints) - 1)
     if frame is not None:
         rows = slice(frame % len(joints), frame % len(joints) + 1)
         seq = Sequence3D(seq.origins[rows], seq.directions[rows], seq.reference[rows],
@@ -420,8 +427,15 @@ def _weighed(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray, smoothed: 
     with np.errstate(invalid='ignore'):
         closest = ray_parameter(joints[:, start], o, d)
         along = smoothed - (o[..., 2] + closest * d[..., 2] - joints[:, start, 2])
-        offsets = side_posterior_offsets(along, np.where(along >= 0.0, 1.0, -1.0), variance,
-                                         prior_variances(spread, lengths))
+    prior = prior_variances(spread, lengths)
+    if len(joints) == 1:  # one frame (the lag's, the side window's): plain floats
+        topdown = [(part, int(start[part]), int(end[part])) for part in skeleton.topdown]
+        return published_joints(topdown, joints[0], seq.origins[0].tolist(),
+                                seq.directions[0].tolist(), along[0].tolist(),
+                                np.where(along[0] >= 0.0, 1.0, -1.0).tolist(),
+                                variance[0].tolist(), prior[0].tolist(),
+                                seen[0].tolist())[None]
+    offsets = side_posterior_offsets(along, np.where(along >= 0.0, 1.0, -1.0), variance, prior)
     out = joints.copy()
     for part in skeleton.topdown:
         s, e = int(start[part]), int(end[part])

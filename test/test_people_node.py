@@ -132,9 +132,10 @@ def scenario(peer, state) -> None:
         np.testing.assert_allclose(joints[0], truth[0], atol=1e-6)
         placed = np.isfinite(joints[:, 0])
         assert placed.sum() >= 15
-        # The filtered rays, not the truth's: on a loaded machine (DDS dropping frames) they
-        # were once 3.1 px off; another person's skeleton is 55 px or more off somewhere.
-        np.testing.assert_allclose(project(joints[placed]), project(truth[placed]), atol=4.0)
+        # The filtered rays, not the truth's: the executable, fed 3 people at ~250 frames/s,
+        # gets 31-39 of the 90 frames each (DDS keeps the newest), and its filters bridge
+        # the gaps 1-7 px off; another person's skeleton is 55 px or more off somewhere.
+        np.testing.assert_allclose(project(joints[placed]), project(truth[placed]), atol=12.0)
         assert _lengths_error(person) < 0.05, person.person_id
     ratio = np.array(people[2].part_lengths[-1].data) / people[0].part_lengths[-1].data
     assert 1.1 < np.median(ratio) < 1.3  # nobody's lengths are another's
@@ -212,8 +213,10 @@ def test_ids_coming_and_going_leave_the_node_flat(ros):
     """Waves of short tracks: no parameter, entity or handler piles up per id seen."""
     overrides = {f'qos_overrides.{NAMESPACE}.subscription.depth': 40,
                  f'qos_overrides.{NAMESPACE}.publisher.depth': 30}
+    # a person silent for person_timeout is retired and, if a frame comes, started again:
+    # 0.5 s outlasts a loaded machine's stalls (0.2 s once restarted a wave mid-walk)
     node = ros.start(connect=False, camera_info=False, method='seed', people=True,
-                     person_timeout=0.2, people_discovery_period=0.05, state_file='',
+                     person_timeout=0.5, people_discovery_period=0.05, state_file='',
                      **overrides)
     peer = ros.peer
     assert peer.spin_until(lambda: peer.camera_info_pub.get_subscription_count() > 0, 10.0)

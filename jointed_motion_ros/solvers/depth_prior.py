@@ -21,7 +21,7 @@ look-ahead and the whole bag weigh their smoothed offsets the same way,
 """
 
 import math
-from typing import List
+from typing import List, Optional
 
 from jointed_motion_ros.solvers.arrays import float_rows
 import numpy as np
@@ -81,7 +81,7 @@ def prior_variances(spread: np.ndarray, lengths: np.ndarray) -> np.ndarray:
 
 def published_joints(topdown: List[tuple], joints: np.ndarray, origins: list,
                      directions: list, offsets: list, signs: list, variances: list,
-                     prior: list) -> np.ndarray:
+                     prior: list, moved: Optional[list] = None) -> np.ndarray:
     """
     Return (J, 3) ``joints`` placed again top-down, each end at its posterior offset.
 
@@ -90,13 +90,15 @@ def published_joints(topdown: List[tuple], joints: np.ndarray, origins: list,
     (lists of 3 floats, directions z = 1); per part (lists): ``offsets`` and ``variances``
     the depth filters' (the end along its ray from the ray's closest point to the start),
     ``signs`` the chosen sides, ``prior`` the prior variances (``prior_variances``). Each
-    end goes to its ``side_posterior_offset`` from its published start.
+    end goes to its ``side_posterior_offset`` from its published start. ``moved`` (per
+    part, booleans): only those parts' ends move (the others stay as placed); None: all.
     """
     out = joints.tolist()  # an end is still as placed when its part comes (one part each)
     for part, start, end in topdown:
         s = out[start]
-        if out[end][0] != out[end][0] or s[0] != s[0]:
-            continue  # not placed (NaN) or below an unplaced joint
+        kept = moved is not None and not moved[part]
+        if out[end][0] != out[end][0] or s[0] != s[0] or kept:
+            continue  # not placed (NaN), below an unplaced joint, or left as placed
         o0, o1, o2 = origins[end]
         d0, d1, d2 = directions[end]
         t_e = ((s[0] - o0) * d0 + (s[1] - o1) * d1 + (s[2] - o2) * d2) / (

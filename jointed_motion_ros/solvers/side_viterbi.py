@@ -31,7 +31,9 @@ def viterbi_paths(groups: Sequence[Group], stamps: np.ndarray, accel: float,
     paths: List[np.ndarray] = [np.empty(0, dtype=np.intp)] * len(groups)
     by_keep: dict = {}
     for index, (points, _, costs) in enumerate(groups):
-        if costs.shape[0] < 3 or motion_weight <= 0.0 or points.shape[2] == 0:
+        if costs.shape[1] == 1:  # one candidate a frame (a tracker's own torso): no choice
+            paths[index] = np.zeros(costs.shape[0], dtype=np.intp)
+        elif costs.shape[0] < 3 or motion_weight <= 0.0 or points.shape[2] == 0:
             paths[index] = np.argmin(costs, axis=1)
         else:
             by_keep.setdefault(costs.shape[1], []).append(index)
