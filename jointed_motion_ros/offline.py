@@ -370,7 +370,8 @@ def smooth_offsets(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray,
     ``adapt``: each part at the acceleration its offsets make likeliest (``likeliest_accel``).
     ``spread`` (T, P): the pose prior's depth spread of each part (``PosePrior.depth_spread``):
     the smoothed offsets are then weighed against it (``solvers.depth_prior``).
-    ``frame``: place only that frame (the others' offsets still smooth it); (1, J, 3).
+    ``frame``: place only that frame (the others' offsets still smooth it); (1, J, 3), and
+    ``spread`` may then be that frame's alone (1, P).
     """
     if noise <= 0.0 or len(joints) < 2:
         return joints if frame is None else joints[[frame]]
@@ -392,6 +393,8 @@ def smooth_offsets(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray,
                            forward=frame is not None and frame % len(joints) == len(joints) - 1)
     if frame is not None:
         rows = slice(frame % len(joints), frame % len(joints) + 1)
+        if spread is not None and len(spread) == len(joints):
+            spread = spread[rows]  # given for every frame, not just that one
         seq = Sequence3D(seq.origins[rows], seq.directions[rows], seq.reference[rows],
                          seq.stamps[rows])
         joints, seen = joints[rows], seen[rows]

@@ -167,3 +167,29 @@ def test_a_chain_longer_than_a_group_is_placed_whole_and_smoothly(tmp_path):
     assert np.abs(off_ray).max() < 1e-6
     jerk = np.linalg.norm(joints[2:] - 2.0 * joints[1:-1] + joints[:-2], axis=2)
     assert jerk.max() < 0.05  # m per frame^2; a jump between reflections is ~0.1-0.6
+
+
+@pytest.mark.parametrize('weighed', [False, True], ids=['offsets', 'prior_weighed'])
+def test_one_frame_placed_is_that_frame_of_the_stretch(weighed):
+    """
+    ``frame=`` (the lag's and the side window's frame) places it as the whole stretch does.
+
+    The last frame (the live side window's), one in the middle (a lag's), a joint unseen and a
+    part whose length is not learnt included; with the prior's spread the ends are weighed.
+    """
+    lengths = np.array(synthetic.HUMAN_LENGTHS_H36M)
+    truth = synthetic.make_motion(SKELETON, lengths, 12, motion='walk', distance=4.0, seed=5)
+    joints, seq = _solve(truth, lengths, 4.0, True, with_rays=True)
+    joints[:, SKELETON.reference] = seq.reference
+    joints[5:, 3] = np.nan  # an ankle unseen in the last frames
+    used = lengths.copy()
+    used[5] = 0.0  # the left shin's length not learnt
+    spread = load_prior(SKELETON).depth_spread(joints) if weighed else None
+    whole = smooth_offsets(SKELETON, seq, joints, used, 4.0 / 1100.0, 5.0, spread=spread)
+    assert np.nanmax(np.abs(whole - joints)) > 1e-3  # the offsets did move
+    for frame in (len(joints) - 1, -1, 6):
+        one = smooth_offsets(SKELETON, seq, joints, used, 4.0 / 1100.0, 5.0, spread=spread,
+                             frame=frame)
+        assert one.shape == (1,) + joints.shape[1:]
+        np.testing.assert_allclose(one[0], whole[frame], rtol=0.0, atol=1e-12)
+        np.testing.assert_array_equal(np.isnan(one[0]), np.isnan(whole[frame]))
