@@ -87,7 +87,7 @@ def published_joints(topdown: List[tuple], joints: np.ndarray, origins: list,
 
     ``topdown``: (part, start, end) in tree order; ``joints`` the filters' placement (NaN:
     not placed, and then not placed here either); ``origins``/``directions`` the rays
-    (lists of 3 floats, directions z = 1); per part (lists): ``offsets`` and ``variances``
+    (lists of 3 floats; any direction length); per part (lists): ``offsets`` and ``variances``
     the depth filters' (the end along its ray from the ray's closest point to the start),
     ``signs`` the chosen sides, ``prior`` the prior variances (``prior_variances``). Each
     end goes to its ``side_posterior_offset`` from its published start. ``moved`` (per
