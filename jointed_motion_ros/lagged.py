@@ -65,9 +65,10 @@ class LaggedSides:
         self.motion_accel = float(motion_accel)
         self.offset_accel = float(offset_accel)
         self.depth_prior = bool(depth_prior) and prior is not None
+        self.history = int(history)
         self._smoother = SideSmoother(skeleton, prior)
         self._window: Deque[Tuple[object, Candidates, Sequence3D]] = deque(
-            maxlen=self.lag + int(history) + 1)
+            maxlen=self.lag + self.history + 1)
         self._pending = 0  # frames of the window not published yet (the newest ones)
         self._factors: Optional[np.ndarray] = None  # the solver's per-joint accelerations
 

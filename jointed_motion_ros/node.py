@@ -302,6 +302,7 @@ class JointedMotionNode(Node):
                  f'{skeleton.joint_names[skeleton.reference]!r}; method {config.method!r}; '
                  f'projection {config.projection!r}')
         log.info(f'state file: {self.pipeline.state_status}')
+        log.info(f'frames: {self.pipeline.publishing}')
         if self.pipeline.camera_source == 'parameters':
             log.info(f'camera: fx={config.fx:g} fy={config.fy:g} cx={config.cx:g} '
                      f'cy={config.cy:g} from parameters until a camera_info arrives on '
@@ -342,6 +343,7 @@ class JointedMotionNode(Node):
                  f'{values["people_memory"]} retired remembered; state file: '
                  f'{people.state_status}; outputs <id>/joints_3d, <id>/part_lengths; service '
                  f'{self.get_fully_qualified_name()}/reset')
+        log.info(f"people: each person's frames: {people.publishing}")
 
     @property
     def _core(self) -> Any:

@@ -87,6 +87,7 @@ class People:
         checked = Pipeline(self._person_config, log=self._log)  # raises for a bad config
         self.skeleton = checked.skeleton
         self.depth_source = checked.depth_source
+        self.publishing = checked.publishing
         self.timeout_ns = int(round(timeout_s * 1e9))
         self.whole_sequence = whole_sequence and config.method == 'robust'
         self.memory = PeopleMemory(memory)

@@ -327,6 +327,20 @@ class Pipeline:
                            self.solver.offset_accel, bool(options.get('depth_prior', True)),
                            history)
 
+    @property
+    def publishing(self) -> str:
+        """Say when each frame is published and how its sides are chosen (a start log line)."""
+        lagged = self._lagged
+        if self._recorder is not None:
+            return 'all published again at the end, their sides chosen over the whole sequence'
+        if lagged is None:
+            return "each published on arrival, with the tracker's sides"
+        if lagged.lag > 0:
+            return f'each published {lagged.lag} frames late (its stamp kept), its sides ' \
+                'chosen with those frames (robust.lag)'
+        return "each published on arrival, its limbs' sides chosen again over it and the " \
+            f'{lagged.history} frames before (robust.side_window; 0 = off, about half the cost)'
+
     # ----------------------------------------------------------------------------- control
 
     @property

@@ -107,6 +107,7 @@ def test_markers_show_bones_and_joints(ros):
 def test_fallback_intrinsics_parameters_work_without_camera_info(ros):
     ros.start(camera_info=False, fx=1000.0, fy=1000.0, cx=640.0, cy=360.0)
     ros.peer.wait_log('camera: fx=1000 fy=1000 cx=640 cy=360 from parameters')
+    ros.peer.wait_log('frames: each published on arrival')  # when the frames come out
     truth = side_on_pose()
     np.testing.assert_allclose(joints_of(ros.peer.solve(10 * SECOND, truth)), truth,
                                atol=1e-6)
