@@ -387,12 +387,13 @@ def smooth_offsets(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray,
         variance = offset_variance(distance, lengths, sigma, 0.003 * lengths, magnitude, dd)
     seen &= np.isfinite(variance) & (lengths > 0.0)  # a length not learnt: left as placed
     # Huber as the keypoints': an isolated frame on the wrong side pulls its neighbours little
+    index = None if frame is None else frame % len(joints)
     tracks = smooth_tracks(np.where(seen, offsets, 0.0), np.where(seen, variance, 1.0), seen,
                            seq.stamps, accel, HUBER_K2, group=1 if adapt else 0,
                            variance_out=spread is not None,
-                           forward=frame is not None and frame % len(joints) == len(joints) - 1)
-    if frame is not None:
-        rows = slice(frame % len(joints), frame % len(joints) + 1)
+                           forward=index == len(joints) - 1)  # no frame after: no pass back
+    if index is not None:
+        rows = slice(index, index + 1)
         if spread is not None and len(spread) == len(joints):
             spread = spread[rows]  # given for every frame, not just that one
         seq = Sequence3D(seq.origins[rows], seq.directions[rows], seq.reference[rows],
