@@ -74,6 +74,9 @@ def test_side_view_widths_come_from_the_poses(side_view, monkeypatch):
               ('pelvis-r_hip', 'pelvis-l_hip', 'thorax-l_shoulder', 'thorax-r_shoulder')]
     error = np.abs(lengths[widths] - true_lengths[widths]) / true_lengths[widths]
     assert np.all(error < 0.3), error  # unseen: how people hold themselves tells them
+    # weighed as the keypoints' likelihood (the volume term): 12-18 % wide, without it 20-26 %
+    assert np.all(lengths[widths] < 1.2 * true_lengths[widths]), lengths[widths] / true_lengths[
+        widths]
     monkeypatch.setattr(offline, 'widened', lambda smoother, seqs, measured, noise: measured)
     _, _, narrow_joints, narrow_lengths, _ = _whole_bag('06_08', 0.0, 5.9)
     narrow_error = np.abs(narrow_lengths[widths] - true_lengths[widths]) / true_lengths[widths]

@@ -12,7 +12,9 @@ sideways kick of a person facing the camera, with the right ones as the walk it 
 ``widened`` scales the torso's widths (a symmetric pair together) by the factors whose frames'
 evidence (``SideSmoother.candidates``: the prior, the rules and the misses of the best pose of
 every frame) is least on a sample of frames, and takes them if they beat the measured widths
-decisively (``MIN_GAIN``). Widths only ever grow: narrower, the rays would miss their spheres.
+decisively (``MIN_GAIN``). The evidence is the keypoints' likelihood: besides the density of
+the parts' directions, each width's volume term and its prior against its limbs
+(``_width_cost``). Widths only ever grow: narrower, the rays would miss their spheres.
 """
 
 import itertools
@@ -135,7 +137,7 @@ def widened(smoother: SideSmoother, sequences: Sequence[Sequence3D], lengths: np
             torso_cost = smoother.candidates(frames, candidate, noise).torso_cost
             best = np.min(np.where(np.isfinite(torso_cost), torso_cost, np.inf), axis=1)
             costs[factors] = float(np.sum(best[np.isfinite(best)])) + count * sum(
-                _ratio_cost(candidate, group, prior) for group, prior in zip(groups, priors))
+                _width_cost(candidate, group, prior) for group, prior in zip(groups, priors))
         return costs[factors]
 
     coarse = _descend(lambda index: cost(tuple(COARSE[i] for i in index)),
@@ -153,22 +155,30 @@ def widened(smoother: SideSmoother, sequences: Sequence[Sequence3D], lengths: np
     return out
 
 
-def _ratio_cost(lengths: np.ndarray, group: Sequence[int], prior: Optional[tuple]):
+def _width_cost(lengths: np.ndarray, group: Sequence[int], prior: Optional[tuple]):
     """
-    Return the negative log prior (per frame) of a width against its limbs' length.
+    Return the negative log (per frame) of what a width itself brings to its poses' evidence.
 
-    ``lengths`` (P,) gives a float, (R, P) an (R,) array; 0 where either length is unknown.
+    Two terms: the log-normal prior of the width against its limbs' length (``prior``:
+    ``width_prior``'s; none without one), and the volume term ``2 ln L`` of each of the
+    group's parts. The poses' evidence is the prior density of the parts' directions, but
+    what was observed is their end joints' image points: an image point's area maps onto
+    ``L^2 |cos a|`` of a part's sphere of directions (``a`` between the ray and the part), so
+    the likelihood of the keypoints holds ``1 / (L^2 |cos a|)`` besides the density, and a
+    side view's ``|cos a|`` (near 1) leaves ``1 / L^2``. Without it the density's own
+    leaning took the widths 5-10 % wide with exact keypoints. ``lengths`` (P,) gives a
+    float, (R, P) an (R,) array; 0 where a length is unknown.
     """
-    if prior is None:
-        return np.zeros(lengths.shape[:-1]) if lengths.ndim > 1 else 0.0
-    ratio, limbs = prior
     # np.mean's sum and division, without its wrappers
-    limb = np.add.reduce(lengths[..., limbs], axis=-1) / len(limbs)
     width = np.add.reduce(lengths[..., list(group)], axis=-1) / len(group)
-    known = (limb > 0.0) & (width > 0.0)
     with np.errstate(divide='ignore', invalid='ignore'):
-        cost = 0.5 * (np.log(width / (ratio * limb)) / RATIO_SIGMA) ** 2
-    cost = np.where(known, cost, 0.0)
+        cost = np.where(width > 0.0, 2.0 * len(group) * np.log(width), 0.0)
+        if prior is not None:
+            ratio, limbs = prior
+            limb = np.add.reduce(lengths[..., limbs], axis=-1) / len(limbs)
+            known = (limb > 0.0) & (width > 0.0)
+            ratio_cost = 0.5 * (np.log(width / (ratio * limb)) / RATIO_SIGMA) ** 2
+            cost = cost + np.where(known, ratio_cost, 0.0)
     return cost if lengths.ndim > 1 else float(cost)
 
 
@@ -353,7 +363,7 @@ class WidthTracker:
         by_flip = np.nan_to_num(self._cost(placed)).reshape(len(lengths), len(flips))
         cost = np.minimum.reduce(by_flip, axis=1)
         for group, prior in zip(self.groups, self.priors):
-            cost += _ratio_cost(lengths, group, prior)
+            cost += _width_cost(lengths, group, prior)
         return cost if inverse is None else cost[inverse]
 
     def _signs(self, origins: np.ndarray, directions: np.ndarray,
