@@ -50,10 +50,14 @@ against the motion capture's 0.70). On the training clips, live MPJPE at 0 / 2 /
 60.5 / 90.6 mm with the typical ratio itself, 42.5 / 61.0 / 97.5 with this; on the
 generators (Human3.6M's proportions) 51.5 / 93.1 at 0 / 5 px against 48.6 / 93.7, and one
 arm-waving sequence's shoulders 32 % wide against 7 %."""
-MIN_GAIN = 3.5
+MIN_GAIN = 1.0
 """Evidence (nats per frame) by which the widened torso must beat the measured one. Where a
-side view hid a width the poses gain 4 to 100 nats a frame; where the widths were seen the
-prior's own leaning (a few per cent wider) is worth 0.1 to 3, and the measurements stand."""
+side view hid a width the poses gain 4 to 100 nats a frame. Before the volume term
+(``_width_cost``) the directions' density leaned a few per cent wide, worth 0.1 to 3 nats
+where the widths were seen, and this was 3.5; with it, 3.5 left some generator widths 17-20 %
+short at 5 px (whole-bag MPJPE there 64.7 mm before the volume term, 68.6 with it at 3.5,
+65.5 at 1.0, the same at 0 and 0.5; the training clips 26.6 / 38.0 / 52.7 / 71.9 mm at 0 /
+2 / 5 / 10 px at 1.0 against 27.0 / 38.3 / 53.2 / 72.8 at 3.5)."""
 
 
 def width_groups(skeleton: Skeleton, torso: Sequence[int]) -> List[List[int]]:
