@@ -216,10 +216,11 @@ class WidthTracker:
     Every EVERY-th frame whose joints are all placed, the chosen pose is placed again with
     the widths one STEP wider, the same or narrower (every combination over the groups;
     never below the measured widths), each width pair on its chosen side or mirrored and
-    every part below on its chosen side, and each row's best prior, rules and ratio cost,
-    against the row of the current widths, is added to a decaying sum. A row ahead by
-    LEAVE_GAIN (leaving the measured widths) or STEP_GAIN (later) nats per sampled frame,
-    more at a larger keypoint noise, over at least MIN_SAMPLES, becomes the learned widths.
+    every part below on its chosen side, and each row's best prior, rules and width costs
+    (``_width_cost``), against the row of the current widths, is added to a decaying sum. A
+    row ahead by LEAVE_GAIN (leaving the measured widths) or STEP_GAIN (later) nats per
+    sampled frame, more at a larger keypoint noise, over at least MIN_SAMPLES, becomes the
+    learned widths.
     A width is the larger of its learned and its measured length, so a body that turns to
     face the camera takes what it shows.
 
@@ -353,9 +354,10 @@ class WidthTracker:
         Return (R,) the evidence of the frame's pose with (R, G) widths ``rows``.
 
         Each row's pose placed again (its width groups on their chosen sides or mirrored, the
-        parts below on theirs), the best flip's prior and rules, plus the ratio prior. Rows
-        alike are placed and scored once: the scorer's values of a pose do not depend on the
-        others in its call (of two and more; one takes another BLAS kernel).
+        parts below on theirs), the best flip's prior and rules, plus the widths' own costs
+        (``_width_cost``). Rows alike are placed and scored once: the scorer's values of a
+        pose do not depend on the others in its call (of two and more; one takes another BLAS
+        kernel).
         """
         unique, inverse = _unique_rows(rows)
         lengths = np.repeat(np.asarray(measured, dtype=float)[None], len(unique), axis=0)
