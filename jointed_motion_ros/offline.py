@@ -433,8 +433,7 @@ def _weighed(skeleton: Skeleton, seq: Sequence3D, joints: np.ndarray, smoothed: 
         along = smoothed - (o[..., 2] + closest * d[..., 2] - joints[:, start, 2])
     prior = prior_variances(spread, lengths)
     if len(joints) == 1:  # one frame (the lag's, the side window's): plain floats
-        topdown = [(part, int(start[part]), int(end[part])) for part in skeleton.topdown]
-        return published_joints(topdown, joints[0], seq.origins[0].tolist(),
+        return published_joints(skeleton.topdown_joints, joints[0], seq.origins[0].tolist(),
                                 seq.directions[0].tolist(), along[0].tolist(),
                                 np.where(along[0] >= 0.0, 1.0, -1.0).tolist(),
                                 variance[0].tolist(), prior[0].tolist(),

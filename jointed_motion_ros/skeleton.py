@@ -32,6 +32,8 @@ class Skeleton:
     part_start: np.ndarray = field(init=False, repr=False, compare=False)
     part_end: np.ndarray = field(init=False, repr=False, compare=False)
     topdown: tuple[int, ...] = field(init=False, repr=False, compare=False)
+    topdown_joints: tuple[tuple[int, int, int], ...] = field(init=False, repr=False,
+                                                             compare=False)
     parent_part: tuple[int, ...] = field(init=False, repr=False, compare=False)
     below: tuple[frozenset[int], ...] = field(init=False, repr=False, compare=False)
     part_of_joint: np.ndarray = field(init=False, repr=False, compare=False)
@@ -62,6 +64,8 @@ class Skeleton:
         setattr_(self, 'part_start', start)
         setattr_(self, 'part_end', end)
         setattr_(self, 'topdown', tuple(topdown))
+        setattr_(self, 'topdown_joints',  # (part, start, end) in tree order, plain ints
+                 tuple((int(k), int(start[k]), int(end[k])) for k in topdown))
         setattr_(self, 'parent_part', parent_part)
         setattr_(self, 'below', tuple(frozenset(b) for b in below))
         setattr_(self, 'part_of_joint', part_of_joint)

@@ -57,8 +57,7 @@ class MirrorPlan:
         # Pass 1's levels when every joint is usable, worked out once (see picked_levels).
         self.fast_levels: Optional[list] = self.picked_levels([True] * skeleton.num_joints)
         self.part_joints = list(zip(range(num_parts), self.start_l, self.end_l))
-        self.topdown_joints = [(part, self.start_l[part], self.end_l[part])
-                               for part in self.topdown]
+        self.topdown_joints = skeleton.topdown_joints
 
     def _build_moves(self) -> list[np.ndarray]:
         """Return the mirror hypotheses tried against the current tracks (sets of parts)."""

@@ -272,9 +272,8 @@ class WidthTracker:
                 self._flips[index, group] = sign
         moved = {int(part) for group in self.groups for part in group}
         moved |= {int(below) for part in set(moved) for below in skeleton.below[part]}
-        self._topdown = [(int(part), int(skeleton.part_start[part]),
-                          int(skeleton.part_end[part])) for part in skeleton.topdown
-                         if int(part) in moved]  # the parts a width moves: the rest stay
+        self._topdown = [triple for triple in skeleton.topdown_joints
+                         if triple[0] in moved]  # the parts a width moves: the rest stay
         self._sign_index = tuple(np.array(column, dtype=np.intp)
                                  for column in zip(*self._topdown)) if self._topdown else None
         """(parts, starts, ends) of ``_topdown`` as index arrays (``_signs``)."""
