@@ -88,10 +88,11 @@ class LaggedSides:
             out = self.flush(lengths, noise, orientations)
         self._factors = accel_factors
         seq = self._rays(result)
-        # The causal tracker's torso is kept (it follows the body well); the limbs, which
-        # swing through side-on, are decided with the frames to come.
-        torso = np.asarray(result.joints, dtype=float)[None]
-        self._window.append((result, self._smoother.candidates(seq, lengths, noise, torso),
+        # The torso is decided with the limbs, the causal tracker's torso sides weighing in
+        # (its memory of the body); the limbs, which swing through side-on, are decided with
+        # the frames to come.
+        signs = self._smoother.signs_of(seq, np.asarray(result.joints, dtype=float)[None])
+        self._window.append((result, self._smoother.candidates(seq, lengths, noise, signs),
                              seq))
         self._pending += 1
         if self._pending > self.lag:

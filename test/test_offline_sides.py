@@ -193,3 +193,26 @@ def test_one_frame_placed_is_that_frame_of_the_stretch(weighed):
         assert one.shape == (1,) + joints.shape[1:]
         np.testing.assert_allclose(one[0], whole[frame], rtol=0.0, atol=1e-12)
         np.testing.assert_array_equal(np.isnan(one[0]), np.isnan(whole[frame]))
+
+
+def test_a_trackers_torso_sides_weigh_in_the_torso_candidates():
+    """
+    Torso sides given (a tracker's memory) pull each frame's best torso candidate to them.
+
+    ``signs_of`` reads the true sides off the true joints. Told them, the best torso
+    candidates take the true sides more often than untold; told the mirrored ones, less.
+    """
+    lengths = np.array(synthetic.HUMAN_LENGTHS_H36M)
+    truth = synthetic.make_motion(SKELETON, lengths, 40, motion='turn', distance=4.0, seed=5)
+    _, seq = _solve(truth, lengths, 2.0, True, with_rays=True)
+    smoother = SideSmoother(SKELETON, load_prior(SKELETON), SideSettings(soft_tangent=True))
+    signs = smoother.signs_of(seq, truth)
+    reflections = synthetic.true_reflections(SKELETON, truth)[:, smoother.torso]
+    assert np.array_equal(signs, reflections)
+
+    def agreement(given):
+        best = smoother.candidates(seq, lengths, 2.0 / 1100.0, given).torso_joints[:, 0]
+        return float(np.mean(smoother.signs_of(seq, best) == signs))
+    untold = agreement(None)
+    assert agreement(signs) > untold + 0.1
+    assert agreement(-signs) < untold - 0.1

@@ -44,6 +44,8 @@ CHUNK = 1024
 """Frames whose candidates are worked out together (64 torso combinations each: ~27 MB)."""
 KEEP_TORSO = 8
 """Torso combinations kept per frame, their chains weighed on each (best evidence first)."""
+TORSO_HINT_COST = 2.0
+"""Nats per torso part on the other side than a tracker's (``candidates``' torso_signs)."""
 PRIOR_ROWS = 512
 """Hypotheses per part the prior weighs in one call: its matrix product stays one thread."""
 LIMITS_ROWS = 4096
@@ -197,30 +199,36 @@ class SideSmoother:
 
     # ------------------------------------------------------------------------- candidates
     def candidates(self, seq: Sequence3D, lengths: np.ndarray, noise: float,
-                   torso: Optional[np.ndarray] = None) -> Candidates:
+                   torso_signs: Optional[np.ndarray] = None) -> Candidates:
         """
         Return every frame's kept candidates and evidence (see ``Candidates``).
 
-        ``torso`` (T, J, 3), if given, fixes the torso's joints (one candidate per frame: a
-        tracker's own torso); only the chains are weighed then.
+        ``torso_signs`` (T, len(torso)), if given, are a tracker's sides of the torso parts
+        (``signs_of``; 0: none): each torso part on the other side costs TORSO_HINT_COST, so
+        the tracker's memory of the body weighs beside the frames' own evidence.
         """
         # one floating-point error state for the whole (NaN rows of unseen joints, zero
         # lengths): the helpers below do not set their own
         with np.errstate(invalid='ignore', divide='ignore'):
-            return self._candidates(seq, lengths, noise, torso)
+            return self._candidates(seq, lengths, noise, torso_signs)
+
+    def signs_of(self, seq: Sequence3D, joints: np.ndarray) -> np.ndarray:
+        """Return (T, len(torso)) the sides (+1 far, -1 near, 0 unplaced) of (T, J, 3) joints."""
+        start, end = self._start[self.torso], self._end[self.torso]
+        with np.errstate(invalid='ignore', divide='ignore'):
+            o, d = seq.origins[:, end], seq.directions[:, end]
+            gap = ray_parameter(joints[:, end], o, d) - ray_parameter(joints[:, start], o, d)
+        return np.sign(np.where(np.isfinite(gap), gap, 0.0))
 
     def _candidates(self, seq: Sequence3D, lengths: np.ndarray, noise: float,
-                    torso: Optional[np.ndarray]) -> Candidates:
+                    torso_signs: Optional[np.ndarray]) -> Candidates:
         """Return ``candidates`` (with the floating-point errors ignored)."""
         num_frames = seq.origins.shape[0]
         base = np.full((num_frames, 1, self.skeleton.num_joints, 3), np.nan)
         base[:, 0, self.skeleton.reference] = seq.reference
-        if torso is not None:
-            ends = self._end[self.torso] if self.torso else []
-            base[:, 0, ends] = torso[:, ends]
-            torso_joints, torso_cost = base, np.zeros((num_frames, 1))
-        elif self.torso:
-            torso_joints, torso_cost = self._torso_candidates(seq, base[:, 0], lengths, noise)
+        if self.torso:
+            torso_joints, torso_cost = self._torso_candidates(seq, base[:, 0], lengths, noise,
+                                                              torso_signs)
         else:
             torso_joints, torso_cost = base, np.zeros((num_frames, 1))
         torso_var = self._torso_var(torso_joints, lengths, noise)
@@ -236,17 +244,20 @@ class SideSmoother:
                           np.asarray(seq.stamps), np.asarray(seq.reference))
 
     def _torso_candidates(self, seq: Sequence3D, base: np.ndarray, lengths: np.ndarray,
-                          noise: float) -> tuple:
+                          noise: float, torso_signs: Optional[np.ndarray] = None) -> tuple:
         """
         Return the kept torso joints (T, Kt, J, 3) and their costs.
 
         The evidence of every combination: the rays that miss their spheres, the prior and the
-        torso's rules (hips apart, shoulders level...).
+        torso's rules (hips apart, shoulders level...), and the sides a tracker gave if any.
         """
-        placed = self._place(seq, base, self.torso, self._combos(len(self.torso)),
-                             lengths, noise)                                # (T, C, J, 3)
+        combos = self._combos(len(self.torso))
+        placed = self._place(seq, base, self.torso, combos, lengths, noise)  # (T, C, J, 3)
         settings = self.settings
         cost = settings.miss_weight * self._miss_cost(seq, placed, self.torso, lengths, noise)
+        if torso_signs is not None:
+            cost = cost + TORSO_HINT_COST * np.add.reduce(
+                combos[None] * torso_signs[:, None, :] < 0.0, axis=-1)
         if self.prior is not None:
             cost = cost - settings.prior_weight * _in_pieces(
                 self.prior.part_log_density, (placed,), self.torso).sum(axis=-1)
