@@ -11,20 +11,18 @@ Each frame's candidates are worked out once, when it arrives, on the rays throug
 solver's (filtered) joints and with the lengths of that moment; the torso's sign combinations
 are weighed with the limbs', each torso part off the causal tracker's side paying
 ``sides.TORSO_HINT_COST`` (the tracker's memory of the body). Every frame after that only
-decodes the window. The frame
-published is placed with the window known both ways, as the whole bag is: its rays smoothed
-forwards and backwards over the window (``offline.smooth_directions``) and each part's depth
-offset too, the sides as decoded (``offline.smooth_offsets``). Frames
-still held when the stream breaks (time jumps back, a reset, a pause longer than ``max_gap``)
-are published then; the last N frames before the node stops are not
-(``jointed_motion_replay --causal`` does the same, so it matches the node).
+decodes the window. The frame published is placed with the window known both ways, as the
+whole bag is: its rays smoothed forwards and backwards over the window
+(``offline.smooth_directions``) and each part's depth offset too, the sides as decoded
+(``offline.smooth_offsets``). Frames still held when the stream breaks (time jumps back, a
+reset, a pause longer than ``max_gap``) are published then; the last N frames before the node
+stops are not (``jointed_motion_replay --causal`` does the same, so it matches the node).
 
 With lag 0 (the default) the window is the frame just solved and the ``robust.side_window``
 frames before it: still causal, each frame published on arrival, but its limbs' sides are
 decoded over those frames (the prior and the motion cost of the newest), the torso's too, and
-its depth offsets
-filtered over them with those sides, instead of the causal tracker's own sides and offsets.
-The tracker itself (its sides, lengths and state) is the same either way.
+its depth offsets filtered over them with those sides, instead of the causal tracker's own
+sides and offsets. The tracker itself (its sides, lengths and state) is the same either way.
 """
 
 from collections import deque

@@ -213,6 +213,6 @@ def test_a_trackers_torso_sides_weigh_in_the_torso_candidates():
     def agreement(given):
         best = smoother.candidates(seq, lengths, 2.0 / 1100.0, given).torso_joints[:, 0]
         return float(np.mean(smoother.signs_of(seq, best) == signs))
-    untold = agreement(None)
-    assert agreement(signs) > untold + 0.1
-    assert agreement(-signs) < untold - 0.1
+    untold, told, mirrored = agreement(None), agreement(signs), agreement(-signs)
+    assert told > untold + 0.1
+    assert mirrored < untold - 0.1
