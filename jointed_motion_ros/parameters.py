@@ -302,7 +302,7 @@ PARAMETERS: list = [
         range=(0, 60), read_only=True, solver_option=True, for_method='robust'),
     ParameterSpec(
         'robust.side_window', 3, int,
-        "Past frames each result's limb sides are re-chosen with (prior, motion); "
+        "Past frames each result's sides are re-chosen with (prior, motion); "
         '0 and lag 0: off.',
         range=(0, 30), read_only=True, solver_option=True, for_method='robust'),
 ]
