@@ -113,5 +113,5 @@ jointed_motion_node:
       depth_prior: true
       # Frames each result waits for later ones to choose its sides and smooth it; 0 = causal.
       lag: 0
-      # Past frames each result's limb sides are re-chosen with (prior, motion); 0 and lag 0: off.
+      # Past frames each result's sides are re-chosen with (prior, motion); 0 and lag 0: off.
       side_window: 3
