@@ -216,8 +216,8 @@ class SideSmoother:
         """Return (T, len(torso)) the sides (+1 far, -1 near, 0 unplaced) of (T, J, 3) joints."""
         start, end = self._start[self.torso], self._end[self.torso]
         with np.errstate(invalid='ignore', divide='ignore'):
-            o, d = seq.origins[:, end], seq.directions[:, end]
-            gap = ray_parameter(joints[:, end], o, d) - ray_parameter(joints[:, start], o, d)
+            gap = side_gaps(joints[:, start], joints[:, end], seq.origins[:, end],
+                            seq.directions[:, end])
         return np.sign(np.where(np.isfinite(gap), gap, 0.0))
 
     def _candidates(self, seq: Sequence3D, lengths: np.ndarray, noise: float,
@@ -597,6 +597,18 @@ def _unit(vectors: np.ndarray) -> np.ndarray:
 def ray_parameter(s: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarray:
     """Return the parameters t of rays o + t d's points closest to points ``s`` (broadcast)."""
     return _closest_parameter(s, o, d)[0]
+
+
+def side_gaps(starts: np.ndarray, ends: np.ndarray, origins: np.ndarray,
+              directions: np.ndarray) -> np.ndarray:
+    """
+    Return each part's end minus its start along the end's ray o + t d (parameter t).
+
+    Its sign is the part's side: + the end is beyond the ray's closest point to the start
+    (the far reflection), - before it, 0 side-on. With d's depth 1 the gap is in metres of
+    depth. ``starts``, ``ends``, ``origins`` and ``directions`` broadcast (last axis 3).
+    """
+    return ray_parameter(ends, origins, directions) - ray_parameter(starts, origins, directions)
 
 
 def _closest_parameter(s: np.ndarray, o: np.ndarray, d: np.ndarray) -> tuple:

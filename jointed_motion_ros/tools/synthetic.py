@@ -22,6 +22,7 @@ from typing import Mapping, Sequence, Union
 
 from jointed_motion_ros.camera import CameraInfoData, CameraModel
 from jointed_motion_ros.skeleton import load_skeleton, Skeleton
+from jointed_motion_ros.solvers.sides import side_gaps
 import numpy as np
 
 MOTIONS = ('walk', 'wave', 'turn', 'mixed')
@@ -602,12 +603,9 @@ def reflection_gaps(skeleton: Skeleton, joints3d: np.ndarray,
     joints = np.asarray(joints3d, dtype=float)
     start = joints[..., skeleton.part_start, :]
     end = joints[..., skeleton.part_end, :]
-    if projection == 'orthographic':
-        closest = start[..., 2]
-    else:
-        direction = end / end[..., 2:3]
-        closest = np.sum(direction * start, -1) / np.sum(direction * direction, -1)
-    return end[..., 2] - closest
+    if projection == 'orthographic':  # rays along the optical axis through the ends
+        return side_gaps(start, end, end * np.array([1.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]))
+    return side_gaps(start, end, np.zeros(3), end / end[..., 2:3])
 
 
 def true_reflections(skeleton: Skeleton, joints3d: np.ndarray,
