@@ -69,6 +69,8 @@ OUTPUT_QOS = (ReliabilityPolicy.RELIABLE, 10)
 LOG_THROTTLE_S = 5.0
 DRAIN_ROUNDS = 50
 """Queued keypoints + depth messages the node takes in one executor wake at most."""
+DRAIN_BUDGET_S = 0.05
+"""Seconds one executor wake spends draining the raw inputs at most."""
 DEPTH_RATE_SHARE = 0.9
 """Depth messages per keypoints message in a diagnostics period below which the node warns."""
 DEPTH_RATE_MIN_FRAMES = 5
@@ -476,11 +478,17 @@ class JointedMotionNode(Node):
 
         Each wake of rclpy's executor costs ~230 us here (its wait set is rebuilt), more than
         a frame's own work, and it hands over one message per subscription; after a stall
-        the node would catch up one frame per two wakes. At most ``DRAIN_ROUNDS`` rounds, so
-        timers and services still get their turn under a flood. Each message goes through
-        its guarded handler, as from the executor.
+        the node would catch up one frame per two wakes. Each message goes through its
+        guarded handler, as from the executor. The drain stops after ``DRAIN_ROUNDS`` rounds,
+        ``DRAIN_BUDGET_S`` seconds, or as soon as one of the node's timers is due: under a
+        flood it cannot keep up with, every ready subscription of a wake drains in turn, and
+        without these stops the timers (diagnostics, people discovery and retirement, state
+        saving) and services waited for all of them.
         """
+        deadline = time.monotonic() + DRAIN_BUDGET_S
         for _ in range(DRAIN_ROUNDS):
+            if time.monotonic() > deadline or self._timer_due():
+                return
             taken = False
             for subscription, handle in self._drained:
                 try:
@@ -493,6 +501,14 @@ class JointedMotionNode(Node):
                     handle(message[0])
             if not taken:
                 return
+
+    def _timer_due(self) -> bool:
+        """Return whether one of this node's timers is due (or overdue) to be called."""
+        for timer in self.timers:
+            remaining_ns = timer.time_until_next_call()
+            if remaining_ns is not None and remaining_ns <= 0:
+                return True
+        return False
 
     def _on_keypoints(self, raw: bytes) -> None:
         self._inputs['keypoints'] += 1

@@ -5,6 +5,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseArray
+from jointed_motion_ros.people import MIN_FRAMES_TO_REMEMBER
 from jointed_motion_ros.skeleton import load_skeleton
 from jointed_motion_ros.tools import synthetic
 import numpy as np
@@ -149,6 +150,10 @@ def scenario(peer, state) -> None:
         m.ns for a in peer.markers for m in a.markers}, 5.0)  # one namespace each
     assert not any(m.action == m.DELETEALL for a in peer.markers for m in a.markers)
 
+    # Bob is remembered only if his track solved enough frames: on a busy machine the first
+    # walk's burst may leave him short (the node keeps the newest of each queue), so go on.
+    assert _while_walking(peer, people, lambda: all(
+        len(p.joints) >= MIN_FRAMES_TO_REMEMBER + 10 for p in people), 20.0)
     alice, bob, carol = people
     bob.leave()
     assert _while_walking(peer, [alice, carol], lambda: _summary(diagnostics).get(
@@ -190,6 +195,44 @@ def test_three_people_through_the_installed_executable(tmp_path, peer):
         scenario(peer, state)
         assert node.stop(signal.SIGINT) == 0, node.output()
         assert 'bob' in state.read_text() and 'carol' in state.read_text()
+    finally:
+        node.close()
+
+
+def test_a_flood_it_cannot_keep_up_with_leaves_the_timers_running(tmp_path, peer):
+    """Three people sent far faster than solved: diagnostics keep their period, bob retires."""
+    from test_executable import Running
+    node = Running(tmp_path, '-p', 'people:=true', '-p', 'diagnostics_period:=0.2',
+                   '-p', 'person_timeout:=0.6', '-p', 'people_discovery_period:=0.1',
+                   '-p', f'state_file:={tmp_path / "people.yaml"}')
+    try:
+        peer.wait_log('ready in', timeout=30.0)
+        arrivals = []
+        peer.node.create_subscription(DiagnosticArray, '/diagnostics', lambda array: (
+            arrivals.append((time.monotonic(), _summary([array])))), RELIABLE)
+        people = [Person(peer.node, pid, scale, seed)
+                  for seed, (pid, scale) in enumerate(BUILDS.items())]
+        assert peer.spin_until(lambda: all(p.connected() for p in people), 30.0)
+        assert peer.spin_until(lambda: peer.camera_info_pub.get_subscription_count() > 0, 10.0)
+        peer.camera_info_pub.publish(camera_info_msg())
+        alice, bob, carol = people
+        flood_start = time.monotonic()
+        sent = 0
+        while time.monotonic() < flood_start + 7.0:  # ~100 frames/s each, bob's first 3 s
+            stamp = _now_ns(peer.node)
+            for person in people if time.monotonic() < flood_start + 3.0 else [alice, carol]:
+                person.send(stamp)
+            sent += 1
+            peer.spin_for(0.0005)
+        flood_end = time.monotonic()
+        solved = sum(len(p.joints) for p in people)
+        assert solved < 0.6 * sent * len(people), (solved, sent)  # it really could not keep up
+        during = [at for at, _ in arrivals if flood_start + 2.0 < at < flood_end]
+        gaps = np.diff([flood_start + 2.0] + during + [flood_end])
+        assert gaps.max() < 1.0, gaps  # 0.2 s asked for (each timer waited for every input)
+        assert any(summary.get('people_tracked') == '2' and summary.get('people_retired') == '1'
+                   for at, summary in arrivals if at < flood_end), 'bob did not retire'
+        assert node.stop(signal.SIGINT) == 0, node.output()
     finally:
         node.close()
 
