@@ -72,26 +72,6 @@ def test_noisy_lengths_beat_the_seed_and_lie_within_their_uncertainty(human):
     assert np.count_nonzero(~inside) <= 2
 
 
-@pytest.mark.parametrize('noise_px', [0.0, 2.0])
-def test_the_noise_estimate_leaves_out_the_joints_own_jitter(human, noise_px):
-    """Joints that jitter by a millimetre are no detector noise; 2 px of it still are 2 px."""
-    skeleton, lengths, camera = human
-    still = synthetic.make_motion(skeleton, lengths, 1, motion='walk', distance=4.0, seed=2)
-    joints = np.repeat(still, 150, axis=0)  # standing still: all the tracks' motion is jitter
-    jitter = np.random.default_rng(9).normal(scale=1.2e-3, size=joints.shape)
-    focal = float(camera.project(np.array([[1.0, 0.0, 1.0]]))[0, 0]
-                  - camera.project(np.array([[0.0, 0.0, 1.0]]))[0, 0])
-    jitter_px = 1.2e-3 * focal / still[0, 0, 2]  # ~0.36 px; the third differences see it all
-    solver = RobustSolver(skeleton)
-    for obs in observations(camera, joints + jitter, noise_px=noise_px, seed=5):
-        solver.solve(obs)
-    measured_px = solver.ray_noise_estimate * focal
-    if noise_px == 0.0:
-        assert measured_px < 0.4 * jitter_px
-    else:
-        assert abs(measured_px - noise_px) < 0.1 * noise_px
-
-
 def test_length_estimator_converges_under_noise():
     """The likelihood estimator is unbiased where the raw maximum drifts up."""
     rng = np.random.default_rng(0)

@@ -31,12 +31,6 @@ from jointed_motion_ros.solvers.accel_bank import AccelBank
 from jointed_motion_ros.solvers.arrays import float_rows
 import numpy as np
 
-MOTION_JITTER_M = 1.2e-3
-"""Metres: the rms high-frequency motion of a joint's own, per axis, which the third differences
-of the keypoint tracks count as noise though no length or side should (real motion capture:
-the median over the 97 clips of the train and prior splits, 0.9 mm on the train split's)."""
-NOISE_KEPT = 0.05
-"""Share of the measured noise kept at the least when the joints' own jitter is taken off."""
 HUBER_K = 3.0
 """Innovations beyond this many sigmas (2D Mahalanobis) are down-weighted (Huber)."""
 HUBER_K2 = HUBER_K * HUBER_K
@@ -273,8 +267,6 @@ class KeypointTracker:
         """The joints the swap test judges (``undo_swaps``)."""
         self.noise_sq = 0.0
         self.noise_frames = 0.0
-        self.jitter_sq = 0.0
-        """The joints' own jitter (``MOTION_JITTER_M``) as a squared angle at the last depth."""
         self.m = np.full((num_joints, 2), np.nan)      # filtered angular position
         self.mv = np.zeros((num_joints, 2))            # its velocity
         self.mc = np.zeros((num_joints, 2, 2))          # covariance (same for x and y)
@@ -306,13 +298,12 @@ class KeypointTracker:
             self.bank.reset()
 
     def noise(self) -> float:
-        """Return the keypoint noise in use, in radians (the measured less the joints' jitter)."""
+        """Return the keypoint noise in use, in radians."""
         if self.ray_noise >= 0.0:
             return self.ray_noise
         if self.noise_frames < 5.0:
             return self.initial_ray_noise
-        detector_sq = max(self.noise_sq - self.jitter_sq, NOISE_KEPT * NOISE_KEPT * self.noise_sq)
-        return max(math.sqrt(detector_sq), 1e-5)
+        return max(math.sqrt(self.noise_sq), 1e-5)
 
     def use_bank(self, enabled: bool) -> None:
         """Return the shadows' positions (``AccelBank``, the default) or the filters' own."""
@@ -360,23 +351,14 @@ class KeypointTracker:
         order, self.suspect = self.swaps.decided(gain, len(judged))
         return order
 
-    def update_noise(self, raw_m: np.ndarray, z_ref: float) -> None:
-        """
-        Update the online keypoint noise estimate from third differences (robust median).
-
-        The joints' own jitter at the reference depth ``z_ref`` (m) is what :meth:`noise`
-        takes off the estimate: real joints (in motion capture, at least) move about a
-        millimetre from frame to frame beyond any smooth path, which is no detector noise.
-        """
+    def update_noise(self, raw_m: np.ndarray) -> None:
+        """Update the online keypoint noise estimate from third differences (robust median)."""
         history = self.raw_history
-        if math.isfinite(z_ref):
-            self.jitter_sq = (MOTION_JITTER_M / max(z_ref, 0.1)) ** 2
         if self.ray_noise < 0.0:
             squares = _third_squares(raw_m.tolist(), *history.tolist())
             if len(squares) >= 4:
-                # Var of a third difference of white noise is 20 sigma^2; median of chi2_1,
-                # and that of a few samples lies above it on average (``median_bias``).
-                estimate = median(squares) / (20.0 * 0.4549 * median_bias(len(squares)))
+                # Var of a third difference of white noise is 20 sigma^2; median of chi2_1.
+                estimate = median(squares) / (20.0 * 0.4549)
                 self.noise_frames += 1.0
                 rate = max(1.0 / self.noise_frames, 0.01)
                 self.noise_sq += rate * (estimate - self.noise_sq)
@@ -411,16 +393,6 @@ class KeypointTracker:
         self.bank.step(raw_m, measured, base_r / weights, dt, (q00, q01, q11), rate_var,
                        measured & (self.age == 0))
         return self.bank.positions(self.m), usable
-
-
-def median_bias(count: int) -> float:
-    """
-    Return the mean median of ``count`` chi-squared(1) samples over the distribution's median.
-
-    1 + 1.906 / n + 0.576 / n^2, fitted to simulations of n = 4-60 (within 3 %; 1.058 at
-    n = 34, one frame of 17 joints): uncorrected, the noise came out 3 % high at any level.
-    """
-    return 1.0 + 1.906 / count + 0.576 / (count * count)
 
 
 def _third_squares(raw: list, last: list, before: list, first: list) -> list:

@@ -206,7 +206,7 @@ class RobustSolver:
         z_ref = float(obs.reference_depth)
         origins, directions, raw_m, valid, weights = self._measure(obs, dt, z_ref)
         keypoints = self._keypoints
-        keypoints.update_noise(raw_m, z_ref)
+        keypoints.update_noise(raw_m)
         noise = keypoints.noise()
         fil_m, usable = keypoints.step(raw_m, valid, weights, noise, dt, z_ref)
         start_shift = None
