@@ -217,16 +217,14 @@ def test_a_flood_it_cannot_keep_up_with_leaves_the_timers_running(tmp_path, peer
         peer.camera_info_pub.publish(camera_info_msg())
         alice, bob, carol = people
         flood_start = time.monotonic()
-        sent = 0
         while time.monotonic() < flood_start + 7.0:  # ~100 frames/s each, bob's first 3 s
             stamp = _now_ns(peer.node)
             for person in people if time.monotonic() < flood_start + 3.0 else [alice, carol]:
                 person.send(stamp)
-            sent += 1
             peer.spin_for(0.0005)
         flood_end = time.monotonic()
-        solved = sum(len(p.joints) for p in people)
-        assert solved < 0.6 * sent * len(people), (solved, sent)  # it really could not keep up
+        solved, sent = (sum(len(p.joints) for p in people), sum(p.frame for p in people))
+        assert solved < 0.6 * sent, (solved, sent)  # it really could not keep up
         during = [at for at, _ in arrivals if flood_start + 2.0 < at < flood_end]
         gaps = np.diff([flood_start + 2.0] + during + [flood_end])
         assert gaps.max() < 1.0, gaps  # 0.2 s asked for (each timer waited for every input)
