@@ -30,7 +30,7 @@ setup(
     entry_points={
         'console_scripts': [
             'jointed_motion_node = jointed_motion_ros.node:main',
-            'jointed_motion_replay = jointed_motion_ros.replay:main',
+            'jointed_motion_replay = jointed_motion_ros.replay:cli',
         ],
     },
 )

@@ -876,5 +876,18 @@ def _fail(code: int, message: str) -> int:
     return code
 
 
+def cli() -> None:
+    """Run ``jointed_motion_replay``: exit with ``main``'s code, 130 too after an interrupt."""
+    code = main()
+    if code == EXIT_INTERRUPTED:
+        # CPython kills itself with SIGINT at exit once a KeyboardInterrupt has left code run
+        # from a string (rosbags builds its message types so), even when caught since: an
+        # interrupt there came out as -2, not 130. Nothing is left to write: exit now.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == '__main__':  # pragma: no cover
-    sys.exit(main())
+    cli()
