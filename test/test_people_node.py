@@ -111,16 +111,22 @@ def _summary(diagnostics) -> dict:
     return {}
 
 
-def scenario(peer, state) -> None:
-    """Three people appear, move, one leaves and comes back; then the node is stopped."""
-    diagnostics = []
-    peer.node.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append,
-                                  RELIABLE)
+def _builds_connected(peer) -> list:
+    """Return the people of ``BUILDS``, once the node hears them all; send the CameraInfo."""
     people = [Person(peer.node, pid, scale, seed)
               for seed, (pid, scale) in enumerate(BUILDS.items())]
     assert peer.spin_until(lambda: all(p.connected() for p in people), 30.0)
     assert peer.spin_until(lambda: peer.camera_info_pub.get_subscription_count() > 0, 10.0)
     peer.camera_info_pub.publish(camera_info_msg())
+    return people
+
+
+def scenario(peer, state) -> None:
+    """Three people appear, move, one leaves and comes back; then the node is stopped."""
+    diagnostics = []
+    peer.node.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append,
+                                  RELIABLE)
+    people = _builds_connected(peer)
     assert peer.spin_until(lambda: _summary(diagnostics).get('camera_source') ==
                            'camera_info', 10.0)
 
@@ -210,11 +216,7 @@ def test_a_flood_it_cannot_keep_up_with_leaves_the_timers_running(tmp_path, peer
         arrivals = []
         peer.node.create_subscription(DiagnosticArray, '/diagnostics', lambda array: (
             arrivals.append((time.monotonic(), _summary([array])))), RELIABLE)
-        people = [Person(peer.node, pid, scale, seed)
-                  for seed, (pid, scale) in enumerate(BUILDS.items())]
-        assert peer.spin_until(lambda: all(p.connected() for p in people), 30.0)
-        assert peer.spin_until(lambda: peer.camera_info_pub.get_subscription_count() > 0, 10.0)
-        peer.camera_info_pub.publish(camera_info_msg())
+        people = _builds_connected(peer)
         alice, bob, carol = people
         flood_start = time.monotonic()
         while time.monotonic() < flood_start + 7.0:  # ~100 frames/s each, bob's first 3 s
