@@ -203,13 +203,14 @@ class _Distortion:
         bad = ~(np.hypot(fx - xd, fy - yd) <= 1e-12 * scale)
         # only the branch seen through the lens counts: the distortion must be orientation-
         # preserving and not mirroring all along the segment from the centre to the solution
-        for t in np.linspace(1.0 / 16.0, 1.0, 16):
-            _, _, a, b, c, d = self._radtan(t * x, t * y, jacobian=True)
-            k1, k2, _, _, k3, k4, k5, k6 = self.c
-            r2 = (t * t) * (x * x + y * y)
-            g = (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1.0 + r2 * (k4 + r2 * (k5 + r2 * k6)))
-            with np.errstate(invalid='ignore'):
-                bad |= ~((a * d - b * c > 0.0) & (g > 0.0))
+        # (16 points along it, all in one pass: a leading axis of the segment's fractions)
+        t = np.linspace(1.0 / 16.0, 1.0, 16).reshape((16,) + (1,) * np.ndim(x))
+        _, _, a, b, c, d = self._radtan(t * x, t * y, jacobian=True)
+        k1, k2, _, _, k3, k4, k5, k6 = self.c
+        r2 = (t * t) * (x * x + y * y)
+        g = (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1.0 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+        with np.errstate(invalid='ignore'):
+            bad |= np.logical_or.reduce(~((a * d - b * c > 0.0) & (g > 0.0)), axis=0)
         return np.where(bad, np.nan, x), np.where(bad, np.nan, y)
 
     # --- equidistant (OpenCV fisheye: theta_d = theta (1 + k1 t^2 + ... + k4 t^8)) ------
