@@ -212,6 +212,7 @@ class Pipeline:
         except CameraError as error:
             self._drop('bad_camera_info', f'camera_info refused: {error}')
             return
+        camera.prepare()  # a lens's inverse table now, not on the first keypoints' path
         first = self._camera_info is None
         self._camera_info = info
         self.camera = camera

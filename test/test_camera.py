@@ -92,6 +92,56 @@ def test_fisheye_fold_is_nan():
     assert camera.project(d[1:])[0] == pytest.approx([640.0 + 1100 * 0.5, 360.0], abs=1e-9)
 
 
+@pytest.mark.parametrize('model', ['plumb_bob', 'rational_polynomial'])
+def test_the_inverse_table_gives_the_exact_inverse(model):
+    """Rays from the table's first guesses equal the exact inverse's, NaN where it has none."""
+    camera = CameraModel.from_camera_info(info(distortion_model=model, d=STRONG[model]))
+    rng = np.random.default_rng(4)
+    # over the image, the table's margin, far outside it (the exact way), and not finite
+    pixels = np.concatenate([rng.uniform([-200.0, -200.0], [1480.0, 920.0], (3000, 2)),
+                             [[-5000.0, 360.0], [640.0, 9000.0], [np.nan, 1.0], [np.inf, 0.0]]])
+    with np.errstate(all='ignore'):  # the exact way warns of inf (the entry points silence it)
+        _, directions = camera.rays(pixels)
+    assert camera._table is not None
+    with np.errstate(all='ignore'):  # the exact inverse alone, of inf and NaN pixels too
+        x, y = camera._distortion.undistort(*camera._normalised(pixels[:, 0], pixels[:, 1]))
+    exact = np.stack([x, y], axis=1)
+    np.testing.assert_array_equal(np.isnan(directions[:, 0]), np.isnan(exact[:, 0]))
+    # both converged to 1e-15 in the distorted plane; a steep lens edge magnifies that
+    assert np.nanmax(np.abs(directions[:, :2] - exact)) < 1e-12
+    inside = (pixels[:, 0] >= 0) & (pixels[:, 0] <= 1280) & (pixels[:, 1] >= 0) & (
+        pixels[:, 1] <= 720)
+    assert np.all(np.isfinite(directions[inside]))
+    assert np.max(np.abs(camera.project(directions[inside]) - pixels[inside])) < 1e-9
+
+
+def test_the_inverse_table_leaves_the_fold_to_the_exact_inverse():
+    """Where a strong barrel lens folds over inside the grid, no guess crosses the fold."""
+    camera = CameraModel.from_camera_info(info(d=(-0.9, 0.0, 0.0, 0.0, 0.0)))
+    u = np.linspace(-256.0, 1536.0, 4001)
+    pixels = np.stack([u, np.full_like(u, 360.0)], axis=1)
+    _, directions = camera.rays(pixels)
+    assert not np.all(camera._table.cell_ok)  # the fold lies inside the table's reach
+    x, _ = camera._distortion.undistort(*camera._normalised(u, pixels[:, 1]))
+    np.testing.assert_array_equal(np.isnan(directions[:, 0]), np.isnan(x))
+    assert np.nanmax(np.abs(directions[:, 0] - x)) < 1e-12
+    assert np.isnan(x).any() and np.isfinite(x).any()
+
+
+def test_cameras_alike_share_one_inverse_table():
+    first = CameraModel.from_camera_info(info(d=STRONG['plumb_bob']))
+    second = CameraModel.from_camera_info(info(d=STRONG['plumb_bob']))
+    other = CameraModel.from_camera_info(info(d=STRONG['plumb_bob'], width=640, height=360))
+    for camera in (first, second, other):
+        camera.prepare()
+    assert first._table is second._table
+    assert other._table is not first._table
+    rectified = CameraModel.from_camera_info(info(d=STRONG['plumb_bob']),
+                                             keypoints_rectified=True)
+    rectified.prepare()
+    assert rectified._table is None  # its keypoints need no undistortion
+
+
 def test_zero_distortion_matches_pinhole():
     camera = CameraModel.from_camera_info(info())
     origins, directions = camera.rays(np.array([[640.0 + 110.0, 360.0 - 210.0]]))
