@@ -10,9 +10,8 @@ Modelled on image_geometry's ``PinholeCameraModel`` (vision_opencv), in plain nu
 - By default keypoints are *raw* pixels of the (distorted) image the detector ran on: they are
   undistorted with K and D (``plumb_bob``, ``rational_polynomial``, ``equidistant``) by an
   iterative inverse run to convergence (Newton, ~1e-15 in normalised coordinates). With the
-  image size known, a radial-tangential lens's keypoints start Newton from a table of that
-  inverse over the image (``lens_table``, built once per camera): the same rays to its
-  tolerance, ~4 x faster.
+  image size known, the keypoints start Newton from a table of that inverse over the image
+  (``lens_table``, built once per camera): the same rays to its tolerance, 2.5-7 x faster.
 - Frame of the rays: the keypoints' ``header.frame_id`` is the camera's optical frame, the
   frame K and D describe. Rays are expressed there. Undistorted normalised coordinates already
   are that frame; R (the rectification rotation) maps it to the rectified frame of P, so for
@@ -37,7 +36,7 @@ import math
 from typing import List, Optional, Sequence
 
 from jointed_motion_ros.errors import CameraError
-from jointed_motion_ros.lens_table import InverseTable
+from jointed_motion_ros.lens_table import InverseTable, RadialTable
 import numpy as np
 
 PROJECTIONS = ('perspective', 'orthographic')
@@ -250,6 +249,16 @@ class _Distortion:
             factor = np.where(r > 1e-300, self._theta_d(theta) / r, 1.0)
         return x * factor, y * factor
 
+    def slope(self, theta: np.ndarray) -> np.ndarray:
+        """Return d theta_d / d theta of the equidistant model at ``theta``."""
+        k1, k2, k3, k4 = self.c.tolist()
+        t2 = theta * theta
+        return 1.0 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+
+    def theta_d(self, theta: np.ndarray) -> np.ndarray:
+        """Return the equidistant model's distorted radius at angle ``theta``."""
+        return self._theta_d(theta)
+
     def _undistort_equidistant(self, xd: np.ndarray, yd: np.ndarray):
         k1, k2, k3, k4 = self.c
         rd = np.hypot(xd, yd)
@@ -266,11 +275,12 @@ class _Distortion:
                 step = np.where(done, 0.0, error / slope)
             theta = np.clip(theta - np.nan_to_num(step), 0.0, math.pi / 2 - 1e-9)
         bad = ~(np.abs(self._theta_d(theta) - rd) <= 1e-12 * (1.0 + rd))
-        for t in np.linspace(1.0 / 16.0, 1.0, 16):   # theta_d must rise from 0 to theta
-            t2 = (t * theta) ** 2
-            slope = 1.0 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
-            with np.errstate(invalid='ignore'):
-                bad |= ~(slope > 0.0)
+        # theta_d must rise from 0 to theta: 16 points along it, in one pass
+        t = np.linspace(1.0 / 16.0, 1.0, 16).reshape((16,) + (1,) * np.ndim(theta))
+        t2 = (t * theta) ** 2
+        slope = 1.0 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+        with np.errstate(invalid='ignore'):
+            bad |= np.logical_or.reduce(~(slope > 0.0), axis=0)
         with np.errstate(divide='ignore', invalid='ignore'):
             factor = np.where(rd > 1e-300, np.tan(theta) / rd, 1.0)
         factor = np.where(bad, np.nan, factor)
@@ -310,9 +320,9 @@ class CameraModel:
         self.height = int(height)
         # raw keypoints of a radial-tangential lens over a known image: undistorted from a
         # table of the exact inverse (``lens_table``), ~20 x faster, the same to its tolerance
-        self._table_wanted = (not self.keypoints_rectified and distortion.kind == 'radtan'
+        self._table_wanted = (not self.keypoints_rectified and distortion.kind != 'none'
                               and self.width > 0 and self.height > 0)
-        self._table: Optional[InverseTable] = None
+        self._table: Optional[InverseTable | RadialTable] = None
         # the matrix that maps the keypoints' pixels to normalised coordinates
         self._pixel_matrix = self.P[:, :3].copy() if self.keypoints_rectified else self.K
         self._pixel_inverse = np.linalg.inv(self._pixel_matrix)
@@ -438,6 +448,18 @@ class CameraModel:
         with np.errstate(invalid='ignore'):
             return m[0, 0] * u + m[0, 1] * v + m[0, 2], m[1, 1] * v + m[1, 2]
 
+    def _new_table(self) -> InverseTable | RadialTable:
+        """Tabulate the lens's inverse over the image: on a pixel grid, or radially."""
+        distortion = self._distortion
+        if distortion.kind == 'radtan':
+            return InverseTable(self.width, self.height, self._normalised,
+                                distortion.jacobian, distortion.on_lens_branch,
+                                distortion.undistort, _TOLERANCE)
+        corners_x, corners_y = self._normalised(np.array([0.0, self.width, 0.0, self.width]),
+                                                np.array([0.0, 0.0, self.height, self.height]))
+        return RadialTable(float(np.max(np.hypot(corners_x, corners_y))), distortion.theta_d,
+                           distortion.slope, distortion.undistort, _TOLERANCE)
+
     def prepare(self) -> None:
         """Build what the first keypoints would otherwise wait for (a lens's inverse table)."""
         if self._table_wanted:
@@ -451,9 +473,7 @@ class CameraModel:
                    tuple(self._pixel_inverse.ravel().tolist()), self.width, self.height)
             table = _TABLES.get(key)
             if table is None:  # the same camera in every person's pipeline: built once
-                table = InverseTable(self.width, self.height, self._normalised,
-                                     distortion.jacobian, distortion.on_lens_branch,
-                                     distortion.undistort, _TOLERANCE)
+                table = self._new_table()
                 if len(_TABLES) >= _MAX_TABLES:
                     _TABLES.pop(next(iter(_TABLES)))
                 _TABLES[key] = table

@@ -1,14 +1,15 @@
 """
-A radial-tangential lens's inverse over an image, as a table Newton's method finishes from.
+A lens's inverse over an image, as a table Newton's method finishes from.
 
 Undistorting a frame's keypoints one Newton iteration at a time (``camera``'s exact inverse)
-costs ~1 000 small numpy operations: 2-3 ms for 17 keypoints, a hundred times the rays of an
-undistorted camera. Here the exact inverse is worked out once, on a grid of pixels over the
-image (and a margin around it). A keypoint's first guess is the bilinear interpolation of
-its cell's four corners; a few Newton steps from there meet the exact inverse's tolerance.
-A keypoint outside the grid, in a cell with a corner that has no inverse, or not converged,
-goes the exact way instead, so the answers are the exact inverse's (to its tolerance) and
-NaN wherever it has none.
+costs ~1 000 small numpy operations: 1-4 ms for 17 keypoints, up to 200 times the rays of an
+undistorted camera. Here the exact inverse is worked out once, over the image and a margin
+around it: a radial-tangential lens on a grid of pixels (``InverseTable``, a keypoint's first
+guess the bilinear interpolation of its cell's corners), a fisheye radially (``RadialTable``).
+A few Newton steps from the guess meet the exact inverse's tolerance. A keypoint off the
+table, in a cell with a corner that has no inverse, or not converged, goes the exact way
+instead, so the answers are the exact inverse's (to its tolerance) and NaN wherever it has
+none.
 """
 
 import math
@@ -120,3 +121,62 @@ class InverseTable:
         top = table[row, col] + fu * (table[row, col + 1] - table[row, col])
         bottom = table[row + 1, col] + fu * (table[row + 1, col + 1] - table[row + 1, col])
         return top + fv * (bottom - top)
+
+
+RADIAL_NODES = 2048
+"""Nodes of an equidistant lens's table, from the centre to the image's farthest corner."""
+
+
+class RadialTable:
+    """An equidistant (fisheye) lens's inverse theta(theta_d) on a grid, Newton from it."""
+
+    def __init__(self, rd_max: float, theta_d: Callable[[np.ndarray], np.ndarray],
+                 slope: Callable[[np.ndarray], np.ndarray], exact: Callable[..., Arrays],
+                 tolerance: float) -> None:
+        """
+        Tabulate the inverse of ``theta_d`` (theta -> distorted radius) up to ``rd_max``.
+
+        ``slope``: its derivative; ``exact(xd, yd)``: the exact inverse (NaN where none);
+        ``tolerance``: the residual (times 1 + radius) the exact inverse converges to. The
+        table stops at its first node with no inverse: a fisheye folds over only once.
+        """
+        self._theta_d = theta_d
+        self._slope = slope
+        self._exact = exact
+        self._tolerance = float(tolerance)
+        self.step = max(float(rd_max), 1e-6) * (1.0 + MARGIN) / (RADIAL_NODES - 1)
+        radius = self.step * np.arange(RADIAL_NODES, dtype=float)
+        x, _ = exact(radius, np.zeros_like(radius))
+        with np.errstate(invalid='ignore', divide='ignore'):
+            theta = np.arctan(x)  # x = tan(theta) on the axis; a first guess, no more
+        bad = ~np.isfinite(theta)
+        self.nodes = int(np.argmax(bad)) if bad.any() else RADIAL_NODES
+        self.theta = theta[:self.nodes]
+
+    def undistort(self, u: np.ndarray, v: np.ndarray, xd: np.ndarray,
+                  yd: np.ndarray) -> Arrays:
+        """Return the undistorted (x, y) of distorted (xd, yd) normalised (pixels unused)."""
+        with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
+            rd = np.hypot(xd, yd)
+            cell = rd / self.step
+            inside = cell < self.nodes - 1  # False if NaN
+            index = np.where(inside, cell, 0.0).astype(np.intp)
+            theta = self.theta[index] + (cell - index) * (
+                self.theta[index + 1] - self.theta[index])
+            limit = self._tolerance * (1.0 + rd)
+            for step in range(NEWTON_STEPS + 1):
+                error = self._theta_d(theta) - rd
+                slope = self._slope(theta)
+                converged = np.abs(error) <= limit
+                if step == NEWTON_STEPS or np.all(converged | ~inside):
+                    break
+                theta = theta - error / slope
+            # below the table's first fold theta_d rises all the way from 0: on the lens
+            solved = inside & converged & (slope > 0.0)
+            factor = np.where(rd > 1e-300, np.tan(theta) / rd, 1.0)
+            x, y = xd * factor, yd * factor
+        if np.all(solved):
+            return x, y
+        rest = ~solved  # the exact way, warnings and all (the entry points silence them)
+        x[rest], y[rest] = self._exact(xd[rest], yd[rest])
+        return x, y

@@ -92,7 +92,7 @@ def test_fisheye_fold_is_nan():
     assert camera.project(d[1:])[0] == pytest.approx([640.0 + 1100 * 0.5, 360.0], abs=1e-9)
 
 
-@pytest.mark.parametrize('model', ['plumb_bob', 'rational_polynomial'])
+@pytest.mark.parametrize('model', sorted(STRONG))
 def test_the_inverse_table_gives_the_exact_inverse(model):
     """Rays from the table's first guesses equal the exact inverse's, NaN where it has none."""
     camera = CameraModel.from_camera_info(info(distortion_model=model, d=STRONG[model]))
@@ -108,7 +108,7 @@ def test_the_inverse_table_gives_the_exact_inverse(model):
     exact = np.stack([x, y], axis=1)
     np.testing.assert_array_equal(np.isnan(directions[:, 0]), np.isnan(exact[:, 0]))
     # both converged to 1e-15 in the distorted plane; a steep lens edge magnifies that
-    assert np.nanmax(np.abs(directions[:, :2] - exact)) < 1e-12
+    assert np.nanmax(np.abs(directions[:, :2] - exact) / np.maximum(np.abs(exact), 1.0)) < 1e-12
     inside = (pixels[:, 0] >= 0) & (pixels[:, 0] <= 1280) & (pixels[:, 1] >= 0) & (
         pixels[:, 1] <= 720)
     assert np.all(np.isfinite(directions[inside]))
@@ -128,6 +128,21 @@ def test_the_inverse_table_leaves_the_fold_to_the_exact_inverse():
     assert np.isnan(x).any() and np.isfinite(x).any()
 
 
+def test_a_fisheye_table_stops_at_the_fold():
+    """theta_d = theta (1 - 0.5 theta^2) folds at theta_d = 0.544: NaN beyond, as exact."""
+    camera = CameraModel.from_camera_info(info(distortion_model='equidistant',
+                                               d=(-0.5, 0.0, 0.0, 0.0)))
+    u = np.linspace(-400.0, 1680.0, 5001)
+    pixels = np.stack([u, np.full_like(u, 360.0)], axis=1)
+    with np.errstate(all='ignore'):
+        _, directions = camera.rays(pixels)
+        x, _ = camera._distortion.undistort(*camera._normalised(u, pixels[:, 1]))
+    assert camera._table.nodes < 2048  # the fold lies inside the table's reach
+    np.testing.assert_array_equal(np.isnan(directions[:, 0]), np.isnan(x))
+    assert np.nanmax(np.abs(directions[:, 0] - x) / np.maximum(np.abs(x), 1.0)) < 1e-12
+    assert np.isnan(x).any() and np.isfinite(x).any()
+
+
 def test_cameras_alike_share_one_inverse_table():
     first = CameraModel.from_camera_info(info(d=STRONG['plumb_bob']))
     second = CameraModel.from_camera_info(info(d=STRONG['plumb_bob']))
@@ -136,6 +151,10 @@ def test_cameras_alike_share_one_inverse_table():
         camera.prepare()
     assert first._table is second._table
     assert other._table is not first._table
+    fisheye = CameraModel.from_camera_info(info(distortion_model='equidistant',
+                                                d=STRONG['equidistant']))
+    fisheye.prepare()
+    assert fisheye._table is not None and fisheye._table is not first._table
     rectified = CameraModel.from_camera_info(info(d=STRONG['plumb_bob']),
                                              keypoints_rectified=True)
     rectified.prepare()
