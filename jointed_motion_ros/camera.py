@@ -318,8 +318,8 @@ class CameraModel:
         self._distortion = distortion
         self.width = int(width)
         self.height = int(height)
-        # raw keypoints of a radial-tangential lens over a known image: undistorted from a
-        # table of the exact inverse (``lens_table``), ~20 x faster, the same to its tolerance
+        # raw keypoints through a lens, the image size known: undistorted from a table of the
+        # exact inverse (``lens_table``), 2.5-7 x faster, the same to its tolerance
         self._table_wanted = (not self.keypoints_rectified and distortion.kind != 'none'
                               and self.width > 0 and self.height > 0)
         self._table: Optional[InverseTable | RadialTable] = None
@@ -465,7 +465,7 @@ class CameraModel:
         if self._table_wanted:
             self._inverse_table()
 
-    def _inverse_table(self) -> InverseTable:
+    def _inverse_table(self) -> InverseTable | RadialTable:
         """Return the lens's inverse over the image (``lens_table``), built on first use."""
         if self._table is None:
             distortion = self._distortion

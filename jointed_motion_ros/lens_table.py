@@ -146,8 +146,8 @@ class RadialTable:
         self._tolerance = float(tolerance)
         self.step = max(float(rd_max), 1e-6) * (1.0 + MARGIN) / (RADIAL_NODES - 1)
         radius = self.step * np.arange(RADIAL_NODES, dtype=float)
-        x, _ = exact(radius, np.zeros_like(radius))
-        with np.errstate(invalid='ignore', divide='ignore'):
+        with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
+            x, _ = exact(radius, np.zeros_like(radius))
             theta = np.arctan(x)  # x = tan(theta) on the axis; a first guess, no more
         bad = ~np.isfinite(theta)
         self.nodes = int(np.argmax(bad)) if bad.any() else RADIAL_NODES
