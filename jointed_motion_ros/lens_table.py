@@ -73,11 +73,7 @@ class InverseTable:
         """Return the undistorted (x, y) of pixels (u, v), distorted (xd, yd) normalised."""
         with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
             x, y, solved = self._finished(u, v, xd, yd)
-        if np.all(solved):
-            return x, y
-        rest = ~solved  # the exact way, warnings and all (the entry points silence them)
-        x[rest], y[rest] = self._exact(xd[rest], yd[rest])
-        return x, y
+        return exact_where_unsolved(x, y, solved, xd, yd, self._exact)
 
     def _finished(self, u: np.ndarray, v: np.ndarray, xd: np.ndarray, yd: np.ndarray) -> tuple:
         """Return Newton's (x, y) from the interpolated guesses, and which it solved."""
@@ -174,9 +170,14 @@ class RadialTable:
             # below the table's first fold theta_d rises all the way from 0: on the lens
             solved = inside & converged & (slope > 0.0)
             factor = np.where(rd > 1e-300, np.tan(theta) / rd, 1.0)
-            x, y = xd * factor, yd * factor
-        if np.all(solved):
-            return x, y
-        rest = ~solved  # the exact way, warnings and all (the entry points silence them)
-        x[rest], y[rest] = self._exact(xd[rest], yd[rest])
+        return exact_where_unsolved(xd * factor, yd * factor, solved, xd, yd, self._exact)
+
+
+def exact_where_unsolved(x: np.ndarray, y: np.ndarray, solved: np.ndarray, xd: np.ndarray,
+                         yd: np.ndarray, exact: Callable[..., Arrays]) -> Arrays:
+    """Return (x, y) with the points a table left unsolved undistorted the exact way."""
+    if np.all(solved):
         return x, y
+    rest = ~solved  # the exact way, warnings and all (the entry points silence them)
+    x[rest], y[rest] = exact(xd[rest], yd[rest])
+    return x, y
