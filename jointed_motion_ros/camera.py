@@ -158,12 +158,16 @@ class _Distortion:
                 f'{", ".join(DISTORTION_MODELS)} (or "" with D all zero)')
         if self.kind != 'none' and not np.any(self.c != 0.0):
             self.kind = 'none'
+        self._terms = self.c.tolist()
+        """The coefficients as plain floats (the per-call arithmetic's)."""
+        self._rational = self.kind == 'radtan' and any(term != 0.0 for term in self._terms[5:])
+        """A radial-tangential gain with a denominator (k4, k5 or k6 set), not plumb_bob's 1."""
 
     # --- radial-tangential (OpenCV: k1 k2 p1 p2 k3 k4 k5 k6) ---------------------------
 
     def _radtan(self, x: np.ndarray, y: np.ndarray, jacobian: bool = False):
-        k1, k2, p1, p2, k3, k4, k5, k6 = self.c.tolist()
-        rational = k4 != 0.0 or k5 != 0.0 or k6 != 0.0
+        k1, k2, p1, p2, k3, k4, k5, k6 = self._terms
+        rational = self._rational
         r2 = x * x + y * y
         num = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
         if rational:
@@ -251,7 +255,7 @@ class _Distortion:
 
     def slope(self, theta: np.ndarray) -> np.ndarray:
         """Return d theta_d / d theta of the equidistant model at ``theta``."""
-        k1, k2, k3, k4 = self.c.tolist()
+        k1, k2, k3, k4 = self._terms
         t2 = theta * theta
         return 1.0 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
 
